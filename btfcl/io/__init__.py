@@ -1,0 +1,92 @@
+"""Readers and writers for every BTF format btfcl knows (docs/formats.md).
+
+``open_btf`` recognises a path by its form: ``*.npz``, ``*.btf`` (Bonn binary), a zarr store
+folder, or a folder / ``*.zip`` of (view, light) images. ``save_btf`` writes ``*.npz``,
+``*.zarr`` (chunked store) or, for any other name, a folder of EXR images.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from btfcl.btf import Btf
+from btfcl.errors import FormatError
+from btfcl.io.imageset import ImageSet, read_image_set, write_exr_folder
+from btfcl.io.npz import read_npz, write_npz
+from btfcl.io.store import StoreWriter, is_store, read_store, write_store
+from btfcl.io.ubo_btf import read_ubo_btf
+
+__all__ = ["FORMATS", "convert", "describe_format", "open_btf", "save_btf"]
+
+FORMATS = {
+    "npz": "numpy .npz: data[V, L, H, W, 3], views[V, 2], lights[L, 2] in degrees",
+    "store": "chunked zarr store folder (*.zarr), for data larger than memory",
+    "exr-folder": "folder of EXR images (UBO2003-style names and/or directions.json)",
+    "image-set": "UBO2003 / ATRIUM folder or zip of JPEG, PNG or Radiance HDR images",
+    "ubo-btf": "Bonn binary .btf (DFMF, FMF, PVF signatures), e.g. UBO2014",
+}
+
+
+def describe_format(path: str | Path) -> str:
+    """The format name :func:`open_btf` would use for ``path``."""
+    path = Path(path)
+    if not path.exists():
+        raise FormatError(f"{path}: no such file or folder")
+    suffix = path.suffix.lower()
+    if path.is_dir():
+        return "store" if is_store(path) else "image-set"
+    if suffix == ".npz":
+        return "npz"
+    if suffix == ".btf":
+        return "ubo-btf"
+    if suffix == ".zip":
+        return "image-set"
+    raise FormatError(
+        f"{path}: unknown BTF format {suffix!r}; btfcl reads .npz, .btf, .zip, zarr store "
+        "folders and folders of images"
+    )
+
+
+def open_btf(path: str | Path, progress: bool = False) -> Btf:
+    """Open a BTF of any supported format (image sets are decoded into memory)."""
+    kind = describe_format(path)
+    if kind == "npz":
+        return read_npz(path)
+    if kind == "ubo-btf":
+        return read_ubo_btf(path)
+    if kind == "store":
+        return read_store(path)
+    return read_image_set(path, progress=progress)
+
+
+def save_btf(btf: Btf, path: str | Path, half: bool = False, progress: bool = False) -> None:
+    """Write ``btf`` in the format its name implies: .npz, .zarr, or else an EXR folder."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".npz":
+        write_npz(btf, path)
+    elif suffix == ".zarr":
+        write_store(btf, path, dtype="float16" if half else "float32")
+    elif suffix in ("", ".exr", ".d"):
+        write_exr_folder(btf, path, half=half, progress=progress)
+    else:
+        raise FormatError(
+            f"{path}: cannot write {suffix!r}; use .npz, .zarr (chunked store) or a folder "
+            "name without suffix (EXR images)"
+        )
+
+
+def convert(source: str | Path, target: str | Path, half: bool = False,
+            progress: bool = False) -> Btf:
+    """Convert between formats; image sets stream into a store view by view."""
+    if describe_format(source) == "image-set" and Path(target).suffix.lower() == ".zarr":
+        with ImageSet(source) as images, StoreWriter(
+            target, images.shape, images.views, images.lights, images.value_scale,
+            images.provenance, dtype="float16" if half else "float32",
+        ) as writer:
+            for v, slab in images.view_slabs(progress):
+                writer.write_view(v, slab)
+        return writer.btf()
+    btf = open_btf(source, progress=progress)
+    save_btf(btf, target, half=half, progress=progress)
+    return open_btf(target)

@@ -1,0 +1,125 @@
+"""The chunked on-disk store: a zarr v3 group holding one BTF larger than memory.
+
+Layout: array ``data`` of shape (V, L, H, W, 3), chunked (1, L, tile rows, tile cols, 3) so a
+texel tile reads V chunks and a view is written once per chunk; group attributes hold the
+direction sets (with their triangulations), ``value_scale`` and ``provenance``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import zarr
+
+from btfcl.btf import ArraySource, Btf
+from btfcl.directions import DirectionSet
+from btfcl.errors import BtfclError, FormatError
+from btfcl.io.atomic import atomic_output
+
+STORE_FORMAT = "btfcl-store"
+STORE_VERSION = 1
+DEFAULT_CHUNK = (32, 32)
+
+
+def is_store(path: Path) -> bool:
+    """True for a folder that is a zarr group (``zarr.json`` present)."""
+    return path.is_dir() and (path / "zarr.json").is_file()
+
+
+def read_store(path: str | Path) -> Btf:
+    """Open a chunked store lazily; tiles are read from disk when requested."""
+    path = Path(path)
+    try:
+        group = zarr.open_group(str(path), mode="r")
+        attrs = dict(group.attrs)
+        data = group["data"]
+    except (BtfclError, KeyError) as error:
+        raise FormatError(f"{path}: not a btfcl store (missing {error})") from None
+    except Exception as error:  # zarr raises a variety of errors for damaged stores
+        raise FormatError(f"{path}: not a readable zarr store ({error})") from None
+    if attrs.get("format") != STORE_FORMAT:
+        raise FormatError(f"{path}: attribute 'format' is {attrs.get('format')!r}, expected "
+                          f"{STORE_FORMAT!r}")
+    if attrs.get("version") != STORE_VERSION:
+        raise FormatError(f"{path}: store version {attrs.get('version')!r} is not supported "
+                          f"(this btfcl reads version {STORE_VERSION})")
+    try:
+        views = DirectionSet.from_dict(attrs["views"])
+        lights = DirectionSet.from_dict(attrs["lights"])
+    except (KeyError, BtfclError) as error:
+        raise FormatError(f"{path}: bad direction sets in the store attributes ({error})") from None
+    if data.ndim != 5 or data.shape[:2] != (len(views), len(lights)) or data.shape[4] != 3:
+        raise FormatError(f"{path}: 'data' has shape {data.shape}, expected "
+                          f"({len(views)}, {len(lights)}, H, W, 3)")
+    chunks = (int(data.chunks[2]), int(data.chunks[3]))
+    return Btf(ArraySource(data, chunks), views, lights,
+               value_scale=float(attrs.get("value_scale", 1.0)),
+               provenance={**attrs.get("provenance", {}), "format": "store", "path": str(path)})
+
+
+class StoreWriter:
+    """Create a store and fill it by views or by texel tiles; it appears only on success.
+
+    Use as a context manager; :meth:`btf` gives the finished store after the block.
+    """
+
+    def __init__(self, path: str | Path, shape: tuple[int, int, int, int, int],
+                 views: DirectionSet, lights: DirectionSet, value_scale: float = 1.0,
+                 provenance: dict | None = None, chunk: tuple[int, int] = DEFAULT_CHUNK,
+                 dtype: str = "float32"):
+        if dtype not in ("float32", "float16"):
+            raise FormatError(f"store dtype must be float32 or float16, got {dtype!r}")
+        self.path = Path(path)
+        self.shape = tuple(int(n) for n in shape)
+        self._chunk = (1, self.shape[1], min(chunk[0], self.shape[2]),
+                       min(chunk[1], self.shape[3]), 3)
+        self._attrs = {
+            "format": STORE_FORMAT, "version": STORE_VERSION,
+            "views": views.to_dict(), "lights": lights.to_dict(),
+            "value_scale": float(value_scale), "provenance": dict(provenance or {}),
+        }
+        self._dtype = dtype
+        self._atomic = atomic_output(self.path)
+        self.data = None
+
+    def __enter__(self) -> StoreWriter:
+        temporary = self._atomic.__enter__()
+        group = zarr.open_group(str(temporary), mode="w")
+        group.attrs.update(self._attrs)
+        self.data = group.create_array("data", shape=self.shape, chunks=self._chunk,
+                                       dtype=self._dtype, fill_value=np.nan)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._atomic.__exit__(*exc)
+
+    def write_view(self, view: int, slab: np.ndarray) -> None:
+        """Store all lights of one view: ``slab`` of shape (L, H, W, 3)."""
+        self.data[view] = slab
+
+    def write_tile(self, rows: slice, cols: slice, tile: np.ndarray) -> None:
+        """Store all samples of a texel rectangle: ``tile`` of shape (V, L, h, w, 3)."""
+        self.data[:, :, rows, cols, :] = tile
+
+    @property
+    def tile_shape(self) -> tuple[int, int]:
+        """Texel (rows, cols) of one chunk."""
+        return self._chunk[2], self._chunk[3]
+
+    def btf(self) -> Btf:
+        """The finished store, opened for reading."""
+        return read_store(self.path)
+
+
+def write_store(btf: Btf, path: str | Path, chunk: tuple[int, int] = DEFAULT_CHUNK,
+                dtype: str = "float32") -> None:
+    """Copy any BTF into a chunked store, tile by tile (memory bounded by the tile size)."""
+    with StoreWriter(path, btf.shape, btf.views, btf.lights, btf.value_scale,
+                     btf.provenance, chunk, dtype) as writer:
+        rows, cols = btf.default_tile_shape()
+        chunk_rows, chunk_cols = writer.tile_shape
+        aligned = (max(chunk_rows, rows // chunk_rows * chunk_rows),
+                   max(chunk_cols, cols // chunk_cols * chunk_cols))
+        for tile in btf.tiles(aligned):
+            writer.write_tile(tile.rows, tile.cols, tile.data)

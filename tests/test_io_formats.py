@@ -1,0 +1,120 @@
+"""Round trips and bad input for the npz container, the chunked store and EXR folders."""
+
+import json
+import zipfile
+
+import numpy as np
+import pytest
+
+from btfcl.errors import FormatError
+from btfcl.io import convert, describe_format, open_btf, save_btf
+from btfcl.io.atomic import atomic_output
+from btfcl.io.npz import read_npz
+from btfcl.io.store import read_store
+from tests.conftest import random_btf
+
+
+@pytest.mark.parametrize("name", ["m.npz", "m.zarr", "m_exr"])
+def test_round_trip_keeps_values_directions_and_metadata(rng, tmp_path, name):
+    btf = random_btf(rng, 4, 5, 6, 7)
+    btf.value_scale = 2.5
+    save_btf(btf, tmp_path / name)
+    back = open_btf(tmp_path / name)
+    np.testing.assert_array_equal(back.to_array(), btf.to_array())
+    assert back.views.same_as(btf.views) and back.lights.same_as(btf.lights)
+    assert back.value_scale == 2.5
+    assert back.provenance["origin"] == "random test data"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [name]   # no temporary left
+
+
+def test_half_precision_store_and_exr(rng, tmp_path):
+    btf = random_btf(rng)
+    for name in ("h.zarr", "h_exr"):
+        save_btf(btf, tmp_path / name, half=True)
+        np.testing.assert_allclose(open_btf(tmp_path / name).to_array(), btf.to_array(),
+                                   rtol=1e-3)
+
+
+def test_store_reads_tiles_lazily_and_aligned(rng, tmp_path):
+    btf = random_btf(rng, 3, 4, 70, 45)
+    save_btf(btf, tmp_path / "s.zarr")
+    store = read_store(tmp_path / "s.zarr")
+    assert store.source.chunks == (32, 32)
+    rows, _ = store.default_tile_shape()
+    assert rows % 32 == 0 or rows == 70
+    np.testing.assert_array_equal(store.read(slice(33, 69), slice(1, 44)),
+                                  btf.to_array()[:, :, 33:69, 1:44])
+
+
+def test_convert_between_all_writers(rng, tmp_path):
+    btf = random_btf(rng)
+    save_btf(btf, tmp_path / "a.npz")
+    convert(tmp_path / "a.npz", tmp_path / "b_exr")
+    convert(tmp_path / "b_exr", tmp_path / "c.zarr")
+    convert(tmp_path / "c.zarr", tmp_path / "d.npz")
+    np.testing.assert_array_equal(read_npz(tmp_path / "d.npz").to_array(), btf.to_array())
+
+
+def test_npz_bad_input(rng, tmp_path):
+    path = tmp_path / "bad.npz"
+    np.savez(path, data=np.zeros((2, 3, 4, 4, 3)), views=np.zeros((2, 2)))
+    with pytest.raises(FormatError, match="missing field.*lights"):
+        read_npz(path)
+    np.savez(path, data=np.zeros((2, 3, 4, 4, 3)), views=np.zeros((2, 2)),
+             lights=np.array([[0, 0], [10, 0], [20, 5], [30, 0]]))
+    with pytest.raises(FormatError, match=r"'data' has shape \(2, 3, 4, 4, 3\), expected \(2, 4"):
+        read_npz(path)
+    np.savez(path, data=np.zeros((2, 1, 4, 4, 3)), views=np.zeros((2, 2)),
+             lights=np.array([[95.0, 0.0]]))
+    with pytest.raises(FormatError, match="'lights'.*outside the upper hemisphere"):
+        read_npz(path)
+    np.savez(path, data=np.zeros((1, 1, 1, 1, 3), dtype=int), views=np.zeros((1, 2)),
+             lights=np.zeros((1, 2)))
+    with pytest.raises(FormatError, match="must be floating point"):
+        read_npz(path)
+    save_btf(random_btf(rng), path)
+    path.write_bytes(path.read_bytes()[:300])
+    with pytest.raises(FormatError, match="not a readable npz"):
+        read_npz(path)
+
+
+def test_store_bad_input(rng, tmp_path):
+    save_btf(random_btf(rng), tmp_path / "s.zarr")
+    meta = tmp_path / "s.zarr" / "zarr.json"
+    spec = json.loads(meta.read_text())
+    spec["attributes"]["version"] = 99
+    meta.write_text(json.dumps(spec))
+    with pytest.raises(FormatError, match="store version 99 is not supported"):
+        read_store(tmp_path / "s.zarr")
+    meta.write_text("{not json")
+    with pytest.raises(FormatError, match="not a readable zarr store"):
+        read_store(tmp_path / "s.zarr")
+
+
+def test_unknown_formats_and_missing_paths(tmp_path):
+    (tmp_path / "x.txt").write_text("hello")
+    with pytest.raises(FormatError, match="unknown BTF format '.txt'"):
+        describe_format(tmp_path / "x.txt")
+    with pytest.raises(FormatError, match="no such file"):
+        open_btf(tmp_path / "nothing.npz")
+    with pytest.raises(FormatError, match="cannot write '.png'"):
+        save_btf(None, tmp_path / "x.png")
+
+
+def test_failed_write_leaves_nothing_behind(tmp_path):
+    target = tmp_path / "out.npz"
+    target.write_text("old")
+    with pytest.raises(RuntimeError), atomic_output(target) as temporary:
+        temporary.write_text("half")
+        raise RuntimeError("interrupted")
+    assert target.read_text() == "old"
+    assert [p.name for p in tmp_path.iterdir()] == ["out.npz"]
+
+
+def test_a_zip_of_exr_images_with_directions_json(rng, tmp_path):
+    btf = random_btf(rng, 3, 4, 5, 6)
+    save_btf(btf, tmp_path / "folder")
+    with zipfile.ZipFile(tmp_path / "set.zip", "w") as archive:
+        for p in (tmp_path / "folder").iterdir():
+            archive.write(p, f"material/{p.name}")
+    np.testing.assert_array_equal(open_btf(tmp_path / "set.zip").to_array(), btf.to_array())
