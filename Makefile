@@ -6,7 +6,7 @@ BASE_STAMP := $(VENV)/.installed-base
 TEST_STAMP := $(VENV)/.installed-test
 DEMO_OUT ?= demo_out
 
-.PHONY: demo test lint clean
+.PHONY: demo test bench lint clean
 
 $(VENV)/bin/python:
 	$(PYTHON) -m venv $(VENV)
@@ -26,6 +26,9 @@ demo: $(BASE_STAMP)
 test: $(TEST_STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
+
+bench: $(BASE_STAMP)
+	$(BIN)/python benchmarks/foundation.py $(if $(QUICK),--quick --output /dev/stdout)
 
 lint: $(TEST_STAMP)
 	$(BIN)/ruff check .

@@ -57,7 +57,8 @@ class ArraySource:
         return self._shape
 
     def read(self, rows: slice, cols: slice) -> np.ndarray:
-        return np.asarray(self.array[:, :, rows, cols, :], dtype=np.float32)
+        """A copy, so that callers may modify tiles without touching the source."""
+        return np.array(self.array[:, :, rows, cols, :], dtype=np.float32, copy=True)
 
 
 @dataclass(frozen=True)
@@ -172,6 +173,17 @@ class Btf:
         """Stream the BTF as texel tiles of at most ``tile_shape`` (rows, cols)."""
         for rows, cols in self.tile_grid(tile_shape):
             yield Tile(rows.start, cols.start, self.read(rows, cols))
+
+    def image(self, view: int, light: int,
+              tile_shape: tuple[int, int] | None = None) -> np.ndarray:
+        """The texture seen from one view under one light, float32 of shape (H, W, 3)."""
+        if not (0 <= view < self.shape[0] and 0 <= light < self.shape[1]):
+            raise ShapeError(f"view {view} / light {light} out of range: the BTF has "
+                             f"{self.shape[0]} views and {self.shape[1]} lights")
+        out = np.empty((self.height, self.width, 3), dtype=np.float32)
+        for tile in self.tiles(tile_shape):
+            out[tile.rows, tile.cols] = tile.data[view, light]
+        return out
 
     def to_array(self) -> np.ndarray:
         """All values in memory, float32 array of shape (V, L, H, W, 3)."""

@@ -139,6 +139,12 @@ def select_device(spec: str | None = None) -> cl.Device:
     raise DeviceError(f"no OpenCL device matches {spec!r}; available: {available}")
 
 
+def selected_index(spec: str | None = None) -> int:
+    """Flat index (as in :func:`list_devices`) of the device ``spec`` selects."""
+    chosen = select_device(spec)
+    return next(i for i, (_, _, device) in enumerate(_all_devices()) if device == chosen)
+
+
 def _source_digest() -> str:
     """Hash of every kernel source and header, so an edited header rebuilds its users."""
     digest = hashlib.sha256()

@@ -1,0 +1,207 @@
+"""The ``btfcl`` command line: devices, synth, info, show, eval, convert."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import click
+
+from btfcl.errors import BtfclError
+
+
+def _progress(ctx: click.Context) -> bool:
+    return not ctx.obj["quiet"] and sys.stderr.isatty()
+
+
+def _fail(error: BtfclError) -> None:
+    raise click.ClickException(str(error)) from None
+
+
+class _Group(click.Group):
+    """Turns btfcl's own errors into one-line messages instead of tracebacks."""
+
+    def invoke(self, ctx: click.Context):
+        try:
+            return super().invoke(ctx)
+        except BtfclError as error:
+            _fail(error)
+
+
+def _tile_shape(text: str | None) -> tuple[int, int] | None:
+    if text is None:
+        return None
+    try:
+        rows, cols = (int(part) for part in text.lower().split("x"))
+    except ValueError:
+        raise click.BadParameter(f"{text!r}: expected ROWSxCOLS, e.g. 16x64") from None
+    return rows, cols
+
+
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
+@click.option("--device", envvar="BTFCL_DEVICE", default=None, metavar="DEVICE",
+              help="OpenCL device: index from `btfcl devices`, PLATFORM:DEVICE, or part of its "
+                   "name (default: PoCL's CPU device; env BTFCL_DEVICE).")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
+@click.version_option(package_name="btfcl")
+@click.pass_context
+def main(ctx: click.Context, device: str | None, quiet: bool) -> None:
+    """Fit compact BTF models on OpenCL and render them with a GLSL runtime."""
+    ctx.ensure_object(dict)
+    ctx.obj.update(device=device, quiet=quiet)
+
+
+@main.command()
+@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+def devices(as_json: bool) -> None:
+    """List OpenCL devices with version, compute units and fp64/fp16 support."""
+    from btfcl.opencl import list_devices, selected_index
+
+    found = list_devices()
+    chosen = selected_index(click.get_current_context().obj["device"])
+    if as_json:
+        click.echo(json.dumps([d.__dict__ for d in found], indent=2))
+        return
+    for d in found:
+        marker = "*" if d.index == chosen else " "
+        click.echo(f"{marker} {d.index}  {d.platform} / {d.name}  [{d.kind}]")
+        click.echo(f"     {d.version}, {d.compute_units} compute units, "
+                   f"{d.global_memory_bytes / 2**30:.1f} GiB, fp64 {'yes' if d.fp64 else 'no'}, "
+                   f"fp16 {'yes' if d.fp16 else 'no'}")
+    click.echo("* the device btfcl uses (--device / BTFCL_DEVICE to change)")
+
+
+@main.command()
+@click.argument("name", type=click.Choice(["fabric", "stone", "metal", "leather"]))
+@click.option("-o", "--output", "output", required=True, type=click.Path(path_type=Path),
+              help="Output: .npz, .zarr (chunked store) or a folder name (EXR images).")
+@click.option("--size", default=64, show_default=True, help="Texels per side.")
+@click.option("--directions", default="ubo2003", show_default=True,
+              type=click.Choice(["ubo2003", "ubo2014"]), help="View and light sampling.")
+@click.option("--seed", default=0, show_default=True, help="Seed of the material's maps.")
+@click.option("--half", is_flag=True, help="Store half floats (.zarr and EXR folders).")
+@click.pass_context
+def synth(ctx: click.Context, name: str, output: Path, size: int, directions: str, seed: int,
+          half: bool) -> None:
+    """Render a synthetic BTF of material NAME on OpenCL."""
+    from btfcl.directions import named
+    from btfcl.io import save_btf
+    from btfcl.io.store import StoreWriter
+    from btfcl.materials import material_maps
+    from btfcl.opencl import get_runtime
+    from btfcl.synth import provenance, render_views, synthesize
+
+    runtime = get_runtime(ctx.obj["device"])
+    d = named(directions)
+    start = time.perf_counter()
+    if output.suffix.lower() == ".zarr":
+        shape = (len(d), len(d), size, size, 3)
+        with StoreWriter(output, shape, d, d, provenance=provenance(name, size, seed),
+                         dtype="float16" if half else "float32") as writer:
+            render_views(material_maps(name, seed), size, d, d, writer.write_view, runtime,
+                         _progress(ctx))
+    else:
+        btf = synthesize(name, size, d, d, seed, runtime, _progress(ctx))
+        save_btf(btf, output, half=half, progress=_progress(ctx))
+    click.echo(f"{name}: {size} x {size} texels, {len(d)} x {len(d)} directions ({directions})"
+               f" on {runtime.info.name} in {time.perf_counter() - start:.1f} s -> {output}")
+
+
+@main.command()
+@click.argument("path", type=click.Path(exists=True, path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+@click.option("--no-stats", is_flag=True, help="Skip the pass over all values.")
+@click.pass_context
+def info(ctx: click.Context, path: Path, as_json: bool, no_stats: bool) -> None:
+    """Describe a BTF: format, sizes, direction sets, value range."""
+    from btfcl.io import open_btf
+    from btfcl.summary import describe, format_description
+
+    description = describe(open_btf(path, progress=_progress(ctx)), not no_stats,
+                           _progress(ctx))
+    description["path"] = str(path)
+    if as_json:
+        click.echo(json.dumps(description, indent=2))
+    else:
+        click.echo(f"path        {path}")
+        click.echo(format_description(description))
+
+
+@main.command()
+@click.argument("path", type=click.Path(exists=True, path_type=Path))
+@click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
+              help="PNG file to write.")
+@click.option("--view", default="0", show_default=True,
+              help="View index or 'theta,phi' in degrees.")
+@click.option("--light", default="0", show_default=True,
+              help="Light index or 'theta,phi' in degrees.")
+@click.option("--sheet", is_flag=True,
+              help="A contact sheet of 12 (view, light) pairs instead of one image.")
+@click.option("--exposure", type=float, default=None,
+              help="Multiply values by this before sRGB encoding (default: automatic).")
+@click.pass_context
+def show(ctx: click.Context, path: Path, output: Path, view: str, light: str, sheet: bool,
+         exposure: float | None) -> None:
+    """Write a tone-mapped image (or a contact sheet) of a BTF."""
+    from btfcl.io import open_btf
+    from btfcl.preview import direction_index, save_contact_sheet, save_image
+
+    btf = open_btf(path, progress=_progress(ctx))
+    if sheet:
+        used = save_contact_sheet(btf, output, exposure=exposure)
+        click.echo(f"contact sheet of 12 (view, light) pairs, exposure x{used:.3g} -> {output}")
+        return
+    v = direction_index(view, btf.views, "view")
+    li = direction_index(light, btf.lights, "light")
+    used = save_image(btf, v, li, output, exposure)
+    click.echo(f"view {v} ({btf.views.theta_deg[v]:g}, {btf.views.phi_deg[v]:g} deg), light {li}"
+               f" ({btf.lights.theta_deg[li]:g}, {btf.lights.phi_deg[li]:g} deg), exposure "
+               f"x{used:.3g} -> {output}")
+
+
+@main.command(name="eval")
+@click.argument("candidate", type=click.Path(exists=True, path_type=Path))
+@click.argument("reference", type=click.Path(exists=True, path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+@click.option("--error-map", type=click.Path(path_type=Path), default=None,
+              help="Write the per-texel eps as .png (colour scale), .exr or .npy.")
+@click.option("--no-ciede2000", is_flag=True, help="Skip the CIEDE2000 colour difference.")
+@click.option("--tile", default=None, metavar="ROWSxCOLS", help="Texel tile size.")
+@click.pass_context
+def evaluate_command(ctx: click.Context, candidate: Path, reference: Path, as_json: bool,
+                     error_map: Path | None, no_ciede2000: bool, tile: str | None) -> None:
+    """Compare CANDIDATE with REFERENCE: the paper's eps, RMSE, PSNR, CIEDE2000."""
+    from btfcl.io import open_btf
+    from btfcl.metrics import evaluate
+    from btfcl.preview import save_error_map
+
+    start = time.perf_counter()
+    report = evaluate(open_btf(candidate), open_btf(reference), _tile_shape(tile),
+                      ciede2000=not no_ciede2000, progress=_progress(ctx))
+    if error_map is not None:
+        save_error_map(report.eps_map, error_map, title=candidate.name)
+    summary = {"candidate": str(candidate), "reference": str(reference), **report.to_dict(),
+               "seconds": round(time.perf_counter() - start, 3)}
+    if as_json:
+        click.echo(json.dumps(summary, indent=2))
+    else:
+        click.echo(f"{candidate} against {reference}")
+        click.echo(report.table())
+        if error_map is not None:
+            click.echo(f"error map -> {error_map}")
+
+
+@main.command()
+@click.argument("source", type=click.Path(exists=True, path_type=Path))
+@click.argument("target", type=click.Path(path_type=Path))
+@click.option("--half", is_flag=True, help="Store half floats (.zarr and EXR folders).")
+@click.pass_context
+def convert(ctx: click.Context, source: Path, target: Path, half: bool) -> None:
+    """Convert SOURCE to TARGET (.npz, .zarr, or a folder of EXR images)."""
+    from btfcl.io import convert as convert_btf
+
+    btf = convert_btf(source, target, half=half, progress=_progress(ctx))
+    click.echo(f"{source} -> {target}: {btf.shape[0]} views x {btf.shape[1]} lights, "
+               f"{btf.width} x {btf.height} texels")

@@ -1,0 +1,193 @@
+"""Error measures between a candidate BTF (a model's output or other data) and a reference.
+
+The paper's error (Meseth 2003, section 4.1) per texel x is
+
+    eps(x) = mean over measured (v, l) of || BTF(x, v, l) - M(x, v, l) ||_2  (norm over RGB),
+
+on linear values in the source's scale; it is reported as average, minimum and maximum over
+texels. Beside it: RMSE over all values, PSNR with the reference's maximum as peak, and the mean
+CIEDE2000 colour difference (colour-science) after scaling both so that the reference's
+99.9th-percentile luminance is 1.
+
+Everything is accumulated tile by tile in float64, so memory stays bounded and the result does
+not depend on the tile size. The luminance percentile and CIEDE2000 use every texel up to
+``SAMPLE_CAP`` (view, light, texel) samples and a fixed texel stride beyond, chosen from the
+texel index alone.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import colour
+import numpy as np
+from tqdm import tqdm
+
+from btfcl.btf import Btf
+from btfcl.colorspace import luminance
+from btfcl.errors import BtfclError, ShapeError
+
+SAMPLE_CAP = 2**22
+LUMINANCE_QUANTILE = 0.999
+_SRGB = colour.RGB_COLOURSPACES["sRGB"]
+
+
+class NonFiniteError(BtfclError):
+    """NaN or infinite values in data that is being evaluated."""
+
+
+@dataclass
+class ErrorReport:
+    """Errors of a candidate against a reference; scalars are in the source's value scale."""
+
+    eps_map: np.ndarray          # (H, W) per-texel eps
+    rmse: float
+    psnr_db: float               # inf when the candidate equals the reference
+    peak: float                  # the reference's maximum value
+    ciede2000_mean: float | None
+    luminance_scale: float | None  # factor applied before CIEDE2000
+    samples: int                 # values compared (V * L * H * W * 3)
+    ciede2000_samples: int
+
+    @property
+    def eps_avg(self) -> float:
+        return float(self.eps_map.mean())
+
+    @property
+    def eps_min(self) -> float:
+        return float(self.eps_map.min())
+
+    @property
+    def eps_max(self) -> float:
+        return float(self.eps_map.max())
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary; ``psnr_db`` is null when the two are identical."""
+        return {
+            "eps_avg": self.eps_avg, "eps_min": self.eps_min, "eps_max": self.eps_max,
+            "rmse": self.rmse,
+            "psnr_db": self.psnr_db if math.isfinite(self.psnr_db) else None,
+            "peak": self.peak, "ciede2000_mean": self.ciede2000_mean,
+            "luminance_scale": self.luminance_scale, "samples": self.samples,
+            "ciede2000_samples": self.ciede2000_samples,
+            "texels": int(self.eps_map.size),
+        }
+
+    def table(self) -> str:
+        """A short human-readable table."""
+        rows = [
+            ("eps avg / min / max", f"{self.eps_avg:.6g} / {self.eps_min:.6g} / "
+                                    f"{self.eps_max:.6g}"),
+            ("RMSE", f"{self.rmse:.6g}"),
+            ("PSNR", "inf (identical)" if not math.isfinite(self.psnr_db)
+             else f"{self.psnr_db:.2f} dB (peak {self.peak:.4g})"),
+            ("mean CIEDE2000", "skipped" if self.ciede2000_mean is None
+             else f"{self.ciede2000_mean:.4g} ({self.ciede2000_samples} samples)"),
+            ("texels", f"{self.eps_map.shape[0]} x {self.eps_map.shape[1]}"),
+        ]
+        width = max(len(name) for name, _ in rows)
+        return "\n".join(f"{name:<{width}}  {value}" for name, value in rows)
+
+
+def check_compatible(candidate: Btf, reference: Btf) -> None:
+    """ShapeError unless both have the same shape and direction sets."""
+    if candidate.shape != reference.shape:
+        raise ShapeError(f"candidate has shape {candidate.shape} but the reference has "
+                         f"{reference.shape} (V, L, H, W, 3)")
+    for what, a, b in (("view", candidate.views, reference.views),
+                       ("light", candidate.lights, reference.lights)):
+        if not a.same_as(b):
+            raise ShapeError(f"candidate and reference have different {what} directions")
+
+
+def check_finite(tile: np.ndarray, rows: slice, cols: slice, what: str) -> None:
+    """NonFiniteError naming the count and the first bad texel and direction pair."""
+    bad = ~np.isfinite(tile)
+    if bad.any():
+        v, li, r, c, _ = (int(i[0]) for i in np.nonzero(bad))
+        raise NonFiniteError(
+            f"{what} has {int(bad.sum())} NaN or infinite values in texels rows "
+            f"{rows.start}..{rows.stop - 1}, cols {cols.start}..{cols.stop - 1}; the first at "
+            f"texel (row {rows.start + r}, col {cols.start + c}), view {v}, light {li}"
+        )
+
+
+def _stride(btf: Btf, cap: int) -> int:
+    per_texel = btf.shape[0] * btf.shape[1]
+    return max(1, math.ceil(per_texel * btf.height * btf.width / cap))
+
+
+def _subsample(tile: np.ndarray, rows: slice, cols: slice, width: int, stride: int):
+    """Texels of the tile whose flat index is a multiple of ``stride``: (V, L, n, 3)."""
+    r = np.arange(rows.start, rows.stop)[:, None]
+    c = np.arange(cols.start, cols.stop)[None, :]
+    keep = ((r * width + c) % stride) == 0
+    return tile[:, :, keep]
+
+
+def luminance_quantile(btf: Btf, quantile: float = LUMINANCE_QUANTILE,
+                       tile_shape: tuple[int, int] | None = None,
+                       cap: int | None = None) -> float:
+    """The ``quantile`` of Y = 0.2126 R + 0.7152 G + 0.0722 B over the BTF's samples
+    (all of them up to ``cap``, default ``SAMPLE_CAP``, and a texel stride beyond)."""
+    stride = _stride(btf, cap or SAMPLE_CAP)
+    values = [luminance(_subsample(t.data.astype(np.float64), t.rows, t.cols, btf.width,
+                                   stride)).ravel()
+              for t in btf.tiles(tile_shape)]
+    return float(np.quantile(np.concatenate(values), quantile))
+
+
+def _lab(rgb: np.ndarray) -> np.ndarray:
+    xyz = rgb @ _SRGB.matrix_RGB_to_XYZ.T
+    return colour.XYZ_to_Lab(xyz, illuminant=_SRGB.whitepoint)
+
+
+def evaluate(candidate: Btf, reference: Btf, tile_shape: tuple[int, int] | None = None,
+             ciede2000: bool = True, progress: bool = False) -> ErrorReport:
+    """Compare ``candidate`` with ``reference`` texel tile by texel tile.
+
+    Raises
+    ------
+    ShapeError
+        Different shapes or direction sets.
+    NonFiniteError
+        NaN or infinite values in either.
+    """
+    check_compatible(candidate, reference)
+    nv, nl, height, width, _ = reference.shape
+    eps_map = np.zeros((height, width))
+    squared = 0.0
+    peak = -np.inf
+    scale = None
+    stride = _stride(reference, SAMPLE_CAP)
+    if ciede2000:
+        y = luminance_quantile(reference, tile_shape=tile_shape)
+        scale = 1.0 / y if y > 0 else 1.0
+    delta_sum, delta_count = 0.0, 0
+    grid = reference.tile_grid(tile_shape)
+    for rows, cols in tqdm(grid, desc="evaluating", unit="tile", disable=not progress,
+                           leave=False):
+        ref = reference.read(rows, cols).astype(np.float64)
+        cand = candidate.read(rows, cols).astype(np.float64)
+        check_finite(ref, rows, cols, "the reference")
+        check_finite(cand, rows, cols, "the candidate")
+        diff = cand - ref
+        eps_map[rows, cols] = np.linalg.norm(diff, axis=-1).mean(axis=(0, 1))
+        squared += float(np.sum(diff * diff))
+        peak = max(peak, float(ref.max()))
+        if ciede2000:
+            a = _subsample(ref, rows, cols, width, stride).reshape(-1, 3) * scale
+            b = _subsample(cand, rows, cols, width, stride).reshape(-1, 3) * scale
+            if len(a):
+                delta = colour.delta_E(_lab(a), _lab(b), method="CIE 2000")
+                delta_sum += float(np.sum(delta))
+                delta_count += len(a)
+    samples = nv * nl * height * width * 3
+    rmse = math.sqrt(squared / samples)
+    psnr = math.inf if rmse == 0 else 20.0 * math.log10(max(peak, 1e-30) / rmse)
+    return ErrorReport(
+        eps_map=eps_map, rmse=rmse, psnr_db=psnr, peak=peak,
+        ciede2000_mean=delta_sum / delta_count if ciede2000 and delta_count else None,
+        luminance_scale=scale, samples=samples, ciede2000_samples=delta_count,
+    )

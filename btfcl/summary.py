@@ -1,0 +1,88 @@
+"""What ``btfcl info`` reports about a BTF: format, sizes, direction sets, value range."""
+
+from __future__ import annotations
+
+import numpy as np
+from tqdm import tqdm
+
+from btfcl.btf import Btf
+from btfcl.directions import DirectionSet
+
+
+def _directions(d: DirectionSet) -> dict:
+    return {
+        "name": d.name, "count": len(d),
+        "theta_deg": [float(d.theta_deg.min()), float(d.theta_deg.max())],
+        "rings": int(np.unique(np.round(d.theta_deg, 6)).size),
+    }
+
+
+def value_statistics(btf: Btf, progress: bool = False) -> dict:
+    """Minimum, maximum and mean per channel over all finite values, and the non-finite count."""
+    low = np.full(3, np.inf)
+    high = np.full(3, -np.inf)
+    total = np.zeros(3)
+    count = np.zeros(3)
+    nonfinite = 0
+    for tile in tqdm(btf.tiles(), total=len(btf.tile_grid()), desc="scanning values",
+                     unit="tile", disable=not progress, leave=False):
+        values = tile.data.reshape(-1, 3).astype(np.float64)
+        finite = np.isfinite(values)
+        nonfinite += int((~finite).sum())
+        masked = np.where(finite, values, np.nan)
+        if finite.any():
+            low = np.fmin(low, np.nanmin(masked, axis=0))
+            high = np.fmax(high, np.nanmax(masked, axis=0))
+            total += np.nansum(masked, axis=0)
+            count += finite.sum(axis=0)
+    mean = np.divide(total, count, out=np.full(3, np.nan), where=count > 0)
+    return {"min_rgb": low.tolist(), "max_rgb": high.tolist(), "mean_rgb": mean.tolist(),
+            "nonfinite": nonfinite}
+
+
+def describe(btf: Btf, statistics: bool = True, progress: bool = False) -> dict:
+    """JSON-ready description of a BTF; ``statistics`` scans all values once."""
+    nv, nl, h, w, _ = btf.shape
+    info = {
+        "format": btf.provenance.get("format", "memory"),
+        "views": _directions(btf.views), "lights": _directions(btf.lights),
+        "height": h, "width": w,
+        "samples_per_texel": nv * nl,
+        "float32_bytes": btf.nbytes,
+        "value_scale": btf.value_scale,
+        "provenance": btf.provenance,
+    }
+    if statistics:
+        info["values"] = value_statistics(btf, progress)
+    return info
+
+
+def _rgb(values: list[float]) -> str:
+    return " ".join(f"{v:.4g}" for v in values)
+
+
+def format_description(info: dict) -> str:
+    """Human-readable lines for :func:`describe`'s dictionary."""
+    def directions(d: dict) -> str:
+        return (f"{d['count']} ({d['name']}, theta {d['theta_deg'][0]:g}..{d['theta_deg'][1]:g}"
+                f" deg, {d['rings']} rings)")
+
+    lines = [
+        f"format      {info['format']}",
+        f"texels      {info['width']} x {info['height']}",
+        f"views       {directions(info['views'])}",
+        f"lights      {directions(info['lights'])}",
+        f"size        {info['float32_bytes'] / 2**20:.1f} MiB as float32 "
+        f"({info['samples_per_texel']} samples per texel)",
+        f"value scale {info['value_scale']:g}",
+    ]
+    if "values" in info:
+        v = info["values"]
+        lines += [f"min RGB     {_rgb(v['min_rgb'])}", f"max RGB     {_rgb(v['max_rgb'])}",
+                  f"mean RGB    {_rgb(v['mean_rgb'])}"]
+        if v["nonfinite"]:
+            lines.append(f"NON-FINITE  {v['nonfinite']} values are NaN or infinite")
+    source = {k: v for k, v in info["provenance"].items() if k not in ("format",)}
+    if source:
+        lines.append("provenance  " + ", ".join(f"{k}={v}" for k, v in source.items()))
+    return "\n".join(lines)

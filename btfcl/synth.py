@@ -1,0 +1,128 @@
+"""Render synthetic BTFs of the procedural materials on OpenCL (``kernels/synth.cl``).
+
+Three passes: ``trace_views`` finds, per view and texel, where the view ray first meets the
+height field and the surface there; ``shadow_map`` computes each light's soft visibility over
+the map grid; ``shade`` evaluates the BRDF with the light cosine for one view at a time, so
+memory holds one view's (L, H, W, 3) slab beside the output.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import pyopencl as cl
+from tqdm import tqdm
+
+from btfcl.btf import Btf
+from btfcl.directions import DirectionSet
+from btfcl.errors import BtfclError
+from btfcl.materials import MaterialMaps, material_maps
+from btfcl.opencl import ClRuntime, get_runtime
+
+TRACE_STEP = 0.5      # march step, in map cells
+BISECTIONS = 10       # refinements of a view ray's crossing
+MAX_STEPS = 4096      # march length cap (directions within about 0.5 degrees of the horizon)
+PENUMBRA = 12.0       # 1 / tan(penumbra angle): soft shadow edges about 5 degrees wide
+MAX_SIZE = 4096
+
+
+def build_options(maps: MaterialMaps) -> dict:
+    """The ``-D`` constants of ``synth.cl`` for these maps."""
+    return {"GRID": maps.resolution, "TRACE_STEP": TRACE_STEP, "BISECTIONS": BISECTIONS,
+            "MAX_STEPS": MAX_STEPS, "PENUMBRA": PENUMBRA}
+
+
+def packed_params(maps: MaterialMaps) -> np.ndarray:
+    """BRDF parameters as float8 per grid sample: (rho_d rgb, f0 rgb, alpha, 0)."""
+    g = maps.resolution
+    packed = np.zeros((g, g, 8), dtype=np.float32)
+    packed[..., 0:3] = maps.diffuse
+    packed[..., 3:6] = maps.specular
+    packed[..., 6] = maps.roughness
+    return packed
+
+
+def _float4(vectors: np.ndarray) -> np.ndarray:
+    out = np.zeros((len(vectors), 4), dtype=np.float32)
+    out[:, :3] = vectors
+    return out
+
+
+def render_views(maps: MaterialMaps, size: int, views: DirectionSet, lights: DirectionSet,
+                 write: Callable[[int, np.ndarray], None], runtime: ClRuntime | None = None,
+                 progress: bool = False) -> None:
+    """Render every view and pass ``write(view, slab)`` float32 slabs of shape (L, H, W, 3)."""
+    if not 1 <= size <= MAX_SIZE:
+        raise BtfclError(f"size must be between 1 and {MAX_SIZE} texels, got {size}")
+    rt = runtime or get_runtime()
+    program = rt.program("synth", build_options(maps))
+    trace_views, shadow_map, shade = (cl.Kernel(program, k)
+                                      for k in ("trace_views", "shadow_map", "shade"))
+    mf = cl.mem_flags
+    ctx, queue = rt.context, rt.queue
+    texels, nv, nl, g = size * size, len(views), len(lights), maps.resolution
+
+    def upload(array):
+        return cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR,
+                         hostbuf=np.ascontiguousarray(array, dtype=np.float32))
+
+    height = upload(maps.height)
+    params = upload(packed_params(maps))
+    view_buf, light_buf = upload(_float4(views.vectors)), upload(_float4(lights.vectors))
+    surface = cl.Buffer(ctx, mf.READ_WRITE, size=nv * texels * 12 * 4)
+    visibility = cl.Buffer(ctx, mf.READ_WRITE, size=nl * g * g * 4)
+    out = cl.Buffer(ctx, mf.WRITE_ONLY, size=nl * texels * 3 * 4)
+    relief = np.float32(maps.relief)
+    trace_views(queue, (texels, nv), None, height, params, view_buf,
+                        np.int32(size), relief, surface)
+    shadow_map(queue, (g * g, nl), None, height, light_buf, relief, visibility)
+    slab = np.empty((nl, size, size, 3), dtype=np.float32)
+    for v in tqdm(range(nv), desc="rendering views", unit="view", disable=not progress,
+                  leave=False):
+        shade(queue, (texels, nl), None, surface, visibility, view_buf, light_buf,
+                      np.int32(v), np.int32(size), np.float32(maps.ambient), out)
+        cl.enqueue_copy(queue, slab, out)
+        write(v, slab)
+
+
+def synthesize(name: str, size: int = 64, views: DirectionSet | None = None,
+               lights: DirectionSet | None = None, seed: int = 0,
+               runtime: ClRuntime | None = None, progress: bool = False) -> Btf:
+    """A synthetic BTF of a named material, held in memory.
+
+    Parameters
+    ----------
+    name : str
+        ``fabric``, ``stone``, ``metal`` or ``leather`` (:func:`btfcl.materials.material_names`).
+    size : int
+        Texels per side; the material's period spans the texture once.
+    views, lights : DirectionSet, optional
+        Default: the UBO2003 sampling for both.
+    seed : int
+        Seed of the material's maps; the same seed gives the same BTF.
+
+    Returns
+    -------
+    Btf
+        Linear RGB, cosine included, values around 0..1 with specular peaks above.
+    """
+    from btfcl.directions import ubo2003
+
+    views = views or ubo2003()
+    lights = lights or views
+    maps = material_maps(name, seed)
+    data = np.empty((len(views), len(lights), size, size, 3), dtype=np.float32)
+
+    def write(v: int, slab: np.ndarray) -> None:
+        data[v] = slab
+
+    render_views(maps, size, views, lights, write, runtime, progress)
+    return Btf.from_array(data, views, lights, provenance=provenance(name, size, seed))
+
+
+def provenance(name: str, size: int, seed: int) -> dict:
+    from btfcl import __version__
+
+    return {"format": "synthetic", "material": name, "size": size, "seed": seed,
+            "btfcl_version": __version__}

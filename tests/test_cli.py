@@ -1,0 +1,99 @@
+"""The command line as a user runs it (click's runner, in a temporary folder)."""
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from PIL import Image
+
+from btfcl.cli import main
+from btfcl.io import open_btf
+
+
+@pytest.fixture(scope="module")
+def material(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("cli")
+    result = CliRunner().invoke(main, ["synth", "stone", "-o", str(folder / "s.npz"),
+                                       "--size", "16", "--seed", "2"])
+    assert result.exit_code == 0, result.output
+    return folder / "s.npz"
+
+
+def run(*args):
+    result = CliRunner().invoke(main, [str(a) for a in args])
+    return result.exit_code, result.output
+
+
+def test_synth_then_eval_against_itself_reports_zero(material):
+    code, output = run("eval", material, material, "--json")
+    assert code == 0
+    summary = json.loads(output)
+    assert summary["eps_avg"] == summary["eps_max"] == 0.0
+    assert summary["rmse"] == 0.0 and summary["psnr_db"] is None
+    assert summary["texels"] == 16 * 16
+
+
+def test_eval_table_and_error_map(material, tmp_path):
+    data = open_btf(material)
+    noisy = data.load()
+    noisy.source.array *= 1.05
+    from btfcl.io import save_btf
+
+    save_btf(noisy, tmp_path / "n.zarr")
+    code, output = run("eval", tmp_path / "n.zarr", material, "--error-map",
+                       tmp_path / "map.png", "--tile", "5x7")
+    assert code == 0 and "eps avg / min / max" in output and "PSNR" in output
+    assert Image.open(tmp_path / "map.png").size[0] > 100
+    code, output = run("eval", tmp_path / "n.zarr", material, "--error-map",
+                       tmp_path / "map.npy", "--json", "--no-ciede2000")
+    eps = np.load(tmp_path / "map.npy")
+    assert eps.shape == (16, 16) and json.loads(output)["eps_avg"] == pytest.approx(eps.mean())
+    assert json.loads(output)["ciede2000_mean"] is None
+
+
+def test_info_show_and_convert(material, tmp_path):
+    code, output = run("info", material)
+    assert code == 0 and "81 (ubo2003" in output and "16 x 16" in output
+    code, output = run("info", material, "--json", "--no-stats")
+    assert json.loads(output)["views"]["count"] == 81
+    code, output = run("show", material, "--view", "45,20", "--light", "3", "-o",
+                       tmp_path / "one.png")
+    assert code == 0 and Image.open(tmp_path / "one.png").size == (16, 16)
+    code, output = run("show", material, "--sheet", "-o", tmp_path / "sheet.png")
+    assert code == 0 and Image.open(tmp_path / "sheet.png").size[0] > 400
+    code, output = run("convert", material, tmp_path / "s.zarr")
+    assert code == 0 and "81 views x 81 lights" in output
+    np.testing.assert_array_equal(open_btf(tmp_path / "s.zarr").to_array(),
+                                  open_btf(material).to_array())
+
+
+def test_synth_streams_into_a_store(tmp_path):
+    code, output = run("synth", "metal", "-o", tmp_path / "m.zarr", "--size", "6",
+                       "--directions", "ubo2014")
+    assert code == 0, output
+    btf = open_btf(tmp_path / "m.zarr")
+    assert btf.shape == (151, 151, 6, 6, 3) and btf.provenance["material"] == "metal"
+    assert np.all(np.isfinite(btf.to_array()))
+
+
+def test_errors_are_one_line_messages(material, tmp_path):
+    (tmp_path / "x.txt").write_text("hello")
+    code, output = run("info", tmp_path / "x.txt")
+    assert code == 1 and "Error: " in output and "unknown BTF format '.txt'" in output
+    assert "Traceback" not in output
+    code, output = run("show", material, "--view", "44,20", "-o", tmp_path / "v.png")
+    assert code == 1 and "not in the ubo2003 set" in output
+    code, output = run("--device", "no-such-device", "synth", "stone", "-o",
+                       tmp_path / "a.npz", "--size", "4")
+    assert code == 1 and "no OpenCL device matches 'no-such-device'" in output
+    assert not (tmp_path / "a.npz").exists()
+    code, output = run("eval", material, material, "--tile", "7by3")
+    assert code == 2 and "expected ROWSxCOLS" in output
+
+
+def test_devices_lists_the_default(monkeypatch):
+    code, output = run("devices")
+    assert code == 0 and output.count("\n* ") == 1 and "compute units" in output
+    code, output = run("devices", "--json")
+    assert json.loads(output)[0]["compute_units"] >= 1

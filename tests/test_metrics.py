@@ -1,0 +1,89 @@
+import colour
+import numpy as np
+import pytest
+
+from btfcl import Btf
+from btfcl import metrics as metrics_module
+from btfcl.errors import ShapeError
+from btfcl.metrics import NonFiniteError, evaluate, luminance_quantile
+from tests.conftest import random_btf, random_directions
+
+
+def perturbed(btf: Btf, rng, scale=0.05) -> Btf:
+    data = btf.to_array() + rng.normal(0, scale, btf.shape).astype(np.float32)
+    return Btf.from_array(data, btf.views, btf.lights)
+
+
+def reference_errors(candidate: np.ndarray, reference: np.ndarray) -> dict:
+    """The measures written out directly on whole float64 arrays."""
+    c, r = candidate.astype(np.float64), reference.astype(np.float64)
+    eps = np.linalg.norm(c - r, axis=-1).mean(axis=(0, 1))
+    rmse = np.sqrt(np.mean((c - r) ** 2))
+    y = r @ np.array([0.2126, 0.7152, 0.0722])
+    scale = 1 / np.quantile(y, 0.999)
+    srgb = colour.RGB_COLOURSPACES["sRGB"]
+
+    def lab(x):
+        xyz = (x.reshape(-1, 3) * scale) @ srgb.matrix_RGB_to_XYZ.T
+        return colour.XYZ_to_Lab(xyz, illuminant=srgb.whitepoint)
+
+    delta = colour.delta_E(lab(r), lab(c), method="CIE 2000").mean()
+    return {"eps": eps, "rmse": rmse, "psnr": 20 * np.log10(r.max() / rmse), "de": delta}
+
+
+def test_against_direct_computation(rng):
+    reference = random_btf(rng, 4, 5, 11, 13)
+    candidate = perturbed(reference, rng)
+    report = evaluate(candidate, reference, tile_shape=(4, 5))
+    expected = reference_errors(candidate.to_array(), reference.to_array())
+    np.testing.assert_allclose(report.eps_map, expected["eps"], rtol=1e-12)
+    assert report.eps_avg == pytest.approx(expected["eps"].mean(), rel=1e-12)
+    assert report.eps_min == pytest.approx(expected["eps"].min(), rel=1e-12)
+    assert report.eps_max == pytest.approx(expected["eps"].max(), rel=1e-12)
+    assert report.rmse == pytest.approx(expected["rmse"], rel=1e-10)
+    assert report.psnr_db == pytest.approx(expected["psnr"], rel=1e-10)
+    assert report.ciede2000_mean == pytest.approx(expected["de"], rel=1e-9)
+    assert report.samples == 4 * 5 * 11 * 13 * 3
+
+
+def test_identical_inputs_give_zero_error(rng):
+    btf = random_btf(rng)
+    report = evaluate(btf, btf)
+    assert report.eps_max == 0 and report.rmse == 0 and report.ciede2000_mean == 0
+    assert report.to_dict()["psnr_db"] is None and report.psnr_db == float("inf")
+
+
+@pytest.mark.parametrize("cap", [10**9, 500])
+def test_results_do_not_depend_on_the_tile_size(rng, monkeypatch, cap):
+    monkeypatch.setattr(metrics_module, "SAMPLE_CAP", cap)   # 500: subsampled CIEDE2000
+    reference = random_btf(rng, 3, 4, 17, 10)
+    candidate = perturbed(reference, rng)
+    reports = [evaluate(candidate, reference, tile_shape=t) for t in ((1, 1), (5, 3), (17, 10))]
+    for other in reports[1:]:
+        np.testing.assert_allclose(other.eps_map, reports[0].eps_map, rtol=1e-13)
+        assert other.rmse == pytest.approx(reports[0].rmse, rel=1e-12)
+        assert other.ciede2000_mean == pytest.approx(reports[0].ciede2000_mean, rel=1e-12)
+        assert other.ciede2000_samples == reports[0].ciede2000_samples
+    assert (reports[0].ciede2000_samples < 3 * 4 * 17 * 10) == (cap == 500)
+
+
+def test_luminance_quantile(rng):
+    btf = random_btf(rng)
+    y = btf.to_array().astype(np.float64) @ np.array([0.2126, 0.7152, 0.0722])
+    assert luminance_quantile(btf, 0.5) == pytest.approx(np.quantile(y, 0.5))
+
+
+def test_incompatible_and_non_finite_inputs(rng):
+    a = random_btf(rng, 3, 4, 5, 6)
+    with pytest.raises(ShapeError, match=r"candidate has shape \(3, 4, 5, 7, 3\)"):
+        evaluate(random_btf(rng, 3, 4, 5, 7), a)
+    other = Btf.from_array(a.to_array(), random_directions(rng, 3), a.lights)
+    with pytest.raises(ShapeError, match="different view directions"):
+        evaluate(other, a)
+    data = a.to_array()
+    data[1, 2, 3, 4, 0] = np.nan
+    data[2, 2, 4, 4, 1] = np.inf
+    bad = Btf.from_array(data, a.views, a.lights)
+    with pytest.raises(NonFiniteError, match=r"candidate has 2 NaN or infinite values .*"
+                                             r"texel \(row 3, col 4\), view 1, light 2"):
+        evaluate(bad, a, tile_shape=(5, 6))

@@ -1,0 +1,61 @@
+import pyopencl as cl
+import pytest
+
+from btfcl import opencl
+from btfcl.errors import DeviceError
+
+
+def test_default_device_is_pocl_cpu():
+    runtime = opencl.get_runtime()
+    assert "portable computing language" in runtime.device.platform.name.lower()
+    assert runtime.is_cpu
+    assert opencl.get_runtime() is runtime          # one context per process and device
+
+
+def test_listing_and_selection_by_index_and_name(monkeypatch):
+    devices = opencl.list_devices()
+    assert devices and all(d.compute_units >= 1 and d.version.startswith("OpenCL")
+                           for d in devices)
+    first = devices[0]
+    assert opencl.select_device("0").name.strip() == first.name
+    assert opencl.select_device(f"{first.platform_index}:{first.device_index}") is not None
+    assert opencl.select_device(first.name[:6].upper()).name.strip() == first.name
+    monkeypatch.setenv(opencl.DEVICE_ENV, "0")
+    assert opencl.selected_index() == 0
+
+
+@pytest.mark.parametrize(("spec", "message"), [
+    ("99", "device index 99 out of range; available: 0:"),
+    ("7:3", "no device 7:3"),
+    ("no-such-gpu", "no OpenCL device matches 'no-such-gpu'; available: 0:"),
+])
+def test_bad_device_specs_name_the_choices(spec, message):
+    with pytest.raises(DeviceError, match=message):
+        opencl.select_device(spec)
+
+
+def test_missing_platform_says_how_to_install_one(monkeypatch):
+    def no_platform():
+        raise cl.LogicError("clGetPlatformIDs failed: PLATFORM_NOT_FOUND_KHR")
+
+    monkeypatch.setattr(opencl.cl, "get_platforms", no_platform)
+    with pytest.raises(DeviceError, match=r"no OpenCL platform found .*pip install "
+                                          r"'pyopencl\[pocl\]'"):
+        opencl.list_devices()
+
+
+def test_programs_build_once_with_headers_and_report_build_logs(tmp_path, monkeypatch):
+    (tmp_path / "btfcl_twice.h").write_text("#pragma once\ninline float twice(float x) "
+                                            "{ return SCALE * x; }\n")
+    (tmp_path / "good.cl").write_text('#include "btfcl_twice.h"\n__kernel void k(__global '
+                                      "float *x) { x[0] = twice(x[0]); }\n")
+    (tmp_path / "bad.cl").write_text("__kernel void k(__global float *x) { x[0] = y; }\n")
+    monkeypatch.setattr(opencl, "kernel_dir", lambda: tmp_path)
+    runtime = opencl.get_runtime()
+    program = runtime.program("good", {"SCALE": 2.0})
+    assert runtime.program("good", {"SCALE": 2.0}) is program
+    assert runtime.program("good", {"SCALE": 3.0}) is not program
+    with pytest.raises(DeviceError, match=r"bad.cl failed to build on .*\n.*undeclared"):
+        runtime.program("bad")
+    with pytest.raises(DeviceError, match="no kernel source"):
+        runtime.program("missing")
