@@ -29,6 +29,7 @@ from btfcl.colorspace import luminance
 from btfcl.errors import BtfclError, ShapeError
 
 SAMPLE_CAP = 2**22
+EVALUATION_TILE_BYTES = 32 * 2**20   # float32 bytes per tile; float64 work arrays are larger
 LUMINANCE_QUANTILE = 0.999
 _SRGB = colour.RGB_COLOURSPACES["sRGB"]
 
@@ -161,6 +162,7 @@ def evaluate(candidate: Btf, reference: Btf, tile_shape: tuple[int, int] | None 
     peak = -np.inf
     scale = None
     stride = _stride(reference, SAMPLE_CAP)
+    tile_shape = tile_shape or reference.default_tile_shape(EVALUATION_TILE_BYTES)
     if ciede2000:
         y = luminance_quantile(reference, tile_shape=tile_shape)
         scale = 1.0 / y if y > 0 else 1.0

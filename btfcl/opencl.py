@@ -14,6 +14,7 @@ import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cache
+from pathlib import Path
 
 import pyopencl as cl
 
@@ -145,10 +146,11 @@ def selected_index(spec: str | None = None) -> int:
     return next(i for i, (_, _, device) in enumerate(_all_devices()) if device == chosen)
 
 
-def _source_digest() -> str:
+@cache
+def _source_digest(directory: Path) -> str:
     """Hash of every kernel source and header, so an edited header rebuilds its users."""
     digest = hashlib.sha256()
-    for path in sorted(kernel_dir().glob("*")):
+    for path in sorted(directory.glob("*")):
         if path.suffix in (".cl", ".h"):
             digest.update(path.name.encode())
             digest.update(path.read_bytes())
@@ -192,7 +194,8 @@ class ClRuntime:
             The kernel does not compile; the message carries the compiler's build log.
         """
         defines = dict(defines or {})
-        key = (name, tuple(sorted((k, repr(v)) for k, v in defines.items())), _source_digest())
+        key = (name, tuple(sorted((k, repr(v)) for k, v in defines.items())),
+               _source_digest(kernel_dir()))
         if key in self._programs:
             return self._programs[key]
         path = kernel_dir() / f"{name}.cl"

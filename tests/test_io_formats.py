@@ -118,3 +118,11 @@ def test_a_zip_of_exr_images_with_directions_json(rng, tmp_path):
         for p in (tmp_path / "folder").iterdir():
             archive.write(p, f"material/{p.name}")
     np.testing.assert_array_equal(open_btf(tmp_path / "set.zip").to_array(), btf.to_array())
+
+
+def test_truncated_exr_image_in_a_folder(rng, tmp_path):
+    save_btf(random_btf(rng, 2, 3, 4, 5), tmp_path / "f")
+    victim = sorted((tmp_path / "f").glob("*.exr"))[2]
+    victim.write_bytes(victim.read_bytes()[:100])
+    with pytest.raises(FormatError, match=f"{victim.name}: cannot read OpenEXR image"):
+        open_btf(tmp_path / "f")

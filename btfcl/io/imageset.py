@@ -93,18 +93,18 @@ def _hidden(name: str) -> bool:
     return any(p.startswith(".") or p == "__MACOSX" for p in parts)
 
 
-def _entries_from_json(collection: _Collection, json_name: str) -> list[ImageEntry]:
+def _entries_from_json(collection: _Collection, json_name: str) -> tuple[list[ImageEntry],
+                                                                         dict]:
     where = f"{collection.path}/{json_name}"
     try:
         spec = json.loads(collection.read(json_name))
-        images = spec["images"]
         folder = str(PurePosixPath(json_name).parent)
         prefix = "" if folder == "." else folder + "/"
         entries = [
             ImageEntry(prefix + str(item["file"]),
                        (float(item["view"][0]), float(item["view"][1])),
                        (float(item["light"][0]), float(item["light"][1])))
-            for item in images
+            for item in spec["images"]
         ]
     except (json.JSONDecodeError, UnicodeDecodeError) as error:
         raise FormatError(f"{where}: not valid JSON ({error})") from None
@@ -117,17 +117,16 @@ def _entries_from_json(collection: _Collection, json_name: str) -> list[ImageEnt
     for entry in entries:
         if entry.name not in present:
             raise FormatError(f"{where}: lists {entry.name!r}, which is not in {collection.path}")
-    return entries
+    return entries, spec
 
 
 def _entries(collection: _Collection) -> tuple[list[ImageEntry], dict]:
+    """The images and their directions, and the ``directions.json`` contents ({} if none)."""
     json_names = [n for n in collection.names if PurePosixPath(n).name == DIRECTIONS_FILE]
     if len(json_names) > 1:
         raise FormatError(f"{collection.path}: several {DIRECTIONS_FILE} files: {json_names}")
     if json_names:
-        entries = _entries_from_json(collection, json_names[0])
-        spec = json.loads(collection.read(json_names[0]))
-        return entries, spec
+        return _entries_from_json(collection, json_names[0])
     images = [n for n in collection.names if PurePosixPath(n).suffix.lower() in IMAGE_SUFFIXES]
     if not images:
         raise FormatError(
