@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import signal
 import sys
 import time
 from pathlib import Path
@@ -24,10 +25,15 @@ class _Group(click.Group):
     """Turns btfcl's own errors into one-line messages instead of tracebacks."""
 
     def invoke(self, ctx: click.Context):
+        # SIGTERM unwinds like Ctrl-C, so partial outputs are removed
+        signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))
         try:
             return super().invoke(ctx)
         except BtfclError as error:
             _fail(error)
+        except OSError as error:
+            where = f"{error.filename}: " if error.filename else ""
+            raise click.ClickException(f"{where}{error.strerror or error}") from None
 
 
 def _tile_shape(text: str | None) -> tuple[int, int] | None:
@@ -48,7 +54,9 @@ def _tile_shape(text: str | None) -> tuple[int, int] | None:
 @click.version_option(package_name="btfcl")
 @click.pass_context
 def main(ctx: click.Context, device: str | None, quiet: bool) -> None:
-    """Fit compact BTF models on OpenCL and render them with a GLSL runtime."""
+    """Measured-material (BTF) tools on OpenCL: synthesize, inspect, convert and evaluate BTFs.
+
+    Model fitting and the GLSL runtime are still to come."""
     ctx.ensure_object(dict)
     ctx.obj.update(device=device, quiet=quiet)
 
@@ -77,11 +85,13 @@ def devices(as_json: bool) -> None:
 @click.argument("name", type=click.Choice(["fabric", "stone", "metal", "leather"]))
 @click.option("-o", "--output", "output", required=True, type=click.Path(path_type=Path),
               help="Output: .npz, .zarr (chunked store) or a folder name (EXR images).")
-@click.option("--size", default=64, show_default=True, help="Texels per side.")
+@click.option("--size", default=64, show_default=True, type=click.IntRange(1, 4096),
+              help="Texels per side.")
 @click.option("--directions", default="ubo2003", show_default=True,
               type=click.Choice(["ubo2003", "ubo2014"]), help="View and light sampling.")
-@click.option("--seed", default=0, show_default=True, help="Seed of the material's maps.")
-@click.option("--half", is_flag=True, help="Store half floats (.zarr and EXR folders).")
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(min=0),
+              help="Seed of the material's maps.")
+@click.option("--half", is_flag=True, help="Store half floats.")
 @click.pass_context
 def synth(ctx: click.Context, name: str, output: Path, size: int, directions: str, seed: int,
           half: bool) -> None:
@@ -132,11 +142,11 @@ def info(ctx: click.Context, path: Path, as_json: bool, no_stats: bool) -> None:
 @main.command()
 @click.argument("path", type=click.Path(exists=True, path_type=Path))
 @click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
-              help="PNG file to write.")
+              help="Image to write: .png or .jpg (contact sheets also .pdf, .svg).")
 @click.option("--view", default="0", show_default=True,
-              help="View index or 'theta,phi' in degrees.")
+              help="View: an index (e.g. 12) or 'theta,phi' in degrees (e.g. 45,20).")
 @click.option("--light", default="0", show_default=True,
-              help="Light index or 'theta,phi' in degrees.")
+              help="Light: an index or 'theta,phi' in degrees.")
 @click.option("--sheet", is_flag=True,
               help="A contact sheet of 12 (view, light) pairs instead of one image.")
 @click.option("--exposure", type=float, default=None,
@@ -196,7 +206,7 @@ def evaluate_command(ctx: click.Context, candidate: Path, reference: Path, as_js
 @main.command()
 @click.argument("source", type=click.Path(exists=True, path_type=Path))
 @click.argument("target", type=click.Path(path_type=Path))
-@click.option("--half", is_flag=True, help="Store half floats (.zarr and EXR folders).")
+@click.option("--half", is_flag=True, help="Store half floats.")
 @click.pass_context
 def convert(ctx: click.Context, source: Path, target: Path, half: bool) -> None:
     """Convert SOURCE to TARGET (.npz, .zarr, or a folder of EXR images)."""
@@ -205,3 +215,7 @@ def convert(ctx: click.Context, source: Path, target: Path, half: bool) -> None:
     btf = convert_btf(source, target, half=half, progress=_progress(ctx))
     click.echo(f"{source} -> {target}: {btf.shape[0]} views x {btf.shape[1]} lights, "
                f"{btf.width} x {btf.height} texels")
+
+
+if __name__ == "__main__":
+    main()

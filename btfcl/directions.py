@@ -119,8 +119,15 @@ class DirectionSet:
 
     @cached_property
     def triangulation(self) -> Triangulation:
-        """Delaunay triangulation of the parabolic projection, computed once per set."""
-        return Triangulation.of_directions(self.vectors)
+        """Delaunay triangulation of the parabolic projection, computed once per set.
+
+        Raises DirectionError for sets that cannot be triangulated (2 distinct directions, or
+        all on one line of the projection); such data can be stored but not interpolated.
+        """
+        try:
+            return Triangulation.of_directions(self.vectors)
+        except DirectionError as error:
+            raise DirectionError(f"{self.name} directions: {error}") from None
 
     def same_as(self, other: DirectionSet, tol_deg: float = 1e-3) -> bool:
         """True when both sets hold the same directions in the same order."""
@@ -131,6 +138,8 @@ class DirectionSet:
 
     def find(self, theta_deg: float, phi_deg: float, tol_deg: float = 0.01) -> int:
         """Index of the direction within ``tol_deg`` of (theta, phi); DirectionError if none."""
+        if not (np.isfinite(theta_deg) and np.isfinite(phi_deg)):
+            raise DirectionError(f"direction theta={theta_deg} phi={phi_deg} is not finite")
         query = angles_to_vectors(theta_deg, phi_deg)
         cos_angle = self.vectors @ query
         index = int(np.argmax(cos_angle))
@@ -146,13 +155,17 @@ class DirectionSet:
         return int(np.argmax(self.vectors @ np.asarray(vector, dtype=np.float64)))
 
     def to_dict(self) -> dict:
-        """JSON-ready description including the stored triangulation."""
-        return {
+        """JSON-ready description, with the triangulation when the set has one."""
+        description = {
             "name": self.name,
             "theta_deg": self.theta_deg.tolist(),
             "phi_deg": self.phi_deg.tolist(),
-            "triangulation": self.triangulation.to_dict(),
         }
+        try:
+            description["triangulation"] = self.triangulation.to_dict()
+        except DirectionError:
+            pass   # stored without; interpolating over this set raises the error
+        return description
 
     @classmethod
     def from_dict(cls, data: dict) -> DirectionSet:

@@ -47,28 +47,47 @@ def direction_index(spec: str, directions, what: str) -> int:
     return directions.find(theta, phi, tol_deg=0.5)
 
 
-def _write_png(path: str | Path, rgb8: np.ndarray) -> None:
+IMAGE_FORMATS = {".png": "PNG", ".jpg": "JPEG", ".jpeg": "JPEG"}
+FIGURE_FORMATS = {".png": "png", ".jpg": "jpg", ".jpeg": "jpg", ".pdf": "pdf", ".svg": "svg"}
+
+
+def _format(path: str | Path, formats: dict) -> str:
+    suffix = Path(path).suffix.lower()
+    if suffix not in formats:
+        raise BtfclError(f"{path}: write images as {', '.join(formats)}")
+    return formats[suffix]
+
+
+def _write_image(path: str | Path, rgb8: np.ndarray) -> None:
+    image_format = _format(path, IMAGE_FORMATS)
     with atomic_output(path) as temporary:
-        Image.fromarray(rgb8).save(temporary, format="PNG")
+        Image.fromarray(rgb8).save(temporary, format=image_format)
+
+
+def _check_exposure(exposure: float | None) -> None:
+    if exposure is not None and not (np.isfinite(exposure) and exposure > 0):
+        raise BtfclError(f"exposure must be a positive number, got {exposure}")
 
 
 def save_image(btf: Btf, view: int, light: int, path: str | Path,
                exposure: float | None = None) -> float:
     """Write the tone-mapped texture for one (view, light) pair; returns the exposure used."""
+    _check_exposure(exposure)
+    _format(path, IMAGE_FORMATS)
     image = btf.image(view, light)
     exposure = exposure or auto_exposure([image])
-    _write_png(path, tonemap(image, exposure))
+    _write_image(path, tonemap(image, exposure))
     return exposure
 
 
 def default_pairs(btf: Btf) -> list[tuple[int, int]]:
     """A 3 x 4 grid of (view, light) pairs: views near theta 0, 45, 75 at phi 0; lights at
-    the pole, in the mirror direction, at grazing incidence and from the side."""
+    the pole, in the mirror direction, grazing from the viewer's side, and from the side."""
     views = [btf.views.nearest(_vector(theta, 0.0)) for theta in (0.0, 45.0, 75.0)]
     pairs = []
     for v in views:
         mirror = (max(float(btf.views.theta_deg[v]), 30.0), btf.views.phi_deg[v] + 180.0)
-        for theta, phi in ((0.0, 0.0), mirror, (75.0, 180.0), (60.0, 90.0)):
+        for theta, phi in ((0.0, 0.0), mirror, (75.0, 0.0), (60.0, 90.0)):
             pairs.append((v, btf.lights.nearest(_vector(theta, phi))))
     return pairs
 
@@ -82,6 +101,8 @@ def save_contact_sheet(btf: Btf, path: str | Path,
                        pairs: list[tuple[int, int]] | None = None,
                        exposure: float | None = None, columns: int = 4) -> float:
     """Write a labelled grid of (view, light) images with one common exposure."""
+    _check_exposure(exposure)
+    figure_format = _format(path, FIGURE_FORMATS)
     pairs = pairs or default_pairs(btf)
     if not pairs:
         raise BtfclError("a contact sheet needs at least one (view, light) pair")
@@ -101,7 +122,7 @@ def save_contact_sheet(btf: Btf, path: str | Path,
                     f" — exposure x{exposure:.3g}", fontsize=9)
     figure.tight_layout()
     with atomic_output(path) as temporary:
-        figure.savefig(temporary, dpi=100, format="png")
+        figure.savefig(temporary, dpi=100, format=figure_format)
     return exposure
 
 

@@ -69,7 +69,7 @@ def format_description(info: dict) -> str:
 
     lines = [
         f"format      {info['format']}",
-        f"texels      {info['width']} x {info['height']}",
+        f"texels      {info['width']} x {info['height']} (width x height)",
         f"views       {directions(info['views'])}",
         f"lights      {directions(info['lights'])}",
         f"size        {info['float32_bytes'] / 2**20:.1f} MiB as float32 "

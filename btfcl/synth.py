@@ -1,13 +1,14 @@
 """Render synthetic BTFs of the procedural materials on OpenCL (``kernels/synth.cl``).
 
-Three passes: ``trace_views`` finds, per view and texel, where the view ray first meets the
-height field and the surface there; ``shadow_map`` computes each light's soft visibility over
-the map grid; ``shade`` evaluates the BRDF with the light cosine for one view at a time, so
-memory holds one view's (L, H, W, 3) slab beside the output.
+Three passes: ``shadow_map`` computes each light's soft visibility over the map grid once;
+then, one view at a time, ``trace_views`` finds per texel where the view ray first meets the
+height field and the surface there, and ``shade`` evaluates the BRDF with the light cosine.
+Memory holds one view's (L, H, W, 3) slab beside the output.
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 
 import numpy as np
@@ -49,13 +50,24 @@ def _float4(vectors: np.ndarray) -> np.ndarray:
     return out
 
 
+def check_size(size: int) -> None:
+    if not 1 <= size <= MAX_SIZE:
+        raise BtfclError(f"size must be between 1 and {MAX_SIZE} texels, got {size}")
+
+
 def render_views(maps: MaterialMaps, size: int, views: DirectionSet, lights: DirectionSet,
                  write: Callable[[int, np.ndarray], None], runtime: ClRuntime | None = None,
                  progress: bool = False) -> None:
     """Render every view and pass ``write(view, slab)`` float32 slabs of shape (L, H, W, 3)."""
-    if not 1 <= size <= MAX_SIZE:
-        raise BtfclError(f"size must be between 1 and {MAX_SIZE} texels, got {size}")
+    check_size(size)
     rt = runtime or get_runtime()
+    slab_bytes = len(lights) * size * size * 3 * 4
+    if slab_bytes > rt.device.max_mem_alloc_size:
+        raise BtfclError(
+            f"one view of {size} x {size} texels and {len(lights)} lights takes "
+            f"{slab_bytes / 2**30:.1f} GiB, more than {rt.info.name} allocates at once "
+            f"({rt.device.max_mem_alloc_size / 2**30:.1f} GiB); use a smaller size"
+        )
     program = rt.program("synth", build_options(maps))
     trace_views, shadow_map, shade = (cl.Kernel(program, k)
                                       for k in ("trace_views", "shadow_map", "shade"))
@@ -70,18 +82,18 @@ def render_views(maps: MaterialMaps, size: int, views: DirectionSet, lights: Dir
     height = upload(maps.height)
     params = upload(packed_params(maps))
     view_buf, light_buf = upload(_float4(views.vectors)), upload(_float4(lights.vectors))
-    surface = cl.Buffer(ctx, mf.READ_WRITE, size=nv * texels * 12 * 4)
+    surface = cl.Buffer(ctx, mf.READ_WRITE, size=texels * 12 * 4)
     visibility = cl.Buffer(ctx, mf.READ_WRITE, size=nl * g * g * 4)
     out = cl.Buffer(ctx, mf.WRITE_ONLY, size=nl * texels * 3 * 4)
     relief = np.float32(maps.relief)
-    trace_views(queue, (texels, nv), None, height, params, view_buf,
-                        np.int32(size), relief, surface)
     shadow_map(queue, (g * g, nl), None, height, light_buf, relief, visibility)
     slab = np.empty((nl, size, size, 3), dtype=np.float32)
     for v in tqdm(range(nv), desc="rendering views", unit="view", disable=not progress,
                   leave=False):
+        trace_views(queue, (texels,), None, height, params, view_buf, np.int32(v),
+                    np.int32(size), relief, surface)
         shade(queue, (texels, nl), None, surface, visibility, view_buf, light_buf,
-                      np.int32(v), np.int32(size), np.float32(maps.ambient), out)
+              np.int32(v), np.int32(size), np.float32(maps.ambient), out)
         cl.enqueue_copy(queue, slab, out)
         write(v, slab)
 
@@ -111,6 +123,15 @@ def synthesize(name: str, size: int = 64, views: DirectionSet | None = None,
 
     views = views or ubo2003()
     lights = lights or views
+    check_size(size)
+    needed = len(views) * len(lights) * size * size * 3 * 4
+    available = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
+    if needed > 0.8 * available:
+        raise BtfclError(
+            f"{size} x {size} texels with {len(views)} x {len(lights)} directions take "
+            f"{needed / 2**30:.1f} GiB, more than the {available / 2**30:.1f} GiB of free "
+            "memory; write to a chunked store instead (btfcl synth ... -o NAME.zarr)"
+        )
     maps = material_maps(name, seed)
     data = np.empty((len(views), len(lights), size, size, 3), dtype=np.float32)
 

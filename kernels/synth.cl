@@ -41,13 +41,12 @@ inline float2 first_hit(__global const float *height, float2 base, float3 dir, f
     return base + below * heading;
 }
 
-// For every (view, texel): where the view ray hits the surface, and the surface there.
-// surface[3 * (view * texels + t) + 0..2] = (u, v, n.x, n.y), (n.z, rho_d), (f0, alpha).
+// For every texel seen from one view: where the view ray hits the surface, and the surface
+// there. surface[3 * t + 0..2] = (u, v, n.x, n.y), (n.z, rho_d), (f0, alpha).
 __kernel void trace_views(__global const float *height, __global const float8 *params,
-                          __global const float4 *views, const int size, const float relief,
-                          __global float4 *surface) {
+                          __global const float4 *views, const int view, const int size,
+                          const float relief, __global float4 *surface) {
     int t = get_global_id(0);
-    int view = get_global_id(1);
     int texels = size * size;
     if (t >= texels) return;
     int row = t / size, col = t % size;
@@ -56,7 +55,7 @@ __kernel void trace_views(__global const float *height, __global const float8 *p
     float2 hit = first_hit(height, base, views[view].xyz, relief);
     float3 n = btfcl_grid_normal(height, hit);
     float8 p = btfcl_grid_sample8(params, hit);
-    int out = 3 * (view * texels + t);
+    int out = 3 * t;
     surface[out + 0] = (float4)(hit, n.x, n.y);
     surface[out + 1] = (float4)(n.z, p.s0, p.s1, p.s2);
     surface[out + 2] = (float4)(p.s3, p.s4, p.s5, p.s6);
@@ -99,7 +98,7 @@ __kernel void shade(__global const float4 *surface, __global const float *visibi
     int light = get_global_id(1);
     int texels = size * size;
     if (t >= texels) return;
-    int at = 3 * (view * texels + t);
+    int at = 3 * t;
     float4 s0 = surface[at], s1 = surface[at + 1], s2 = surface[at + 2];
     float3 n = (float3)(s0.z, s0.w, s1.x);
     float3 rho_d = s1.yzw;

@@ -97,3 +97,32 @@ def test_devices_lists_the_default(monkeypatch):
     assert code == 0 and output.count("\n* ") == 1 and "compute units" in output
     code, output = run("devices", "--json")
     assert json.loads(output)[0]["compute_units"] >= 1
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["synth", "stone", "-o", "a.npz", "--size", "-4"], "Invalid value for '--size'"),
+    (["synth", "stone", "-o", "a.npz", "--seed", "-1"], "Invalid value for '--seed'"),
+])
+def test_option_ranges(args, message, tmp_path):
+    code, output = run(*args)
+    assert code == 2 and message in output
+
+
+def test_show_rejects_bad_exposure_formats_and_directions(material, tmp_path):
+    for args, message in (
+        (["--exposure", "0"], "exposure must be a positive number"),
+        (["--exposure", "nan"], "exposure must be a positive number"),
+        (["--view", "nan,0"], "is not finite"),
+    ):
+        code, output = run("show", material, "-o", tmp_path / "x.png", *args)
+        assert code == 1 and message in output, output
+    code, output = run("show", material, "-o", tmp_path / "x.txt")
+    assert code == 1 and "write images as .png, .jpg, .jpeg" in output
+    code, output = run("show", material, "-o", tmp_path / "x.jpg")
+    assert code == 0 and Image.open(tmp_path / "x.jpg").format == "JPEG"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.jpg"]
+
+
+def test_in_memory_synth_that_does_not_fit_is_refused(tmp_path):
+    code, output = run("synth", "stone", "-o", tmp_path / "big.npz", "--size", "4096")
+    assert code == 1 and "write to a chunked store instead" in output

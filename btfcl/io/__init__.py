@@ -21,7 +21,7 @@ __all__ = ["FORMATS", "convert", "describe_format", "open_btf", "save_btf"]
 FORMATS = {
     "npz": "numpy .npz: data[V, L, H, W, 3], views[V, 2], lights[L, 2] in degrees",
     "store": "chunked zarr store folder (*.zarr), for data larger than memory",
-    "exr-folder": "folder of EXR images (UBO2003-style names and/or directions.json)",
+    "exr-folder": "folder of EXR images listed in a directions.json",
     "image-set": "UBO2003 / ATRIUM folder or zip of JPEG, PNG or Radiance HDR images",
     "ubo-btf": "Bonn binary .btf (DFMF, FMF, PVF signatures), e.g. UBO2014",
 }
@@ -34,7 +34,12 @@ def describe_format(path: str | Path) -> str:
         raise FormatError(f"{path}: no such file or folder")
     suffix = path.suffix.lower()
     if path.is_dir():
-        return "store" if is_store(path) else "image-set"
+        if is_store(path):
+            return "store"
+        if suffix == ".zarr":
+            raise FormatError(f"{path}: a .zarr folder without zarr.json is not a readable "
+                              "store (interrupted copy?)")
+        return "exr-folder" if (path / "directions.json").is_file() else "image-set"
     if suffix == ".npz":
         return "npz"
     if suffix == ".btf":
@@ -56,7 +61,7 @@ def open_btf(path: str | Path, progress: bool = False) -> Btf:
         return read_ubo_btf(path)
     if kind == "store":
         return read_store(path)
-    return read_image_set(path, progress=progress)
+    return read_image_set(path, progress=progress)  # image-set and exr-folder
 
 
 def save_btf(btf: Btf, path: str | Path, half: bool = False, progress: bool = False) -> None:
@@ -64,15 +69,15 @@ def save_btf(btf: Btf, path: str | Path, half: bool = False, progress: bool = Fa
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".npz":
-        write_npz(btf, path)
+        write_npz(btf, path, half=half)
     elif suffix == ".zarr":
         write_store(btf, path, dtype="float16" if half else "float32")
-    elif suffix in ("", ".exr", ".d"):
+    elif suffix in ("", ".exr"):
         write_exr_folder(btf, path, half=half, progress=progress)
     else:
         raise FormatError(
             f"{path}: cannot write {suffix!r}; use .npz, .zarr (chunked store) or a folder "
-            "name without suffix (EXR images)"
+            "name without suffix or ending in .exr (EXR images)"
         )
 
 

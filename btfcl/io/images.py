@@ -28,7 +28,9 @@ def _decode_ldr(blob: bytes, name: str) -> np.ndarray:
                 gray = np.asarray(image, dtype=np.float64) / 65535.0
                 return np.repeat(srgb_to_linear(gray)[..., None], 3, axis=2).astype(np.float32)
             rgb = np.asarray(image.convert("RGB"))
-    except (UnidentifiedImageError, OSError, ValueError) as error:
+    except UnidentifiedImageError:
+        raise FormatError(f"{name}: cannot decode image (not a readable image file)") from None
+    except (OSError, ValueError) as error:
         raise FormatError(f"{name}: cannot decode image ({error})") from None
     return SRGB8_TO_LINEAR[rgb]
 
@@ -47,7 +49,8 @@ def read_exr(path: str | Path, name: str | None = None) -> np.ndarray:
         with OpenEXR.File(str(path), separate_channels=True) as exr:
             channels = {key: value.pixels for key, value in exr.channels().items()}
     except Exception as error:  # OpenEXR raises plain exceptions for corrupt files
-        raise FormatError(f"{name}: cannot read OpenEXR image ({error})") from None
+        reason = str(error).replace(str(path), name)
+        raise FormatError(f"{name}: cannot read OpenEXR image ({reason})") from None
     missing = [c for c in "RGB" if c not in channels]
     if missing:
         if "Y" in channels:

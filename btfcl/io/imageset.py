@@ -193,12 +193,16 @@ class ImageSet:
         self.views, self.lights, self._grid = _grid(entries, self.path,
                                                     keep_order=bool(self.spec))
         first_name = self._grid[0, 0]
-        first, self.encoding = decode_image(self._collection.read(first_name), first_name)
+        try:
+            first, self.encoding = decode_image(self._collection.read(first_name), first_name)
+        except FormatError as error:
+            raise FormatError(f"{self.path}: {error}") from None
         self.shape = (len(self.views), len(self.lights), *first.shape[:2], 3)
         self.value_scale = float(self.spec.get("value_scale", 1.0))
-        self.provenance = {"format": "image-set", "path": str(self.path),
-                           "encoding": self.encoding, "images": len(self._grid),
-                           **self.spec.get("provenance", {})}
+        self.provenance = {**self.spec.get("provenance", {}),
+                           "format": "exr-folder" if self.spec else "image-set",
+                           "path": str(self.path), "encoding": self.encoding,
+                           "images": len(self._grid)}
         cosine_in_data = bool(self.spec.get("cosine_in_data", True))
         self._cosine = None if cosine_in_data else np.maximum(
             self.lights.vectors[:, 2], 0.0).astype(np.float32)
@@ -211,7 +215,10 @@ class ImageSet:
 
     def _image(self, v: int, li: int) -> np.ndarray:
         name = self._grid[v, li]
-        image, encoding = decode_image(self._collection.read(name), name)
+        try:
+            image, encoding = decode_image(self._collection.read(name), name)
+        except FormatError as error:
+            raise FormatError(f"{self.path}: {error}") from None
         if image.shape != self.shape[2:]:
             raise FormatError(
                 f"{self.path}: {name} is {image.shape[1]} x {image.shape[0]} pixels but "
@@ -250,11 +257,11 @@ def _is_integer(values: np.ndarray) -> bool:
     return bool(np.all(np.abs(values - np.round(values)) < 1e-9))
 
 
-def image_name(view: tuple[float, float], light: tuple[float, float], index: int) -> str:
-    """UBO2003-style name for integer angles; a running index otherwise."""
-    angles = np.array([*view, *light])
-    if _is_integer(angles):
-        tv, pv, tl, pl = (round(float(a)) for a in angles)
+def image_name(view: tuple[float, float], light: tuple[float, float], index: int,
+               angles_in_name: bool) -> str:
+    """``00008 tl000 pl000 tv030 pv030.exr`` (UBO2003 style) or ``00008.exr``."""
+    if angles_in_name:
+        tv, pv, tl, pl = (round(float(a)) for a in (*view, *light))
         return f"{index:05d} tl{tl:03d} pl{pl:03d} tv{tv:03d} pv{pv:03d}.exr"
     return f"{index:05d}.exr"
 
@@ -264,7 +271,9 @@ def write_exr_folder(btf: Btf, path: str | Path, half: bool = False,
     """Write one EXR per (view, light) pair plus a ``directions.json`` listing them all."""
     images = []
     data = btf.to_array()
-    with atomic_output(path) as temporary:
+    angles_in_name = all(_is_integer(np.concatenate([d.theta_deg, d.phi_deg]))
+                         for d in (btf.views, btf.lights))
+    with atomic_output(path, directory=True) as temporary:
         temporary.mkdir()
         bar = tqdm(total=data.shape[0] * data.shape[1], desc=f"writing {Path(path).name}",
                    unit="img", disable=not progress, leave=False)
@@ -272,11 +281,11 @@ def write_exr_folder(btf: Btf, path: str | Path, half: bool = False,
             view = (float(btf.views.theta_deg[v]), float(btf.views.phi_deg[v]))
             for li in range(data.shape[1]):
                 light = (float(btf.lights.theta_deg[li]), float(btf.lights.phi_deg[li]))
-                name = image_name(view, light, len(images))
+                name = image_name(view, light, len(images), angles_in_name)
                 write_exr(temporary / name, data[v, li], half=half)
                 images.append({"file": name, "view": list(view), "light": list(light)})
                 bar.update()
         bar.close()
-        spec = {"cosine_in_data": True, "value_scale": btf.value_scale,
+        spec = {"written_by": "btfcl", "cosine_in_data": True, "value_scale": btf.value_scale,
                 "provenance": btf.provenance, "images": images}
         (temporary / DIRECTIONS_FILE).write_text(json.dumps(spec, indent=1))

@@ -30,6 +30,18 @@ def _directions(archive, key: str, path: Path) -> DirectionSet:
         raise FormatError(f"{path}: '{key}': {error}") from None
 
 
+def _provenance(archive, path: Path) -> dict:
+    if "provenance" not in archive.files:
+        return {}
+    try:
+        provenance = json.loads(str(archive["provenance"]))
+    except json.JSONDecodeError as error:
+        raise FormatError(f"{path}: 'provenance' is not valid JSON ({error})") from None
+    if not isinstance(provenance, dict):
+        raise FormatError(f"{path}: 'provenance' must be a JSON object")
+    return provenance
+
+
 def read_npz(path: str | Path) -> Btf:
     """Read an npz BTF into memory, checking every field."""
     path = Path(path)
@@ -43,11 +55,10 @@ def read_npz(path: str | Path) -> Btf:
             views = _directions(archive, "views", path)
             lights = _directions(archive, "lights", path)
             scale = float(archive["value_scale"]) if "value_scale" in archive.files else 1.0
-            provenance = (json.loads(str(archive["provenance"]))
-                          if "provenance" in archive.files else {})
+            provenance = _provenance(archive, path)
     except FormatError:
         raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as error:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
         raise FormatError(f"{path}: not a readable npz file ({error})") from None
     if not np.issubdtype(data.dtype, np.floating):
         raise FormatError(f"{path}: 'data' must be floating point, got {data.dtype}")
@@ -60,13 +71,14 @@ def read_npz(path: str | Path) -> Btf:
                           provenance={**provenance, "format": "npz", "path": str(path)})
 
 
-def write_npz(btf: Btf, path: str | Path) -> None:
-    """Write a BTF as an uncompressed npz (the whole BTF passes through memory)."""
+def write_npz(btf: Btf, path: str | Path, half: bool = False) -> None:
+    """Write a BTF as an uncompressed npz, float32 or (``half``) float16; the whole BTF
+    passes through memory."""
     provenance = btf.provenance
     with atomic_output(path) as temporary, open(temporary, "wb") as handle:
         np.savez(
             handle,
-            data=btf.to_array(),
+            data=btf.to_array().astype(np.float16 if half else np.float32, copy=False),
             views=np.stack([btf.views.theta_deg, btf.views.phi_deg], axis=1),
             lights=np.stack([btf.lights.theta_deg, btf.lights.phi_deg], axis=1),
             value_scale=np.float64(btf.value_scale),

@@ -27,6 +27,27 @@ def is_store(path: Path) -> bool:
     return path.is_dir() and (path / "zarr.json").is_file()
 
 
+class StoreSource(ArraySource):
+    """Tiles of a store's ``data`` array; damaged or missing chunks are format errors."""
+
+    def __init__(self, array, chunks: tuple[int, int], path: Path):
+        super().__init__(array, chunks)
+        self.path = path
+
+    def read(self, rows: slice, cols: slice) -> np.ndarray:
+        try:
+            tile = super().read(rows, cols)
+        except Exception as error:  # codecs raise RuntimeError, ValueError, ...
+            raise FormatError(f"{self.path}: cannot read texels rows {rows.start}.."
+                              f"{rows.stop - 1}, cols {cols.start}..{cols.stop - 1} "
+                              f"({type(error).__name__}: {error})") from None
+        if np.isnan(tile).any():
+            raise FormatError(f"{self.path}: texels rows {rows.start}..{rows.stop - 1}, cols "
+                              f"{cols.start}..{cols.stop - 1} hold NaN: chunks are missing "
+                              "(an interrupted or damaged store) or the data was NaN")
+        return tile
+
+
 def read_store(path: str | Path) -> Btf:
     """Open a chunked store lazily; tiles are read from disk when requested."""
     path = Path(path)
@@ -53,7 +74,7 @@ def read_store(path: str | Path) -> Btf:
         raise FormatError(f"{path}: 'data' has shape {data.shape}, expected "
                           f"({len(views)}, {len(lights)}, H, W, 3)")
     chunks = (int(data.chunks[2]), int(data.chunks[3]))
-    return Btf(ArraySource(data, chunks), views, lights,
+    return Btf(StoreSource(data, chunks, path), views, lights,
                value_scale=float(attrs.get("value_scale", 1.0)),
                provenance={**attrs.get("provenance", {}), "format": "store", "path": str(path)})
 
@@ -80,7 +101,7 @@ class StoreWriter:
             "value_scale": float(value_scale), "provenance": dict(provenance or {}),
         }
         self._dtype = dtype
-        self._atomic = atomic_output(self.path)
+        self._atomic = atomic_output(self.path, directory=True)
         self.data = None
 
     def __enter__(self) -> StoreWriter:
