@@ -32,7 +32,7 @@ def test_half_precision_store_and_exr(rng, tmp_path):
     for name in ("h.zarr", "h_exr"):
         save_btf(btf, tmp_path / name, half=True)
         np.testing.assert_allclose(open_btf(tmp_path / name).to_array(), btf.to_array(),
-                                   rtol=1e-3)
+                                   rtol=1e-3, atol=1e-6)   # half: 11-bit mantissa
 
 
 def test_store_reads_tiles_lazily_and_aligned(rng, tmp_path):

@@ -90,7 +90,7 @@ def test_damaged_stores_give_format_errors(rng, tmp_path):
 def test_half_npz_and_collinear_direction_sets_round_trip(rng, tmp_path):
     btf = random_btf(rng)
     save_btf(btf, tmp_path / "h.npz", half=True)
-    np.testing.assert_allclose(open_btf(tmp_path / "h.npz").to_array(), btf.to_array(),
+    np.testing.assert_allclose(open_btf(tmp_path / "h.npz").to_array(), btf.to_array(), atol=1e-6,
                                rtol=1e-3)
     in_a_plane = DirectionSet([10.0, 30.0, 50.0], [0.0, 0.0, 0.0], "sweep")
     data = rng.uniform(0, 1, (len(btf.views), 3, 2, 2, 3))
