@@ -15,8 +15,9 @@ import numpy as np
 import pyopencl as cl
 from tqdm import tqdm
 
+from btfcl import __version__
 from btfcl.btf import Btf
-from btfcl.directions import DirectionSet
+from btfcl.directions import DirectionSet, ubo2003
 from btfcl.errors import BtfclError
 from btfcl.materials import MaterialMaps, material_maps
 from btfcl.opencl import ClRuntime, get_runtime
@@ -119,8 +120,6 @@ def synthesize(name: str, size: int = 64, views: DirectionSet | None = None,
     Btf
         Linear RGB, cosine included, values around 0..1 with specular peaks above.
     """
-    from btfcl.directions import ubo2003
-
     views = views or ubo2003()
     lights = lights or views
     check_size(size)
@@ -143,7 +142,6 @@ def synthesize(name: str, size: int = 64, views: DirectionSet | None = None,
 
 
 def provenance(name: str, size: int, seed: int) -> dict:
-    from btfcl import __version__
-
+    """What a synthetic BTF records about its origin."""
     return {"format": "synthetic", "material": name, "size": size, "seed": seed,
             "btfcl_version": __version__}

@@ -2,7 +2,8 @@
 
 ``open_btf`` recognises a path by its form: ``*.npz``, ``*.btf`` (Bonn binary), a zarr store
 folder, or a folder / ``*.zip`` of (view, light) images. ``save_btf`` writes ``*.npz``,
-``*.zarr`` (chunked store) or, for any other name, a folder of EXR images.
+``*.zarr`` (chunked store) or a folder of EXR images (a name without suffix or ending in
+``.exr``).
 """
 
 from __future__ import annotations
@@ -16,15 +17,7 @@ from btfcl.io.npz import read_npz, write_npz
 from btfcl.io.store import StoreWriter, is_store, read_store, write_store
 from btfcl.io.ubo_btf import read_ubo_btf
 
-__all__ = ["FORMATS", "convert", "describe_format", "open_btf", "save_btf"]
-
-FORMATS = {
-    "npz": "numpy .npz: data[V, L, H, W, 3], views[V, 2], lights[L, 2] in degrees",
-    "store": "chunked zarr store folder (*.zarr), for data larger than memory",
-    "exr-folder": "folder of EXR images listed in a directions.json",
-    "image-set": "UBO2003 / ATRIUM folder or zip of JPEG, PNG or Radiance HDR images",
-    "ubo-btf": "Bonn binary .btf (DFMF, FMF, PVF signatures), e.g. UBO2014",
-}
+__all__ = ["convert", "describe_format", "open_btf", "save_btf"]
 
 
 def describe_format(path: str | Path) -> str:
