@@ -1,0 +1,116 @@
+"""Batched float32 matrix products on OpenCL (``kernels/gemm.cl``) with float64 references.
+
+``nt`` computes ``A @ B.T`` for operands contiguous along the shared axis and returns float64
+sums of float32 partial products over chunks of the shared axis, so accuracy does not degrade
+with its length. ``nn`` computes ``A @ B`` in float32. Both take a leading batch axis.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyopencl as cl
+
+from btfcl.errors import ShapeError
+from btfcl.opencl import ClRuntime, get_runtime
+
+SPLIT = 2048      # shared-axis chunk of one float32 partial sum in ``nt``
+
+
+def _batched(x: np.ndarray, name: str) -> np.ndarray:
+    x = np.asarray(x, dtype=np.float32)
+    if x.ndim == 2:
+        x = x[None]
+    if x.ndim != 3:
+        raise ShapeError(f"{name} must have shape (M, K) or (batch, M, K), got {x.shape}")
+    return x
+
+
+def _padded(x: np.ndarray, width: int) -> np.ndarray:
+    """Copy with the last axis zero-padded to a multiple of ``width``."""
+    extra = -x.shape[-1] % width
+    if extra == 0:
+        return np.ascontiguousarray(x)
+    return np.pad(x, [(0, 0)] * (x.ndim - 1) + [(0, extra)])
+
+
+class Gemm:
+    """Matrix products on one OpenCL device; programs are built once per runtime.
+
+    Parameters
+    ----------
+    runtime : ClRuntime, optional
+        Default: the shared runtime of the default device.
+    vector_width : int, optional
+        Elements per vector load: 8 on CPUs (AVX2 registers), 4 elsewhere by default.
+    """
+
+    def __init__(self, runtime: ClRuntime | None = None, vector_width: int | None = None,
+                 block: tuple[int, int] = (2, 4)):
+        self.runtime = runtime or get_runtime()
+        self.vw = vector_width or (8 if self.runtime.is_cpu else 4)
+        self.tm, self.tn = block
+        program = self.runtime.program("gemm", {"VW": self.vw, "TM": self.tm, "TN": self.tn})
+        self._nt = cl.Kernel(program, "gemm_nt")
+        self._nn = cl.Kernel(program, "gemm_nn")
+
+    def _buffer(self, array: np.ndarray) -> cl.Buffer:
+        mf = cl.mem_flags
+        return cl.Buffer(self.runtime.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=array)
+
+    def nt(self, a: np.ndarray, b: np.ndarray | None = None) -> np.ndarray:
+        """``a @ b.T`` per batch: a (batch, M, K), b (batch, N, K) -> float64 (batch, M, N).
+
+        Without ``b``, the Gram matrices ``a @ a.T`` (``a`` is uploaded once).
+        """
+        gram = b is None
+        a = _batched(a, "a")
+        b = a if gram else _batched(b, "b")
+        if a.shape[0] != b.shape[0] or a.shape[2] != b.shape[2]:
+            raise ShapeError(f"nt: shapes {a.shape} and {b.shape} do not match")
+        batch, m, n = a.shape[0], a.shape[1], b.shape[1]
+        a = _padded(a, self.vw)
+        b = a if gram else _padded(b, self.vw)
+        split = min(SPLIT, a.shape[2])
+        splits = -(-a.shape[2] // split)
+        out = np.empty((batch * splits, m, n), dtype=np.float32)
+        c = cl.Buffer(self.runtime.context, cl.mem_flags.WRITE_ONLY, size=out.nbytes)
+        grid = (-(-n // self.tn), -(-m // self.tm), batch * splits)
+        a_buffer = self._buffer(a)
+        b_buffer = a_buffer if gram else self._buffer(b)
+        self._nt(self.runtime.queue, grid, None, a_buffer, b_buffer, c,
+                 np.int32(m), np.int32(n), np.int32(a.shape[2]), np.int32(a.shape[2]),
+                 np.int32(b.shape[2]), np.int32(split), np.int64(m * a.shape[2]),
+                 np.int64(n * b.shape[2]), np.int32(splits))
+        cl.enqueue_copy(self.runtime.queue, out, c)
+        return out.reshape(batch, splits, m, n).sum(axis=1, dtype=np.float64)
+
+    def nn(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """``a @ b`` per batch: a (batch, M, K), b (batch, K, N) -> float32 (batch, M, N)."""
+        a, b = _batched(a, "a"), _batched(b, "b")
+        if a.shape[0] != b.shape[0] or a.shape[2] != b.shape[1]:
+            raise ShapeError(f"nn: shapes {a.shape} and {b.shape} do not match")
+        batch, m, k = a.shape
+        n = b.shape[2]
+        a = np.ascontiguousarray(a)
+        b = _padded(b, self.vw)
+        ldc = b.shape[2]
+        out = np.empty((batch, m, ldc), dtype=np.float32)
+        c = cl.Buffer(self.runtime.context, cl.mem_flags.WRITE_ONLY, size=out.nbytes)
+        grid = (ldc // self.vw, -(-m // self.tm), batch)
+        self._nn(self.runtime.queue, grid, None, self._buffer(a), self._buffer(b), c,
+                 np.int32(m), np.int32(ldc), np.int32(k), np.int32(k), np.int32(ldc),
+                 np.int32(ldc), np.int64(m * k), np.int64(k * ldc), np.int64(m * ldc))
+        cl.enqueue_copy(self.runtime.queue, out, c)
+        return out[:, :, :n]
+
+
+def nt_reference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """float64 ``a @ b.T`` per batch, the reference of :meth:`Gemm.nt`."""
+    a, b = _batched(a, "a"), _batched(b, "b")
+    return np.einsum("bmk,bnk->bmn", a.astype(np.float64), b.astype(np.float64))
+
+
+def nn_reference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """float64 ``a @ b`` per batch, the reference of :meth:`Gemm.nn`."""
+    a, b = _batched(a, "a"), _batched(b, "b")
+    return np.einsum("bmk,bkn->bmn", a.astype(np.float64), b.astype(np.float64))

@@ -1,0 +1,104 @@
+// Dense single-precision matrix products for the linear models.
+//
+//   gemm_nt: C[b][s][m][n] = sum over k in split s of A[b][m][k] * B[b][n][k]
+//   gemm_nn: C[b][m][n]    = sum over k of A[b][m][k] * B[b][k][n]
+//
+// Row-major operands; b is a batch index with element strides STRIDE_A / STRIDE_B / STRIDE_C
+// passed as arguments. gemm_nt splits the k range into chunks of `split` (a multiple of VW)
+// and writes one partial product per chunk, which the host sums in float64: each partial is
+// a short float32 sum, so rounding does not grow with k.
+//
+// Build options: VW (vector width along the contiguous axis: 4, 8 or 16), TM x TN (outputs
+// per work-item). Each work-item keeps TM * TN vector accumulators: on CPUs the vector types
+// are what gets the SIMD units used; PoCL does not vectorise loops across work-items.
+// Multiply-adds are written `acc += a * b`: PoCL 3.0 compiles the fma() and mad() builtins to
+// out-of-line calls (6x slower here), while the plain expression becomes vfmadd; likewise
+// vloadn/vstoren, so vectors are read through pointer casts. That needs every vector to be
+// aligned: buffers start aligned, and row lengths, strides and k steps are multiples of VW.
+#if VW == 4
+#define vecf float4
+#elif VW == 8
+#define vecf float8
+#elif VW == 16
+#define vecf float16
+#else
+#error "VW must be 4, 8 or 16"
+#endif
+
+inline float hsum(vecf v) {
+#if VW == 4
+    return (v.s0 + v.s1) + (v.s2 + v.s3);
+#elif VW == 8
+    float4 h = v.lo + v.hi;
+    return (h.s0 + h.s1) + (h.s2 + h.s3);
+#else
+    float8 h8 = v.lo + v.hi;
+    float4 h = h8.lo + h8.hi;
+    return (h.s0 + h.s1) + (h.s2 + h.s3);
+#endif
+}
+
+// lda / ldb: row lengths (elements), multiples of VW; k beyond `k_total` must be zero-padded.
+__kernel void gemm_nt(__global const float *a, __global const float *b, __global float *c,
+                      const int m_total, const int n_total, const int k_total,
+                      const int lda, const int ldb, const int split,
+                      const long stride_a, const long stride_b, const int splits) {
+    const int n0 = get_global_id(0) * TN;
+    const int m0 = get_global_id(1) * TM;
+    const int batch = get_global_id(2) / splits;
+    const int chunk = get_global_id(2) % splits;
+    if (n0 >= n_total || m0 >= m_total) return;
+    a += batch * stride_a;
+    b += batch * stride_b;
+    const int k_begin = chunk * split;
+    const int k_end = min(k_begin + split, k_total);
+    vecf acc[TM][TN];
+    for (int i = 0; i < TM; ++i)
+        for (int j = 0; j < TN; ++j) acc[i][j] = (vecf)(0.0f);
+    // rows past the matrix edge are clamped to the last row; their outputs are not written
+    int row_a[TM], row_b[TN];
+    for (int i = 0; i < TM; ++i) row_a[i] = min(m0 + i, m_total - 1) * lda;
+    for (int j = 0; j < TN; ++j) row_b[j] = min(n0 + j, n_total - 1) * ldb;
+    for (int k = k_begin; k < k_end; k += VW) {
+        // (unrolled by the compiler: TM and TN are build-time constants)
+        vecf va[TM], vb[TN];
+        #pragma unroll
+        for (int i = 0; i < TM; ++i) va[i] = *(__global const vecf *)(a + row_a[i] + k);
+        #pragma unroll
+        for (int j = 0; j < TN; ++j) vb[j] = *(__global const vecf *)(b + row_b[j] + k);
+        #pragma unroll
+        for (int i = 0; i < TM; ++i)
+            #pragma unroll
+            for (int j = 0; j < TN; ++j) acc[i][j] += va[i] * vb[j];
+    }
+    __global float *out = c + ((long)get_global_id(2) * m_total) * n_total;
+    for (int i = 0; i < TM; ++i)
+        for (int j = 0; j < TN; ++j)
+            if (m0 + i < m_total && n0 + j < n_total)
+                out[(m0 + i) * n_total + n0 + j] = hsum(acc[i][j]);
+}
+
+// ldb / ldc: row lengths of B and C, multiples of VW; columns past n_total are computed on
+// padding and must be ignored by the caller.
+__kernel void gemm_nn(__global const float *a, __global const float *b, __global float *c,
+                      const int m_total, const int n_total, const int k_total,
+                      const int lda, const int ldb, const int ldc,
+                      const long stride_a, const long stride_b, const long stride_c) {
+    const int n0 = get_global_id(0) * VW;
+    const int m0 = get_global_id(1) * TM;
+    const int batch = get_global_id(2);
+    if (n0 >= n_total || m0 >= m_total) return;
+    a += batch * stride_a;
+    b += batch * stride_b;
+    c += batch * stride_c;
+    vecf acc[TM];
+    for (int i = 0; i < TM; ++i) acc[i] = (vecf)(0.0f);
+    int row_a[TM];
+    for (int i = 0; i < TM; ++i) row_a[i] = min(m0 + i, m_total - 1) * lda;
+    for (int k = 0; k < k_total; ++k) {
+        vecf vb = *(__global const vecf *)(b + k * ldb + n0);
+        for (int i = 0; i < TM; ++i) acc[i] += a[row_a[i] + k] * vb;
+    }
+    for (int i = 0; i < TM; ++i)
+        if (m0 + i < m_total) *(__global vecf *)(c + (m0 + i) * ldc + n0) = acc[i];
+}
