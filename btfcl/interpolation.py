@@ -4,6 +4,13 @@ Directions are projected onto the parabolic disc ``(x, y) / (1 + z)``, the proje
 triangulated once (Delaunay), and a query direction is blended from the three vertices of the
 triangle that contains its projection. A query outside the convex hull uses the nearest point
 of the hull. Directions below the horizon are projected onto the horizon circle first.
+
+Two procedures give the weights. :meth:`Triangulation.locate` is exact. The *lookup*
+procedure, :meth:`Triangulation.lookup_weights`, is what the decoder and the GLSL runtime
+share: a lookup texture over the disc gives a triangle per cell (the triangle containing the
+cell centre; outside the hull, the triangle of the hull edge nearest to it), and the query is
+blended at the closest point of that triangle. Both agree wherever the cell's triangle contains
+the query; elsewhere they differ by less than a cell (2 / LOOKUP_RESOLUTION on the disc).
 """
 
 from __future__ import annotations
@@ -15,7 +22,7 @@ from scipy.spatial import Delaunay, QhullError
 
 from btfcl.errors import DirectionError
 
-LOOKUP_RESOLUTION = 256
+LOOKUP_RESOLUTION = 512
 _INSIDE_TOLERANCE = 1e-9
 _QUERY_CHUNK = 4096
 
@@ -146,9 +153,10 @@ class Triangulation:
 
     @cached_property
     def lookup(self) -> np.ndarray:
-        """Triangle id, shape (R, R), of each cell centre of a grid over [-1, 1]^2; -1 outside.
+        """Triangle id, shape (R, R), of each cell of a grid over [-1, 1]^2.
 
-        Row index follows y, column index follows x. Used as a first guess for point location.
+        Row index follows y, column index follows x. A cell holds the triangle containing its
+        centre, or outside the hull the triangle owning the hull edge nearest to the centre.
         """
         r = LOOKUP_RESOLUTION
         lookup = np.full((r, r), -1, dtype=np.int64)
@@ -163,7 +171,18 @@ class Triangulation:
             inside = w.min(axis=-1) >= -_INSIDE_TOLERANCE
             block = lookup[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
             block[inside] = t
+        outside = np.argwhere(lookup < 0)
+        if len(outside):
+            centres = (outside[:, ::-1] + 0.5) / r * 2.0 - 1.0
+            lookup[outside[:, 0], outside[:, 1]] = self._nearest_on_hull(centres)[0]
+        lookup.setflags(write=False)
         return lookup
+
+    def _cells(self, points: np.ndarray) -> np.ndarray:
+        """Lookup-texture triangle of points (M, 2) on the disc (nearest-cell sampling)."""
+        r = LOOKUP_RESOLUTION
+        cells = np.clip(np.floor((points + 1.0) * 0.5 * r).astype(np.int64), 0, r - 1)
+        return self.lookup[cells[:, 1], cells[:, 0]]
 
     def _contains(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Containing triangle (or -1) and weights of points (M, 2), testing every triangle."""
@@ -213,15 +232,9 @@ class Triangulation:
             weights = np.zeros((len(points), 3))
             weights[:, 0] = 1.0
             return np.zeros(len(points), dtype=np.int64), weights
-        r = LOOKUP_RESOLUTION
-        cells = np.clip(np.floor((points + 1.0) * 0.5 * r).astype(np.int64), 0, r - 1)
-        ids = self.lookup[cells[:, 1], cells[:, 0]]
-        weights = np.zeros((len(points), 3))
-        guessed = ids >= 0
-        if guessed.any():
-            corners = self.points[self.triangles[ids[guessed]]]
-            weights[guessed] = _barycentric(points[guessed], corners)
-        missed = ~guessed | (weights.min(axis=1) < -_INSIDE_TOLERANCE)
+        ids = self._cells(points)
+        weights = _barycentric(points, self.points[self.triangles[ids]])
+        missed = weights.min(axis=1) < -_INSIDE_TOLERANCE
         if missed.any():
             ids[missed], weights[missed] = self._contains(points[missed])
         outside = ids < 0
@@ -234,3 +247,42 @@ class Triangulation:
         """Direction indices (M, 3) and their weights (M, 3) for query directions (M, 3)."""
         ids, weights = self.locate(vectors)
         return self.triangles[ids], weights
+
+    def lookup_weights(self, vectors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The lookup procedure shared with the GLSL runtime (module docstring).
+
+        Returns direction indices (M, 3) and weights (M, 3): non-negative, summing to 1.
+        """
+        points = parabolic(np.asarray(vectors, dtype=np.float64).reshape(-1, 3))
+        if self.degenerate:
+            weights = np.zeros((len(points), 3))
+            weights[:, 0] = 1.0
+            return self.triangles[np.zeros(len(points), dtype=np.int64)], weights
+        ids = self._cells(points)
+        corners = self.points[self.triangles[ids]]
+        weights = _barycentric(points, corners)
+        outside = weights.min(axis=1) < 0.0
+        if outside.any():
+            weights[outside] = _closest_point_weights(points[outside], corners[outside])
+        return self.triangles[ids], weights
+
+
+def _closest_point_weights(points: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """Barycentric weights (M, 3) of the point of each triangle (M, 3, 2) closest to points
+    (M, 2) that lie outside it: the nearest of the three edge projections."""
+    best = np.full(len(points), np.inf)
+    weights = np.zeros((len(points), 3))
+    rows = np.arange(len(points))
+    for i in range(3):
+        j = (i + 1) % 3
+        a, b = corners[:, i], corners[:, j]
+        ab = b - a
+        t = np.clip(np.sum((points - a) * ab, axis=1) / np.sum(ab * ab, axis=1), 0.0, 1.0)
+        distance = np.sum((a + t[:, None] * ab - points) ** 2, axis=1)
+        closer = distance < best
+        best = np.where(closer, distance, best)
+        w = np.zeros((len(points), 3))
+        w[rows, i] = 1.0 - t
+        w[rows, j] = t
+        weights[closer] = w[closer]
+    return weights

@@ -138,7 +138,6 @@ def test_lookup_table_agrees_with_an_independent_point_location():
     points = np.stack([gx.ravel(), gy.ravel()], axis=1)
     inside = Delaunay(tri.points).find_simplex(points) >= 0
     ids = lut.ravel()
-    assert np.array_equal(ids >= 0, inside)
     a, b, c = (tri.points[tri.triangles[ids[inside]]][:, k] for k in range(3))
     q = points[inside]
 
@@ -147,3 +146,28 @@ def test_lookup_table_agrees_with_an_independent_point_location():
 
     for u, v in ((a, b), (b, c), (c, a)):   # counter-clockwise: the centre is left of each edge
         assert np.all(cross(v - u, q - u) >= -1e-12)
+    # outside the hull every cell names a triangle that owns a hull edge
+    _, owners, _ = tri.hull_edges
+    assert set(ids[~inside]) <= set(owners.tolist())
+
+
+def test_lookup_weights_match_exact_weights_up_to_a_cell(rng):
+    for directions in sets(rng):
+        tri = directions.triangulation
+        queries = random_unit_vectors(rng, 4000)
+        idx, w = tri.lookup_weights(queries)
+        assert np.all(w >= 0) and np.allclose(w.sum(axis=1), 1.0)
+        exact_idx, exact_w = tri.vertex_weights(queries)
+        blended = np.einsum("mk,mkd->md", w, tri.points[idx])
+        exact = np.einsum("mk,mkd->md", exact_w, tri.points[exact_idx])
+        distance = np.linalg.norm(blended - exact, axis=1)
+        cell = 2.0 / tri.lookup.shape[0]
+        assert np.all(distance <= np.sqrt(2) * cell)
+        assert np.mean(distance < 1e-12) > 0.95     # most queries: identical blends
+
+
+def test_lookup_weights_reproduce_measured_directions(rng):
+    for directions in sets(rng):
+        idx, w = directions.triangulation.lookup_weights(directions.vectors)
+        own = np.where(idx == np.arange(len(directions))[:, None], w, 0.0).sum(axis=1)
+        np.testing.assert_allclose(own, 1.0, atol=1e-9)
