@@ -13,7 +13,7 @@ import pyopencl as cl
 from btfcl.errors import ShapeError
 from btfcl.opencl import ClRuntime, get_runtime
 
-SPLIT = 2048      # shared-axis chunk of one float32 partial sum in ``nt``
+SPLIT = 1024      # default shared-axis chunk of one float32 partial sum in ``nt``
 
 
 def _batched(x: np.ndarray, name: str) -> np.ndarray:
@@ -57,10 +57,12 @@ class Gemm:
         mf = cl.mem_flags
         return cl.Buffer(self.runtime.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=array)
 
-    def nt(self, a: np.ndarray, b: np.ndarray | None = None) -> np.ndarray:
+    def nt(self, a: np.ndarray, b: np.ndarray | None = None, split: int = SPLIT) -> np.ndarray:
         """``a @ b.T`` per batch: a (batch, M, K), b (batch, N, K) -> float64 (batch, M, N).
 
-        Without ``b``, the Gram matrices ``a @ a.T`` (``a`` is uploaded once).
+        Without ``b``, the Gram matrices ``a @ a.T`` (``a`` is uploaded once). ``split``
+        (a multiple of the vector width) is the length of each float32 partial sum; shorter
+        chunks keep the operands in cache when M and N are small.
         """
         gram = b is None
         a = _batched(a, "a")
@@ -70,7 +72,9 @@ class Gemm:
         batch, m, n = a.shape[0], a.shape[1], b.shape[1]
         a = _padded(a, self.vw)
         b = a if gram else _padded(b, self.vw)
-        split = min(SPLIT, a.shape[2])
+        if split % self.vw:
+            raise ShapeError(f"split {split} must be a multiple of {self.vw}")
+        split = min(split, a.shape[2])
         splits = -(-a.shape[2] // split)
         out = np.empty((batch * splits, m, n), dtype=np.float32)
         c = cl.Buffer(self.runtime.context, cl.mem_flags.WRITE_ONLY, size=out.nbytes)

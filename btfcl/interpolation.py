@@ -159,6 +159,8 @@ class Triangulation:
         centre, or outside the hull the triangle owning the hull edge nearest to the centre.
         """
         r = LOOKUP_RESOLUTION
+        if self.degenerate:
+            return np.zeros((r, r), dtype=np.int64)
         lookup = np.full((r, r), -1, dtype=np.int64)
         corners = self.points[self.triangles]
         low = np.clip(np.floor((corners.min(axis=1) + 1.0) * 0.5 * r).astype(int), 0, r - 1)

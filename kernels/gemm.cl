@@ -8,35 +8,9 @@
 // and writes one partial product per chunk, which the host sums in float64: each partial is
 // a short float32 sum, so rounding does not grow with k.
 //
-// Build options: VW (vector width along the contiguous axis: 4, 8 or 16), TM x TN (outputs
-// per work-item). Each work-item keeps TM * TN vector accumulators: on CPUs the vector types
-// are what gets the SIMD units used; PoCL does not vectorise loops across work-items.
-// Multiply-adds are written `acc += a * b`: PoCL 3.0 compiles the fma() and mad() builtins to
-// out-of-line calls (6x slower here), while the plain expression becomes vfmadd; likewise
-// vloadn/vstoren, so vectors are read through pointer casts. That needs every vector to be
-// aligned: buffers start aligned, and row lengths, strides and k steps are multiples of VW.
-#if VW == 4
-#define vecf float4
-#elif VW == 8
-#define vecf float8
-#elif VW == 16
-#define vecf float16
-#else
-#error "VW must be 4, 8 or 16"
-#endif
-
-inline float hsum(vecf v) {
-#if VW == 4
-    return (v.s0 + v.s1) + (v.s2 + v.s3);
-#elif VW == 8
-    float4 h = v.lo + v.hi;
-    return (h.s0 + h.s1) + (h.s2 + h.s3);
-#else
-    float8 h8 = v.lo + v.hi;
-    float4 h = h8.lo + h8.hi;
-    return (h.s0 + h.s1) + (h.s2 + h.s3);
-#endif
-}
+// Build options: VW (vector width along the contiguous axis, see btfcl_vector.h), TM x TN
+// (outputs per work-item, each a vector accumulator summed horizontally at the end).
+#include "btfcl_vector.h"
 
 // lda / ldb: row lengths (elements), multiples of VW; k beyond `k_total` must be zero-padded.
 __kernel void gemm_nt(__global const float *a, __global const float *b, __global float *c,
@@ -63,9 +37,9 @@ __kernel void gemm_nt(__global const float *a, __global const float *b, __global
         // (unrolled by the compiler: TM and TN are build-time constants)
         vecf va[TM], vb[TN];
         #pragma unroll
-        for (int i = 0; i < TM; ++i) va[i] = *(__global const vecf *)(a + row_a[i] + k);
+        for (int i = 0; i < TM; ++i) va[i] = BTFCL_LOAD(a, row_a[i] + k);
         #pragma unroll
-        for (int j = 0; j < TN; ++j) vb[j] = *(__global const vecf *)(b + row_b[j] + k);
+        for (int j = 0; j < TN; ++j) vb[j] = BTFCL_LOAD(b, row_b[j] + k);
         #pragma unroll
         for (int i = 0; i < TM; ++i)
             #pragma unroll
@@ -75,7 +49,7 @@ __kernel void gemm_nt(__global const float *a, __global const float *b, __global
     for (int i = 0; i < TM; ++i)
         for (int j = 0; j < TN; ++j)
             if (m0 + i < m_total && n0 + j < n_total)
-                out[(m0 + i) * n_total + n0 + j] = hsum(acc[i][j]);
+                out[(m0 + i) * n_total + n0 + j] = btfcl_hsum(acc[i][j]);
 }
 
 // ldb / ldc: row lengths of B and C, multiples of VW; columns past n_total are computed on
@@ -96,9 +70,9 @@ __kernel void gemm_nn(__global const float *a, __global const float *b, __global
     int row_a[TM];
     for (int i = 0; i < TM; ++i) row_a[i] = min(m0 + i, m_total - 1) * lda;
     for (int k = 0; k < k_total; ++k) {
-        vecf vb = *(__global const vecf *)(b + k * ldb + n0);
+        vecf vb = BTFCL_LOAD(b, k * ldb + n0);
         for (int i = 0; i < TM; ++i) acc[i] += a[row_a[i] + k] * vb;
     }
     for (int i = 0; i < TM; ++i)
-        if (m0 + i < m_total) *(__global vecf *)(c + (m0 + i) * ldc + n0) = acc[i];
+        if (m0 + i < m_total) BTFCL_STORE(c, (m0 + i) * ldc + n0, acc[i]);
 }

@@ -29,7 +29,13 @@ def _remove(path: Path) -> None:
 
 
 def is_own_folder(path: Path) -> bool:
-    """True for a folder btfcl wrote: a btfcl store, or EXR images with btfcl's JSON index."""
+    """True for a folder btfcl wrote: a store, a model output, or an EXR folder."""
+    manifest = path / "manifest.json"
+    if manifest.is_file():
+        try:
+            return json.loads(manifest.read_text()).get("format") == "btfcl-model"
+        except (OSError, ValueError, AttributeError):
+            return False
     zarr_json = path / "zarr.json"
     if zarr_json.is_file():
         try:

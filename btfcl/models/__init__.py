@@ -1,0 +1,31 @@
+"""The BTF models btfcl fits, by name, and loading a fitted model back for decoding."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from btfcl.errors import BtfclError
+from btfcl.models import pca
+from btfcl.models.base import FittedModel
+from btfcl.models.output import read_manifest, read_textures
+
+DECODERS: dict[str, type[FittedModel]] = {"pca": pca.PcaModel}
+FITTERS = {"pca": pca.fit}
+
+
+def check_model(name: str) -> str:
+    """``name`` if btfcl knows the model, else a BtfclError naming the choices."""
+    if name not in FITTERS:
+        raise BtfclError(f"unknown model {name!r}; choose one of {', '.join(FITTERS)}")
+    return name
+
+
+def load_model(path: str | Path) -> FittedModel:
+    """Read a fitted model's output folder into its reference decoder."""
+    path = Path(path)
+    manifest = read_manifest(path)
+    decoder = DECODERS.get(manifest["model"])
+    if decoder is None:
+        raise BtfclError(f"{path}: model {manifest['model']!r} is not one btfcl decodes "
+                         f"({', '.join(DECODERS)})")
+    return decoder(path, manifest, read_textures(path, manifest))

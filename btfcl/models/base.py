@@ -1,0 +1,173 @@
+"""What every fitted model shares: its manifest fields, the fit's error accounting, and the
+reference decoder's interface with interpolation between measured directions."""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+from btfcl.btf import Btf
+from btfcl.directions import DirectionSet
+from btfcl.errors import BtfclError
+from btfcl.models.output import TextureSet, read_manifest, read_textures
+
+FIT_TILE_BYTES = 64 * 2**20     # float32 bytes of input per fitting tile
+HALF_TOLERANCE = 0.01           # half floats are used when eps grows by at most 1%
+
+
+def base_manifest(btf: Btf, model: str, parameters: dict) -> dict:
+    """The manifest fields every model writes."""
+    return {
+        "model": model, "parameters": parameters,
+        "height": btf.height, "width": btf.width,
+        "views": btf.views.to_dict(), "lights": btf.lights.to_dict(),
+        "value_scale": btf.value_scale,
+        "provenance": btf.provenance,
+    }
+
+
+class Timer:
+    """Seconds spent per named phase."""
+
+    def __init__(self):
+        self.seconds: dict[str, float] = {}
+
+    @contextmanager
+    def phase(self, name: str):
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
+
+    def rounded(self) -> dict[str, float]:
+        return {k: round(v, 3) for k, v in self.seconds.items()}
+
+
+class ErrorAccumulator:
+    """The paper's eps per texel and the RMSE of a model whose textures are stored as half
+    or as float, accumulated tile by tile, so the fit can choose the precision."""
+
+    KINDS = ("half", "float")
+
+    def __init__(self, height: int, width: int):
+        self.eps = {k: np.zeros((height, width)) for k in self.KINDS}
+        self.squared = dict.fromkeys(self.KINDS, 0.0)
+        self.values = 0
+
+    def add(self, kind: str, rows: slice, cols: slice, eps_sum: np.ndarray,
+            squared_sum: float, pairs: int) -> None:
+        """Record texels (rows, cols): ``eps_sum`` (h, w) sums over the ``pairs`` measured
+        (view, light) pairs of the RGB error norm; ``squared_sum`` the sum of squared errors."""
+        self.eps[kind][rows, cols] = eps_sum / pairs
+        self.squared[kind] += float(squared_sum)
+        if kind == self.KINDS[0]:
+            self.values += eps_sum.size * pairs * 3
+
+    def summary(self, kind: str) -> dict:
+        eps = self.eps[kind]
+        return {"eps_avg": float(eps.mean()), "eps_min": float(eps.min()),
+                "eps_max": float(eps.max()),
+                "rmse": float(np.sqrt(self.squared[kind] / max(self.values, 1)))}
+
+    def choose_precision(self, requested: str, fits_half: bool) -> str:
+        """``requested`` ("half"/"float"), or for "auto" half when eps grows by <= 1%."""
+        if requested != "auto":
+            return requested
+        half, full = self.eps["half"].mean(), self.eps["float"].mean()
+        return "half" if fits_half and half <= (1 + HALF_TOLERANCE) * full + 1e-12 else "float"
+
+    def report(self, precision: str) -> dict:
+        """The fit's error summary for the manifest: the exported model's, and both."""
+        return {**self.summary(precision), "precision": precision,
+                "as_half": self.summary("half"), "as_float": self.summary("float")}
+
+
+def check_precision(precision: str) -> None:
+    if precision not in ("auto", "half", "float"):
+        raise BtfclError(f"precision must be auto, half or float, got {precision!r}")
+
+
+class FittedModel(ABC):
+    """A model read back from its output folder: the NumPy reference decoder.
+
+    Values come back in float64, decoded from the exported (quantized) textures.
+    """
+
+    name: str
+
+    def __init__(self, path: Path, manifest: dict, textures: dict[str, TextureSet]):
+        self.path = path
+        self.manifest = manifest
+        self.textures = textures
+        self.views = DirectionSet.from_dict(manifest["views"])
+        self.lights = DirectionSet.from_dict(manifest["lights"])
+        self.height = int(manifest["height"])
+        self.width = int(manifest["width"])
+        self.parameters = manifest["parameters"]
+
+    @classmethod
+    def load(cls, path: str | Path) -> FittedModel:
+        path = Path(path)
+        manifest = read_manifest(path)
+        return cls(path, manifest, read_textures(path, manifest))
+
+    @abstractmethod
+    def decode(self, rows: slice, cols: slice, views: np.ndarray,
+               lights: np.ndarray) -> np.ndarray:
+        """Values at measured index pairs (views[p], lights[p]): shape (P, h, w, 3)."""
+
+    def measured(self, rows: slice, cols: slice) -> np.ndarray:
+        """Values at every measured (view, light) pair: shape (V, L, h, w, 3)."""
+        nv, nl = len(self.views), len(self.lights)
+        v, li = np.meshgrid(np.arange(nv), np.arange(nl), indexing="ij")
+        out = self.decode(rows, cols, v.ravel(), li.ravel())
+        return out.reshape(nv, nl, *out.shape[1:])
+
+    def render(self, view, light, rows: slice | None = None,
+               cols: slice | None = None) -> np.ndarray:
+        """BTF(x, v, l) for any unit view and light direction: shape (h, w, 3).
+
+        Blends the model's outputs at the 3 x 3 neighbouring measured pairs with weights
+        w_v w_l from the lookup procedure (:meth:`Triangulation.lookup_weights`); a light at
+        or below the horizon gives 0.
+        """
+        rows = rows or slice(0, self.height)
+        cols = cols or slice(0, self.width)
+        view = np.asarray(view, dtype=np.float64)
+        light = np.asarray(light, dtype=np.float64)
+        shape = (rows.stop - rows.start, cols.stop - cols.start, 3)
+        if light[2] <= 0:
+            return np.zeros(shape)
+        view_ids, view_w = self.views.triangulation.lookup_weights(view[None])
+        light_ids, light_w = self.lights.triangulation.lookup_weights(light[None])
+        v, li = np.meshgrid(view_ids[0], light_ids[0], indexing="ij")
+        weights = (view_w[0][:, None] * light_w[0][None, :]).ravel()
+        values = self.decode(rows, cols, v.ravel(), li.ravel())
+        return np.einsum("p,p...->...", weights, values)
+
+    def btf(self) -> Btf:
+        """The model at its measured directions, as a lazily decoded BTF."""
+        return Btf(ModelSource(self), self.views, self.lights,
+                   value_scale=float(self.manifest.get("value_scale", 1.0)),
+                   provenance={"format": "model", "model": self.name, "path": str(self.path)})
+
+
+class ModelSource:
+    """Texel source decoding a fitted model at its measured directions."""
+
+    def __init__(self, model: FittedModel):
+        self.model = model
+        self.chunks = None
+
+    @property
+    def shape(self) -> tuple[int, int, int, int, int]:
+        m = self.model
+        return len(m.views), len(m.lights), m.height, m.width, 3
+
+    def read(self, rows: slice, cols: slice) -> np.ndarray:
+        return self.model.measured(rows, cols).astype(np.float32)

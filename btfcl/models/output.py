@@ -1,0 +1,156 @@
+"""A fitted model's output folder: EXR textures and ``manifest.json``.
+
+Every output holds, beside the model's own textures, the lookup textures of both direction
+sets (DESIGN.md): ``lookup_<set>`` (triangle id per cell of the parabolic disc, uint) and
+``triangles_<set>`` (per triangle three RGBA entries: vertex A and B on the disc, vertex C and
+0, 0, and the three direction indices and 0).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from btfcl import __version__
+from btfcl.directions import DirectionSet
+from btfcl.errors import FormatError
+from btfcl.io.atomic import atomic_output
+from btfcl.textures import (
+    PRECISIONS,
+    SlotLayout,
+    TableLayout,
+    layout_from_dict,
+    read_layers,
+    write_layers,
+)
+
+MANIFEST = "manifest.json"
+SCHEMA = "btfcl-model"
+SCHEMA_VERSION = 1
+
+
+@dataclass
+class TextureSet:
+    """One named texture of an output: layout, precision and the data of each array.
+
+    ``arrays[a]`` has shape (layers, rows, cols, channels).
+    """
+
+    layout: SlotLayout | TableLayout
+    precision: str
+    arrays: list[np.ndarray]
+    content: str = ""
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes on the GPU, atlas padding included."""
+        return int(sum(a.nbytes for a in self.arrays))
+
+
+@dataclass
+class ModelOutput:
+    """Everything a fit produces: the manifest (without texture entries) and the textures."""
+
+    manifest: dict
+    textures: dict[str, TextureSet] = field(default_factory=dict)
+
+
+def direction_textures(name: str, directions: DirectionSet) -> dict[str, TextureSet]:
+    """The lookup and triangle textures of a direction set (``name``: views or lights)."""
+    tri = directions.triangulation
+    lut = tri.lookup.astype(np.uint32)
+    r = lut.shape[0]
+    lookup_layout = SlotLayout(1, r, r, 1, 1, 1, 1, 1)
+    corners = tri.points[tri.triangles]                            # (T, 3, 2)
+    entries = np.zeros((len(tri.triangles), 3, 4))
+    entries[:, 0] = np.concatenate([corners[:, 0], corners[:, 1]], axis=1)
+    entries[:, 1, :2] = corners[:, 2]
+    entries[:, 2, :3] = tri.triangles
+    table = TableLayout.plan(3 * len(tri.triangles), 4)
+    return {
+        f"lookup_{name}": TextureSet(
+            lookup_layout, "uint", [lut[None, :, :, None]],
+            "triangle id of each cell of the parabolic disc [-1, 1]^2; row = y, column = x"),
+        f"triangles_{name}": TextureSet(
+            table, "float", [table.pack(entries.reshape(-1, 4), "float")],
+            "entry 3t: (ax, ay, bx, by); 3t+1: (cx, cy, 0, 0); 3t+2: direction indices"),
+    }
+
+
+def storage_summary(textures: dict[str, TextureSet], texels: int) -> dict:
+    """Bytes actually stored (GPU texture memory), in total and per texel."""
+    total = sum(t.nbytes for t in textures.values())
+    return {"stored_bytes": total, "stored_bytes_per_texel": total / texels,
+            "textures": {name: t.nbytes for name, t in textures.items()}}
+
+
+def write_model(output: ModelOutput, path: str | Path) -> None:
+    """Write the textures as EXR layers and the manifest, atomically."""
+    manifest = dict(output.manifest)
+    manifest.update(format=SCHEMA, schema_version=SCHEMA_VERSION,
+                    software={"name": "btfcl", "version": __version__})
+    entries = {}
+    with atomic_output(path, directory=True) as temporary:
+        temporary.mkdir()
+        for name, texture in output.textures.items():
+            files = [write_layers(temporary, f"{name}_{a}", array, texture.precision)
+                     for a, array in enumerate(texture.arrays)]
+            entries[name] = {"layout": texture.layout.to_dict(), "precision": texture.precision,
+                             "files": files, "content": texture.content}
+        manifest["textures"] = entries
+        (temporary / MANIFEST).write_text(json.dumps(manifest, indent=1))
+
+
+def is_model(path: Path) -> bool:
+    """True for a folder with a btfcl model manifest."""
+    return path.is_dir() and (path / MANIFEST).is_file()
+
+
+def read_manifest(path: str | Path) -> dict:
+    """The manifest of a model output, checked for format and schema version."""
+    path = Path(path)
+    file = path / MANIFEST
+    try:
+        manifest = json.loads(file.read_text())
+    except FileNotFoundError:
+        raise FormatError(f"{path}: not a btfcl model output (no {MANIFEST})") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise FormatError(f"{file}: not readable JSON ({error})") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != SCHEMA:
+        raise FormatError(f"{file}: 'format' must be {SCHEMA!r}")
+    version = manifest.get("schema_version")
+    if version != SCHEMA_VERSION:
+        raise FormatError(f"{file}: schema version {version!r} is not supported (this btfcl "
+                          f"reads version {SCHEMA_VERSION})")
+    for key in ("model", "parameters", "height", "width", "views", "lights", "textures"):
+        if key not in manifest:
+            raise FormatError(f"{file}: missing key {key!r}")
+    return manifest
+
+
+def read_textures(path: str | Path, manifest: dict) -> dict[str, TextureSet]:
+    """Load every texture a manifest lists, checking shapes against the layouts."""
+    path = Path(path)
+    textures = {}
+    for name, entry in manifest["textures"].items():
+        where = f"{path / MANIFEST}: texture {name!r}"
+        try:
+            layout = layout_from_dict(entry["layout"])
+            precision, files = entry["precision"], entry["files"]
+        except (KeyError, TypeError) as error:
+            raise FormatError(f"{where} lacks {error}") from None
+        if precision not in PRECISIONS:
+            raise FormatError(f"{where}: unknown precision {precision!r}")
+        if len(files) != layout.arrays:
+            raise FormatError(f"{where}: {len(files)} arrays listed, layout has {layout.arrays}")
+        arrays = [read_layers(path, array_files, layout.channels, precision)
+                  for array_files in files]
+        for a, array in enumerate(arrays):
+            if array.shape != layout.array_shape(a):
+                raise FormatError(f"{where}: array {a} has shape {array.shape}, layout says "
+                                  f"{layout.array_shape(a)}")
+        textures[name] = TextureSet(layout, precision, arrays, entry.get("content", ""))
+    return textures

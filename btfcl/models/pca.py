@@ -1,0 +1,233 @@
+"""Per-view PCA (Sattler et al. 2003): for each measured view v, the L x (H W 3) matrix of
+light images is approximated by its mean image and C Eigen-Textures,
+
+    BTF(x, v, l) ~ m_v(x) + sum_c alpha_c(v, l) E_c(x, v).
+
+Fitting streams texel tiles twice: pass 1 accumulates per view the L x L Gram matrix of the
+centred light images (OpenCL, float32 partial sums combined in float64); the host takes its
+C leading eigenvectors in float64 as the weights alpha (orthonormal over lights); pass 2
+projects the data onto them to get the Eigen-Textures (OpenCL) and measures the error of
+the float and the half-rounded model (``kernels/pca.cl``). Tiles are handled in a planar
+layout (V, L, RGB, texels), which lets the error kernel vectorise over texels.
+
+Textures: ``eigen`` slots (RGB), slot ``v * (C + 1)`` the mean image of view v and slot
+``v * (C + 1) + c`` (c >= 1) Eigen-Texture c; ``weights`` table (RGBA), entry
+``(v * L + l) * ceil(C / 4) + q`` holding alpha_{4q..4q+3}(v, l).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+import pyopencl as cl
+from tqdm import tqdm
+
+from btfcl.btf import Btf
+from btfcl.errors import BtfclError
+from btfcl.gemm import Gemm
+from btfcl.models.base import (
+    FIT_TILE_BYTES,
+    ErrorAccumulator,
+    FittedModel,
+    Timer,
+    base_manifest,
+    check_precision,
+)
+from btfcl.models.output import ModelOutput, TextureSet, direction_textures, storage_summary
+from btfcl.opencl import ClRuntime
+from btfcl.textures import SlotLayout, TableLayout
+
+NAME = "pca"
+HALF_MAX = 65504.0
+GRAM_SPLIT = 512     # fastest measured here for 81 x 81 Gram matrices (2x split 2048)
+
+
+def storage(components: int, views: int, lights: int, height: int, width: int) -> dict:
+    """Values and bytes per texel by the paper's rule (Table 2): the Eigen-Textures only,
+    one byte each; the mean images and the weight table alpha(v, l) are not counted."""
+    values = views * components * 3
+    return {"paper_values_per_texel": values, "paper_bytes_per_texel": values}
+
+
+def _layouts(components: int, views: int, lights: int, height: int,
+             width: int) -> tuple[SlotLayout, TableLayout]:
+    slots = SlotLayout.plan(views * (components + 1), height, width, 3)
+    table = TableLayout.plan(views * lights * math.ceil(components / 4), 4)
+    return slots, table
+
+
+def _planar(tile: np.ndarray, width: int) -> np.ndarray:
+    """Planar copy (V, L, 3, n) of a tile (V, L, h, w, 3); n is the texel count rounded up to
+    ``width``, with zero padding."""
+    nv, nl, h, w, _ = tile.shape
+    n = -(-(h * w) // width) * width
+    planar = np.zeros((nv, nl, 3, n), dtype=np.float32)
+    planar[..., : h * w] = tile.reshape(nv, nl, h * w, 3).transpose(0, 1, 3, 2)
+    return planar
+
+
+def _centred(planar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean over lights (V, 3, n) and the centred light images (V, L, 3, n)."""
+    mean = planar.mean(axis=1, dtype=np.float64).astype(np.float32)
+    return mean, np.subtract(planar, mean[:, None], dtype=np.float32)
+
+
+def _images(planar: np.ndarray, h: int, w: int) -> np.ndarray:
+    """Planar (..., 3, n) -> images (..., h, w, 3), dropping the padding texels."""
+    return np.moveaxis(planar[..., : h * w], -2, -1).reshape(*planar.shape[:-2], h, w, 3)
+
+
+class _Projection:
+    """``pca_project`` (kernels/pca.cl): Eigen-Textures of a planar tile, and per texel the
+    error of the float and of the half-rounded model."""
+
+    def __init__(self, gemm: Gemm, components: int, basis: np.ndarray):
+        self.runtime, self.vw, self.components = gemm.runtime, gemm.vw, components
+        self.padded = -(-components // 4) * 4
+        program = self.runtime.program("pca", {"VW": self.vw, "COMPONENTS": self.padded})
+        self.kernel = cl.Kernel(program, "pca_project")
+        padded = np.zeros((*basis.shape[:2], self.padded), dtype=np.float32)
+        padded[..., :components] = basis
+        mf = cl.mem_flags
+        self.basis = cl.Buffer(self.runtime.context, mf.READ_ONLY | mf.COPY_HOST_PTR,
+                               hostbuf=padded)
+
+    def __call__(self, planar: np.ndarray) -> tuple[np.ndarray, dict]:
+        """Eigen-Textures (V, C, 3, n) and {"float" | "half": (eps summed over (v, l) per
+        texel (n,), squared errors summed per texel (n,))}."""
+        rt, mf = self.runtime, cl.mem_flags
+        nv, nl, _, n = planar.shape
+        eigen = np.empty((nv, self.padded, 3, n), np.float32)
+        errors = np.empty((4, nv, n), np.float32)
+        eigen_buffer = cl.Buffer(rt.context, mf.WRITE_ONLY, size=eigen.nbytes)
+        error_buffer = cl.Buffer(rt.context, mf.WRITE_ONLY, size=errors.nbytes)
+        data = cl.Buffer(rt.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=planar)
+        # a small explicit work-group: PoCL keeps every work-item's private arrays (the
+        # Eigen-Texture accumulators) on one stack, which a large default group overflows
+        self.kernel(rt.queue, (n // self.vw, nv), (1, 1), data, self.basis, np.int32(nl),
+                    np.int32(n), eigen_buffer, error_buffer)
+        cl.enqueue_copy(rt.queue, eigen, eigen_buffer)
+        cl.enqueue_copy(rt.queue, errors, error_buffer)
+        sums = errors.sum(axis=1, dtype=np.float64)
+        residuals = {"float": (sums[0], sums[1]), "half": (sums[2], sums[3])}
+        return eigen[:, : self.components], residuals
+
+
+def leading_eigenvectors(gram: np.ndarray, components: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per view, the ``components`` leading eigenvalues (V, C) and unit eigenvectors (V, L, C)
+    of symmetric matrices (V, L, L), each vector's largest-magnitude entry made positive."""
+    values, vectors = np.linalg.eigh(gram)
+    values = values[:, ::-1][:, :components]
+    vectors = vectors[:, :, ::-1][:, :, :components]
+    largest = np.take_along_axis(vectors, np.abs(vectors).argmax(axis=1)[:, None, :], axis=1)
+    return np.maximum(values, 0.0), vectors * np.where(largest < 0, -1.0, 1.0)
+
+
+def fit(btf: Btf, components: int = 16, precision: str = "auto",
+        tile_shape: tuple[int, int] | None = None, runtime: ClRuntime | None = None,
+        progress: bool = False, log: Callable[[str], None] | None = None) -> ModelOutput:
+    """Fit per-view PCA with ``components`` Eigen-Textures per view.
+
+    Parameters
+    ----------
+    precision : {"auto", "half", "float"}
+        Texture precision; "auto" takes half floats unless they raise eps by more than 1%.
+    tile_shape : (rows, cols), optional
+        Texel tile; the result does not depend on it beyond float32 rounding.
+    """
+    check_precision(precision)
+    nv, nl, height, width, _ = btf.shape
+    if not 1 <= components <= nl:
+        raise BtfclError(f"PCA components must be between 1 and the {nl} lights, "
+                         f"got {components}")
+    slots, table = _layouts(components, nv, nl, height, width)
+    gemm = Gemm(runtime)
+    timer = Timer()
+    tile_shape = tile_shape or btf.default_tile_shape(FIT_TILE_BYTES)
+    grid = btf.tile_grid(tile_shape)
+    eigen = slots.allocate("float")
+    gram = np.zeros((nv, nl, nl))
+    stride = components + 1
+
+    for rows, cols in tqdm(grid, desc="PCA 1/2 Gram", unit="tile", disable=not progress,
+                           leave=False):
+        with timer.phase("read"):
+            tile = btf.read(rows, cols)
+        h, w = tile.shape[2:4]
+        with timer.phase("gram"):
+            mean, centred = _centred(_planar(tile, gemm.vw))
+            gram += gemm.nt(centred.reshape(nv, nl, -1), split=GRAM_SPLIT)
+        means = _images(mean, h, w)
+        for v in range(nv):
+            slots.put(eigen, v * stride, rows, cols, means[v])
+    with timer.phase("eigen"):
+        eigenvalues, basis = leading_eigenvectors(gram, components)   # (V, L, C)
+    project = _Projection(gemm, components, basis)
+    errors = ErrorAccumulator(height, width)
+    for rows, cols in tqdm(grid, desc="PCA 2/2 projection", unit="tile", disable=not progress,
+                           leave=False):
+        with timer.phase("read"):
+            tile = btf.read(rows, cols)
+        h, w = tile.shape[2:4]
+        with timer.phase("projection"):
+            textures, residuals = project(_planar(tile, gemm.vw))
+        for kind, (eps, squared) in residuals.items():
+            errors.add(kind, rows, cols, eps[: h * w].reshape(h, w), squared[: h * w].sum(),
+                       nv * nl)
+        images = _images(textures, h, w)
+        for v in range(nv):
+            for c in range(components):
+                slots.put(eigen, v * stride + 1 + c, rows, cols, images[v, c])
+    largest = max(float(np.abs(a).max()) for a in eigen)
+    chosen = errors.choose_precision(precision, largest < HALF_MAX)
+    weights = np.zeros((nv, nl, table.entries // (nv * nl) * 4))
+    weights[:, :, :components] = basis
+    output_textures = {
+        "eigen": TextureSet(slots, chosen, [a.astype(np.float16 if chosen == "half"
+                                                      else np.float32) for a in eigen],
+                            "slot v*(C+1): mean image of view v; v*(C+1)+c: Eigen-Texture c"),
+        "weights": TextureSet(table, "float", [table.pack(weights.reshape(-1, 4), "float")],
+                              "entry (v*L+l)*ceil(C/4)+q: alpha_{4q..4q+3}(v, l)"),
+        **direction_textures("views", btf.views),
+        **direction_textures("lights", btf.lights),
+    }
+    report = errors.report(chosen)
+    if log:
+        log(f"PCA({components}): eps avg {report['eps_avg']:.5g} ({chosen} textures)")
+    manifest = base_manifest(btf, NAME, {"components": components})
+    manifest["storage"] = {**storage(components, nv, nl, height, width),
+                           **storage_summary(output_textures, height * width)}
+    manifest["fit"] = {**report, "seconds": timer.rounded(),
+                       "eigenvalues": eigenvalues.tolist(), "tile_shape": list(tile_shape)}
+    return ModelOutput(manifest, output_textures)
+
+
+class PcaModel(FittedModel):
+    """Reference decoder of a per-view PCA output."""
+
+    name = NAME
+
+    def __init__(self, *args):
+        super().__init__(*args)
+        self.components = int(self.parameters["components"])
+        eigen = self.textures["eigen"]
+        self._slots, self._eigen = eigen.layout, eigen.arrays
+        table = self.textures["weights"]
+        weights = table.layout.unpack(table.arrays[0]).reshape(
+            len(self.views), len(self.lights), -1)
+        self._weights = weights[:, :, :self.components].astype(np.float64)
+
+    def decode(self, rows: slice, cols: slice, views: np.ndarray,
+               lights: np.ndarray) -> np.ndarray:
+        stride = self.components + 1
+        h, w = rows.stop - rows.start, cols.stop - cols.start
+        out = np.empty((len(views), h, w, 3))
+        for v in np.unique(views):
+            pick = np.nonzero(views == v)[0]
+            images = np.stack([self._slots.get(self._eigen, v * stride + c, rows, cols)
+                               for c in range(stride)]).astype(np.float64)  # (C+1, h, w, 3)
+            alpha = self._weights[v, lights[pick]]                          # (p, C)
+            out[pick] = images[0] + np.einsum("pc,chwk->phwk", alpha, images[1:])
+        return out

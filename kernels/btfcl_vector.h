@@ -1,0 +1,57 @@
+// The vector type of VW floats that the linear-model kernels compute with, and aligned
+// vector loads and stores.
+//
+// Kernels vectorise across independent data by hand: PoCL does not vectorise loops across
+// work-items. Two PoCL 3.0 quirks shape the code: the fma()/mad() builtins and vloadn/vstoren
+// compile to out-of-line scalar calls (several times slower here), so multiply-adds are written
+// as plain `a * b + c` expressions (which become vfmadd) and vectors are accessed through
+// pointer casts. Casts need aligned addresses: buffers start aligned, and every row length,
+// stride and offset passed to these kernels is a multiple of VW.
+#pragma once
+
+#if VW == 4
+#define vecf float4
+#define vecu uint4
+#define as_vecf as_float4
+#define as_vecu as_uint4
+#elif VW == 8
+#define vecf float8
+#define vecu uint8
+#define as_vecf as_float8
+#define as_vecu as_uint8
+#elif VW == 16
+#define vecf float16
+#define vecu uint16
+#define as_vecf as_float16
+#define as_vecu as_uint16
+#else
+#error "define VW as 4, 8 or 16"
+#endif
+
+#define BTFCL_LOAD(p, i) (*(__global const vecf *)((p) + (i)))
+#define BTFCL_STORE(p, i, x) (*(__global vecf *)((p) + (i)) = (x))
+
+inline float btfcl_hsum(vecf v) {
+#if VW == 4
+    return (v.s0 + v.s1) + (v.s2 + v.s3);
+#elif VW == 8
+    float4 h = v.lo + v.hi;
+    return (h.s0 + h.s1) + (h.s2 + h.s3);
+#else
+    float8 h8 = v.lo + v.hi;
+    float4 h = h8.lo + h8.hi;
+    return (h.s0 + h.s1) + (h.s2 + h.s3);
+#endif
+}
+
+// Round to the nearest half float (ties to even) and back, for |x| up to 65504, without the
+// fp16 extension: keep 10 of float's 23 mantissa bits; below 2^-14, where half floats are
+// subnormal, round to a multiple of 2^-24 (adding and subtracting 1.5 * 2^23 rounds to an
+// integer). Matches numpy's float32 -> float16 -> float32.
+inline vecf btfcl_round_half(vecf x) {
+    vecu bits = as_vecu(x);
+    vecf normal = as_vecf((bits + 0x0FFFu + ((bits >> 13) & 1u)) & 0xFFFFE000u);
+    vecf tiny = ((x * 16777216.0f + 12582912.0f) - 12582912.0f) * 5.9604645e-8f;
+    vecu small = as_vecu((bits & 0x7FFFFFFFu) < 0x38800000u);   // |x| < 2^-14
+    return as_vecf((as_vecu(tiny) & small) | (as_vecu(normal) & ~small));
+}
