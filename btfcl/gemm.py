@@ -7,6 +7,8 @@ with its length. ``nn`` computes ``A @ B`` in float32. Both take a leading batch
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pyopencl as cl
 
@@ -33,6 +35,18 @@ def _padded(x: np.ndarray, width: int) -> np.ndarray:
     return np.pad(x, [(0, 0)] * (x.ndim - 1) + [(0, extra)])
 
 
+@dataclass(frozen=True)
+class Operand:
+    """A matrix batch held on the device, rows zero-padded to the vector width.
+
+    ``shape`` is the logical (batch, rows, k); the buffer holds (batch, rows, padded_k).
+    """
+
+    buffer: cl.Buffer
+    shape: tuple[int, int, int]
+    padded_k: int
+
+
 class Gemm:
     """Matrix products on one OpenCL device; programs are built once per runtime.
 
@@ -57,34 +71,36 @@ class Gemm:
         mf = cl.mem_flags
         return cl.Buffer(self.runtime.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=array)
 
-    def nt(self, a: np.ndarray, b: np.ndarray | None = None, split: int = SPLIT) -> np.ndarray:
+    def upload(self, a: np.ndarray) -> Operand:
+        """Keep ``a`` (M, K) or (batch, M, K) on the device for repeated :meth:`nt` calls."""
+        a = _batched(a, "a")
+        padded = _padded(a, self.vw)
+        return Operand(self._buffer(padded), a.shape, padded.shape[2])
+
+    def nt(self, a: np.ndarray | Operand, b: np.ndarray | Operand | None = None,
+           split: int = SPLIT) -> np.ndarray:
         """``a @ b.T`` per batch: a (batch, M, K), b (batch, N, K) -> float64 (batch, M, N).
 
         Without ``b``, the Gram matrices ``a @ a.T`` (``a`` is uploaded once). ``split``
         (a multiple of the vector width) is the length of each float32 partial sum; shorter
-        chunks keep the operands in cache when M and N are small.
+        chunks keep the operands in cache when M and N are small. Operands may be arrays or
+        :meth:`upload` results.
         """
-        gram = b is None
-        a = _batched(a, "a")
-        b = a if gram else _batched(b, "b")
+        a = a if isinstance(a, Operand) else self.upload(a)
+        b = a if b is None else b if isinstance(b, Operand) else self.upload(b)
         if a.shape[0] != b.shape[0] or a.shape[2] != b.shape[2]:
             raise ShapeError(f"nt: shapes {a.shape} and {b.shape} do not match")
-        batch, m, n = a.shape[0], a.shape[1], b.shape[1]
-        a = _padded(a, self.vw)
-        b = a if gram else _padded(b, self.vw)
         if split % self.vw:
             raise ShapeError(f"split {split} must be a multiple of {self.vw}")
-        split = min(split, a.shape[2])
-        splits = -(-a.shape[2] // split)
+        batch, m, n, k = a.shape[0], a.shape[1], b.shape[1], a.padded_k
+        split = min(split, k)
+        splits = -(-k // split)
         out = np.empty((batch * splits, m, n), dtype=np.float32)
         c = cl.Buffer(self.runtime.context, cl.mem_flags.WRITE_ONLY, size=out.nbytes)
         grid = (-(-n // self.tn), -(-m // self.tm), batch * splits)
-        a_buffer = self._buffer(a)
-        b_buffer = a_buffer if gram else self._buffer(b)
-        self._nt(self.runtime.queue, grid, None, a_buffer, b_buffer, c,
-                 np.int32(m), np.int32(n), np.int32(a.shape[2]), np.int32(a.shape[2]),
-                 np.int32(b.shape[2]), np.int32(split), np.int64(m * a.shape[2]),
-                 np.int64(n * b.shape[2]), np.int32(splits))
+        self._nt(self.runtime.queue, grid, None, a.buffer, b.buffer, c,
+                 np.int32(m), np.int32(n), np.int32(k), np.int32(k), np.int32(k),
+                 np.int32(split), np.int64(m * k), np.int64(n * k), np.int32(splits))
         cl.enqueue_copy(self.runtime.queue, out, c)
         return out.reshape(batch, splits, m, n).sum(axis=1, dtype=np.float64)
 

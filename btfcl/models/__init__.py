@@ -5,12 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 from btfcl.errors import BtfclError
-from btfcl.models import pca
+from btfcl.models import lpca, pca
 from btfcl.models.base import FittedModel
 from btfcl.models.output import read_manifest, read_textures
 
-DECODERS: dict[str, type[FittedModel]] = {"pca": pca.PcaModel}
-FITTERS = {"pca": pca.fit}
+DECODERS: dict[str, type[FittedModel]] = {"pca": pca.PcaModel, "lpca": lpca.LpcaModel}
+FITTERS = {"pca": pca.fit, "lpca": lpca.fit}
 
 
 def check_model(name: str) -> str:

@@ -1,0 +1,348 @@
+"""Local PCA (Müller et al. 2003): each texel's apparent BRDF x(v, l, RGB), D = V L 3 values,
+belongs to one of K clusters, each a mean plus C orthonormal Eigen-BRDFs:
+
+    BTF(x, v, l) ~ mu_k(v, l) + sum_c w_c(x) b_kc(v, l),   k = cluster(x).
+
+Fitting runs the generalized Lloyd algorithm on a random subset of texels (by default), then
+assigns and projects every texel in one more pass over the tiles:
+
+1. seeding: k-means++ on the training texels, one PCA per seed's texels;
+2. assignment (OpenCL, ``kernels/lpca.cl`` over products from ``kernels/gemm.cl``): each texel
+   goes to the cluster whose mean and subspace reconstruct it with the smallest squared error;
+3. update (host, float32 BLAS): per cluster the mean and one warm-started subspace iteration
+   with a Rayleigh-Ritz rotation, never forming a D x D covariance;
+4. clusters left empty are re-seeded at the worst-reconstructed texels;
+5. stop when the mean squared error changes by less than ``tolerance`` (relative), or after
+   ``iterations`` rounds.
+
+Textures: ``clusters`` (one uint slot: the cluster id per texel), ``weights`` (ceil(C / 4)
+RGBA slots: w_{4q..4q+3}) and ``bases`` (RGB table: entry ((k (C + 1) + c) V + v) L + l holds
+mu_k(v, l) for c = 0 and b_kc(v, l) for c >= 1).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+import pyopencl as cl
+from tqdm import tqdm
+
+from btfcl.btf import Btf
+from btfcl.errors import BtfclError
+from btfcl.gemm import Gemm, Operand
+from btfcl.models.base import (
+    FIT_TILE_BYTES,
+    ErrorAccumulator,
+    FittedModel,
+    Timer,
+    base_manifest,
+    check_precision,
+)
+from btfcl.models.output import ModelOutput, TextureSet, direction_textures, storage_summary
+from btfcl.opencl import ClRuntime
+from btfcl.textures import SlotLayout, TableLayout
+
+NAME = "lpca"
+HALF_MAX = 65504.0
+INITIAL_SUBSPACE_ITERATIONS = 4
+
+
+def storage(clusters: int, components: int, views: int, lights: int, height: int,
+            width: int) -> dict:
+    """Values and bytes per texel by the paper's rule (Table 2): per texel the cluster index
+    (1 byte) and C weights (2 bytes each); the clusters' Eigen-BRDFs (2 bytes per value)
+    spread over the texels; the cluster means are not counted."""
+    tables = clusters * components * views * lights * 3 / (height * width)
+    return {"paper_values_per_texel": 1 + components + tables,
+            "paper_bytes_per_texel": 1 + 2 * components + 2 * tables}
+
+
+def texel_vectors(tile: np.ndarray) -> np.ndarray:
+    """Apparent BRDFs of a tile (V, L, h, w, 3) as rows (h w, V L 3), ordered (v, l, RGB)."""
+    nv, nl, h, w, _ = tile.shape
+    return np.ascontiguousarray(tile.transpose(2, 3, 0, 1, 4).reshape(h * w, nv * nl * 3))
+
+
+def orthonormal(z: np.ndarray) -> np.ndarray:
+    """An orthonormal basis (D, C) of the columns of z (D, C) (reduced QR)."""
+    q, _ = np.linalg.qr(z)
+    return q
+
+
+def subspace_step(members: np.ndarray, mean: np.ndarray, basis: np.ndarray) -> np.ndarray:
+    """One subspace iteration for the covariance of ``members`` (n, D) started at ``basis``
+    (D, C), then Rayleigh-Ritz, so the columns come out ordered by explained variance.
+    Computes in the precision of ``members``."""
+    dtype = members.dtype
+    centred = members - mean.astype(dtype)
+    basis = orthonormal(centred.T @ (centred @ basis.astype(dtype)))
+    scores = centred @ basis
+    _, vectors = np.linalg.eigh(scores.T.astype(np.float64) @ scores)
+    return (basis @ vectors[:, ::-1].astype(dtype)).astype(dtype)
+
+
+def seed_centres(x: np.ndarray, clusters: int, rng: np.random.Generator) -> np.ndarray:
+    """k-means++ seeding: indices of ``clusters`` rows of x (n, D); each next seed drawn with
+    probability proportional to the squared distance to the nearest seed so far."""
+    norms = np.einsum("nd,nd->n", x, x, dtype=np.float64)
+    seeds = [int(rng.integers(len(x)))]
+    nearest = np.full(len(x), np.inf)
+    for _ in range(1, clusters):
+        s = x[seeds[-1]]
+        distance = norms - 2.0 * (x @ s).astype(np.float64) + float(s @ s)
+        nearest = np.minimum(nearest, np.maximum(distance, 0.0))
+        total = nearest.sum()
+        if total > 0:
+            seeds.append(int(rng.choice(len(x), p=nearest / total)))
+        else:  # fewer distinct texels than clusters: the rest start anywhere
+            seeds.append(int(rng.integers(len(x))))
+    return np.array(seeds)
+
+
+def initial_clusters(x: np.ndarray, clusters: int, components: int,
+                     rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Means (K, D) and bases (K, D, C): k-means++ seeds, texels to the nearest seed, and a
+    PCA of each group by a few subspace iterations from a random start."""
+    seeds = x[seed_centres(x, clusters, rng)]
+    distance = (np.einsum("nd,nd->n", x, x)[:, None] - 2.0 * x @ seeds.T
+                + np.einsum("kd,kd->k", seeds, seeds)[None, :])
+    nearest = distance.argmin(axis=1)
+    d = x.shape[1]
+    means = seeds.copy()
+    bases = np.empty((clusters, d, components), dtype=x.dtype)
+    for k in range(clusters):
+        members = x[nearest == k]
+        if len(members):
+            means[k] = members.mean(axis=0, dtype=np.float64)
+        basis = orthonormal(rng.normal(size=(d, components))).astype(x.dtype)
+        for _ in range(INITIAL_SUBSPACE_ITERATIONS if len(members) > 1 else 0):
+            basis = subspace_step(members, means[k], basis)
+        bases[k] = basis
+    return means, bases
+
+
+class Assigner:
+    """Cluster assignment and projection on OpenCL for fixed means and bases."""
+
+    def __init__(self, gemm: Gemm, means: np.ndarray, bases: np.ndarray):
+        self.gemm = gemm
+        k, d, c = bases.shape
+        self.clusters, self.components = k, c
+        rows = np.concatenate([bases.transpose(0, 2, 1).reshape(k * c, d), means])
+        self.rows = gemm.upload(rows.astype(np.float32))
+        self.mu2 = np.einsum("kd,kd->k", means, means, dtype=np.float64).astype(np.float32)
+        self.mu_b = np.einsum("kd,kdc->kc", means, bases, dtype=np.float64).astype(np.float32)
+        program = gemm.runtime.program("lpca", {"VW": gemm.vw, "CLUSTERS": k,
+                                                "COMPONENTS": c})
+        self._squares = cl.Kernel(program, "row_squares")
+        self._assign = cl.Kernel(program, "lpca_assign")
+
+    def __call__(self, x: np.ndarray | Operand) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Cluster (n,), squared error (n,) and coefficients (n, C) of rows x (n, D)."""
+        rt, mf = self.gemm.runtime, cl.mem_flags
+        x = x if isinstance(x, Operand) else self.gemm.upload(x)
+        n = x.shape[1]
+        proj = self.gemm.nt(x, self.rows)[0].astype(np.float32)
+        squares = cl.Buffer(rt.context, mf.READ_WRITE, size=4 * n)
+        self._squares(rt.queue, (n,), None, x.buffer, np.int32(x.padded_k), squares)
+
+        def upload(a):
+            return cl.Buffer(rt.context, mf.READ_ONLY | mf.COPY_HOST_PTR,
+                             hostbuf=np.ascontiguousarray(a, dtype=np.float32))
+
+        cluster = np.empty(n, np.int32)
+        error = np.empty(n, np.float32)
+        coefficients = np.empty((n, self.components), np.float32)
+        outputs = [cl.Buffer(rt.context, mf.WRITE_ONLY, size=a.nbytes)
+                   for a in (cluster, error, coefficients)]
+        self._assign(rt.queue, (n,), None, upload(proj), squares, upload(self.mu2),
+                     upload(self.mu_b), *outputs)
+        for array, buffer in zip((cluster, error, coefficients), outputs, strict=True):
+            cl.enqueue_copy(rt.queue, array, buffer)
+        return cluster, error, coefficients
+
+
+def update(x: np.ndarray, assignment: np.ndarray, errors: np.ndarray, means: np.ndarray,
+           bases: np.ndarray) -> int:
+    """Lloyd's update in place: each cluster's mean and subspace from its texels; empty
+    clusters re-seeded at the worst-fit texels. Returns the number re-seeded."""
+    counts = np.bincount(assignment, minlength=len(means))
+    worst = iter(np.argsort(-errors, kind="stable"))
+    reseeded = 0
+    for k in range(len(means)):
+        if counts[k] == 0:
+            t = next(worst)
+            means[k] = x[t]
+            bases[k] = bases[assignment[t]]
+            reseeded += 1
+            continue
+        members = x[assignment == k]
+        means[k] = members.mean(axis=0, dtype=np.float64)
+        bases[k] = subspace_step(members, means[k], bases[k])
+    return reseeded
+
+
+def fit(btf: Btf, clusters: int = 32, components: int = 8, training_texels: int = 8192,
+        iterations: int = 30, tolerance: float = 1e-4, seed: int = 0, precision: str = "auto",
+        tile_shape: tuple[int, int] | None = None, runtime: ClRuntime | None = None,
+        progress: bool = False, log: Callable[[str], None] | None = None) -> ModelOutput:
+    """Fit local PCA with ``clusters`` clusters of ``components`` Eigen-BRDFs.
+
+    Parameters
+    ----------
+    training_texels : int
+        Texels the Lloyd iterations run on (a random subset chosen by ``seed``); 0 or more
+        than the material has means all of them.
+    iterations, tolerance : int, float
+        Iteration cap, and the relative change of the mean squared error that ends the fit.
+    precision : {"auto", "half", "float"}
+        Texture precision; "auto" takes half floats unless they raise eps by more than 1%.
+    """
+    check_precision(precision)
+    nv, nl, height, width, _ = btf.shape
+    texels, dim = height * width, nv * nl * 3
+    if clusters < 1 or components < 1 or iterations < 1:
+        raise BtfclError("LPCA needs at least 1 cluster, 1 component and 1 iteration")
+    if components > dim:
+        raise BtfclError(f"LPCA components ({components}) exceed the {dim} values per texel")
+    training = texels if training_texels <= 0 else min(training_texels, texels)
+    if training < clusters:
+        raise BtfclError(f"{clusters} clusters need at least as many training texels; the "
+                         f"material has {texels} and {training} are used for training")
+    rng = np.random.default_rng(seed)
+    gemm = Gemm(runtime)
+    timer = Timer()
+    tile_shape = tile_shape or btf.default_tile_shape(FIT_TILE_BYTES)
+    grid = btf.tile_grid(tile_shape)
+    chosen = np.sort(rng.choice(texels, training, replace=False))
+    x = np.empty((training, dim), dtype=np.float32)
+    for rows, cols in tqdm(grid, desc="LPCA training set", unit="tile", disable=not progress,
+                           leave=False):
+        with timer.phase("read"):
+            tile = btf.read(rows, cols)
+        r, c = np.divmod(chosen, width)
+        inside = (r >= rows.start) & (r < rows.stop) & (c >= cols.start) & (c < cols.stop)
+        local = (r[inside] - rows.start) * (cols.stop - cols.start) + c[inside] - cols.start
+        x[inside] = texel_vectors(tile)[local]
+    with timer.phase("seeding"):
+        centre = x.mean(axis=0, dtype=np.float64).astype(np.float32)
+        x -= centre
+        means, bases = initial_clusters(x, clusters, components, rng)
+    history, reseeds, status = [], 0, "iteration cap"
+    training_rows = gemm.upload(x)
+    bar = tqdm(range(iterations), desc="LPCA Lloyd", unit="it", disable=not progress,
+               leave=False)
+    for _ in bar:
+        with timer.phase("assignment"):
+            assignment, errors, _ = Assigner(gemm, means, bases)(training_rows)
+        objective = float(errors.mean(dtype=np.float64))
+        history.append(objective)
+        bar.set_postfix(mse=f"{objective:.5g}")
+        if log:
+            log(f"LPCA iteration {len(history)}: mean squared error {objective:.6g}")
+        if len(history) > 1 and abs(history[-2] - objective) <= tolerance * history[-2]:
+            status = "converged"
+            break
+        with timer.phase("update"):
+            reseeds += update(x, assignment, errors, means, bases)
+    del training_rows, x
+    assign = Assigner(gemm, means, bases)
+    layouts = {"clusters": SlotLayout.plan(1, height, width, 1),
+               "weights": SlotLayout.plan(math.ceil(components / 4), height, width, 4)}
+    ids = layouts["clusters"].allocate("uint")
+    weights = layouts["weights"].allocate("float")
+    absolute_means = means + centre
+    means_half = absolute_means.astype(np.float16).astype(np.float32)
+    bases_half = bases.astype(np.float16).astype(np.float32)
+    accumulated = ErrorAccumulator(height, width)
+    for rows, cols in tqdm(grid, desc="LPCA projection", unit="tile", disable=not progress,
+                           leave=False):
+        with timer.phase("read"):
+            tile = btf.read(rows, cols)
+        h, w = tile.shape[2:4]
+        data = texel_vectors(tile)
+        with timer.phase("projection"):
+            cluster, _, coefficients = assign(data - centre)
+        with timer.phase("error"):
+            coefficients_half = coefficients.astype(np.float16).astype(np.float32)
+            for kind, mu, basis, coeff in (("float", absolute_means, bases, coefficients),
+                                           ("half", means_half, bases_half,
+                                            coefficients_half)):
+                model = mu[cluster] + np.einsum("nc,ndc->nd", coeff, basis[cluster])
+                residual = (model - data).reshape(h * w, nv * nl, 3)
+                squared = np.einsum("npc,npc->np", residual, residual)
+                accumulated.add(kind, rows, cols,
+                                np.sqrt(squared).sum(axis=1).reshape(h, w),
+                                squared.sum(dtype=np.float64), nv * nl)
+        layouts["clusters"].put(ids, 0, rows, cols, cluster.reshape(h, w, 1))
+        padded = np.zeros((h * w, layouts["weights"].count * 4), np.float32)
+        padded[:, :components] = coefficients
+        for q in range(layouts["weights"].count):
+            layouts["weights"].put(weights, q, rows, cols,
+                                   padded[:, 4 * q:4 * q + 4].reshape(h, w, 4))
+    largest = max(float(np.abs(absolute_means).max()), float(np.abs(bases).max()),
+                  max(float(np.abs(a).max()) for a in weights))
+    chosen_precision = accumulated.choose_precision(precision, largest < HALF_MAX)
+    dtype = np.float16 if chosen_precision == "half" else np.float32
+    table_values = np.concatenate([absolute_means[:, None, :],
+                                   bases.transpose(0, 2, 1)], axis=1)    # (K, C+1, D)
+    table = TableLayout.plan(clusters * (components + 1) * nv * nl, 3)
+    output_textures = {
+        "clusters": TextureSet(layouts["clusters"], "uint", ids, "cluster id of each texel"),
+        "weights": TextureSet(layouts["weights"], chosen_precision,
+                              [a.astype(dtype) for a in weights],
+                              "slot q: weights w_{4q..4q+3} of each texel"),
+        "bases": TextureSet(table, chosen_precision,
+                            [table.pack(table_values.reshape(-1, 3), chosen_precision)],
+                            "entry ((k*(C+1)+c)*V+v)*L+l: mu_k(v,l) (c=0), b_kc(v,l) (c>=1)"),
+        **direction_textures("views", btf.views),
+        **direction_textures("lights", btf.lights),
+    }
+    report = accumulated.report(chosen_precision)
+    if log:
+        log(f"LPCA({clusters}x{components}): eps avg {report['eps_avg']:.5g} "
+            f"({chosen_precision} textures, {len(history)} iterations, {status})")
+    parameters = {"clusters": clusters, "components": components,
+                  "training_texels": training, "iterations": iterations,
+                  "tolerance": tolerance, "seed": seed}
+    manifest = base_manifest(btf, NAME, parameters)
+    manifest["storage"] = {**storage(clusters, components, nv, nl, height, width),
+                           **storage_summary(output_textures, texels)}
+    sizes = np.bincount(layouts["clusters"].get(ids, 0, slice(0, height),
+                                                slice(0, width)).ravel(), minlength=clusters)
+    manifest["fit"] = {**report, "seconds": timer.rounded(), "status": status,
+                       "iterations_run": len(history), "objective": history,
+                       "reseeded_clusters": reseeds, "cluster_sizes": sizes.tolist(),
+                       "tile_shape": list(tile_shape)}
+    return ModelOutput(manifest, output_textures)
+
+
+class LpcaModel(FittedModel):
+    """Reference decoder of a local-PCA output."""
+
+    name = NAME
+
+    def __init__(self, *args):
+        super().__init__(*args)
+        self.clusters = int(self.parameters["clusters"])
+        self.components = int(self.parameters["components"])
+        table = self.textures["bases"]
+        nv, nl = len(self.views), len(self.lights)
+        self._bases = table.layout.unpack(table.arrays[0]).reshape(
+            self.clusters, self.components + 1, nv, nl, 3).astype(np.float64)
+        self._ids = self.textures["clusters"]
+        self._weights = self.textures["weights"]
+
+    def decode(self, rows: slice, cols: slice, views: np.ndarray,
+               lights: np.ndarray) -> np.ndarray:
+        ids = self._ids.layout.get(self._ids.arrays, 0, rows, cols)[..., 0].astype(np.int64)
+        slots = self._weights.layout
+        w = np.concatenate([slots.get(self._weights.arrays, q, rows, cols)
+                            for q in range(slots.count)], axis=-1)[..., :self.components]
+        pairs = self._bases[:, :, views, lights]               # (K, C+1, P, 3)
+        chosen = pairs[ids]                                    # (h, w, C+1, P, 3)
+        values = chosen[:, :, 0] + np.einsum("hwc,hwcpk->hwpk", w.astype(np.float64),
+                                             chosen[:, :, 1:])
+        return values.transpose(2, 0, 1, 3)

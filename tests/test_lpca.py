@@ -1,0 +1,125 @@
+"""Local PCA: the OpenCL assignment against float64, the Lloyd fit, export and decoding."""
+
+import numpy as np
+import pytest
+
+from btfcl import Btf
+from btfcl.errors import BtfclError
+from btfcl.gemm import Gemm
+from btfcl.metrics import evaluate
+from btfcl.models import load_model, lpca, lpca_reference
+from btfcl.models.output import write_model
+from tests.conftest import random_directions
+
+
+def random_clusters(rng, clusters, dim, components):
+    means = rng.normal(size=(clusters, dim)).astype(np.float32)
+    bases = np.stack([np.linalg.qr(rng.normal(size=(dim, components)))[0]
+                      for _ in range(clusters)]).astype(np.float32)
+    return means, bases
+
+
+def clustered_btf(rng, clusters=3, components=2, views=3, lights=4, height=9, width=10,
+                  noise=1e-3) -> tuple[Btf, np.ndarray]:
+    """Texels drawn from ``clusters`` affine subspaces of dimension ``components``."""
+    dim = views * lights * 3
+    means = rng.uniform(0.5, 2.0, (clusters, dim))
+    bases = [np.linalg.qr(rng.normal(size=(dim, components)))[0] for _ in range(clusters)]
+    label = rng.integers(0, clusters, height * width)
+    label[:clusters] = np.arange(clusters)          # every cluster has texels
+    x = np.stack([means[k] + bases[k] @ rng.normal(0, 0.3, components) for k in label])
+    x += rng.normal(0, noise, x.shape)
+    data = x.reshape(height, width, views, lights, 3).transpose(2, 3, 0, 1, 4)
+    btf = Btf.from_array(data, random_directions(rng, views, "views"),
+                         random_directions(rng, lights, "lights"))
+    return btf, label.reshape(height, width)
+
+
+def same_partition(a: np.ndarray, b: np.ndarray) -> bool:
+    pairs = set(zip(a.ravel().tolist(), b.ravel().tolist(), strict=True))
+    return len(pairs) == len(set(a.ravel().tolist())) == len(set(b.ravel().tolist()))
+
+
+@pytest.mark.parametrize(("n", "dim", "clusters", "components"),
+                         [(1, 8, 1, 1), (37, 13, 3, 2), (200, 120, 7, 5)])
+def test_assignment_kernel_matches_float64(rng, n, dim, clusters, components):
+    means, bases = random_clusters(rng, clusters, dim, components)
+    x = (means[rng.integers(0, clusters, n)] + rng.normal(0, 0.5, (n, dim))).astype(np.float32)
+    cluster, error, coefficients = lpca.Assigner(Gemm(), means, bases)(x)
+    ref_cluster, ref_error, ref_coefficients = lpca_reference.assign(
+        x.astype(np.float64), means.astype(np.float64), bases.astype(np.float64))
+    # float32 expansion of the error: accurate to ~1e-6 of |x|^2 (the kernel's comment)
+    scale = np.einsum("nd,nd->n", x, x).max()
+    agree = cluster == ref_cluster
+    assert agree.mean() >= 0.99        # a texel may switch only between near-tied clusters
+    np.testing.assert_allclose(error, ref_error, atol=1e-5 * scale)
+    np.testing.assert_allclose(coefficients[agree], ref_coefficients[agree], atol=1e-4,
+                               rtol=1e-4)
+
+
+def test_fit_recovers_clusters_and_matches_the_float64_reference(rng):
+    btf, label = clustered_btf(rng)
+    output = lpca.fit(btf, clusters=3, components=2, training_texels=0, seed=5,
+                      precision="float", tile_shape=(4, 4))
+    fit = output.manifest["fit"]
+    ids = output.textures["clusters"].arrays[0][0, :9, :10, 0]
+    assert same_partition(ids, label)
+    assert fit["eps_avg"] < 0.01                      # noise 1e-3 per value, 36 values
+    x = lpca.texel_vectors(btf.to_array()).astype(np.float64)
+    x -= x.mean(axis=0)
+    rng_ref = np.random.default_rng(5)
+    rng_ref.choice(90, 90, replace=False)             # the fit's draw of the training set
+    _, _, history = lpca_reference.fit(x, 3, 2, rng=rng_ref)
+    # the objective sits at the noise floor (3e-5); the float32 error expansion resolves
+    # about 1e-6 of |x|^2 there
+    floor = 1e-6 * np.einsum("nd,nd->n", x, x).mean()
+    assert abs(fit["objective"][-1] - history[-1]) <= 1e-3 * history[-1] + floor
+
+
+def test_decoded_output_matches_the_fit_and_is_repeatable(rng, tmp_path):
+    btf, _ = clustered_btf(rng, clusters=4, noise=0.05)
+    output = lpca.fit(btf, clusters=4, components=2, training_texels=60, seed=3)
+    write_model(output, tmp_path / "m")
+    model = load_model(tmp_path / "m")
+    report = evaluate(model.btf(), btf, ciede2000=False)
+    assert report.eps_avg == pytest.approx(output.manifest["fit"]["eps_avg"], rel=1e-5)
+    again = lpca.fit(btf, clusters=4, components=2, training_texels=60, seed=3)
+    np.testing.assert_array_equal(again.textures["clusters"].arrays[0],
+                                  output.textures["clusters"].arrays[0])
+    np.testing.assert_array_equal(again.textures["bases"].arrays[0],
+                                  output.textures["bases"].arrays[0])
+    tiled = lpca.fit(btf, clusters=4, components=2, training_texels=60, seed=3,
+                     tile_shape=(2, 3))
+    np.testing.assert_array_equal(tiled.textures["clusters"].arrays[0],
+                                  output.textures["clusters"].arrays[0])
+    assert tiled.manifest["fit"]["eps_avg"] == pytest.approx(
+        output.manifest["fit"]["eps_avg"], rel=1e-4)
+
+
+def test_more_clusters_than_distinct_texels(rng):
+    distinct = rng.uniform(0, 1, (3, 3, 3, 3))
+    data = np.stack([distinct[i % 3] for i in range(12)], axis=2).reshape(3, 3, 3, 4, 3)
+    btf = Btf.from_array(data, random_directions(rng, 3), random_directions(rng, 3))
+    output = lpca.fit(btf, clusters=6, components=1, training_texels=0, iterations=5)
+    fit = output.manifest["fit"]
+    assert fit["reseeded_clusters"] >= 1
+    assert fit["eps_max"] < 1e-5
+    for texture in output.textures.values():
+        for array in texture.arrays:
+            assert np.all(np.isfinite(array.astype(np.float64)))
+
+
+def test_paper_storage_counts():
+    counts = lpca.storage(32, 8, 81, 81, 256, 256)
+    assert round(counts["paper_values_per_texel"], 1) == 85.9
+    assert round(counts["paper_bytes_per_texel"], 1) == 170.8
+
+
+def test_bad_parameters(rng):
+    btf, _ = clustered_btf(rng)
+    with pytest.raises(BtfclError, match="need at least as many training texels"):
+        lpca.fit(btf, clusters=20, components=2, training_texels=10)
+    with pytest.raises(BtfclError, match="exceed the 36 values per texel"):
+        lpca.fit(btf, clusters=2, components=40)
+    with pytest.raises(BtfclError, match="at least 1 cluster"):
+        lpca.fit(btf, clusters=0)
