@@ -8,6 +8,7 @@ read it as a stream of texel tiles, so memory stays bounded by the tile size.
 from __future__ import annotations
 
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -169,10 +170,26 @@ class Btf:
             for c in range(0, self.width, tile_cols)
         ]
 
-    def tiles(self, tile_shape: tuple[int, int] | None = None) -> Iterator[Tile]:
-        """Stream the BTF as texel tiles of at most ``tile_shape`` (rows, cols)."""
-        for rows, cols in self.tile_grid(tile_shape):
-            yield Tile(rows.start, cols.start, self.read(rows, cols))
+    def tiles(self, tile_shape: tuple[int, int] | None = None,
+              prefetch: bool = False) -> Iterator[Tile]:
+        """Stream the BTF as texel tiles of at most ``tile_shape`` (rows, cols).
+
+        With ``prefetch``, the next tile is read in a background thread while the caller
+        works on the current one (decoders and decompressors release the GIL); two tiles are
+        then in memory at once.
+        """
+        grid = self.tile_grid(tile_shape)
+        if not prefetch:
+            for rows, cols in grid:
+                yield Tile(rows.start, cols.start, self.read(rows, cols))
+            return
+        with ThreadPoolExecutor(max_workers=1) as reader:
+            pending = reader.submit(self.read, *grid[0]) if grid else None
+            for index, (rows, cols) in enumerate(grid):
+                data = pending.result()
+                if index + 1 < len(grid):
+                    pending = reader.submit(self.read, *grid[index + 1])
+                yield Tile(rows.start, cols.start, data)
 
     def image(self, view: int, light: int,
               tile_shape: tuple[int, int] | None = None) -> np.ndarray:

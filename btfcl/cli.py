@@ -125,18 +125,24 @@ def synth(ctx: click.Context, name: str, output: Path, size: int, directions: st
 @click.option("--no-stats", is_flag=True, help="Skip the pass over all values.")
 @click.pass_context
 def info(ctx: click.Context, path: Path, as_json: bool, no_stats: bool) -> None:
-    """Describe a BTF: format, sizes, direction sets, value range."""
-    from btfcl.io import open_btf
-    from btfcl.summary import describe, format_description
+    """Describe a BTF or a fitted model: format, sizes, direction sets, value range."""
+    from btfcl.io import describe_format, open_btf
+    from btfcl.models.output import read_manifest
+    from btfcl.summary import describe, format_description, format_model
 
+    manifest = read_manifest(path) if describe_format(path) == "model" else None
     description = describe(open_btf(path, progress=_progress(ctx)), not no_stats,
                            _progress(ctx))
     description["path"] = str(path)
     if as_json:
+        if manifest is not None:
+            description["manifest"] = manifest
         click.echo(json.dumps(description, indent=2))
-    else:
-        click.echo(f"path        {path}")
-        click.echo(format_description(description))
+        return
+    click.echo(f"path        {path}")
+    if manifest is not None:
+        click.echo(format_model(manifest))
+    click.echo(format_description(description))
 
 
 @main.command()
@@ -169,6 +175,76 @@ def show(ctx: click.Context, path: Path, output: Path, view: str, light: str, sh
     click.echo(f"view {v} ({btf.views.theta_deg[v]:g}, {btf.views.phi_deg[v]:g} deg), light {li}"
                f" ({btf.lights.theta_deg[li]:g}, {btf.lights.phi_deg[li]:g} deg), exposure "
                f"x{used:.3g} -> {output}")
+
+
+MODEL_DEFAULTS = {"pca": {"components": 16}, "lpca": {"components": 8}}
+
+
+@main.command()
+@click.argument("source", type=click.Path(exists=True, path_type=Path))
+@click.option("--model", "model_name", required=True, type=click.Choice(["pca", "lpca"]),
+              help="Model to fit.")
+@click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
+              help="Output folder (textures as EXR and manifest.json).")
+@click.option("--components", type=click.IntRange(min=1), default=None,
+              help="Components: per view for pca (default 16), per cluster for lpca (8).")
+@click.option("--clusters", type=click.IntRange(min=1), default=32, show_default=True,
+              help="lpca: number of clusters.")
+@click.option("--training-texels", type=click.IntRange(min=0), default=8192,
+              show_default=True, help="lpca: texels to train on (0: all).")
+@click.option("--iterations", type=click.IntRange(min=1), default=30, show_default=True,
+              help="lpca: most Lloyd iterations.")
+@click.option("--tolerance", type=click.FloatRange(min=0), default=1e-4, show_default=True,
+              help="lpca: stop when the error changes by less than this, relative.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="lpca: seed of the training subset and the seeding.")
+@click.option("--precision", type=click.Choice(["auto", "half", "float"]), default="auto",
+              show_default=True,
+              help="Texture precision; auto: half floats unless they add over 1% to eps.")
+@click.option("--tile", default=None, metavar="ROWSxCOLS", help="Texel tile size.")
+@click.option("--json", "as_json", is_flag=True, help="Print the fit summary as JSON.")
+@click.pass_context
+def fit(ctx: click.Context, source: Path, model_name: str, output: Path,
+        components: int | None, clusters: int, training_texels: int, iterations: int,
+        tolerance: float, seed: int, precision: str, tile: str | None, as_json: bool) -> None:
+    """Fit MODEL to the BTF at SOURCE and write its textures and manifest."""
+    from btfcl.io import open_btf
+    from btfcl.models import FITTERS
+    from btfcl.models.output import write_model
+    from btfcl.opencl import get_runtime
+
+    runtime = get_runtime(ctx.obj["device"])
+    btf = open_btf(source, progress=_progress(ctx))
+    options = {"components": components or MODEL_DEFAULTS[model_name]["components"],
+               "precision": precision, "tile_shape": _tile_shape(tile), "runtime": runtime,
+               "progress": _progress(ctx)}
+    if model_name == "lpca":
+        options.update(clusters=clusters, training_texels=training_texels,
+                       iterations=iterations, tolerance=tolerance, seed=seed)
+    log = None if ctx.obj["quiet"] or as_json else (lambda line: click.echo(line, err=True))
+    start = time.perf_counter()
+    result = FITTERS[model_name](btf, log=log, **options)
+    write_model(result, output)
+    manifest = result.manifest
+    fit_report, storage = manifest["fit"], manifest["storage"]
+    summary = {"model": model_name, "parameters": manifest["parameters"],
+               "output": str(output), "device": runtime.info.label,
+               "seconds": round(time.perf_counter() - start, 3),
+               "phases": fit_report["seconds"],
+               **{k: fit_report[k] for k in ("eps_avg", "eps_min", "eps_max", "rmse",
+                                             "precision")},
+               "paper_values_per_texel": storage["paper_values_per_texel"],
+               "paper_bytes_per_texel": storage["paper_bytes_per_texel"],
+               "stored_bytes": storage["stored_bytes"]}
+    if as_json:
+        click.echo(json.dumps(summary, indent=2))
+        return
+    parameters = ", ".join(f"{k}={v}" for k, v in manifest["parameters"].items())
+    click.echo(f"{model_name} ({parameters}) -> {output} in {summary['seconds']:.1f} s")
+    click.echo(f"eps avg / min / max  {fit_report['eps_avg']:.5g} / {fit_report['eps_min']:.5g}"
+               f" / {fit_report['eps_max']:.5g} ({fit_report['precision']} textures)")
+    click.echo(f"per texel            {storage['paper_values_per_texel']:.1f} values by the "
+               f"paper's rule; {storage['stored_bytes'] / 2**20:.1f} MiB stored")
 
 
 @main.command(name="eval")

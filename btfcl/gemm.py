@@ -78,16 +78,19 @@ class Gemm:
         return Operand(self._buffer(padded), a.shape, padded.shape[2])
 
     def nt(self, a: np.ndarray | Operand, b: np.ndarray | Operand | None = None,
-           split: int = SPLIT) -> np.ndarray:
+           split: int = SPLIT, offsets: np.ndarray | None = None) -> np.ndarray:
         """``a @ b.T`` per batch: a (batch, M, K), b (batch, N, K) -> float64 (batch, M, N).
 
-        Without ``b``, the Gram matrices ``a @ a.T`` (``a`` is uploaded once). ``split``
+        Without ``b``, the Gram matrices ``a @ a.T`` (``a`` is uploaded once, and only the
+        upper triangle is computed). ``split``
         (a multiple of the vector width) is the length of each float32 partial sum; shorter
         chunks keep the operands in cache when M and N are small. Operands may be arrays or
-        :meth:`upload` results.
+        :meth:`upload` results. ``offsets`` (batch, K) are subtracted from every row of both
+        operands first (column centring).
         """
+        gram = b is None
         a = a if isinstance(a, Operand) else self.upload(a)
-        b = a if b is None else b if isinstance(b, Operand) else self.upload(b)
+        b = a if gram else b if isinstance(b, Operand) else self.upload(b)
         if a.shape[0] != b.shape[0] or a.shape[2] != b.shape[2]:
             raise ShapeError(f"nt: shapes {a.shape} and {b.shape} do not match")
         if split % self.vw:
@@ -97,12 +100,25 @@ class Gemm:
         splits = -(-k // split)
         out = np.empty((batch * splits, m, n), dtype=np.float32)
         c = cl.Buffer(self.runtime.context, cl.mem_flags.WRITE_ONLY, size=out.nbytes)
+        if gram:   # the skipped lower blocks then read back as zeros
+            cl.enqueue_fill_buffer(self.runtime.queue, c, np.float32(0), 0, out.nbytes)
         grid = (-(-n // self.tn), -(-m // self.tm), batch * splits)
+        if offsets is not None:
+            offsets = _padded(np.asarray(offsets, dtype=np.float32).reshape(batch, 1, -1),
+                              self.vw)
+            if offsets.shape[2] != k:
+                raise ShapeError(f"nt: offsets of length {offsets.shape[2]} for K = {k}")
+        centre = self._buffer(offsets if offsets is not None else np.zeros(self.vw, "f4"))
         self._nt(self.runtime.queue, grid, None, a.buffer, b.buffer, c,
                  np.int32(m), np.int32(n), np.int32(k), np.int32(k), np.int32(k),
-                 np.int32(split), np.int64(m * k), np.int64(n * k), np.int32(splits))
+                 np.int32(split), np.int64(m * k), np.int64(n * k), np.int32(splits),
+                 np.int32(offsets is not None), centre, np.int32(gram))
         cl.enqueue_copy(self.runtime.queue, out, c)
-        return out.reshape(batch, splits, m, n).sum(axis=1, dtype=np.float64)
+        result = out.reshape(batch, splits, m, n).sum(axis=1, dtype=np.float64)
+        if gram:   # mirror the computed upper triangle
+            upper = np.triu(result)
+            result = upper + np.triu(upper, 1).transpose(0, 2, 1)
+        return result
 
     def nn(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """``a @ b`` per batch: a (batch, M, K), b (batch, K, N) -> float32 (batch, M, N)."""

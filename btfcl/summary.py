@@ -86,3 +86,32 @@ def format_description(info: dict) -> str:
     if source:
         lines.append("provenance  " + ", ".join(f"{k}={v}" for k, v in source.items()))
     return "\n".join(lines)
+
+
+def format_model(manifest: dict) -> str:
+    """Human-readable lines for a fitted model's manifest."""
+    fit, storage = manifest.get("fit", {}), manifest.get("storage", {})
+    parameters = ", ".join(f"{k}={v}" for k, v in manifest["parameters"].items())
+    lines = [
+        f"model       {manifest['model']} ({parameters})",
+        f"software    btfcl {manifest.get('software', {}).get('version', '?')}, schema "
+        f"{manifest.get('schema_version')}",
+    ]
+    if fit:
+        lines.append(f"fit eps     avg {fit['eps_avg']:.5g}, min {fit['eps_min']:.5g}, max "
+                     f"{fit['eps_max']:.5g} (RMSE {fit['rmse']:.4g}, {fit['precision']} "
+                     "textures)")
+        if "status" in fit:
+            lines.append(f"iterations  {fit['iterations_run']} ({fit['status']})")
+        seconds = fit.get("seconds", {})
+        lines.append(f"fit time    {sum(seconds.values()):.1f} s (" + ", ".join(
+            f"{k} {v:.1f}" for k, v in seconds.items()) + ")")
+    if storage:
+        lines.append(f"per texel   {storage['paper_values_per_texel']:.1f} values, "
+                     f"{storage['paper_bytes_per_texel']:.1f} bytes by the paper's rule; "
+                     f"{storage['stored_bytes_per_texel']:.1f} bytes stored")
+    textures = manifest.get("textures", {})
+    lines.append("textures    " + ", ".join(
+        f"{name} ({entry['precision']}, {sum(len(f) for f in entry['files'])} layers)"
+        for name, entry in textures.items()))
+    return "\n".join(lines)

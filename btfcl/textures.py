@@ -186,7 +186,8 @@ def write_layers(folder: Path, name: str, layers: np.ndarray, precision: str) ->
         file = f"{name}_{index:03d}.exr"
         pixels = {CHANNELS[c]: np.ascontiguousarray(layer[..., c], PRECISIONS[precision])
                   for c in range(channels)}
-        header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+        # uncompressed: model textures are noise-like, ZIP saved 20% at 16x the write time
+        header = {"compression": OpenEXR.NO_COMPRESSION, "type": OpenEXR.scanlineimage}
         OpenEXR.File(header, pixels).write(str(folder / file))
         files.append(file)
     return files

@@ -1,6 +1,10 @@
 // Dense single-precision matrix products for the linear models.
 //
-//   gemm_nt: C[b][s][m][n] = sum over k in split s of A[b][m][k] * B[b][n][k]
+//   gemm_nt: C[b][s][m][n] = sum over k in split s of (A[b][m][k] - u[b][k]) (B[b][n][k] - u[b][k])
+//            with u = 0, or with `centre` set, u the row `offsets` (one row of K per batch),
+//            which centres the columns of a Gram matrix without a centred copy of A.
+//            With `upper` set (Gram matrices, A = B), blocks strictly below the diagonal
+//            are skipped and left unwritten; the host mirrors the upper triangle.
 //   gemm_nn: C[b][m][n]    = sum over k of A[b][m][k] * B[b][k][n]
 //
 // Row-major operands; b is a batch index with element strides STRIDE_A / STRIDE_B / STRIDE_C
@@ -16,14 +20,16 @@
 __kernel void gemm_nt(__global const float *a, __global const float *b, __global float *c,
                       const int m_total, const int n_total, const int k_total,
                       const int lda, const int ldb, const int split,
-                      const long stride_a, const long stride_b, const int splits) {
+                      const long stride_a, const long stride_b, const int splits,
+                      const int centre, __global const float *offsets, const int upper) {
     const int n0 = get_global_id(0) * TN;
     const int m0 = get_global_id(1) * TM;
     const int batch = get_global_id(2) / splits;
     const int chunk = get_global_id(2) % splits;
-    if (n0 >= n_total || m0 >= m_total) return;
+    if (n0 >= n_total || m0 >= m_total || (upper && n0 + TN <= m0)) return;
     a += batch * stride_a;
     b += batch * stride_b;
+    offsets += batch * lda;
     const int k_begin = chunk * split;
     const int k_end = min(k_begin + split, k_total);
     vecf acc[TM][TN];
@@ -36,10 +42,11 @@ __kernel void gemm_nt(__global const float *a, __global const float *b, __global
     for (int k = k_begin; k < k_end; k += VW) {
         // (unrolled by the compiler: TM and TN are build-time constants)
         vecf va[TM], vb[TN];
+        const vecf u = centre ? BTFCL_LOAD(offsets, k) : (vecf)(0.0f);
         #pragma unroll
-        for (int i = 0; i < TM; ++i) va[i] = BTFCL_LOAD(a, row_a[i] + k);
+        for (int i = 0; i < TM; ++i) va[i] = BTFCL_LOAD(a, row_a[i] + k) - u;
         #pragma unroll
-        for (int j = 0; j < TN; ++j) vb[j] = BTFCL_LOAD(b, row_b[j] + k);
+        for (int j = 0; j < TN; ++j) vb[j] = BTFCL_LOAD(b, row_b[j] + k) - u;
         #pragma unroll
         for (int i = 0; i < TM; ++i)
             #pragma unroll

@@ -51,3 +51,13 @@ def test_two_dimensional_inputs_and_shape_errors(rng, gemm):
         gemm.nn(a, b)
     with pytest.raises(ShapeError, match=r"\(M, K\) or \(batch, M, K\)"):
         gemm.nt(np.zeros(3), b)
+
+
+def test_centred_gram(rng, gemm):
+    a = rng.normal(3.0, 1.0, size=(3, 9, 1001)).astype(np.float32)
+    mean = a.mean(axis=1)
+    centred = a - mean[:, None, :]
+    np.testing.assert_allclose(gemm.nt(a, offsets=mean), nt_reference(centred, centred),
+                               rtol=1e-5, atol=1e-3)
+    with pytest.raises(ShapeError, match="offsets of length"):
+        gemm.nt(a, offsets=mean[:, :100])

@@ -1,7 +1,8 @@
 """Readers and writers for every BTF format btfcl knows (docs/formats.md).
 
 ``open_btf`` recognises a path by its form: ``*.npz``, ``*.btf`` (Bonn binary), a zarr store
-folder, or a folder / ``*.zip`` of (view, light) images. ``save_btf`` writes ``*.npz``,
+folder, a fitted model's output folder (decoded at its measured directions), or a folder /
+``*.zip`` of (view, light) images. ``save_btf`` writes ``*.npz``,
 ``*.zarr`` (chunked store) or a folder of EXR images (a name without suffix or ending in
 ``.exr``).
 """
@@ -29,6 +30,8 @@ def describe_format(path: str | Path) -> str:
     if path.is_dir():
         if is_store(path):
             return "store"
+        if (path / "manifest.json").is_file():
+            return "model"
         if suffix == ".zarr":
             raise FormatError(f"{path}: a .zarr folder without zarr.json is not a readable "
                               "store (interrupted copy?)")
@@ -54,6 +57,10 @@ def open_btf(path: str | Path, progress: bool = False) -> Btf:
         return read_ubo_btf(path)
     if kind == "store":
         return read_store(path)
+    if kind == "model":
+        from btfcl.models import load_model
+
+        return load_model(path).btf()
     return read_image_set(path, progress=progress)  # image-set and exr-folder
 
 

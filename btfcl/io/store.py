@@ -1,8 +1,10 @@
 """The chunked on-disk store: a zarr v3 group holding one BTF larger than memory.
 
 Layout: array ``data`` of shape (V, L, H, W, 3), chunked (1, L, tile rows, tile cols, 3) so a
-texel tile reads V chunks and a view is written once per chunk; group attributes hold the
-direction sets (with their triangulations), ``value_scale`` and ``provenance``.
+texel tile reads V chunks and a view is written once per chunk, compressed with Blosc/LZ4 and
+byte shuffling (faster to read than zarr's default zstd at a similar ratio on BTF data);
+group attributes hold the direction sets (with their triangulations), ``value_scale`` and
+``provenance``.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import zarr
+from zarr.codecs import BloscCodec
 
 from btfcl.btf import ArraySource, Btf
 from btfcl.directions import DirectionSet
@@ -20,6 +23,7 @@ from btfcl.io.atomic import atomic_output
 STORE_FORMAT = "btfcl-store"
 STORE_VERSION = 1
 DEFAULT_CHUNK = (32, 32)
+CODEC = BloscCodec(cname="lz4", clevel=5, shuffle="shuffle")
 
 
 def is_store(path: Path) -> bool:
@@ -109,7 +113,8 @@ class StoreWriter:
         group = zarr.open_group(str(temporary), mode="w")
         group.attrs.update(self._attrs)
         self.data = group.create_array("data", shape=self.shape, chunks=self._chunk,
-                                       dtype=self._dtype, fill_value=np.nan)
+                                       dtype=self._dtype, fill_value=np.nan,
+                                       compressors=CODEC)
         return self
 
     def __exit__(self, *exc) -> None:

@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import time
 from abc import ABC, abstractmethod
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
-from btfcl.btf import Btf
+from btfcl.btf import Btf, Tile
 from btfcl.directions import DirectionSet
 from btfcl.errors import BtfclError
 from btfcl.models.output import TextureSet, read_manifest, read_textures
@@ -46,6 +48,22 @@ class Timer:
 
     def rounded(self) -> dict[str, float]:
         return {k: round(v, 3) for k, v in self.seconds.items()}
+
+
+def timed_tiles(btf: Btf, tile_shape: tuple[int, int], timer: Timer, description: str,
+                progress: bool) -> Iterator[Tile]:
+    """The BTF's tiles, read ahead in a background thread; time spent waiting for data
+    counts as the "read" phase."""
+    tiles = btf.tiles(tile_shape, prefetch=True)
+    with tqdm(total=len(btf.tile_grid(tile_shape)), desc=description, unit="tile",
+              disable=not progress, leave=False) as bar:
+        while True:
+            with timer.phase("read"):
+                tile = next(tiles, None)
+            if tile is None:
+                return
+            yield tile
+            bar.update()
 
 
 class ErrorAccumulator:

@@ -39,6 +39,7 @@ from btfcl.models.base import (
     Timer,
     base_manifest,
     check_precision,
+    timed_tiles,
 )
 from btfcl.models.output import ModelOutput, TextureSet, direction_textures, storage_summary
 from btfcl.opencl import ClRuntime
@@ -164,6 +165,17 @@ class Assigner:
         return cluster, error, coefficients
 
 
+def reconstruct(cluster: np.ndarray, coefficients: np.ndarray, means: np.ndarray,
+                bases: np.ndarray) -> np.ndarray:
+    """Texels (n, D) from their clusters (n,), coefficients (n, C), the clusters' means
+    (K, D) and bases (K, D, C); one matrix product per cluster."""
+    out = np.empty((len(cluster), means.shape[1]), dtype=np.float32)
+    for k in np.unique(cluster):
+        members = cluster == k
+        out[members] = means[k] + coefficients[members] @ bases[k].T
+    return out
+
+
 def update(x: np.ndarray, assignment: np.ndarray, errors: np.ndarray, means: np.ndarray,
            bases: np.ndarray) -> int:
     """Lloyd's update in place: each cluster's mean and subspace from its texels; empty
@@ -215,17 +227,14 @@ def fit(btf: Btf, clusters: int = 32, components: int = 8, training_texels: int 
     gemm = Gemm(runtime)
     timer = Timer()
     tile_shape = tile_shape or btf.default_tile_shape(FIT_TILE_BYTES)
-    grid = btf.tile_grid(tile_shape)
     chosen = np.sort(rng.choice(texels, training, replace=False))
     x = np.empty((training, dim), dtype=np.float32)
-    for rows, cols in tqdm(grid, desc="LPCA training set", unit="tile", disable=not progress,
-                           leave=False):
-        with timer.phase("read"):
-            tile = btf.read(rows, cols)
-        r, c = np.divmod(chosen, width)
+    r, c = np.divmod(chosen, width)
+    for tile in timed_tiles(btf, tile_shape, timer, "LPCA training set", progress):
+        rows, cols = tile.rows, tile.cols
         inside = (r >= rows.start) & (r < rows.stop) & (c >= cols.start) & (c < cols.stop)
         local = (r[inside] - rows.start) * (cols.stop - cols.start) + c[inside] - cols.start
-        x[inside] = texel_vectors(tile)[local]
+        x[inside] = texel_vectors(tile.data)[local]
     with timer.phase("seeding"):
         centre = x.mean(axis=0, dtype=np.float64).astype(np.float32)
         x -= centre
@@ -257,12 +266,10 @@ def fit(btf: Btf, clusters: int = 32, components: int = 8, training_texels: int 
     means_half = absolute_means.astype(np.float16).astype(np.float32)
     bases_half = bases.astype(np.float16).astype(np.float32)
     accumulated = ErrorAccumulator(height, width)
-    for rows, cols in tqdm(grid, desc="LPCA projection", unit="tile", disable=not progress,
-                           leave=False):
-        with timer.phase("read"):
-            tile = btf.read(rows, cols)
-        h, w = tile.shape[2:4]
-        data = texel_vectors(tile)
+    for tile in timed_tiles(btf, tile_shape, timer, "LPCA projection", progress):
+        rows, cols = tile.rows, tile.cols
+        h, w = tile.data.shape[2:4]
+        data = texel_vectors(tile.data)
         with timer.phase("projection"):
             cluster, _, coefficients = assign(data - centre)
         with timer.phase("error"):
@@ -270,9 +277,9 @@ def fit(btf: Btf, clusters: int = 32, components: int = 8, training_texels: int 
             for kind, mu, basis, coeff in (("float", absolute_means, bases, coefficients),
                                            ("half", means_half, bases_half,
                                             coefficients_half)):
-                model = mu[cluster] + np.einsum("nc,ndc->nd", coeff, basis[cluster])
-                residual = (model - data).reshape(h * w, nv * nl, 3)
-                squared = np.einsum("npc,npc->np", residual, residual)
+                residual = reconstruct(cluster, coeff, mu, basis)
+                residual -= data
+                squared = np.square(residual).reshape(h * w, nv * nl, 3).sum(axis=2)
                 accumulated.add(kind, rows, cols,
                                 np.sqrt(squared).sum(axis=1).reshape(h, w),
                                 squared.sum(dtype=np.float64), nv * nl)

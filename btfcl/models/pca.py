@@ -22,7 +22,6 @@ from collections.abc import Callable
 
 import numpy as np
 import pyopencl as cl
-from tqdm import tqdm
 
 from btfcl.btf import Btf
 from btfcl.errors import BtfclError
@@ -34,6 +33,7 @@ from btfcl.models.base import (
     Timer,
     base_manifest,
     check_precision,
+    timed_tiles,
 )
 from btfcl.models.output import ModelOutput, TextureSet, direction_textures, storage_summary
 from btfcl.opencl import ClRuntime
@@ -66,12 +66,6 @@ def _planar(tile: np.ndarray, width: int) -> np.ndarray:
     planar = np.zeros((nv, nl, 3, n), dtype=np.float32)
     planar[..., : h * w] = tile.reshape(nv, nl, h * w, 3).transpose(0, 1, 3, 2)
     return planar
-
-
-def _centred(planar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Mean over lights (V, 3, n) and the centred light images (V, L, 3, n)."""
-    mean = planar.mean(axis=1, dtype=np.float64).astype(np.float32)
-    return mean, np.subtract(planar, mean[:, None], dtype=np.float32)
 
 
 def _images(planar: np.ndarray, h: int, w: int) -> np.ndarray:
@@ -146,40 +140,33 @@ def fit(btf: Btf, components: int = 16, precision: str = "auto",
     gemm = Gemm(runtime)
     timer = Timer()
     tile_shape = tile_shape or btf.default_tile_shape(FIT_TILE_BYTES)
-    grid = btf.tile_grid(tile_shape)
     eigen = slots.allocate("float")
     gram = np.zeros((nv, nl, nl))
     stride = components + 1
 
-    for rows, cols in tqdm(grid, desc="PCA 1/2 Gram", unit="tile", disable=not progress,
-                           leave=False):
-        with timer.phase("read"):
-            tile = btf.read(rows, cols)
-        h, w = tile.shape[2:4]
+    for tile in timed_tiles(btf, tile_shape, timer, "PCA 1/2 Gram", progress):
+        h, w = tile.data.shape[2:4]
         with timer.phase("gram"):
-            mean, centred = _centred(_planar(tile, gemm.vw))
-            gram += gemm.nt(centred.reshape(nv, nl, -1), split=GRAM_SPLIT)
-        means = _images(mean, h, w)
+            x = tile.data.reshape(nv, nl, -1)       # column order does not matter here
+            mean = x.mean(axis=1, dtype=np.float64).astype(np.float32)
+            gram += gemm.nt(x, split=GRAM_SPLIT, offsets=mean)
         for v in range(nv):
-            slots.put(eigen, v * stride, rows, cols, means[v])
+            slots.put(eigen, v * stride, tile.rows, tile.cols, mean[v].reshape(h, w, 3))
     with timer.phase("eigen"):
         eigenvalues, basis = leading_eigenvectors(gram, components)   # (V, L, C)
     project = _Projection(gemm, components, basis)
     errors = ErrorAccumulator(height, width)
-    for rows, cols in tqdm(grid, desc="PCA 2/2 projection", unit="tile", disable=not progress,
-                           leave=False):
-        with timer.phase("read"):
-            tile = btf.read(rows, cols)
-        h, w = tile.shape[2:4]
+    for tile in timed_tiles(btf, tile_shape, timer, "PCA 2/2 projection", progress):
+        h, w = tile.data.shape[2:4]
         with timer.phase("projection"):
-            textures, residuals = project(_planar(tile, gemm.vw))
+            textures, residuals = project(_planar(tile.data, gemm.vw))
         for kind, (eps, squared) in residuals.items():
-            errors.add(kind, rows, cols, eps[: h * w].reshape(h, w), squared[: h * w].sum(),
-                       nv * nl)
+            errors.add(kind, tile.rows, tile.cols, eps[: h * w].reshape(h, w),
+                       squared[: h * w].sum(), nv * nl)
         images = _images(textures, h, w)
         for v in range(nv):
             for c in range(components):
-                slots.put(eigen, v * stride + 1 + c, rows, cols, images[v, c])
+                slots.put(eigen, v * stride + 1 + c, tile.rows, tile.cols, images[v, c])
     largest = max(float(np.abs(a).max()) for a in eigen)
     chosen = errors.choose_precision(precision, largest < HALF_MAX)
     weights = np.zeros((nv, nl, table.entries // (nv * nl) * 4))

@@ -1,0 +1,203 @@
+"""Host side of the GLSL runtime: shader sources for a fitted model, and moderngl loading.
+
+``fragment_source(manifest, target)`` assembles a complete fragment shader (version and
+precision lines, configuration macros, the ``runtime_glsl`` snippets the model needs, resource
+declarations and a ``main`` that evaluates the model at ``gl_FragCoord``) for GLSL 330 core
+(``"330"``), GLSL ES 300 (``"es300"``) or Vulkan GLSL 450 (``"vk450"``). Engines write their
+own host code the same way; the snippets declare no resources. ``RuntimeModel`` uploads an
+output folder's textures to a moderngl context and renders the model into a float texture,
+which the tests compare with the NumPy reference decoder.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from btfcl.errors import BtfclError
+from btfcl.models.output import read_manifest, read_textures
+from btfcl.resources import glsl_dir
+
+TARGETS = {
+    "330": "#version 330 core\n",
+    "es300": ("#version 300 es\nprecision highp float;\nprecision highp int;\n"
+              "precision highp sampler2DArray;\nprecision highp usampler2D;\n"),
+    "vk450": "#version 450\n",
+}
+SNIPPETS = {"pca": ("btf_common.glsl", "btf_pca.glsl"),
+            "lpca": ("btf_common.glsl", "btf_lpca.glsl")}
+DIRECTION_TEXTURES = ("lookup_views", "triangles_views", "lookup_lights", "triangles_lights")
+
+VERTEX_SHADER = """#version 330 core
+in vec2 position;
+void main() { gl_Position = vec4(position, 0.0, 1.0); }
+"""
+
+
+@dataclass(frozen=True)
+class Sampler:
+    """A sampler the host declares: texture name, GLSL type and array length (0: none)."""
+
+    texture: str
+    glsl_type: str
+    count: int = 0
+
+    @property
+    def uniform(self) -> str:
+        return f"btf_{self.texture}"
+
+
+def _samplers(manifest: dict) -> list[Sampler]:
+    textures = manifest["textures"]
+    direction = [Sampler(name, "usampler2D" if name.startswith("lookup") else "sampler2DArray")
+                 for name in DIRECTION_TEXTURES]
+    model = manifest["model"]
+    if model == "pca":
+        arrays = len(textures["eigen"]["files"])
+        own = [Sampler("eigen", "sampler2DArray", arrays), Sampler("weights", "sampler2DArray")]
+    elif model == "lpca":
+        own = [Sampler("clusters", "usampler2D"), Sampler("weights", "sampler2DArray"),
+               Sampler("bases", "sampler2DArray")]
+    else:
+        raise BtfclError(f"the GLSL runtime has no evaluation for model {model!r}")
+    return own + direction
+
+
+def _call(manifest: dict, params: str) -> str:
+    """The snippet call evaluating the model; ``params`` prefixes the scalar uniforms."""
+    directions = ", ".join(f"btf_{n}" for n in DIRECTION_TEXTURES)
+    tail = f"uv, normalize({params}view), normalize({params}light)"
+    if manifest["model"] == "pca":
+        return (f"btf_pca(btf_eigen, btf_weights, {directions}, {params}size, "
+                f"{params}components, {params}lights, {tail})")
+    return (f"btf_lpca(btf_clusters, btf_weights, btf_bases, {directions}, {params}size, "
+            f"{params}components, {params}views, {params}lights, {tail})")
+
+
+def snippets(model: str) -> str:
+    """The ``runtime_glsl`` sources a model needs, in dependency order."""
+    return "\n".join((glsl_dir() / name).read_text() for name in SNIPPETS[model])
+
+
+def defines(manifest: dict) -> str:
+    """Configuration macros for the snippets, from the manifest."""
+    if manifest["model"] == "pca":
+        return f"#define BTF_PCA_ARRAYS {len(manifest['textures']['eigen']['files'])}\n"
+    return ""
+
+
+def fragment_source(manifest: dict, target: str = "330") -> str:
+    """A complete fragment shader that writes the model's RGB for each pixel of a W x H
+    target (pixel centres at the texels' uv), for the view and light set as uniforms."""
+    if target not in TARGETS:
+        raise BtfclError(f"unknown GLSL target {target!r}; choose {', '.join(TARGETS)}")
+    samplers = _samplers(manifest)
+    if target == "vk450":
+        declarations = ("layout(std140, set = 0, binding = 0) uniform BtfParameters {\n"
+                        "    vec4 view;\n    vec4 light;\n    ivec2 size;\n    int components;"
+                        "\n    int views;\n    int lights;\n} btf;\n")
+        for binding, s in enumerate(samplers, start=1):
+            suffix = f"[{s.count}]" if s.count else ""
+            declarations += (f"layout(set = 0, binding = {binding}) uniform {s.glsl_type} "
+                             f"{s.uniform}{suffix};\n")
+        declarations += "layout(location = 0) out vec4 btf_color;\n"
+        call = _call(manifest, "btf.").replace("btf.view)", "btf.view.xyz)") \
+            .replace("btf.light)", "btf.light.xyz)")
+        size = "btf.size"
+    else:
+        declarations = ("uniform vec3 btf_view;\nuniform vec3 btf_light;\nuniform ivec2 "
+                        "btf_size;\nuniform int btf_components;\nuniform int btf_views;\n"
+                        "uniform int btf_lights;\n")
+        for s in samplers:
+            suffix = f"[{s.count}]" if s.count else ""
+            declarations += f"uniform {s.glsl_type} {s.uniform}{suffix};\n"
+        declarations += "out vec4 btf_color;\n"
+        call = _call(manifest, "btf_")
+        size = "btf_size"
+    main = (f"void main() {{\n    vec2 uv = gl_FragCoord.xy / vec2({size});\n"
+            f"    btf_color = vec4({call}, 1.0);\n}}\n")
+    return (TARGETS[target] + defines(manifest) + snippets(manifest["model"]) + "\n"
+            + declarations + main)
+
+
+def standalone_context():
+    """A headless moderngl context (EGL), or a BtfclError saying what is missing."""
+    import moderngl
+
+    try:
+        return moderngl.create_context(standalone=True, backend="egl", require=330)
+    except Exception as error:   # moderngl raises plain exceptions when EGL is missing
+        raise BtfclError(
+            f"no headless OpenGL 3.3 context ({error}); install Mesa's EGL "
+            "(Debian: libegl1 libgl1-mesa-dri)"
+        ) from None
+
+
+class RuntimeModel:
+    """A fitted model's textures on a moderngl context, with a program that evaluates it."""
+
+    def __init__(self, ctx, path: str | Path):
+        import moderngl
+
+        self.ctx = ctx
+        self.path = Path(path)
+        self.manifest = read_manifest(self.path)
+        self.height, self.width = int(self.manifest["height"]), int(self.manifest["width"])
+        textures = read_textures(self.path, self.manifest)
+        self.samplers = _samplers(self.manifest)
+        self.textures = {}
+        for sampler in self.samplers:
+            texture = textures[sampler.texture]
+            uploaded = []
+            for array in texture.arrays:
+                layers, rows, cols, channels = array.shape
+                dtype = {"half": "f2", "float": "f4", "uint": "u4"}[texture.precision]
+                if sampler.glsl_type == "usampler2D":
+                    gl_texture = ctx.texture((cols, rows), channels, array[0].tobytes(),
+                                             dtype=dtype)
+                else:
+                    gl_texture = ctx.texture_array((cols, rows, layers), channels,
+                                                   array.tobytes(), dtype=dtype)
+                gl_texture.filter = (moderngl.NEAREST, moderngl.NEAREST)
+                uploaded.append(gl_texture)
+            self.textures[sampler.texture] = uploaded
+        self.program = ctx.program(vertex_shader=VERTEX_SHADER,
+                                   fragment_shader=fragment_source(self.manifest, "330"))
+        quad = np.array([-1, -1, 1, -1, -1, 1, 1, 1], dtype="f4")
+        self._quad = ctx.vertex_array(self.program, [(ctx.buffer(quad.tobytes()), "2f",
+                                                      "position")])
+        self._target = ctx.texture((self.width, self.height), 4, dtype="f4")
+        self._framebuffer = ctx.framebuffer(color_attachments=[self._target])
+        self._bind()
+
+    def _bind(self) -> None:
+        unit = 0
+        for sampler in self.samplers:
+            units = []
+            for texture in self.textures[sampler.texture]:
+                texture.use(location=unit)
+                units.append(unit)
+                unit += 1
+            if sampler.uniform in self.program:
+                uniform = self.program[sampler.uniform]
+                uniform.value = units if uniform.array_length > 1 else units[0]
+        values = {"btf_size": (self.width, self.height),
+                  "btf_components": int(self.manifest["parameters"]["components"]),
+                  "btf_views": len(self.manifest["views"]["theta_deg"]),
+                  "btf_lights": len(self.manifest["lights"]["theta_deg"])}
+        for name, value in values.items():
+            if name in self.program:
+                self.program[name].value = value
+
+    def render(self, view, light) -> np.ndarray:
+        """The model for unit directions ``view`` and ``light`` at every texel: float32
+        (H, W, 3), rows top to bottom like the material."""
+        self.program["btf_view"].value = tuple(float(x) for x in view)
+        self.program["btf_light"].value = tuple(float(x) for x in light)
+        self._bind()
+        self._framebuffer.use()
+        self._quad.render(mode=self.ctx.TRIANGLE_STRIP)
+        pixels = np.frombuffer(self._framebuffer.read(components=4, dtype="f4"), "f4")
+        return pixels.reshape(self.height, self.width, 4)[::-1, :, :3].copy()

@@ -1,0 +1,98 @@
+// btfcl runtime: shared helpers. Every function takes its textures and sizes as arguments.
+//
+// Conventions (btfcl DESIGN.md): directions are unit vectors in the texel's local frame
+// (z = surface normal, x along u, y along v, pointing away from the surface). Texel (col,
+// row) of an H x W material covers uv = ((col + 0.5) / W, 1 - (row + 0.5) / H) at its
+// centre; uv repeats.
+#ifndef BTF_COMMON_GLSL
+#define BTF_COMMON_GLSL
+
+// Texel (col, row) holding uv for a material of `size` = (W, H) texels, with wrapping.
+ivec2 btf_texel(vec2 uv, ivec2 size) {
+    vec2 f = fract(uv);
+    ivec2 texel = ivec2(floor(vec2(f.x, 1.0 - f.y) * vec2(size)));
+    return clamp(texel, ivec2(0), size - 1);   // f.y == 0 maps to the last row
+}
+
+// Entry `entry` of a table texture (btfcl textures.py, "tables"): entries fill each layer
+// row by row.
+vec4 btf_table_fetch(sampler2DArray table, int entry) {
+    ivec3 size = textureSize(table, 0);
+    int per_layer = size.x * size.y;
+    int layer = entry / per_layer;
+    int rest = entry - layer * per_layer;
+    return texelFetch(table, ivec3(rest % size.x, rest / size.x, layer), 0);
+}
+
+// Where texel `texel` of slot `slot` lies (btfcl textures.py, "slots"): .xy the texel of
+// the layer, .z the layer within its array, .w the array. `extent` is the size of array 0
+// (textureSize), `size` the material's (W, H).
+ivec4 btf_slot_address(ivec3 extent, ivec2 size, int slot, ivec2 texel) {
+    ivec2 tiles = extent.xy / size;
+    int per_layer = tiles.x * tiles.y;
+    int layer = slot / per_layer;
+    int tile = slot - layer * per_layer;
+    ivec2 origin = ivec2(tile % tiles.x, tile / tiles.x) * size;
+    return ivec4(origin + texel, layer % extent.z, layer / extent.z);
+}
+
+// Parabolic projection of a unit direction onto the unit disc: (x, y) / (1 + z). Directions
+// below the horizon map onto the horizon circle; straight down maps to (1, 0).
+vec2 btf_parabolic(vec3 d) {
+    if (d.z >= 0.0) return d.xy / (1.0 + d.z);
+    float r = length(d.xy);
+    return r > 0.0 ? d.xy / r : vec2(1.0, 0.0);
+}
+
+// Barycentric weights of p in triangle (a, b, c); (1, 0, 0) for a degenerate triangle
+// (a direction set of a single direction).
+vec3 btf_barycentric(vec2 p, vec2 a, vec2 b, vec2 c) {
+    vec2 e1 = b - a, e2 = c - a, d = p - a;
+    float det = e1.x * e2.y - e1.y * e2.x;
+    if (abs(det) < 1e-12) return vec3(1.0, 0.0, 0.0);
+    float wb = (d.x * e2.y - d.y * e2.x) / det;
+    float wc = (e1.x * d.y - e1.y * d.x) / det;
+    return vec3(1.0 - wb - wc, wb, wc);
+}
+
+// Weights of the point of triangle (a, b, c) closest to p, for p outside it: the nearest of
+// the projections onto the three edges (the first on ties).
+vec3 btf_closest_point_weights(vec2 p, vec2 a, vec2 b, vec2 c) {
+    vec2 corners[3] = vec2[3](a, b, c);
+    float best = 1e30;
+    vec3 weights = vec3(1.0, 0.0, 0.0);
+    for (int i = 0; i < 3; ++i) {
+        int j = (i + 1) % 3;
+        vec2 edge = corners[j] - corners[i];
+        float t = clamp(dot(p - corners[i], edge) / max(dot(edge, edge), 1e-30), 0.0, 1.0);
+        vec2 q = corners[i] + t * edge - p;
+        float distance = dot(q, q);
+        if (distance < best) {
+            best = distance;
+            weights = vec3(0.0);
+            weights[i] = 1.0 - t;
+            weights[j] = t;
+        }
+    }
+    return weights;
+}
+
+// The three measured directions to blend for `dir`, and their weights (non-negative, sum 1).
+// `lut`: triangle id per cell of the parabolic disc [-1, 1]^2 (nearest cell); `triangles`:
+// per triangle t the table entries 3t (A.xy, B.xy), 3t + 1 (C.xy), 3t + 2 (the indices).
+// Matches btfcl's Triangulation.lookup_weights: the cell's triangle, or its closest point.
+void btf_direction_weights(usampler2D lut, sampler2DArray triangles, vec3 dir,
+                           out ivec3 ids, out vec3 weights) {
+    vec2 p = btf_parabolic(dir);
+    ivec2 cells = textureSize(lut, 0);
+    ivec2 cell = clamp(ivec2(floor((p + 1.0) * 0.5 * vec2(cells))), ivec2(0), cells - 1);
+    int t = int(texelFetch(lut, cell, 0).r);
+    vec4 ab = btf_table_fetch(triangles, 3 * t);
+    vec2 c = btf_table_fetch(triangles, 3 * t + 1).xy;
+    ids = ivec3(btf_table_fetch(triangles, 3 * t + 2).xyz + 0.5);
+    weights = btf_barycentric(p, ab.xy, ab.zw, c);
+    if (min(weights.x, min(weights.y, weights.z)) < 0.0)
+        weights = btf_closest_point_weights(p, ab.xy, ab.zw, c);
+}
+
+#endif  // BTF_COMMON_GLSL

@@ -1,0 +1,43 @@
+// btfcl runtime: local PCA (Mueller et al. 2003), BTF(x, v, l) ~ mu_k(v, l) + sum_c w_c(x)
+// b_kc(v, l) with k the texel's cluster, blended over the 3 x 3 neighbouring measured
+// (view, light) pairs. Needs btf_common.glsl.
+#ifndef BTF_LPCA_GLSL
+#define BTF_LPCA_GLSL
+
+// Linear RGB of the local-PCA model at texture coordinate `uv` for unit local directions
+// `view` and `light`, cosine included (do not multiply by n . l again); 0 for light.z <= 0.
+// clusters: cluster id per texel; weights: the per-texel weights, 4 per slot; bases: table
+// of mu_k (c = 0) and b_kc (c >= 1) at entry ((k (C + 1) + c) V + v) L + l;
+// *_lut / *_triangles: the output's lookup and triangle textures; size: material (W, H).
+vec3 btf_lpca(usampler2D clusters, sampler2DArray weights, sampler2DArray bases,
+              usampler2D view_lut, sampler2DArray view_triangles,
+              usampler2D light_lut, sampler2DArray light_triangles,
+              ivec2 size, int components, int views, int lights,
+              vec2 uv, vec3 view, vec3 light) {
+    if (light.z <= 0.0) return vec3(0.0);
+    ivec3 vi, li;
+    vec3 vw, lw;
+    btf_direction_weights(view_lut, view_triangles, view, vi, vw);
+    btf_direction_weights(light_lut, light_triangles, light, li, lw);
+    ivec2 texel = btf_texel(uv, size);
+    int k = int(texelFetch(clusters, texel, 0).r);
+    ivec3 extent = textureSize(weights, 0);
+    vec3 result = vec3(0.0);
+    for (int c = 0; c <= components; ++c) {
+        float w = 1.0;   // the mean (c = 0) enters with weight 1
+        if (c > 0) {
+            ivec4 at = btf_slot_address(extent, size, (c - 1) / 4, texel);
+            w = texelFetch(weights, at.xyz, 0)[(c - 1) % 4];
+        }
+        vec3 blended = vec3(0.0);
+        for (int a = 0; a < 3; ++a)
+            for (int b = 0; b < 3; ++b) {
+                int entry = ((k * (components + 1) + c) * views + vi[a]) * lights + li[b];
+                blended += vw[a] * lw[b] * btf_table_fetch(bases, entry).rgb;
+            }
+        result += w * blended;
+    }
+    return result;
+}
+
+#endif  // BTF_LPCA_GLSL

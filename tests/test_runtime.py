@@ -1,0 +1,108 @@
+"""The GLSL runtime: sources compile for every target, and render what the decoder does."""
+
+import os
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from btfcl.directions import ubo2003
+from btfcl.errors import BtfclError
+from btfcl.models import load_model, lpca, pca
+from btfcl.models.output import read_manifest, write_model
+from btfcl.runtime import TARGETS, fragment_source
+from btfcl.synth import synthesize
+
+IN_CI = os.environ.get("CI") == "true"
+
+
+@pytest.fixture(scope="module")
+def outputs(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("runtime")
+    btf = synthesize("leather", 12, ubo2003(), seed=4)
+    write_model(pca.fit(btf, 6), folder / "pca")
+    write_model(lpca.fit(btf, clusters=5, components=3, training_texels=0, iterations=8),
+                folder / "lpca")
+    return {"pca": folder / "pca", "lpca": folder / "lpca", "data": btf}
+
+
+def glslang():
+    found = shutil.which("glslangValidator")
+    if found is None:
+        if IN_CI:
+            pytest.fail("glslangValidator is missing in CI (.ci/run installs glslang-tools)")
+        pytest.skip("glslangValidator not installed (Debian package glslang-tools)")
+    return found
+
+
+@pytest.mark.parametrize("target", list(TARGETS))
+@pytest.mark.parametrize("model", ["pca", "lpca"])
+def test_sources_compile_for_every_target(outputs, tmp_path, model, target):
+    validator = glslang()
+    source = tmp_path / f"{model}_{target}.frag"
+    source.write_text(fragment_source(read_manifest(outputs[model]), target))
+    command = [validator, str(source)]
+    if target == "vk450":
+        command = [validator, "-V", str(source), "-o", str(tmp_path / "out.spv")]
+    result = subprocess.run(command, capture_output=True, text=True)
+    assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_snippets_declare_no_resources_and_no_version():
+    from btfcl.resources import glsl_dir
+
+    for path in glsl_dir().glob("*.glsl"):
+        text = path.read_text()
+        assert "#version" not in text and "precision " not in text
+        depth = 0                       # braces and parentheses: 0 at global scope
+        for line in (raw.split("//")[0] for raw in text.splitlines()):
+            if depth == 0:
+                assert not line.lstrip().startswith(("uniform", "in ", "out ", "layout",
+                                                     "buffer")), f"{path.name}: {line}"
+            depth += sum(line.count(c) for c in "({") - sum(line.count(c) for c in ")}")
+        assert "#ifndef BTF_" in text and "#endif  // BTF_" in text
+
+
+def context():
+    from btfcl.runtime import standalone_context
+
+    try:
+        return standalone_context()
+    except BtfclError as error:
+        if IN_CI:
+            pytest.fail(f"no headless OpenGL in CI: {error}")
+        pytest.skip(f"no headless OpenGL context here: {error}")
+
+
+def unit(v):
+    v = np.asarray(v, dtype=np.float64)
+    return v / np.linalg.norm(v)
+
+
+@pytest.mark.parametrize("model", ["pca", "lpca"])
+def test_gpu_rendering_matches_the_reference_decoder(outputs, model, rng):
+    from btfcl.runtime import RuntimeModel
+
+    runtime = RuntimeModel(context(), outputs[model])
+    decoder = load_model(outputs[model])
+    d = ubo2003()
+    pairs = [(d.vectors[0], d.vectors[0]), (d.vectors[30], d.vectors[61]),
+             (unit([0.9, 0.1, 0.2]), unit([0.2, 0.97, 0.1])),        # outside the hull
+             (unit([0.1, 0.0, -1.0]), unit([0.3, 0.2, 0.9]))]         # view below horizon
+    for _ in range(4):                                                # between measured ones
+        pairs.append((unit(rng.normal(size=3) * [1, 1, 0.3] + [0, 0, 1]),
+                      unit(rng.normal(size=3) * [1, 1, 0.3] + [0, 0, 1])))
+    data_range = float(outputs["data"].to_array().max())
+    for view, light in pairs:
+        expected = decoder.render(view, light)
+        got = runtime.render(view, light)
+        assert got.shape == expected.shape == (12, 12, 3)
+        assert np.abs(got - expected).max() <= 2e-3 * data_range
+    below = runtime.render(d.vectors[5], unit([0.5, 0.5, -0.2]))
+    assert np.all(below == 0)
+
+
+def test_unknown_target_is_refused(outputs):
+    with pytest.raises(BtfclError, match="unknown GLSL target 'gles2'"):
+        fragment_source(read_manifest(outputs["pca"]), "gles2")
