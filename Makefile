@@ -28,7 +28,7 @@ test: $(TEST_STAMP)
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
 bench: $(BASE_STAMP)
-	$(BIN)/python benchmarks/foundation.py $(if $(QUICK),--quick --output /dev/stdout)
+	$(BIN)/python -m benchmarks.run $(if $(QUICK),--quick)
 
 lint: $(TEST_STAMP)
 	$(BIN)/ruff check .

@@ -150,3 +150,33 @@ def save_error_map(eps_map: np.ndarray, path: str | Path, title: str = "eps per 
     figure.tight_layout()
     with atomic_output(path) as temporary:
         figure.savefig(temporary, dpi=100, format="png")
+
+
+def save_comparison(columns: dict[str, Btf], pairs: list[tuple[int, int]],
+                    path: str | Path, exposure: float | None = None) -> float:
+    """A grid with one row per (view, light) pair and one column per BTF (for example the
+    data and models fitted to it), all tone-mapped with one exposure."""
+    _check_exposure(exposure)
+    figure_format = _format(path, FIGURE_FORMATS)
+    names = list(columns)
+    first = columns[names[0]]
+    images = [[columns[name].image(v, li) for name in names] for v, li in pairs]
+    exposure = exposure or auto_exposure([row[0] for row in images])
+    figure = Figure(figsize=(2.3 * len(names), 2.3 * len(pairs) + 0.4))
+    axes = figure.subplots(len(pairs), len(names), squeeze=False)
+    for r, (v, li) in enumerate(pairs):
+        for c, name in enumerate(names):
+            ax = axes[r, c]
+            ax.imshow(tonemap(images[r][c], exposure), interpolation="nearest")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if r == 0:
+                ax.set_title(name, fontsize=9)
+            if c == 0:
+                ax.set_ylabel(f"v {first.views.theta_deg[v]:g}°/{first.views.phi_deg[v]:g}°\n"
+                              f"l {first.lights.theta_deg[li]:g}°/"
+                              f"{first.lights.phi_deg[li]:g}°", fontsize=8)
+    figure.tight_layout()
+    with atomic_output(path) as temporary:
+        figure.savefig(temporary, dpi=100, format=figure_format)
+    return exposure

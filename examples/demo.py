@@ -1,9 +1,9 @@
-"""End-to-end demo on built-in synthetic data: synthesize, inspect, evaluate.
+"""End-to-end demo on built-in synthetic data: synthesize, inspect, fit, evaluate.
 
-Run with ``make demo`` (or ``python examples/demo.py --out demo_out``). For each of the four
-synthetic materials it renders a BTF on OpenCL, writes a contact sheet, and evaluates two
-stand-ins for a compressed model against the data: a half-float copy, and a "flat" BTF that
-averages out the view direction (what a view-independent texture would show).
+Run with ``make demo`` (or ``python examples/demo.py --out demo_out``). It renders the four
+synthetic materials on OpenCL and writes their contact sheets, then fits per-view PCA and
+local PCA to one of them, evaluates both against the data, and writes a picture comparing data
+and models for a few (view, light) pairs.
 """
 
 from __future__ import annotations
@@ -12,56 +12,69 @@ import argparse
 import time
 from pathlib import Path
 
-import numpy as np
-
-from btfcl import Btf
-from btfcl.io import open_btf, save_btf
+from btfcl.io import save_btf
 from btfcl.materials import material_names
 from btfcl.metrics import evaluate
+from btfcl.models import FITTERS, load_model
+from btfcl.models.output import write_model
 from btfcl.opencl import get_runtime
-from btfcl.preview import save_contact_sheet, save_error_map
-from btfcl.summary import describe
+from btfcl.preview import default_pairs, save_comparison, save_contact_sheet
 from btfcl.synth import synthesize
 
-
-def view_averaged(btf: Btf) -> Btf:
-    """Every view replaced by the mean over views: a view-independent approximation."""
-    data = btf.to_array()
-    flat = np.broadcast_to(data.mean(axis=0, keepdims=True), data.shape)
-    return Btf.from_array(flat, btf.views, btf.lights)
+# the paper's settings; LPCA trains on 2048 texels for at most 15 iterations to keep the demo
+# short (btfcl fit's defaults: 8192 texels, 30 iterations)
+MODELS = {"PCA (16)": ("pca", {"components": 16}),
+          "LPCA (32 x 8)": ("lpca", {"clusters": 32, "components": 8,
+                                     "training_texels": 2048, "iterations": 15})}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("demo_out"))
-    parser.add_argument("--size", type=int, default=32, help="texels per side")
+    parser.add_argument("--size", type=int, default=64, help="texels per side")
+    parser.add_argument("--material", default="leather", choices=material_names())
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     runtime = get_runtime()
-    print(f"OpenCL device: {runtime.info.label}")
-    rows = []
+    print(f"OpenCL device: {runtime.info.label}\n")
+
+    print(f"synthetic materials, {args.size} x {args.size} texels, UBO2003 sampling "
+          "(81 views x 81 lights):")
+    materials = {}
     for name in material_names():
         start = time.perf_counter()
-        btf = synthesize(name, args.size, runtime=runtime)
-        render_s = time.perf_counter() - start
-        save_btf(btf, args.out / f"{name}.zarr", half=True)
-        half = open_btf(args.out / f"{name}.zarr")
-        save_contact_sheet(btf, args.out / f"{name}_sheet.png")
-        values = describe(btf)["values"]
-        half_err = evaluate(half, btf)
-        flat_err = evaluate(view_averaged(btf), btf)
-        save_error_map(flat_err.eps_map, args.out / f"{name}_flat_eps.png",
-                       title=f"{name}, view-averaged")
-        rows.append((name, render_s, max(values["max_rgb"]), half_err, flat_err))
-    print(f"\n{args.size} x {args.size} texels, UBO2003 sampling (81 views x 81 lights)\n")
-    print(f"{'material':<9} {'render s':>8} {'max value':>9}   {'half-float eps':>15}"
-          f"   {'view-averaged eps avg/max':>26}  {'PSNR dB':>7}  {'dE2000':>6}")
-    for name, seconds, peak, half_err, flat_err in rows:
-        print(f"{name:<9} {seconds:>8.2f} {peak:>9.3g}   {half_err.eps_avg:>15.2e}   "
-              f"{flat_err.eps_avg:>12.4f} / {flat_err.eps_max:<11.4f}  "
-              f"{flat_err.psnr_db:>7.2f}  {flat_err.ciede2000_mean:>6.2f}")
-    print(f"\nwritten to {args.out}/: <material>.zarr (chunked store, half floats), "
-          "<material>_sheet.png (contact sheets), <material>_flat_eps.png (error maps)")
+        materials[name] = synthesize(name, args.size, runtime=runtime)
+        seconds = time.perf_counter() - start
+        save_contact_sheet(materials[name], args.out / f"{name}_sheet.png")
+        print(f"  {name:<8} rendered in {seconds:5.1f} s -> {name}_sheet.png")
+    data = materials[args.material]
+    save_btf(data, args.out / f"{args.material}.zarr")
+
+    print(f"\nmodels of {args.material}:")
+    print(f"  {'model':<14} {'eps avg':>9} {'eps min':>9} {'eps max':>9} {'PSNR dB':>8}"
+          f" {'values/texel':>13} {'stored MiB':>11} {'fit s':>7}")
+    columns = {"data": data}
+    for label, (model, options) in MODELS.items():
+        start = time.perf_counter()
+        output = FITTERS[model](data, runtime=runtime, **options)
+        seconds = time.perf_counter() - start
+        folder = args.out / f"{args.material}_{model}"
+        write_model(output, folder)
+        fitted = load_model(folder).btf()
+        report = evaluate(fitted, data, ciede2000=False)
+        storage = output.manifest["storage"]
+        print(f"  {label:<14} {report.eps_avg:>9.5f} {report.eps_min:>9.5f} "
+              f"{report.eps_max:>9.5f} {report.psnr_db:>8.2f} "
+              f"{storage['paper_values_per_texel']:>13.1f} "
+              f"{storage['stored_bytes'] / 2**20:>11.1f} {seconds:>7.1f}")
+        columns[label] = fitted
+    pairs = default_pairs(data)[1::3]
+    save_comparison(columns, pairs, args.out / f"{args.material}_models.png")
+    print(f"\nwritten to {args.out}/: contact sheets, {args.material}.zarr (data), "
+          f"{args.material}_pca/ and {args.material}_lpca/ (fitted models: EXR textures and "
+          f"manifest.json), {args.material}_models.png (data and models side by side)")
+    print("eps: the paper's mean RGB error per texel (Meseth et al. 2003); values/texel by "
+          "the paper's counting rule (Table 2)")
 
 
 if __name__ == "__main__":

@@ -1,5 +1,7 @@
 """Local PCA: the OpenCL assignment against float64, the Lloyd fit, export and decoding."""
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -74,6 +76,14 @@ def test_fit_recovers_clusters_and_matches_the_float64_reference(rng):
     # about 1e-6 of |x|^2 there
     floor = 1e-6 * np.einsum("nd,nd->n", x, x).mean()
     assert abs(fit["objective"][-1] - history[-1]) <= 1e-3 * history[-1] + floor
+
+
+def test_lloyd_never_raises_the_error(rng):
+    btf, _ = clustered_btf(rng, clusters=6, components=3, height=12, width=12, noise=0.2)
+    history = lpca.fit(btf, clusters=4, components=2, training_texels=0, iterations=15,
+                       tolerance=0.0).manifest["fit"]["objective"]
+    assert len(history) >= 2          # stops early only at an exact fixed point
+    assert all(b <= a * (1 + 1e-5) for a, b in itertools.pairwise(history))
 
 
 def test_decoded_output_matches_the_fit_and_is_repeatable(rng, tmp_path):

@@ -6,7 +6,10 @@ belongs to one of K clusters, each a mean plus C orthonormal Eigen-BRDFs:
 Fitting runs the generalized Lloyd algorithm on a random subset of texels (by default), then
 assigns and projects every texel in one more pass over the tiles:
 
-1. seeding: k-means++ on the training texels, one PCA per seed's texels;
+1. seeding: k-means from four greedy k-means++ seedings of the training texels, keeping the
+   partition whose per-cluster PCA leaves the least error, and the principal axes of each
+   cluster; Lloyd only lowers the error from there, so the result is never worse than the
+   best of those k-means runs followed by one PCA per cluster;
 2. assignment (OpenCL, ``kernels/lpca.cl`` over products from ``kernels/gemm.cl``): each texel
    goes to the cluster whose mean and subspace reconstruct it with the smallest squared error;
 3. update (host, float32 BLAS): per cluster the mean and one warm-started subspace iteration
@@ -47,7 +50,10 @@ from btfcl.textures import SlotLayout, TableLayout
 
 NAME = "lpca"
 HALF_MAX = 65504.0
-INITIAL_SUBSPACE_ITERATIONS = 4
+INITIAL_SUBSPACE_ITERATIONS = 8
+KMEANS_ITERATIONS = 100       # at most; k-means stops when no texel changes cluster
+KMEANS_RESTARTS = 4           # k-means runs from different seedings; the best one is kept
+EXACT_PCA_TEXELS = 4096       # initial PCA exactly (n x n eigenproblem) up to this many texels
 
 
 def storage(clusters: int, components: int, views: int, lights: int, height: int,
@@ -85,42 +91,105 @@ def subspace_step(members: np.ndarray, mean: np.ndarray, basis: np.ndarray) -> n
 
 
 def seed_centres(x: np.ndarray, clusters: int, rng: np.random.Generator) -> np.ndarray:
-    """k-means++ seeding: indices of ``clusters`` rows of x (n, D); each next seed drawn with
-    probability proportional to the squared distance to the nearest seed so far."""
+    """Greedy k-means++ seeding: indices of ``clusters`` rows of x (n, D). Each step draws
+    2 + log(K) candidates with probability proportional to the squared distance to the
+    nearest seed so far and keeps the one that lowers the total the most."""
     norms = np.einsum("nd,nd->n", x, x, dtype=np.float64)
+
+    def distances(rows: np.ndarray) -> np.ndarray:      # (len(rows), n) squared distances
+        s = x[rows]
+        return np.maximum(norms[None, :] - 2.0 * (s @ x.T).astype(np.float64)
+                          + norms[rows][:, None], 0.0)
+
+    trials = 2 + int(np.log(clusters))
     seeds = [int(rng.integers(len(x)))]
-    nearest = np.full(len(x), np.inf)
+    nearest = distances(np.array(seeds))[0]
     for _ in range(1, clusters):
-        s = x[seeds[-1]]
-        distance = norms - 2.0 * (x @ s).astype(np.float64) + float(s @ s)
-        nearest = np.minimum(nearest, np.maximum(distance, 0.0))
         total = nearest.sum()
-        if total > 0:
-            seeds.append(int(rng.choice(len(x), p=nearest / total)))
-        else:  # fewer distinct texels than clusters: the rest start anywhere
+        if total <= 0:            # fewer distinct texels than clusters: the rest anywhere
             seeds.append(int(rng.integers(len(x))))
+            continue
+        candidates = rng.choice(len(x), trials, p=nearest / total)
+        updated = np.minimum(nearest[None, :], distances(candidates))
+        best = int(updated.sum(axis=1).argmin())
+        seeds.append(int(candidates[best]))
+        nearest = updated[best]
     return np.array(seeds)
 
 
+def kmeans(x: np.ndarray, centres: np.ndarray, iterations: int) -> np.ndarray:
+    """Lloyd's k-means from ``centres`` (K, D) on rows x (n, D); returns the labels (n,).
+    Empty clusters keep their centre."""
+    norms = np.einsum("nd,nd->n", x, x, dtype=np.float64)
+    centres = centres.copy()
+    labels = None
+    for _ in range(iterations):
+        distance = (norms[:, None] - 2.0 * (x @ centres.T).astype(np.float64)
+                    + np.einsum("kd,kd->k", centres, centres, dtype=np.float64)[None, :])
+        new = distance.argmin(axis=1)
+        if labels is not None and np.array_equal(new, labels):
+            break
+        labels = new
+        for k in np.unique(labels):
+            centres[k] = x[labels == k].mean(axis=0, dtype=np.float64)
+    return labels
+
+
+def principal_axes(members: np.ndarray, mean: np.ndarray, components: int,
+                   rng: np.random.Generator) -> np.ndarray:
+    """The ``components`` leading principal axes (D, C) of ``members`` (n, D) about ``mean``,
+    completed with random orthonormal directions when the members span fewer."""
+    dtype, d = members.dtype, members.shape[1]
+    centred = (members - mean.astype(dtype)).astype(np.float64)
+    if len(members) <= EXACT_PCA_TEXELS:      # through the small n x n Gram matrix
+        values, vectors = np.linalg.eigh(centred @ centred.T)
+        keep = np.argsort(values)[::-1][:components]
+        keep = keep[values[keep] > 1e-12 * max(values.max(), 1e-300)]
+        axes = centred.T @ vectors[:, keep] / np.sqrt(values[keep])
+    else:                                     # large groups: subspace iteration
+        axes = orthonormal(rng.normal(size=(d, components)))
+        for _ in range(INITIAL_SUBSPACE_ITERATIONS):
+            axes = orthonormal(centred.T @ (centred @ axes))
+    if axes.shape[1] < components:
+        extra = rng.normal(size=(d, components - axes.shape[1]))
+        axes = orthonormal(np.concatenate([axes, extra - axes @ (axes.T @ extra)], axis=1))
+    return axes.astype(dtype)
+
+
+def pca_residual(x: np.ndarray, labels: np.ndarray, clusters: int, components: int,
+                 rng: np.random.Generator) -> float:
+    """Squared error left by one ``components``-dimensional PCA per group of ``labels``."""
+    residual = 0.0
+    for k in np.unique(labels):
+        members = x[labels == k]
+        centred = members.astype(np.float64) - members.mean(axis=0, dtype=np.float64)
+        axes = principal_axes(members, members.mean(axis=0, dtype=np.float64), components, rng)
+        captured = centred @ axes.astype(np.float64)
+        residual += float(np.sum(centred * centred) - np.sum(captured * captured))
+    return residual
+
+
 def initial_clusters(x: np.ndarray, clusters: int, components: int,
-                     rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """Means (K, D) and bases (K, D, C): k-means++ seeds, texels to the nearest seed, and a
-    PCA of each group by a few subspace iterations from a random start."""
-    seeds = x[seed_centres(x, clusters, rng)]
-    distance = (np.einsum("nd,nd->n", x, x)[:, None] - 2.0 * x @ seeds.T
-                + np.einsum("kd,kd->k", seeds, seeds)[None, :])
-    nearest = distance.argmin(axis=1)
-    d = x.shape[1]
-    means = seeds.copy()
-    bases = np.empty((clusters, d, components), dtype=x.dtype)
+                     rng: np.random.Generator,
+                     restarts: int = KMEANS_RESTARTS) -> tuple[np.ndarray, np.ndarray]:
+    """Means (K, D) and bases (K, D, C) to start Lloyd from: k-means from ``restarts`` greedy
+    k-means++ seedings, keeping the partition whose per-cluster PCA leaves the least error,
+    then each group's principal axes. Lloyd only lowers the error from there, so the fit is
+    never worse than the best of those k-means runs followed by one PCA per cluster."""
+    best, best_residual = None, np.inf
+    for _ in range(restarts):
+        labels = kmeans(x, x[seed_centres(x, clusters, rng)], KMEANS_ITERATIONS)
+        residual = pca_residual(x, labels, clusters, components, rng)
+        if residual < best_residual:
+            best, best_residual = labels, residual
+    means = np.empty((clusters, x.shape[1]), dtype=x.dtype)
+    bases = np.empty((clusters, x.shape[1], components), dtype=x.dtype)
     for k in range(clusters):
-        members = x[nearest == k]
-        if len(members):
-            means[k] = members.mean(axis=0, dtype=np.float64)
-        basis = orthonormal(rng.normal(size=(d, components))).astype(x.dtype)
-        for _ in range(INITIAL_SUBSPACE_ITERATIONS if len(members) > 1 else 0):
-            basis = subspace_step(members, means[k], basis)
-        bases[k] = basis
+        members = x[best == k]
+        if len(members) == 0:              # k-means left it empty: restart it anywhere
+            members = x[[int(rng.integers(len(x)))]]
+        means[k] = members.mean(axis=0, dtype=np.float64)
+        bases[k] = principal_axes(members, means[k], components, rng)
     return means, bases
 
 
