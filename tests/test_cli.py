@@ -126,3 +126,33 @@ def test_show_rejects_bad_exposure_formats_and_directions(material, tmp_path):
 def test_in_memory_synth_that_does_not_fit_is_refused(tmp_path):
     code, output = run("synth", "stone", "-o", tmp_path / "big.npz", "--size", "4096")
     assert code == 1 and "write to a chunked store instead" in output
+
+
+@pytest.mark.parametrize(("model", "options"), [
+    ("pca", ["--components", "4"]),
+    ("lpca", ["--clusters", "4", "--components", "2", "--training-texels", "100",
+              "--iterations", "5"]),
+])
+def test_fit_then_info_eval_and_show_the_output(material, tmp_path, model, options):
+    out = tmp_path / model
+    code, output = run("fit", material, "--model", model, "-o", out, "--json", *options)
+    assert code == 0, output
+    summary = json.loads(output)
+    assert summary["model"] == model and summary["eps_avg"] > 0
+    assert set(summary["phases"]) >= {"read"}
+    code, output = run("eval", out, material, "--json", "--no-ciede2000")
+    assert code == 0
+    assert json.loads(output)["eps_avg"] == pytest.approx(summary["eps_avg"], rel=1e-5)
+    code, output = run("info", out, "--no-stats")
+    assert code == 0 and f"model       {model}" in output and "per texel" in output
+    code, output = run("show", out, "--view", "0", "--light", "5", "-o", tmp_path / "m.png")
+    assert code == 0
+
+
+def test_fit_errors(material, tmp_path):
+    code, output = run("fit", material, "--model", "lpca", "--clusters", "999",
+                       "--training-texels", "50", "-o", tmp_path / "x")
+    assert code == 1 and "need at least as many training texels" in output
+    assert not (tmp_path / "x").exists()
+    code, output = run("fit", material, "--model", "laf", "-o", tmp_path / "y")
+    assert code == 2 and "Invalid value for '--model'" in output
