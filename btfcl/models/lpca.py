@@ -51,9 +51,9 @@ from btfcl.textures import SlotLayout, TableLayout
 NAME = "lpca"
 HALF_MAX = 65504.0
 INITIAL_SUBSPACE_ITERATIONS = 8
-KMEANS_ITERATIONS = 100       # at most; k-means stops when no texel changes cluster
+KMEANS_ITERATIONS = 30        # at most; k-means stops earlier when no texel changes cluster
 KMEANS_RESTARTS = 4           # k-means runs from different seedings; the best one is kept
-EXACT_PCA_TEXELS = 4096       # initial PCA exactly (n x n eigenproblem) up to this many texels
+EXACT_PCA_TEXELS = 1024       # initial PCA exactly (n x n eigenproblem) up to this many texels
 
 
 def storage(clusters: int, components: int, views: int, lights: int, height: int,
@@ -130,18 +130,20 @@ def kmeans(x: np.ndarray, centres: np.ndarray, iterations: int) -> np.ndarray:
         if labels is not None and np.array_equal(new, labels):
             break
         labels = new
-        for k in np.unique(labels):
-            centres[k] = x[labels == k].mean(axis=0, dtype=np.float64)
+        membership = np.zeros((len(centres), len(x)), dtype=x.dtype)
+        membership[labels, np.arange(len(x))] = 1
+        counts = membership.sum(axis=1)
+        filled = counts > 0
+        centres[filled] = (membership[filled] @ x) / counts[filled, None]
     return labels
 
 
-def principal_axes(members: np.ndarray, mean: np.ndarray, components: int,
+def principal_axes(centred: np.ndarray, components: int,
                    rng: np.random.Generator) -> np.ndarray:
-    """The ``components`` leading principal axes (D, C) of ``members`` (n, D) about ``mean``,
-    completed with random orthonormal directions when the members span fewer."""
-    dtype, d = members.dtype, members.shape[1]
-    centred = (members - mean.astype(dtype)).astype(np.float64)
-    if len(members) <= EXACT_PCA_TEXELS:      # through the small n x n Gram matrix
+    """The ``components`` leading principal axes (D, C), float64, of centred rows (n, D),
+    completed with random orthonormal directions when the rows span fewer."""
+    d = centred.shape[1]
+    if len(centred) <= EXACT_PCA_TEXELS:      # through the small n x n Gram matrix
         values, vectors = np.linalg.eigh(centred @ centred.T)
         keep = np.argsort(values)[::-1][:components]
         keep = keep[values[keep] > 1e-12 * max(values.max(), 1e-300)]
@@ -153,20 +155,15 @@ def principal_axes(members: np.ndarray, mean: np.ndarray, components: int,
     if axes.shape[1] < components:
         extra = rng.normal(size=(d, components - axes.shape[1]))
         axes = orthonormal(np.concatenate([axes, extra - axes @ (axes.T @ extra)], axis=1))
-    return axes.astype(dtype)
+    return axes
 
 
-def pca_residual(x: np.ndarray, labels: np.ndarray, clusters: int, components: int,
-                 rng: np.random.Generator) -> float:
-    """Squared error left by one ``components``-dimensional PCA per group of ``labels``."""
-    residual = 0.0
+def _groups(x: np.ndarray, labels: np.ndarray):
+    """(cluster, mean (D,), centred members (n, D)) in float64 for each non-empty group."""
     for k in np.unique(labels):
-        members = x[labels == k]
-        centred = members.astype(np.float64) - members.mean(axis=0, dtype=np.float64)
-        axes = principal_axes(members, members.mean(axis=0, dtype=np.float64), components, rng)
-        captured = centred @ axes.astype(np.float64)
-        residual += float(np.sum(centred * centred) - np.sum(captured * captured))
-    return residual
+        members = x[labels == k].astype(np.float64)
+        mean = members.mean(axis=0)
+        yield k, mean, members - mean
 
 
 def initial_clusters(x: np.ndarray, clusters: int, components: int,
@@ -175,21 +172,24 @@ def initial_clusters(x: np.ndarray, clusters: int, components: int,
     """Means (K, D) and bases (K, D, C) to start Lloyd from: k-means from ``restarts`` greedy
     k-means++ seedings, keeping the partition whose per-cluster PCA leaves the least error,
     then each group's principal axes. Lloyd only lowers the error from there, so the fit is
-    never worse than the best of those k-means runs followed by one PCA per cluster."""
+    never worse than the best of those k-means runs followed by one PCA per cluster (exactly
+    so for groups of up to EXACT_PCA_TEXELS texels)."""
     best, best_residual = None, np.inf
     for _ in range(restarts):
         labels = kmeans(x, x[seed_centres(x, clusters, rng)], KMEANS_ITERATIONS)
-        residual = pca_residual(x, labels, clusters, components, rng)
+        residual = 0.0
+        for _, _, centred in _groups(x, labels):
+            captured = centred @ principal_axes(centred, components, rng)
+            residual += float(np.sum(centred * centred) - np.sum(captured * captured))
         if residual < best_residual:
             best, best_residual = labels, residual
-    means = np.empty((clusters, x.shape[1]), dtype=x.dtype)
-    bases = np.empty((clusters, x.shape[1], components), dtype=x.dtype)
-    for k in range(clusters):
-        members = x[best == k]
-        if len(members) == 0:              # k-means left it empty: restart it anywhere
-            members = x[[int(rng.integers(len(x)))]]
-        means[k] = members.mean(axis=0, dtype=np.float64)
-        bases[k] = principal_axes(members, means[k], components, rng)
+    # clusters k-means left empty restart at random texels; Lloyd re-seeds them if needed
+    means = x[rng.integers(len(x), size=clusters)].copy()
+    bases = np.stack([orthonormal(rng.normal(size=(x.shape[1], components)))
+                      for _ in range(clusters)]).astype(x.dtype)
+    for k, mean, centred in _groups(x, best):
+        means[k] = mean
+        bases[k] = principal_axes(centred, components, rng)
     return means, bases
 
 
