@@ -39,10 +39,21 @@ def run_measured(arguments: list[str]) -> tuple[str, float, float]:
     return output, time.perf_counter() - start, usage.ru_maxrss / 2**20
 
 
+def _processor() -> str:
+    try:
+        with open("/proc/cpuinfo") as cpuinfo:
+            for line in cpuinfo:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def machine_lines() -> list[str]:
     runtime = get_runtime()
     return [
-        f"- machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+        f"- machine: {_processor()}, {os.cpu_count()} cores, "
         f"Python {platform.python_version()}",
         f"- OpenCL device: {runtime.info.label} ({runtime.info.version})",
         f"- versions: btfcl {version('btfcl')}, numpy {version('numpy')}, "
