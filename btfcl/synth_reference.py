@@ -87,6 +87,8 @@ def visibility(height: np.ndarray, cells: np.ndarray, direction: np.ndarray,
     reach = (relief - h0) / cot_theta
     lit = np.ones(len(cells))
     for c in range(len(cells)):
+        if reach[c] <= 0:          # at the relief's top nothing lies above: fully lit
+            continue
         steps = _steps(reach[c], g)
         d = np.arange(1, steps + 1) * (reach[c] / steps)
         along = start[c] + d[:, None] * heading

@@ -70,7 +70,8 @@ __kernel void shadow_map(__global const float *height, __global const float4 *li
     float3 dir = lights[light].xyz;
     float sin_theta = length(dir.xy);
     float lit = 1.0f;
-    if (sin_theta > 1e-6f) {
+    // at the relief's top (h0 == relief) nothing lies above: fully lit
+    if (sin_theta > 1e-6f && height[cell] < relief) {
         float2 start = (float2)((cell % GRID + 0.5f) / GRID, (cell / GRID + 0.5f) / GRID);
         float h0 = height[cell];
         float2 heading = dir.xy / sin_theta;
