@@ -95,4 +95,14 @@ void btf_direction_weights(usampler2D lut, sampler2DArray triangles, vec3 dir,
         weights = btf_closest_point_weights(p, ab.xy, ab.zw, c);
 }
 
+// Both direction lookups of a (view, light) query: the measured views vi and lights li to
+// blend, with weights vw and lw; the model's value is sum_ab vw[a] lw[b] M(vi[a], li[b]).
+void btf_pair_weights(usampler2D view_lut, sampler2DArray view_triangles,
+                      usampler2D light_lut, sampler2DArray light_triangles,
+                      vec3 view, vec3 light, out ivec3 vi, out vec3 vw,
+                      out ivec3 li, out vec3 lw) {
+    btf_direction_weights(view_lut, view_triangles, view, vi, vw);
+    btf_direction_weights(light_lut, light_triangles, light, li, lw);
+}
+
 #endif  // BTF_COMMON_GLSL

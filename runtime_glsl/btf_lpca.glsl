@@ -17,8 +17,8 @@ vec3 btf_lpca(usampler2D clusters, sampler2DArray weights, sampler2DArray bases,
     if (light.z <= 0.0) return vec3(0.0);
     ivec3 vi, li;
     vec3 vw, lw;
-    btf_direction_weights(view_lut, view_triangles, view, vi, vw);
-    btf_direction_weights(light_lut, light_triangles, light, li, lw);
+    btf_pair_weights(view_lut, view_triangles, light_lut, light_triangles, view, light,
+                     vi, vw, li, lw);
     ivec2 texel = btf_texel(uv, size);
     int k = int(texelFetch(clusters, texel, 0).r);
     ivec3 extent = textureSize(weights, 0);

@@ -42,8 +42,8 @@ vec3 btf_pca(sampler2DArray eigen[BTF_PCA_ARRAYS], sampler2DArray weights,
     if (light.z <= 0.0) return vec3(0.0);
     ivec3 vi, li;
     vec3 vw, lw;
-    btf_direction_weights(view_lut, view_triangles, view, vi, vw);
-    btf_direction_weights(light_lut, light_triangles, light, li, lw);
+    btf_pair_weights(view_lut, view_triangles, light_lut, light_triangles, view, light,
+                     vi, vw, li, lw);
     ivec2 texel = btf_texel(uv, size);
     int quads = (components + 3) / 4;
     vec3 result = vec3(0.0);

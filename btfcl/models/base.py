@@ -15,21 +15,35 @@ from tqdm import tqdm
 from btfcl.btf import Btf, Tile
 from btfcl.directions import DirectionSet
 from btfcl.errors import BtfclError
-from btfcl.models.output import TextureSet, read_manifest, read_textures
+from btfcl.models.output import (
+    ModelOutput,
+    TextureSet,
+    direction_textures,
+    read_manifest,
+    read_textures,
+    storage_summary,
+)
 
 FIT_TILE_BYTES = 64 * 2**20     # float32 bytes of input per fitting tile
 HALF_TOLERANCE = 0.01           # half floats are used when eps grows by at most 1%
 
 
-def base_manifest(btf: Btf, model: str, parameters: dict) -> dict:
-    """The manifest fields every model writes."""
-    return {
+def model_output(btf: Btf, model: str, parameters: dict, textures: dict[str, TextureSet],
+                 paper_storage: dict, fit: dict) -> ModelOutput:
+    """A fit's output: its textures plus both direction sets' lookup textures, and the
+    manifest fields every model writes (storage counted over all textures)."""
+    textures = {**textures, **direction_textures("views", btf.views),
+                **direction_textures("lights", btf.lights)}
+    manifest = {
         "model": model, "parameters": parameters,
         "height": btf.height, "width": btf.width,
         "views": btf.views.to_dict(), "lights": btf.lights.to_dict(),
         "value_scale": btf.value_scale,
         "provenance": btf.provenance,
+        "storage": {**paper_storage, **storage_summary(textures, btf.height * btf.width)},
+        "fit": fit,
     }
+    return ModelOutput(manifest, textures)
 
 
 class Timer:

@@ -40,11 +40,11 @@ from btfcl.models.base import (
     ErrorAccumulator,
     FittedModel,
     Timer,
-    base_manifest,
     check_precision,
+    model_output,
     timed_tiles,
 )
-from btfcl.models.output import ModelOutput, TextureSet, direction_textures, storage_summary
+from btfcl.models.output import ModelOutput, TextureSet
 from btfcl.opencl import ClRuntime
 from btfcl.textures import SlotLayout, TableLayout
 
@@ -365,7 +365,7 @@ def fit(btf: Btf, clusters: int = 32, components: int = 8, training_texels: int 
     table_values = np.concatenate([absolute_means[:, None, :],
                                    bases.transpose(0, 2, 1)], axis=1)    # (K, C+1, D)
     table = TableLayout.plan(clusters * (components + 1) * nv * nl, 3)
-    output_textures = {
+    textures = {
         "clusters": TextureSet(layouts["clusters"], "uint", ids, "cluster id of each texel"),
         "weights": TextureSet(layouts["weights"], chosen_precision,
                               [a.astype(dtype) for a in weights],
@@ -373,8 +373,6 @@ def fit(btf: Btf, clusters: int = 32, components: int = 8, training_texels: int 
         "bases": TextureSet(table, chosen_precision,
                             [table.pack(table_values.reshape(-1, 3), chosen_precision)],
                             "entry ((k*(C+1)+c)*V+v)*L+l: mu_k(v,l) (c=0), b_kc(v,l) (c>=1)"),
-        **direction_textures("views", btf.views),
-        **direction_textures("lights", btf.lights),
     }
     report = accumulated.report(chosen_precision)
     if log:
@@ -383,16 +381,14 @@ def fit(btf: Btf, clusters: int = 32, components: int = 8, training_texels: int 
     parameters = {"clusters": clusters, "components": components,
                   "training_texels": training, "iterations": iterations,
                   "tolerance": tolerance, "seed": seed}
-    manifest = base_manifest(btf, NAME, parameters)
-    manifest["storage"] = {**storage(clusters, components, nv, nl, height, width),
-                           **storage_summary(output_textures, texels)}
     sizes = np.bincount(layouts["clusters"].get(ids, 0, slice(0, height),
                                                 slice(0, width)).ravel(), minlength=clusters)
-    manifest["fit"] = {**report, "seconds": timer.rounded(), "status": status,
-                       "iterations_run": len(history), "objective": history,
-                       "reseeded_clusters": reseeds, "cluster_sizes": sizes.tolist(),
-                       "tile_shape": list(tile_shape)}
-    return ModelOutput(manifest, output_textures)
+    fit_summary = {**report, "seconds": timer.rounded(), "status": status,
+                   "iterations_run": len(history), "objective": history,
+                   "reseeded_clusters": reseeds, "cluster_sizes": sizes.tolist(),
+                   "tile_shape": list(tile_shape)}
+    return model_output(btf, NAME, parameters, textures,
+                        storage(clusters, components, nv, nl, height, width), fit_summary)
 
 
 class LpcaModel(FittedModel):

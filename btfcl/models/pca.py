@@ -31,11 +31,11 @@ from btfcl.models.base import (
     ErrorAccumulator,
     FittedModel,
     Timer,
-    base_manifest,
     check_precision,
+    model_output,
     timed_tiles,
 )
-from btfcl.models.output import ModelOutput, TextureSet, direction_textures, storage_summary
+from btfcl.models.output import ModelOutput, TextureSet
 from btfcl.opencl import ClRuntime
 from btfcl.textures import SlotLayout, TableLayout
 
@@ -171,24 +171,20 @@ def fit(btf: Btf, components: int = 16, precision: str = "auto",
     chosen = errors.choose_precision(precision, largest < HALF_MAX)
     weights = np.zeros((nv, nl, table.entries // (nv * nl) * 4))
     weights[:, :, :components] = basis
-    output_textures = {
+    textures = {
         "eigen": TextureSet(slots, chosen, [a.astype(np.float16 if chosen == "half"
                                                       else np.float32) for a in eigen],
                             "slot v*(C+1): mean image of view v; v*(C+1)+c: Eigen-Texture c"),
         "weights": TextureSet(table, "float", [table.pack(weights.reshape(-1, 4), "float")],
                               "entry (v*L+l)*ceil(C/4)+q: alpha_{4q..4q+3}(v, l)"),
-        **direction_textures("views", btf.views),
-        **direction_textures("lights", btf.lights),
     }
     report = errors.report(chosen)
     if log:
         log(f"PCA({components}): eps avg {report['eps_avg']:.5g} ({chosen} textures)")
-    manifest = base_manifest(btf, NAME, {"components": components})
-    manifest["storage"] = {**storage(components, nv, nl, height, width),
-                           **storage_summary(output_textures, height * width)}
-    manifest["fit"] = {**report, "seconds": timer.rounded(),
-                       "eigenvalues": eigenvalues.tolist(), "tile_shape": list(tile_shape)}
-    return ModelOutput(manifest, output_textures)
+    fit_summary = {**report, "seconds": timer.rounded(), "eigenvalues": eigenvalues.tolist(),
+                   "tile_shape": list(tile_shape)}
+    return model_output(btf, NAME, {"components": components}, textures,
+                        storage(components, nv, nl, height, width), fit_summary)
 
 
 class PcaModel(FittedModel):
