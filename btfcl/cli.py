@@ -177,7 +177,7 @@ def show(ctx: click.Context, path: Path, output: Path, view: str, light: str, sh
                f"x{used:.3g} -> {output}")
 
 
-MODEL_DEFAULTS = {"pca": {"components": 16}, "lpca": {"components": 8}}
+LPCA_ONLY = ("clusters", "training_texels", "iterations", "tolerance", "seed")
 
 
 @main.command()
@@ -188,42 +188,41 @@ MODEL_DEFAULTS = {"pca": {"components": 16}, "lpca": {"components": 8}}
               help="Output folder (textures as EXR and manifest.json).")
 @click.option("--components", type=click.IntRange(min=1), default=None,
               help="Components: per view for pca (default 16), per cluster for lpca (8).")
-@click.option("--clusters", type=click.IntRange(min=1), default=32, show_default=True,
-              help="lpca: number of clusters.")
-@click.option("--training-texels", type=click.IntRange(min=0), default=8192,
-              show_default=True, help="lpca: texels to train on (0: all).")
-@click.option("--iterations", type=click.IntRange(min=1), default=30, show_default=True,
-              help="lpca: most Lloyd iterations.")
-@click.option("--tolerance", type=click.FloatRange(min=0), default=1e-4, show_default=True,
-              help="lpca: stop when the error changes by less than this, relative.")
-@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
-              help="lpca: seed of the training subset and the seeding.")
+@click.option("--clusters", type=click.IntRange(min=1), default=None,
+              help="lpca: number of clusters (default 32).")
+@click.option("--training-texels", type=click.IntRange(min=0), default=None,
+              help="lpca: texels to train on (default 8192; 0: all).")
+@click.option("--iterations", type=click.IntRange(min=1), default=None,
+              help="lpca: most Lloyd iterations (default 30).")
+@click.option("--tolerance", type=click.FloatRange(min=0), default=None,
+              help="lpca: stop when the error changes by less than this, relative "
+                   "(default 1e-4).")
+@click.option("--seed", type=click.IntRange(min=0), default=None,
+              help="lpca: seed of the training subset and the seeding (default 0).")
 @click.option("--precision", type=click.Choice(["auto", "half", "float"]), default="auto",
               show_default=True,
               help="Texture precision; auto: half floats unless they add over 1% to eps.")
 @click.option("--tile", default=None, metavar="ROWSxCOLS", help="Texel tile size.")
 @click.option("--json", "as_json", is_flag=True, help="Print the fit summary as JSON.")
 @click.pass_context
-def fit(ctx: click.Context, source: Path, model_name: str, output: Path,
-        components: int | None, clusters: int, training_texels: int, iterations: int,
-        tolerance: float, seed: int, precision: str, tile: str | None, as_json: bool) -> None:
+def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precision: str,
+        tile: str | None, as_json: bool, **parameters) -> None:
     """Fit MODEL to the BTF at SOURCE and write its textures and manifest."""
     from btfcl.io import open_btf
     from btfcl.models import FITTERS
     from btfcl.models.output import write_model
     from btfcl.opencl import get_runtime
 
+    given = {k: v for k, v in parameters.items() if v is not None}
+    misplaced = [k for k in given if k in LPCA_ONLY and model_name != "lpca"]
+    if misplaced:
+        raise click.UsageError(f"--{misplaced[0].replace('_', '-')} applies to --model lpca")
     runtime = get_runtime(ctx.obj["device"])
     btf = open_btf(source, progress=_progress(ctx))
-    options = {"components": components or MODEL_DEFAULTS[model_name]["components"],
-               "precision": precision, "tile_shape": _tile_shape(tile), "runtime": runtime,
-               "progress": _progress(ctx)}
-    if model_name == "lpca":
-        options.update(clusters=clusters, training_texels=training_texels,
-                       iterations=iterations, tolerance=tolerance, seed=seed)
     log = None if ctx.obj["quiet"] or as_json else (lambda line: click.echo(line, err=True))
     start = time.perf_counter()
-    result = FITTERS[model_name](btf, log=log, **options)
+    result = FITTERS[model_name](btf, precision=precision, tile_shape=_tile_shape(tile),
+                                 runtime=runtime, progress=_progress(ctx), log=log, **given)
     write_model(result, output)
     manifest = result.manifest
     fit_report, storage = manifest["fit"], manifest["storage"]

@@ -1,8 +1,8 @@
-"""Batched float32 matrix products on OpenCL (``kernels/gemm.cl``) with float64 references.
+"""Batched float32 matrix products on OpenCL (``kernels/gemm.cl``) with a float64 reference.
 
-``nt`` computes ``A @ B.T`` for operands contiguous along the shared axis and returns float64
-sums of float32 partial products over chunks of the shared axis, so accuracy does not degrade
-with its length. ``nn`` computes ``A @ B`` in float32. Both take a leading batch axis.
+``Gemm.nt`` computes ``A @ B.T`` for operands contiguous along the shared axis, with a leading
+batch axis, and returns float64 sums of float32 partial products over chunks of the shared
+axis, so accuracy does not degrade with its length.
 """
 
 from __future__ import annotations
@@ -27,12 +27,26 @@ def _batched(x: np.ndarray, name: str) -> np.ndarray:
     return x
 
 
+ALIGNMENT = 64       # bytes; kernels read vectors through aligned pointer casts
+
+
+def _aligned_zeros(shape: tuple[int, ...]) -> np.ndarray:
+    """A zeroed float32 array whose data starts on an ALIGNMENT-byte boundary."""
+    count = int(np.prod(shape))
+    raw = np.zeros(count + ALIGNMENT // 4, dtype=np.float32)
+    start = (-raw.ctypes.data % ALIGNMENT) // 4
+    return raw[start:start + count].reshape(shape)
+
+
 def _padded(x: np.ndarray, width: int) -> np.ndarray:
-    """Copy with the last axis zero-padded to a multiple of ``width``."""
+    """An aligned float32 array with the last axis zero-padded to a multiple of ``width``
+    (``x`` itself when it already is one)."""
     extra = -x.shape[-1] % width
-    if extra == 0:
-        return np.ascontiguousarray(x)
-    return np.pad(x, [(0, 0)] * (x.ndim - 1) + [(0, extra)])
+    if extra == 0 and x.flags.c_contiguous and x.ctypes.data % ALIGNMENT == 0:
+        return x
+    padded = _aligned_zeros((*x.shape[:-1], x.shape[-1] + extra))
+    padded[..., : x.shape[-1]] = x
+    return padded
 
 
 @dataclass(frozen=True)
@@ -45,6 +59,7 @@ class Operand:
     buffer: cl.Buffer
     shape: tuple[int, int, int]
     padded_k: int
+    host: np.ndarray | None = None     # the array a CPU buffer uses in place
 
 
 class Gemm:
@@ -65,16 +80,23 @@ class Gemm:
         self.tm, self.tn = block
         program = self.runtime.program("gemm", {"VW": self.vw, "TM": self.tm, "TN": self.tn})
         self._nt = cl.Kernel(program, "gemm_nt")
-        self._nn = cl.Kernel(program, "gemm_nn")
 
     def _buffer(self, array: np.ndarray) -> cl.Buffer:
         mf = cl.mem_flags
         return cl.Buffer(self.runtime.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=array)
 
     def upload(self, a: np.ndarray) -> Operand:
-        """Keep ``a`` (M, K) or (batch, M, K) on the device for repeated :meth:`nt` calls."""
+        """Keep ``a`` (M, K) or (batch, M, K) on the device for repeated :meth:`nt` calls.
+
+        On CPU devices the buffer uses the (padded) host array in place instead of a copy.
+        """
         a = _batched(a, "a")
         padded = _padded(a, self.vw)
+        if self.runtime.is_cpu:
+            mf = cl.mem_flags
+            buffer = cl.Buffer(self.runtime.context, mf.READ_ONLY | mf.USE_HOST_PTR,
+                               hostbuf=padded)
+            return Operand(buffer, a.shape, padded.shape[2], padded)
         return Operand(self._buffer(padded), a.shape, padded.shape[2])
 
     def nt(self, a: np.ndarray | Operand, b: np.ndarray | Operand | None = None,
@@ -120,33 +142,8 @@ class Gemm:
             result = upper + np.triu(upper, 1).transpose(0, 2, 1)
         return result
 
-    def nn(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """``a @ b`` per batch: a (batch, M, K), b (batch, K, N) -> float32 (batch, M, N)."""
-        a, b = _batched(a, "a"), _batched(b, "b")
-        if a.shape[0] != b.shape[0] or a.shape[2] != b.shape[1]:
-            raise ShapeError(f"nn: shapes {a.shape} and {b.shape} do not match")
-        batch, m, k = a.shape
-        n = b.shape[2]
-        a = np.ascontiguousarray(a)
-        b = _padded(b, self.vw)
-        ldc = b.shape[2]
-        out = np.empty((batch, m, ldc), dtype=np.float32)
-        c = cl.Buffer(self.runtime.context, cl.mem_flags.WRITE_ONLY, size=out.nbytes)
-        grid = (ldc // self.vw, -(-m // self.tm), batch)
-        self._nn(self.runtime.queue, grid, None, self._buffer(a), self._buffer(b), c,
-                 np.int32(m), np.int32(ldc), np.int32(k), np.int32(k), np.int32(ldc),
-                 np.int32(ldc), np.int64(m * k), np.int64(k * ldc), np.int64(m * ldc))
-        cl.enqueue_copy(self.runtime.queue, out, c)
-        return out[:, :, :n]
-
 
 def nt_reference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """float64 ``a @ b.T`` per batch, the reference of :meth:`Gemm.nt`."""
     a, b = _batched(a, "a"), _batched(b, "b")
     return np.einsum("bmk,bnk->bmn", a.astype(np.float64), b.astype(np.float64))
-
-
-def nn_reference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """float64 ``a @ b`` per batch, the reference of :meth:`Gemm.nn`."""
-    a, b = _batched(a, "a"), _batched(b, "b")
-    return np.einsum("bmk,bkn->bmn", a.astype(np.float64), b.astype(np.float64))

@@ -255,18 +255,45 @@ class Triangulation:
 
         Returns direction indices (M, 3) and weights (M, 3): non-negative, summing to 1.
         """
-        points = parabolic(np.asarray(vectors, dtype=np.float64).reshape(-1, 3))
-        if self.degenerate:
-            weights = np.zeros((len(points), 3))
-            weights[:, 0] = 1.0
-            return self.triangles[np.zeros(len(points), dtype=np.int64)], weights
-        ids = self._cells(points)
-        corners = self.points[self.triangles[ids]]
-        weights = _barycentric(points, corners)
-        outside = weights.min(axis=1) < 0.0
-        if outside.any():
-            weights[outside] = _closest_point_weights(points[outside], corners[outside])
-        return self.triangles[ids], weights
+        return lookup_weights(self.lookup, self.points[self.triangles], self.triangles,
+                              vectors)
+
+
+def lookup_weights(lookup: np.ndarray, corners: np.ndarray, vertices: np.ndarray,
+                   vectors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Blend weights by the lookup procedure, from its stored tables.
+
+    Parameters
+    ----------
+    lookup : ndarray of shape (R, R)
+        Triangle id per cell of [-1, 1]^2 on the parabolic disc (row = y, column = x).
+    corners : ndarray of shape (T, 3, 2)
+        The triangles' vertices on the disc.
+    vertices : ndarray of shape (T, 3)
+        Their direction indices.
+    vectors : ndarray of shape (M, 3)
+        Query directions.
+
+    Returns
+    -------
+    Direction indices (M, 3) and weights (M, 3), non-negative and summing to 1; a degenerate
+    triangle (a set of one direction) gives (1, 0, 0), as in ``btf_common.glsl``.
+    """
+    points = parabolic(np.asarray(vectors, dtype=np.float64).reshape(-1, 3))
+    r = lookup.shape[0]
+    cells = np.clip(np.floor((points + 1.0) * 0.5 * r).astype(np.int64), 0, r - 1)
+    ids = lookup[cells[:, 1], cells[:, 0]].astype(np.int64)
+    chosen = np.asarray(corners, dtype=np.float64)[ids]
+    e1, e2 = chosen[:, 1] - chosen[:, 0], chosen[:, 2] - chosen[:, 0]
+    degenerate = np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]) < 1e-12
+    weights = np.zeros((len(points), 3))
+    weights[degenerate, 0] = 1.0
+    valid = ~degenerate
+    weights[valid] = _barycentric(points[valid], chosen[valid])
+    outside = valid & (weights.min(axis=1) < 0.0)
+    if outside.any():
+        weights[outside] = _closest_point_weights(points[outside], chosen[outside])
+    return np.asarray(vertices)[ids], weights
 
 
 def _closest_point_weights(points: np.ndarray, corners: np.ndarray) -> np.ndarray:

@@ -50,6 +50,7 @@ class Sampler:
 
 
 def _samplers(manifest: dict) -> list[Sampler]:
+    """The samplers a model's host code declares, in texture-unit order."""
     textures = manifest["textures"]
     direction = [Sampler(name, "usampler2D" if name.startswith("lookup") else "sampler2DArray")
                  for name in DIRECTION_TEXTURES]
@@ -66,7 +67,8 @@ def _samplers(manifest: dict) -> list[Sampler]:
 
 
 def _call(manifest: dict, params: str) -> str:
-    """The snippet call evaluating the model; ``params`` prefixes the scalar uniforms."""
+    """The snippet call evaluating the model; ``params`` prefixes the scalar uniforms
+    (``btf_`` for plain uniforms, ``btf.`` for Vulkan's uniform block)."""
     directions = ", ".join(f"btf_{n}" for n in DIRECTION_TEXTURES)
     tail = f"uv, normalize({params}view), normalize({params}light)"
     if manifest["model"] == "pca":
@@ -166,8 +168,8 @@ class RuntimeModel:
         self.program = ctx.program(vertex_shader=VERTEX_SHADER,
                                    fragment_shader=fragment_source(self.manifest, "330"))
         quad = np.array([-1, -1, 1, -1, -1, 1, 1, 1], dtype="f4")
-        self._quad = ctx.vertex_array(self.program, [(ctx.buffer(quad.tobytes()), "2f",
-                                                      "position")])
+        self._vertices = ctx.buffer(quad.tobytes())
+        self._quad = ctx.vertex_array(self.program, [(self._vertices, "2f", "position")])
         self._target = ctx.texture((self.width, self.height), 4, dtype="f4")
         self._framebuffer = ctx.framebuffer(color_attachments=[self._target])
         self._bind()
@@ -190,6 +192,16 @@ class RuntimeModel:
         for name, value in values.items():
             if name in self.program:
                 self.program[name].value = value
+
+    def release(self) -> None:
+        """Free the textures, buffers and program on the context."""
+        for textures in self.textures.values():
+            for texture in textures:
+                texture.release()
+        for resource in (self._quad, self._vertices, self._framebuffer, self._target,
+                         self.program):
+            resource.release()
+        self.textures = {}
 
     def render(self, view, light) -> np.ndarray:
         """The model for unit directions ``view`` and ``light`` at every texel: float32

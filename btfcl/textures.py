@@ -76,6 +76,7 @@ class SlotLayout:
 
     @property
     def per_layer(self) -> int:
+        """Slots in one layer (tiles of the atlas)."""
         return self.tiles_x * self.tiles_y
 
     @property
@@ -118,6 +119,7 @@ class SlotLayout:
                              col0 + cols.start:col0 + cols.stop]
 
     def to_dict(self) -> dict:
+        """JSON-ready form, read back by :func:`layout_from_dict`."""
         return {"kind": "slots", **asdict(self)}
 
 
@@ -143,6 +145,7 @@ class TableLayout:
 
     @property
     def arrays(self) -> int:
+        """A table is one texture array."""
         return 1
 
     def array_shape(self, array: int) -> tuple[int, int, int, int]:
@@ -162,6 +165,7 @@ class TableLayout:
         return packed.reshape(-1, self.channels)[: self.entries]
 
     def to_dict(self) -> dict:
+        """JSON-ready form, read back by :func:`layout_from_dict`."""
         return {"kind": "table", **asdict(self)}
 
 

@@ -9,7 +9,12 @@
 // stride and offset passed to these kernels is a multiple of VW.
 #pragma once
 
-#if VW == 4
+#if VW == 1
+#define vecf float
+#define vecu uint
+#define as_vecf as_float
+#define as_vecu as_uint
+#elif VW == 4
 #define vecf float4
 #define vecu uint4
 #define as_vecf as_float4
@@ -25,14 +30,16 @@
 #define as_vecf as_float16
 #define as_vecu as_uint16
 #else
-#error "define VW as 4, 8 or 16"
+#error "define VW as 1, 4, 8 or 16"
 #endif
 
 #define BTFCL_LOAD(p, i) (*(__global const vecf *)((p) + (i)))
 #define BTFCL_STORE(p, i, x) (*(__global vecf *)((p) + (i)) = (x))
 
 inline float btfcl_hsum(vecf v) {
-#if VW == 4
+#if VW == 1
+    return v;
+#elif VW == 4
     return (v.s0 + v.s1) + (v.s2 + v.s3);
 #elif VW == 8
     float4 h = v.lo + v.hi;
@@ -44,14 +51,18 @@ inline float btfcl_hsum(vecf v) {
 #endif
 }
 
-// Round to the nearest half float (ties to even) and back, for |x| up to 65504, without the
-// fp16 extension: keep 10 of float's 23 mantissa bits; below 2^-14, where half floats are
-// subnormal, round to a multiple of 2^-24 (adding and subtracting 1.5 * 2^23 rounds to an
-// integer). Matches numpy's float32 -> float16 -> float32.
+// Round to the nearest half float (ties to even) and back without the fp16 extension: keep
+// 10 of float's 23 mantissa bits; below 2^-14, where half floats are subnormal, round to a
+// multiple of 2^-24 (adding and subtracting 1.5 * 2^23 rounds to an integer); from 65520 on
+// (beyond the largest half, 65504) give infinity. Matches numpy's float32 -> float16 ->
+// float32 for finite input.
 inline vecf btfcl_round_half(vecf x) {
     vecu bits = as_vecu(x);
+    vecu magnitude = bits & 0x7FFFFFFFu;
     vecf normal = as_vecf((bits + 0x0FFFu + ((bits >> 13) & 1u)) & 0xFFFFE000u);
     vecf tiny = ((x * 16777216.0f + 12582912.0f) - 12582912.0f) * 5.9604645e-8f;
-    vecu small = as_vecu((bits & 0x7FFFFFFFu) < 0x38800000u);   // |x| < 2^-14
-    return as_vecf((as_vecu(tiny) & small) | (as_vecu(normal) & ~small));
+    vecu small = as_vecu(magnitude < 0x38800000u);                  // |x| < 2^-14
+    vecu large = as_vecu(magnitude >= 0x477FF000u);                 // |x| >= 65520
+    vecu rounded = (as_vecu(tiny) & small) | (as_vecu(normal) & ~small);
+    return as_vecf((((bits & 0x80000000u) | 0x7F800000u) & large) | (rounded & ~large));
 }

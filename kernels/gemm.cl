@@ -5,10 +5,9 @@
 //            which centres the columns of a Gram matrix without a centred copy of A.
 //            With `upper` set (Gram matrices, A = B), blocks strictly below the diagonal
 //            are skipped and left unwritten; the host mirrors the upper triangle.
-//   gemm_nn: C[b][m][n]    = sum over k of A[b][m][k] * B[b][k][n]
 //
-// Row-major operands; b is a batch index with element strides STRIDE_A / STRIDE_B / STRIDE_C
-// passed as arguments. gemm_nt splits the k range into chunks of `split` (a multiple of VW)
+// Row-major operands; b is a batch index with element strides passed as arguments; offsets
+// are 64-bit, so operands may exceed 2^31 elements. gemm_nt splits the k range into chunks of `split` (a multiple of VW)
 // and writes one partial product per chunk, which the host sums in float64: each partial is
 // a short float32 sum, so rounding does not grow with k.
 //
@@ -29,16 +28,16 @@ __kernel void gemm_nt(__global const float *a, __global const float *b, __global
     if (n0 >= n_total || m0 >= m_total || (upper && n0 + TN <= m0)) return;
     a += batch * stride_a;
     b += batch * stride_b;
-    offsets += batch * lda;
+    offsets += (long)batch * lda;
     const int k_begin = chunk * split;
     const int k_end = min(k_begin + split, k_total);
     vecf acc[TM][TN];
     for (int i = 0; i < TM; ++i)
         for (int j = 0; j < TN; ++j) acc[i][j] = (vecf)(0.0f);
     // rows past the matrix edge are clamped to the last row; their outputs are not written
-    int row_a[TM], row_b[TN];
-    for (int i = 0; i < TM; ++i) row_a[i] = min(m0 + i, m_total - 1) * lda;
-    for (int j = 0; j < TN; ++j) row_b[j] = min(n0 + j, n_total - 1) * ldb;
+    long row_a[TM], row_b[TN];
+    for (int i = 0; i < TM; ++i) row_a[i] = (long)min(m0 + i, m_total - 1) * lda;
+    for (int j = 0; j < TN; ++j) row_b[j] = (long)min(n0 + j, n_total - 1) * ldb;
     for (int k = k_begin; k < k_end; k += VW) {
         // (unrolled by the compiler: TM and TN are build-time constants)
         vecf va[TM], vb[TN];
@@ -52,34 +51,9 @@ __kernel void gemm_nt(__global const float *a, __global const float *b, __global
             #pragma unroll
             for (int j = 0; j < TN; ++j) acc[i][j] += va[i] * vb[j];
     }
-    __global float *out = c + ((long)get_global_id(2) * m_total) * n_total;
+    __global float *out = c + (long)get_global_id(2) * m_total * n_total;
     for (int i = 0; i < TM; ++i)
         for (int j = 0; j < TN; ++j)
             if (m0 + i < m_total && n0 + j < n_total)
                 out[(m0 + i) * n_total + n0 + j] = btfcl_hsum(acc[i][j]);
-}
-
-// ldb / ldc: row lengths of B and C, multiples of VW; columns past n_total are computed on
-// padding and must be ignored by the caller.
-__kernel void gemm_nn(__global const float *a, __global const float *b, __global float *c,
-                      const int m_total, const int n_total, const int k_total,
-                      const int lda, const int ldb, const int ldc,
-                      const long stride_a, const long stride_b, const long stride_c) {
-    const int n0 = get_global_id(0) * VW;
-    const int m0 = get_global_id(1) * TM;
-    const int batch = get_global_id(2);
-    if (n0 >= n_total || m0 >= m_total) return;
-    a += batch * stride_a;
-    b += batch * stride_b;
-    c += batch * stride_c;
-    vecf acc[TM];
-    for (int i = 0; i < TM; ++i) acc[i] = (vecf)(0.0f);
-    int row_a[TM];
-    for (int i = 0; i < TM; ++i) row_a[i] = min(m0 + i, m_total - 1) * lda;
-    for (int k = 0; k < k_total; ++k) {
-        vecf vb = BTFCL_LOAD(b, k * ldb + n0);
-        for (int i = 0; i < TM; ++i) acc[i] += a[row_a[i] + k] * vb;
-    }
-    for (int i = 0; i < TM; ++i)
-        if (m0 + i < m_total) BTFCL_STORE(c, (m0 + i) * ldc + n0, acc[i]);
 }

@@ -23,11 +23,14 @@ vec3 btf_lpca(usampler2D clusters, sampler2DArray weights, sampler2DArray bases,
     int k = int(texelFetch(clusters, texel, 0).r);
     ivec3 extent = textureSize(weights, 0);
     vec3 result = vec3(0.0);
+    vec4 quad = vec4(0.0);
     for (int c = 0; c <= components; ++c) {
         float w = 1.0;   // the mean (c = 0) enters with weight 1
         if (c > 0) {
-            ivec4 at = btf_slot_address(extent, size, (c - 1) / 4, texel);
-            w = texelFetch(weights, at.xyz, 0)[(c - 1) % 4];
+            if ((c - 1) % 4 == 0)   // weights come four to a slot
+                quad = texelFetch(weights, btf_slot_address(extent, size, (c - 1) / 4,
+                                                            texel).xyz, 0);
+            w = quad[(c - 1) % 4];
         }
         vec3 blended = vec3(0.0);
         for (int a = 0; a < 3; ++a)

@@ -8,6 +8,9 @@
 #ifndef BTF_PCA_ARRAYS
 #define BTF_PCA_ARRAYS 1
 #endif
+#if BTF_PCA_ARRAYS < 1 || BTF_PCA_ARRAYS > 4
+#error "BTF_PCA_ARRAYS must be 1 to 4"
+#endif
 
 // RGB of slot `slot` at `texel`. Sampler arrays may only be indexed by constants in GLSL 330
 // and ES 300, hence the branches.
@@ -15,7 +18,7 @@ vec3 btf_pca_fetch(sampler2DArray eigen[BTF_PCA_ARRAYS], ivec2 size, int slot, i
     ivec4 at = btf_slot_address(textureSize(eigen[0], 0), size, slot, texel);
 #if BTF_PCA_ARRAYS == 1
     return texelFetch(eigen[0], at.xyz, 0).rgb;
-#elif BTF_PCA_ARRAYS <= 4
+#else
     if (at.w == 0) return texelFetch(eigen[0], at.xyz, 0).rgb;
     if (at.w == 1) return texelFetch(eigen[1], at.xyz, 0).rgb;
 #if BTF_PCA_ARRAYS >= 3
@@ -25,8 +28,6 @@ vec3 btf_pca_fetch(sampler2DArray eigen[BTF_PCA_ARRAYS], ivec2 size, int slot, i
     if (at.w == 3) return texelFetch(eigen[3], at.xyz, 0).rgb;
 #endif
     return vec3(0.0);
-#else
-#error "BTF_PCA_ARRAYS must be 1 to 4"
 #endif
 }
 

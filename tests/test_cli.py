@@ -139,7 +139,9 @@ def test_fit_then_info_eval_and_show_the_output(material, tmp_path, model, optio
     assert code == 0, output
     summary = json.loads(output)
     assert summary["model"] == model and summary["eps_avg"] > 0
-    assert set(summary["phases"]) >= {"read"}
+    phases = {"pca": {"read", "gram", "eigen", "projection"},
+              "lpca": {"read", "seeding", "assignment", "update", "projection", "error"}}
+    assert set(summary["phases"]) == phases[model]
     code, output = run("eval", out, material, "--json", "--no-ciede2000")
     assert code == 0
     assert json.loads(output)["eps_avg"] == pytest.approx(summary["eps_avg"], rel=1e-5)
@@ -156,3 +158,6 @@ def test_fit_errors(material, tmp_path):
     assert not (tmp_path / "x").exists()
     code, output = run("fit", material, "--model", "laf", "-o", tmp_path / "y")
     assert code == 2 and "Invalid value for '--model'" in output
+    code, output = run("fit", material, "--model", "pca", "--clusters", "4", "-o",
+                       tmp_path / "z")
+    assert code == 2 and "--clusters applies to --model lpca" in output

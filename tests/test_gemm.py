@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from btfcl.errors import ShapeError
-from btfcl.gemm import Gemm, nn_reference, nt_reference
+from btfcl.gemm import Gemm, nt_reference
 
 
 @pytest.fixture(scope="module")
@@ -21,7 +21,7 @@ def test_nt_matches_float64(rng, gemm, batch, m, n, k):
     expected = nt_reference(a, b)
     got = gemm.nt(a, b)
     assert got.dtype == np.float64 and got.shape == (batch, m, n)
-    # float32 partial sums over chunks of 2048 products: error ~ sqrt(k) * 6e-8 * |a||b|
+    # float32 partial sums over chunks of SPLIT products: error ~ sqrt(k) * 6e-8 * |a||b|
     scale = np.sqrt(k) * np.abs(a).max() * np.abs(b).max()
     np.testing.assert_allclose(got, expected, atol=1e-6 * scale, rtol=0)
 
@@ -31,26 +31,22 @@ def test_gram_without_second_operand(rng, gemm):
     np.testing.assert_allclose(gemm.nt(a), nt_reference(a, a), rtol=1e-5, atol=1e-3)
 
 
-@pytest.mark.parametrize(("batch", "m", "n", "k"),
-                         [(1, 1, 1, 1), (1, 16, 1001, 81), (3, 7, 13, 5), (2, 81, 64, 16)])
-def test_nn_matches_float64(rng, gemm, batch, m, n, k):
-    a = rng.normal(size=(batch, m, k)).astype(np.float32)
-    b = rng.normal(size=(batch, k, n)).astype(np.float32)
-    got = gemm.nn(a, b)
-    assert got.shape == (batch, m, n)
-    np.testing.assert_allclose(got, nn_reference(a, b), atol=1e-5 * k, rtol=1e-5)
-
-
 def test_two_dimensional_inputs_and_shape_errors(rng, gemm):
     a = rng.normal(size=(4, 6)).astype(np.float32)
     b = rng.normal(size=(5, 6)).astype(np.float32)
     assert gemm.nt(a, b).shape == (1, 4, 5)
     with pytest.raises(ShapeError, match="do not match"):
         gemm.nt(a, b[:, :5])
-    with pytest.raises(ShapeError, match="do not match"):
-        gemm.nn(a, b)
     with pytest.raises(ShapeError, match=r"\(M, K\) or \(batch, M, K\)"):
         gemm.nt(np.zeros(3), b)
+
+
+def test_operands_stay_on_the_device_and_offsets_are_64_bit(rng, gemm):
+    a = rng.normal(size=(3, 40, 333)).astype(np.float32)
+    operand = gemm.upload(a)
+    b = rng.normal(size=(3, 5, 333)).astype(np.float32)
+    np.testing.assert_allclose(gemm.nt(operand, b), nt_reference(a, b), rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(gemm.nt(operand), nt_reference(a, a), rtol=1e-5, atol=1e-3)
 
 
 def test_centred_gram(rng, gemm):

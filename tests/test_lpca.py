@@ -133,3 +133,45 @@ def test_bad_parameters(rng):
         lpca.fit(btf, clusters=2, components=40)
     with pytest.raises(BtfclError, match="at least 1 cluster"):
         lpca.fit(btf, clusters=0)
+
+
+def test_principal_axes_match_the_svd(rng):
+    centred = rng.normal(size=(40, 30)) * np.linspace(3, 0.1, 30)
+    centred -= centred.mean(axis=0)
+    axes = lpca.principal_axes(centred, 4, rng)
+    _, _, vt = np.linalg.svd(centred, full_matrices=False)
+    np.testing.assert_allclose(np.abs(axes.T @ vt[:4].T), np.eye(4), atol=1e-8)
+    few = centred[:3] - centred[:3].mean(axis=0)        # spans 2 directions, 4 asked for
+    axes = lpca.principal_axes(few, 4, rng)
+    np.testing.assert_allclose(axes.T @ axes, np.eye(4), atol=1e-10)
+
+
+def test_subspace_steps_converge_to_the_leading_axes(rng):
+    scales = np.r_[6.0, 4.0, 3.0, np.full(22, 0.5)]     # a clear gap after 3 axes
+    members = rng.normal(size=(200, 25)) * scales
+    mean = members.mean(axis=0)
+    basis = np.linalg.qr(rng.normal(size=(25, 3)))[0]
+    for _ in range(60):
+        basis = lpca.subspace_step(members, mean, basis)
+    _, _, vt = np.linalg.svd(members - mean, full_matrices=False)
+    np.testing.assert_allclose(np.abs(basis.T @ vt[:3].T), np.eye(3), atol=1e-6)
+
+
+def test_seeding_and_kmeans_find_separated_groups(rng):
+    centres = rng.normal(size=(5, 12)) * 20
+    x = np.concatenate([c + rng.normal(size=(30, 12)) for c in centres])
+    seeds = lpca.seed_centres(x, 5, rng)
+    assert len(set((seeds // 30).tolist())) == 5          # one seed in each group
+    labels = lpca.kmeans(x, x[seeds], 50)
+    assert same_partition(labels, np.repeat(np.arange(5), 30))
+
+
+def test_non_finite_input_stops_the_fit(rng):
+    from btfcl.metrics import NonFiniteError
+
+    btf, _ = clustered_btf(rng)
+    data = btf.to_array()
+    data[0, 1, 2, 3, 1] = np.inf
+    bad = Btf.from_array(data, btf.views, btf.lights)
+    with pytest.raises(NonFiniteError, match=r"texel \(row 2, col 3\), view 0, light 1"):
+        lpca.fit(bad, clusters=2, components=1)

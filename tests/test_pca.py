@@ -86,6 +86,15 @@ def test_half_precision_is_chosen_when_it_costs_under_one_percent(rng, tmp_path)
     assert report.eps_avg == pytest.approx(auto.manifest["fit"]["eps_avg"], rel=1e-4)
 
 
+def inside_a_triangle(rng, triangulation) -> np.ndarray:
+    """A unit direction whose parabolic projection has weights >= 0.2 in some triangle."""
+    t = rng.integers(len(triangulation.triangles))
+    weights = 0.2 + 0.4 * rng.dirichlet(np.ones(3))
+    p = weights @ triangulation.points[triangulation.triangles[t]]
+    r2 = p @ p                                    # invert (x, y) / (1 + z)
+    return np.array([2 * p[0], 2 * p[1], 1 - r2]) / (1 + r2)
+
+
 def test_render_interpolates_between_measured_directions(rng, tmp_path):
     btf = low_rank_btf(rng)
     write_model(pca.fit(btf, 3), tmp_path / "m")
@@ -93,22 +102,46 @@ def test_render_interpolates_between_measured_directions(rng, tmp_path):
     measured = model.measured(slice(0, 7), slice(0, 11))
     v, li = 2, 4
     np.testing.assert_allclose(model.render(model.views.vectors[v], model.lights.vectors[li]),
-                               measured[v, li], atol=1e-9)
-    view, light = np.array([0.3, -0.2, 0.93]), np.array([-0.5, 0.1, 0.86])
-    view, light = view / np.linalg.norm(view), light / np.linalg.norm(light)
-    vi, vw = model.views.triangulation.lookup_weights(view[None])
-    lj, lw = model.lights.triangulation.lookup_weights(light[None])
-    expected = sum(vw[0, a] * lw[0, b] * measured[vi[0, a], lj[0, b]]
-                   for a in range(3) for b in range(3))
-    np.testing.assert_allclose(model.render(view, light), expected, atol=1e-9)
+                               measured[v, li], atol=1e-6)
+    # directions well inside a triangle (barycentric weights >= 0.2, far more than the lookup
+    # texture's cell from every edge): the blend is the exact barycentric one, up to the
+    # stored float32 vertex coordinates
+    for _ in range(5):
+        view, light = (inside_a_triangle(rng, d.triangulation)
+                       for d in (model.views, model.lights))
+        vi, vw = model.views.triangulation.vertex_weights(view[None])
+        lj, lw = model.lights.triangulation.vertex_weights(light[None])
+        expected = sum(vw[0, a] * lw[0, b] * measured[vi[0, a], lj[0, b]]
+                       for a in range(3) for b in range(3))
+        np.testing.assert_allclose(model.render(view, light), expected, atol=1e-5)
     assert np.all(model.render(view, np.array([0.0, 0.6, -0.8])) == 0)
 
 
 def test_paper_storage_counts_and_layout():
-    assert pca.storage(16, 81, 81, 256, 256)["paper_values_per_texel"] == 3888
+    assert pca.storage(16, 81)["paper_values_per_texel"] == 3888
     layout = SlotLayout.plan(81 * 17, 256, 256, 3)
     assert layout.arrays == 1 and layout.layers <= 256
     assert layout.layer_shape[0] <= 1024 and layout.layer_shape[1] <= 1024
+
+
+def test_slots_round_trip_across_arrays(monkeypatch, rng):
+    import btfcl.textures as textures
+
+    monkeypatch.setattr(textures, "MAX_LAYERS", 3)   # force several arrays
+    layout = SlotLayout.plan(50, 300, 200, 3)
+    assert layout.arrays >= 2 and layout.tiles_x * layout.width <= 1024
+    arrays = layout.allocate("float")
+    assert [a.shape for a in arrays] == [layout.array_shape(i) for i in range(layout.arrays)]
+    images = rng.normal(size=(50, 300, 200, 3)).astype(np.float32)
+    for s in range(50):
+        layout.put(arrays, s, slice(0, 300), slice(0, 200), images[s])
+    for s in range(50):
+        np.testing.assert_array_equal(layout.get(arrays, s, slice(10, 20), slice(5, 9)),
+                                      images[s, 10:20, 5:9])
+    locations = {layout.location(s) for s in range(50)}
+    assert len(locations) == 50                        # no two slots overlap
+    with pytest.raises(textures.LayoutError, match="more than 4 arrays"):
+        SlotLayout.plan(15 * 3 * 4 + 1, 300, 200, 3)   # 15 tiles x 3 layers x 4 arrays
 
 
 def test_bad_parameters(rng):
@@ -121,3 +154,48 @@ def test_bad_parameters(rng):
                          DirectionSet([0, 30, 30], [0, 0, 90]))
     output = pca.fit(one, 1)
     assert output.manifest["fit"]["eps_max"] < 1e-6
+
+
+def test_projection_kernel_matches_numpy_including_half_rounding(rng):
+    """pca_project against NumPy: Eigen-Textures, and errors with float and half-rounded
+    textures (the kernel's float16 rounding must equal numpy's, subnormals included)."""
+    from btfcl.gemm import Gemm
+
+    nv, nl, n, c = 3, 7, 24, 5
+    scale = 10.0 ** rng.uniform(-6, 3, (nv, nl, 3, n))      # subnormal to large halves
+    planar = (rng.normal(size=(nv, nl, 3, n)) * scale).astype(np.float32)
+    basis = np.stack([np.linalg.qr(rng.normal(size=(nl, c)))[0] for _ in range(nv)])
+    textures, residuals = pca._Projection(Gemm(), c, basis)(planar)
+    x = planar.astype(np.float64)
+    mean = x.mean(axis=1)
+    expected = np.einsum("vlc,vlkn->vckn", basis, x - mean[:, None])
+    np.testing.assert_allclose(textures, expected, rtol=1e-4, atol=1e-4 * np.abs(x).max())
+    for kind, (m, e) in {"float": (mean, textures.astype(np.float64)),
+                         "half": (mean.astype(np.float32).astype(np.float16),
+                                  textures.astype(np.float16))}.items():
+        model = m.astype(np.float64)[:, None] + np.einsum("vlc,vckn->vlkn", basis,
+                                                          e.astype(np.float64))
+        error = np.sqrt(np.sum((model - x) ** 2, axis=2))   # (V, L, n)
+        eps, squared = residuals[kind]
+        np.testing.assert_allclose(eps, error.sum(axis=(0, 1)), rtol=2e-3,
+                                   atol=1e-5 * np.abs(x).max())
+        np.testing.assert_allclose(squared, (error ** 2).sum(axis=(0, 1)), rtol=4e-3,
+                                   atol=1e-7 * np.abs(x).max() ** 2)
+
+
+def test_half_export_of_values_beyond_the_half_range_is_refused(rng):
+    btf = low_rank_btf(rng)
+    big = Btf.from_array(btf.to_array() * 1e5, btf.views, btf.lights)
+    with pytest.raises(BtfclError, match="exceed the half-float range"):
+        pca.fit(big, 2, precision="half")
+    assert pca.fit(big, 2).manifest["fit"]["precision"] == "float"
+
+
+def test_non_finite_input_is_reported_with_its_place(rng):
+    from btfcl.metrics import NonFiniteError
+
+    data = low_rank_btf(rng).to_array()
+    data[1, 2, 3, 4, 0] = np.nan
+    btf = Btf.from_array(data, random_directions(rng, 5), random_directions(rng, 9))
+    with pytest.raises(NonFiniteError, match=r"input has 1 NaN .* texel \(row 3, col 4\)"):
+        pca.fit(btf, 2)

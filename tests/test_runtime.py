@@ -7,7 +7,8 @@ import subprocess
 import numpy as np
 import pytest
 
-from btfcl.directions import ubo2003
+from btfcl import Btf
+from btfcl.directions import ubo2003, ubo2014
 from btfcl.errors import BtfclError
 from btfcl.models import load_model, lpca, pca
 from btfcl.models.output import read_manifest, write_model
@@ -19,12 +20,30 @@ IN_CI = os.environ.get("CI") == "true"
 
 @pytest.fixture(scope="module")
 def outputs(tmp_path_factory):
+    """Models of a square UBO2003 material, of a non-square UBO2014 one, and a PCA whose
+    Eigen-Textures span several texture arrays."""
+    import btfcl.textures as textures
+
     folder = tmp_path_factory.mktemp("runtime")
-    btf = synthesize("leather", 12, ubo2003(), seed=4)
-    write_model(pca.fit(btf, 6), folder / "pca")
-    write_model(lpca.fit(btf, clusters=5, components=3, training_texels=0, iterations=8),
+    square = synthesize("leather", 12, ubo2003(), seed=4)
+    wide = synthesize("stone", 7, ubo2014(), seed=1)
+    wide = Btf.from_array(wide.to_array()[:, :, :, :5], wide.views, wide.lights)
+    write_model(pca.fit(square, 6), folder / "pca")
+    write_model(lpca.fit(square, clusters=5, components=3, training_texels=0, iterations=8),
                 folder / "lpca")
-    return {"pca": folder / "pca", "lpca": folder / "lpca", "data": btf}
+    write_model(pca.fit(wide, 5), folder / "pca_ubo2014")
+    write_model(lpca.fit(wide, clusters=3, components=6, training_texels=0, iterations=5),
+                folder / "lpca_ubo2014")
+    saved = textures.MAX_SIZE, textures.MAX_LAYERS
+    # 81 x 7 slots of 12 x 12 texels, 16 per 48 x 48 layer, 12 layers an array: 3 arrays
+    textures.MAX_SIZE, textures.MAX_LAYERS = 48, 12
+    try:
+        write_model(pca.fit(square, 6), folder / "pca_arrays")
+    finally:
+        textures.MAX_SIZE, textures.MAX_LAYERS = saved
+    return {"pca": folder / "pca", "lpca": folder / "lpca", "data": square,
+            "pca_ubo2014": folder / "pca_ubo2014", "lpca_ubo2014": folder / "lpca_ubo2014",
+            "wide": wide, "pca_arrays": folder / "pca_arrays"}
 
 
 def glslang():
@@ -80,27 +99,33 @@ def unit(v):
     return v / np.linalg.norm(v)
 
 
-@pytest.mark.parametrize("model", ["pca", "lpca"])
-def test_gpu_rendering_matches_the_reference_decoder(outputs, model, rng):
+@pytest.mark.parametrize(("model", "data"), [
+    ("pca", "data"), ("lpca", "data"), ("pca_ubo2014", "wide"), ("lpca_ubo2014", "wide"),
+    ("pca_arrays", "data")])
+def test_gpu_rendering_matches_the_reference_decoder(outputs, model, data, rng):
     from btfcl.runtime import RuntimeModel
 
+    if model == "pca_arrays":
+        assert len(read_manifest(outputs[model])["textures"]["eigen"]["files"]) == 3
     runtime = RuntimeModel(context(), outputs[model])
     decoder = load_model(outputs[model])
-    d = ubo2003()
-    pairs = [(d.vectors[0], d.vectors[0]), (d.vectors[30], d.vectors[61]),
+    d = decoder.views
+    pairs = [(d.vectors[0], d.vectors[0]), (d.vectors[30], d.vectors[61 % len(d)]),
              (unit([0.9, 0.1, 0.2]), unit([0.2, 0.97, 0.1])),        # outside the hull
              (unit([0.1, 0.0, -1.0]), unit([0.3, 0.2, 0.9]))]         # view below horizon
     for _ in range(4):                                                # between measured ones
         pairs.append((unit(rng.normal(size=3) * [1, 1, 0.3] + [0, 0, 1]),
                       unit(rng.normal(size=3) * [1, 1, 0.3] + [0, 0, 1])))
-    data_range = float(outputs["data"].to_array().max())
+    data_range = float(outputs[data].to_array().max())
     for view, light in pairs:
         expected = decoder.render(view, light)
         got = runtime.render(view, light)
-        assert got.shape == expected.shape == (12, 12, 3)
-        assert np.abs(got - expected).max() <= 2e-3 * data_range
+        assert got.shape == expected.shape == (decoder.height, decoder.width, 3)
+        # the runtime's goal is 2e-3 of the data range; float32 shading achieves ~1e-6
+        assert np.abs(got - expected).max() <= 1e-5 * data_range
     below = runtime.render(d.vectors[5], unit([0.5, 0.5, -0.2]))
     assert np.all(below == 0)
+    runtime.release()
 
 
 def test_unknown_target_is_refused(outputs):

@@ -13,13 +13,6 @@ DECODERS: dict[str, type[FittedModel]] = {"pca": pca.PcaModel, "lpca": lpca.Lpca
 FITTERS = {"pca": pca.fit, "lpca": lpca.fit}
 
 
-def check_model(name: str) -> str:
-    """``name`` if btfcl knows the model, else a BtfclError naming the choices."""
-    if name not in FITTERS:
-        raise BtfclError(f"unknown model {name!r}; choose one of {', '.join(FITTERS)}")
-    return name
-
-
 def load_model(path: str | Path) -> FittedModel:
     """Read a fitted model's output folder into its reference decoder."""
     path = Path(path)

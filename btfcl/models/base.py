@@ -15,16 +15,17 @@ from tqdm import tqdm
 from btfcl.btf import Btf, Tile
 from btfcl.directions import DirectionSet
 from btfcl.errors import BtfclError
+from btfcl.interpolation import lookup_weights
+from btfcl.metrics import check_finite
 from btfcl.models.output import (
     ModelOutput,
     TextureSet,
     direction_textures,
-    read_manifest,
-    read_textures,
     storage_summary,
 )
 
 FIT_TILE_BYTES = 64 * 2**20     # float32 bytes of input per fitting tile
+HALF_MAX = 65504.0              # the largest half float
 HALF_TOLERANCE = 0.01           # half floats are used when eps grows by at most 1%
 
 
@@ -61,13 +62,15 @@ class Timer:
             self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
 
     def rounded(self) -> dict[str, float]:
+        """Seconds per phase, to the millisecond."""
         return {k: round(v, 3) for k, v in self.seconds.items()}
 
 
 def timed_tiles(btf: Btf, tile_shape: tuple[int, int], timer: Timer, description: str,
                 progress: bool) -> Iterator[Tile]:
     """The BTF's tiles, read ahead in a background thread; time spent waiting for data
-    counts as the "read" phase."""
+    counts as the "read" phase. NaN or infinite input stops the fit with an error naming
+    where."""
     tiles = btf.tiles(tile_shape, prefetch=True)
     with tqdm(total=len(btf.tile_grid(tile_shape)), desc=description, unit="tile",
               disable=not progress, leave=False) as bar:
@@ -76,6 +79,7 @@ def timed_tiles(btf: Btf, tile_shape: tuple[int, int], timer: Timer, description
                 tile = next(tiles, None)
             if tile is None:
                 return
+            check_finite(tile.data, tile.rows, tile.cols, "the input")
             yield tile
             bar.update()
 
@@ -89,7 +93,7 @@ class ErrorAccumulator:
     def __init__(self, height: int, width: int):
         self.eps = {k: np.zeros((height, width)) for k in self.KINDS}
         self.squared = dict.fromkeys(self.KINDS, 0.0)
-        self.values = 0
+        self.values = dict.fromkeys(self.KINDS, 0)
 
     def add(self, kind: str, rows: slice, cols: slice, eps_sum: np.ndarray,
             squared_sum: float, pairs: int) -> None:
@@ -97,17 +101,22 @@ class ErrorAccumulator:
         (view, light) pairs of the RGB error norm; ``squared_sum`` the sum of squared errors."""
         self.eps[kind][rows, cols] = eps_sum / pairs
         self.squared[kind] += float(squared_sum)
-        if kind == self.KINDS[0]:
-            self.values += eps_sum.size * pairs * 3
+        self.values[kind] += eps_sum.size * pairs * 3
 
     def summary(self, kind: str) -> dict:
         eps = self.eps[kind]
         return {"eps_avg": float(eps.mean()), "eps_min": float(eps.min()),
                 "eps_max": float(eps.max()),
-                "rmse": float(np.sqrt(self.squared[kind] / max(self.values, 1)))}
+                "rmse": float(np.sqrt(self.squared[kind] / max(self.values[kind], 1)))}
 
     def choose_precision(self, requested: str, fits_half: bool) -> str:
-        """``requested`` ("half"/"float"), or for "auto" half when eps grows by <= 1%."""
+        """``requested`` ("half"/"float"), or for "auto" half when eps grows by <= 1%.
+
+        BtfclError when half is requested for values beyond the half-float range.
+        """
+        if requested == "half" and not fits_half:
+            raise BtfclError(f"the model's values exceed the half-float range (|x| > "
+                             f"{HALF_MAX:g}); use --precision float or auto")
         if requested != "auto":
             return requested
         half, full = self.eps["half"].mean(), self.eps["float"].mean()
@@ -120,6 +129,7 @@ class ErrorAccumulator:
 
 
 def check_precision(precision: str) -> None:
+    """BtfclError unless ``precision`` is a texture precision a fit accepts."""
     if precision not in ("auto", "half", "float"):
         raise BtfclError(f"precision must be auto, half or float, got {precision!r}")
 
@@ -138,15 +148,10 @@ class FittedModel(ABC):
         self.textures = textures
         self.views = DirectionSet.from_dict(manifest["views"])
         self.lights = DirectionSet.from_dict(manifest["lights"])
+        self._lookups = {name: _stored_lookup(textures, name) for name in ("views", "lights")}
         self.height = int(manifest["height"])
         self.width = int(manifest["width"])
         self.parameters = manifest["parameters"]
-
-    @classmethod
-    def load(cls, path: str | Path) -> FittedModel:
-        path = Path(path)
-        manifest = read_manifest(path)
-        return cls(path, manifest, read_textures(path, manifest))
 
     @abstractmethod
     def decode(self, rows: slice, cols: slice, views: np.ndarray,
@@ -165,8 +170,9 @@ class FittedModel(ABC):
         """BTF(x, v, l) for any unit view and light direction: shape (h, w, 3).
 
         Blends the model's outputs at the 3 x 3 neighbouring measured pairs with weights
-        w_v w_l from the lookup procedure (:meth:`Triangulation.lookup_weights`); a light at
-        or below the horizon gives 0.
+        w_v w_l from the lookup procedure on the output's stored lookup textures, exactly as
+        the GLSL runtime does (:func:`btfcl.interpolation.lookup_weights`); a light at or
+        below the horizon gives 0.
         """
         rows = rows or slice(0, self.height)
         cols = cols or slice(0, self.width)
@@ -175,8 +181,8 @@ class FittedModel(ABC):
         shape = (rows.stop - rows.start, cols.stop - cols.start, 3)
         if light[2] <= 0:
             return np.zeros(shape)
-        view_ids, view_w = self.views.triangulation.lookup_weights(view[None])
-        light_ids, light_w = self.lights.triangulation.lookup_weights(light[None])
+        view_ids, view_w = lookup_weights(*self._lookups["views"], view[None])
+        light_ids, light_w = lookup_weights(*self._lookups["lights"], light[None])
         v, li = np.meshgrid(view_ids[0], light_ids[0], indexing="ij")
         weights = (view_w[0][:, None] * light_w[0][None, :]).ravel()
         values = self.decode(rows, cols, v.ravel(), li.ravel())
@@ -189,12 +195,22 @@ class FittedModel(ABC):
                    provenance={"format": "model", "model": self.name, "path": str(self.path)})
 
 
+def _stored_lookup(textures: dict[str, TextureSet],
+                   name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(lookup (R, R), corners (T, 3, 2), vertices (T, 3)) from an output's textures."""
+    lookup = textures[f"lookup_{name}"].arrays[0][0, :, :, 0]
+    table = textures[f"triangles_{name}"]
+    entries = table.layout.unpack(table.arrays[0]).astype(np.float64).reshape(-1, 3, 4)
+    corners = np.stack([entries[:, 0, :2], entries[:, 0, 2:], entries[:, 1, :2]], axis=1)
+    vertices = np.rint(entries[:, 2, :3]).astype(np.int64)
+    return lookup, corners, vertices
+
+
 class ModelSource:
     """Texel source decoding a fitted model at its measured directions."""
 
     def __init__(self, model: FittedModel):
         self.model = model
-        self.chunks = None
 
     @property
     def shape(self) -> tuple[int, int, int, int, int]:

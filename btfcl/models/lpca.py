@@ -37,6 +37,7 @@ from btfcl.errors import BtfclError
 from btfcl.gemm import Gemm, Operand
 from btfcl.models.base import (
     FIT_TILE_BYTES,
+    HALF_MAX,
     ErrorAccumulator,
     FittedModel,
     Timer,
@@ -49,7 +50,6 @@ from btfcl.opencl import ClRuntime
 from btfcl.textures import SlotLayout, TableLayout
 
 NAME = "lpca"
-HALF_MAX = 65504.0
 INITIAL_SUBSPACE_ITERATIONS = 8
 KMEANS_ITERATIONS = 30        # at most; k-means stops earlier when no texel changes cluster
 KMEANS_RESTARTS = 4           # k-means runs from different seedings; the best one is kept
@@ -148,6 +148,8 @@ def principal_axes(centred: np.ndarray, components: int,
         keep = np.argsort(values)[::-1][:components]
         keep = keep[values[keep] > 1e-12 * max(values.max(), 1e-300)]
         axes = centred.T @ vectors[:, keep] / np.sqrt(values[keep])
+        if axes.shape[1]:   # re-orthonormalised: small singular values lose orthogonality
+            axes = orthonormal(axes)
     else:                                     # large groups: subspace iteration
         axes = orthonormal(rng.normal(size=(d, components)))
         for _ in range(INITIAL_SUBSPACE_ITERATIONS):
@@ -413,8 +415,10 @@ class LpcaModel(FittedModel):
         slots = self._weights.layout
         w = np.concatenate([slots.get(self._weights.arrays, q, rows, cols)
                             for q in range(slots.count)], axis=-1)[..., :self.components]
-        pairs = self._bases[:, :, views, lights]               # (K, C+1, P, 3)
-        chosen = pairs[ids]                                    # (h, w, C+1, P, 3)
-        values = chosen[:, :, 0] + np.einsum("hwc,hwcpk->hwpk", w.astype(np.float64),
-                                             chosen[:, :, 1:])
-        return values.transpose(2, 0, 1, 3)
+        out = np.empty((len(views), *ids.shape, 3))
+        for k in np.unique(ids):                               # one cluster at a time
+            texels = ids == k
+            table = self._bases[k][:, views, lights]           # (C+1, P, 3)
+            out[:, texels] = table[0][:, None] + np.einsum(
+                "nc,cpk->pnk", w[texels].astype(np.float64), table[1:])
+        return out

@@ -104,11 +104,6 @@ def write_model(output: ModelOutput, path: str | Path) -> None:
         (temporary / MANIFEST).write_text(json.dumps(manifest, indent=1))
 
 
-def is_model(path: Path) -> bool:
-    """True for a folder with a btfcl model manifest."""
-    return path.is_dir() and (path / MANIFEST).is_file()
-
-
 def read_manifest(path: str | Path) -> dict:
     """The manifest of a model output, checked for format and schema version."""
     path = Path(path)

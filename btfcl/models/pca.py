@@ -28,6 +28,7 @@ from btfcl.errors import BtfclError
 from btfcl.gemm import Gemm
 from btfcl.models.base import (
     FIT_TILE_BYTES,
+    HALF_MAX,
     ErrorAccumulator,
     FittedModel,
     Timer,
@@ -40,11 +41,10 @@ from btfcl.opencl import ClRuntime
 from btfcl.textures import SlotLayout, TableLayout
 
 NAME = "pca"
-HALF_MAX = 65504.0
 GRAM_SPLIT = 512     # fastest measured here for 81 x 81 Gram matrices (2x split 2048)
 
 
-def storage(components: int, views: int, lights: int, height: int, width: int) -> dict:
+def storage(components: int, views: int) -> dict:
     """Values and bytes per texel by the paper's rule (Table 2): the Eigen-Textures only,
     one byte each; the mean images and the weight table alpha(v, l) are not counted."""
     values = views * components * 3
@@ -98,9 +98,10 @@ class _Projection:
         eigen_buffer = cl.Buffer(rt.context, mf.WRITE_ONLY, size=eigen.nbytes)
         error_buffer = cl.Buffer(rt.context, mf.WRITE_ONLY, size=errors.nbytes)
         data = cl.Buffer(rt.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=planar)
-        # a small explicit work-group: PoCL keeps every work-item's private arrays (the
+        # on CPUs a work-group of one: PoCL keeps every work-item's private arrays (the
         # Eigen-Texture accumulators) on one stack, which a large default group overflows
-        self.kernel(rt.queue, (n // self.vw, nv), (1, 1), data, self.basis, np.int32(nl),
+        local = (1, 1) if rt.is_cpu else None
+        self.kernel(rt.queue, (n // self.vw, nv), local, data, self.basis, np.int32(nl),
                     np.int32(n), eigen_buffer, error_buffer)
         cl.enqueue_copy(rt.queue, eigen, eigen_buffer)
         cl.enqueue_copy(rt.queue, errors, error_buffer)
@@ -184,7 +185,7 @@ def fit(btf: Btf, components: int = 16, precision: str = "auto",
     fit_summary = {**report, "seconds": timer.rounded(), "eigenvalues": eigenvalues.tolist(),
                    "tile_shape": list(tile_shape)}
     return model_output(btf, NAME, {"components": components}, textures,
-                        storage(components, nv, nl, height, width), fit_summary)
+                        storage(components, nv), fit_summary)
 
 
 class PcaModel(FittedModel):
