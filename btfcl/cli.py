@@ -54,9 +54,8 @@ def _tile_shape(text: str | None) -> tuple[int, int] | None:
 @click.version_option(package_name="btfcl")
 @click.pass_context
 def main(ctx: click.Context, device: str | None, quiet: bool) -> None:
-    """Measured-material (BTF) tools on OpenCL: synthesize, inspect, convert and evaluate BTFs.
-
-    Model fitting and the GLSL runtime are still to come."""
+    """Measured-material (BTF) tools on OpenCL: synthesize, inspect, convert and evaluate BTFs,
+    and fit the LAF, SLAF, RF, PCA and LPCA models for the GLSL runtime."""
     ctx.ensure_object(dict)
     ctx.obj.update(device=device, quiet=quiet)
 
@@ -177,13 +176,15 @@ def show(ctx: click.Context, path: Path, output: Path, view: str, light: str, sh
                f"x{used:.3g} -> {output}")
 
 
-LPCA_ONLY = ("clusters", "training_texels", "iterations", "tolerance", "seed")
+LPCA_ONLY = ("clusters", "training_texels", "tolerance", "seed")
+LOBE_ONLY = ("lobes", "starts")
+LOBE_MODELS = ("laf", "slaf", "rf")
 
 
 @main.command()
 @click.argument("source", type=click.Path(exists=True, path_type=Path))
-@click.option("--model", "model_name", required=True, type=click.Choice(["pca", "lpca"]),
-              help="Model to fit.")
+@click.option("--model", "model_name", required=True,
+              type=click.Choice(["laf", "slaf", "rf", "pca", "lpca"]), help="Model to fit.")
 @click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
               help="Output folder (textures as EXR and manifest.json).")
 @click.option("--components", type=click.IntRange(min=1), default=None,
@@ -193,7 +194,12 @@ LPCA_ONLY = ("clusters", "training_texels", "iterations", "tolerance", "seed")
 @click.option("--training-texels", type=click.IntRange(min=0), default=None,
               help="lpca: texels to train on (default 8192; 0: all).")
 @click.option("--iterations", type=click.IntRange(min=1), default=None,
-              help="lpca: most Lloyd iterations (default 30).")
+              help="Most iterations: Lloyd for lpca (default 30), Levenberg-Marquardt per "
+                   "problem for laf, slaf, rf (default 50).")
+@click.option("--lobes", type=click.IntRange(1, 4), default=None,
+              help="laf, slaf, rf: Lafortune lobes (default 2).")
+@click.option("--starts", type=click.IntRange(min=1), default=None,
+              help="laf, slaf, rf: starting lobe sets per texel, the best kept (default 3).")
 @click.option("--tolerance", type=click.FloatRange(min=0), default=None,
               help="lpca: stop when the error changes by less than this, relative "
                    "(default 1e-4).")
@@ -212,11 +218,19 @@ def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precisi
     from btfcl.models import FITTERS
     from btfcl.models.output import write_model
     from btfcl.opencl import get_runtime
+    from btfcl.summary import format_lm
 
     given = {k: v for k, v in parameters.items() if v is not None}
     misplaced = [k for k in given if k in LPCA_ONLY and model_name != "lpca"]
     if misplaced:
         raise click.UsageError(f"--{misplaced[0].replace('_', '-')} applies to --model lpca")
+    misplaced = [k for k in given if k in LOBE_ONLY and model_name not in LOBE_MODELS]
+    if misplaced:
+        raise click.UsageError(f"--{misplaced[0]} applies to --model laf, slaf or rf")
+    if "components" in given and model_name in LOBE_MODELS:
+        raise click.UsageError("--components applies to --model pca or lpca")
+    if "iterations" in given and model_name == "pca":
+        raise click.UsageError("--iterations applies to --model lpca, laf, slaf or rf")
     runtime = get_runtime(ctx.obj["device"])
     btf = open_btf(source, progress=_progress(ctx))
     log = None if ctx.obj["quiet"] or as_json else (lambda line: click.echo(line, err=True))
@@ -235,6 +249,8 @@ def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precisi
                "paper_values_per_texel": storage["paper_values_per_texel"],
                "paper_bytes_per_texel": storage["paper_bytes_per_texel"],
                "stored_bytes": storage["stored_bytes"]}
+    if "lm" in fit_report:
+        summary["lm"] = fit_report["lm"]
     if as_json:
         click.echo(json.dumps(summary, indent=2))
         return
@@ -244,6 +260,8 @@ def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precisi
                f" / {fit_report['eps_max']:.5g} ({fit_report['precision']} textures)")
     click.echo(f"per texel            {storage['paper_values_per_texel']:.1f} values by the "
                f"paper's rule; {storage['stored_bytes'] / 2**20:.1f} MiB stored")
+    if "lm" in fit_report:
+        click.echo(format_lm(fit_report["lm"]))
 
 
 @main.command(name="eval")

@@ -201,7 +201,8 @@ class ClRuntime:
         path = kernel_dir() / f"{name}.cl"
         if not path.is_file():
             raise DeviceError(f"no kernel source {path}")
-        options = ["-I", str(kernel_dir()), "-cl-std=CL1.2", *_define_options(defines)]
+        # -w: PoCL prints its compiler warnings (vector ABI notes) to stderr otherwise
+        options = ["-I", str(kernel_dir()), "-cl-std=CL1.2", "-w", *_define_options(defines)]
         program = cl.Program(self.context, path.read_text())
         try:
             with warnings.catch_warnings():
@@ -214,7 +215,7 @@ class ClRuntime:
                 log = str(error)
             raise DeviceError(
                 f"kernel {path.name} failed to build on {self.info.label} "
-                f"with options {' '.join(options[2:])}:\n{log.strip() or error}"
+                f"with options {' '.join(options[3:])}:\n{log.strip() or error}"
             ) from None
         self._programs[key] = program
         return program

@@ -27,8 +27,12 @@ TARGETS = {
     "vk450": "#version 450\n",
 }
 SNIPPETS = {"pca": ("btf_common.glsl", "btf_pca.glsl"),
-            "lpca": ("btf_common.glsl", "btf_lpca.glsl")}
+            "lpca": ("btf_common.glsl", "btf_lpca.glsl"),
+            **{m: ("btf_common.glsl", "btf_lobes.glsl") for m in ("laf", "slaf", "rf")}}
 DIRECTION_TEXTURES = ("lookup_views", "triangles_views", "lookup_lights", "triangles_lights")
+
+LOBE_TEXTURES = {"laf": ("albedo", "lobes"), "slaf": ("albedo", "lobes", "scale"),
+                 "rf": ("albedo", "lobes")}
 
 VERTEX_SHADER = """#version 330 core
 in vec2 position;
@@ -61,6 +65,8 @@ def _samplers(manifest: dict) -> list[Sampler]:
     elif model == "lpca":
         own = [Sampler("clusters", "usampler2D"), Sampler("weights", "sampler2DArray"),
                Sampler("bases", "sampler2DArray")]
+    elif model in LOBE_TEXTURES:
+        own = [Sampler(name, "sampler2DArray") for name in LOBE_TEXTURES[model]]
     else:
         raise BtfclError(f"the GLSL runtime has no evaluation for model {model!r}")
     return own + direction
@@ -71,9 +77,14 @@ def _call(manifest: dict, params: str) -> str:
     (``btf_`` for plain uniforms, ``btf.`` for Vulkan's uniform block)."""
     directions = ", ".join(f"btf_{n}" for n in DIRECTION_TEXTURES)
     tail = f"uv, normalize({params}view), normalize({params}light)"
-    if manifest["model"] == "pca":
+    model = manifest["model"]
+    if model == "pca":
         return (f"btf_pca(btf_eigen, btf_weights, {directions}, {params}size, "
                 f"{params}components, {params}lights, {tail})")
+    if model in LOBE_TEXTURES:
+        own = ", ".join(f"btf_{name}" for name in LOBE_TEXTURES[model])
+        views = "" if model == "laf" else "btf_lookup_views, btf_triangles_views, "
+        return (f"btf_{model}({own}, {views}{params}size, {params}lobe_count, {tail})")
     return (f"btf_lpca(btf_clusters, btf_weights, btf_bases, {directions}, {params}size, "
             f"{params}components, {params}views, {params}lights, {tail})")
 
@@ -99,7 +110,7 @@ def fragment_source(manifest: dict, target: str = "330") -> str:
     if target == "vk450":
         declarations = ("layout(std140, set = 0, binding = 0) uniform BtfParameters {\n"
                         "    vec4 view;\n    vec4 light;\n    ivec2 size;\n    int components;"
-                        "\n    int views;\n    int lights;\n} btf;\n")
+                        "\n    int views;\n    int lights;\n    int lobe_count;\n} btf;\n")
         for binding, s in enumerate(samplers, start=1):
             suffix = f"[{s.count}]" if s.count else ""
             declarations += (f"layout(set = 0, binding = {binding}) uniform {s.glsl_type} "
@@ -111,7 +122,7 @@ def fragment_source(manifest: dict, target: str = "330") -> str:
     else:
         declarations = ("uniform vec3 btf_view;\nuniform vec3 btf_light;\nuniform ivec2 "
                         "btf_size;\nuniform int btf_components;\nuniform int btf_views;\n"
-                        "uniform int btf_lights;\n")
+                        "uniform int btf_lights;\nuniform int btf_lobe_count;\n")
         for s in samplers:
             suffix = f"[{s.count}]" if s.count else ""
             declarations += f"uniform {s.glsl_type} {s.uniform}{suffix};\n"
@@ -185,8 +196,10 @@ class RuntimeModel:
             if sampler.uniform in self.program:
                 uniform = self.program[sampler.uniform]
                 uniform.value = units if uniform.array_length > 1 else units[0]
+        parameters = self.manifest["parameters"]
         values = {"btf_size": (self.width, self.height),
-                  "btf_components": int(self.manifest["parameters"]["components"]),
+                  "btf_components": int(parameters.get("components", 0)),
+                  "btf_lobe_count": int(parameters.get("lobes", 0)),
                   "btf_views": len(self.manifest["views"]["theta_deg"]),
                   "btf_lights": len(self.manifest["lights"]["theta_deg"])}
         for name, value in values.items():

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from itertools import pairwise
+
 import numpy as np
 from tqdm import tqdm
 
@@ -103,6 +105,8 @@ def format_model(manifest: dict) -> str:
                      "textures)")
         if "status" in fit:
             lines.append(f"iterations  {fit['iterations_run']} ({fit['status']})")
+        if "lm" in fit:
+            lines.append(format_lm(fit["lm"]))
         seconds = fit.get("seconds", {})
         lines.append(f"fit time    {sum(seconds.values()):.1f} s (" + ", ".join(
             f"{k} {v:.1f}" for k, v in seconds.items()) + ")")
@@ -114,4 +118,23 @@ def format_model(manifest: dict) -> str:
     lines.append("textures    " + ", ".join(
         f"{name} ({entry['precision']}, {sum(len(f) for f in entry['files'])} layers)"
         for name, entry in textures.items()))
+    return "\n".join(lines)
+
+
+def format_lm(histograms: dict) -> str:
+    """Lines for a lobe fit's Levenberg-Marquardt histograms: problems per status and a
+    coarse histogram of iterations."""
+    status = histograms.get("status", {})
+    total = sum(status.values()) or 1
+    lines = ["LM status   " + ", ".join(f"{name} {count} ({100 * count / total:.1f}%)"
+                                        for name, count in status.items())]
+    iterations = {int(k): v for k, v in histograms.get("iterations", {}).items()}
+    if iterations:
+        edges = [0, 5, 10, 20, 50, 100, 200, max(iterations) + 1]
+        buckets = []
+        for low, high in pairwise(edges):
+            count = sum(v for k, v in iterations.items() if low <= k < high)
+            if count:
+                buckets.append(f"{low}-{high - 1}: {count}")
+        lines.append("LM steps    " + ", ".join(buckets))
     return "\n".join(lines)

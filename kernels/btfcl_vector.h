@@ -1,5 +1,5 @@
-// The vector type of VW floats that the linear-model kernels compute with, and aligned
-// vector loads and stores.
+// The vector types of VW lanes that the kernels compute with, aligned vector loads and
+// stores, and lane masks.
 //
 // Kernels vectorise across independent data by hand: PoCL does not vectorise loops across
 // work-items. Two PoCL 3.0 quirks shape the code: the fma()/mad() builtins and vloadn/vstoren
@@ -11,30 +11,72 @@
 
 #if VW == 1
 #define vecf float
+#define veci int
 #define vecu uint
 #define as_vecf as_float
 #define as_vecu as_uint
+#define convert_veci convert_int
+#define convert_vecf convert_float
+#define as_veci as_int
 #elif VW == 4
 #define vecf float4
+#define veci int4
 #define vecu uint4
 #define as_vecf as_float4
 #define as_vecu as_uint4
+#define convert_veci convert_int4
+#define convert_vecf convert_float4
+#define as_veci as_int4
 #elif VW == 8
 #define vecf float8
+#define veci int8
 #define vecu uint8
 #define as_vecf as_float8
 #define as_vecu as_uint8
+#define convert_veci convert_int8
+#define convert_vecf convert_float8
+#define as_veci as_int8
 #elif VW == 16
 #define vecf float16
+#define veci int16
 #define vecu uint16
 #define as_vecf as_float16
 #define as_vecu as_uint16
+#define convert_veci convert_int16
+#define convert_vecf convert_float16
+#define as_veci as_int16
 #else
 #error "define VW as 1, 4, 8 or 16"
 #endif
 
 #define BTFCL_LOAD(p, i) (*(__global const vecf *)((p) + (i)))
 #define BTFCL_STORE(p, i, x) (*(__global vecf *)((p) + (i)) = (x))
+#define BTFCL_LOADI(p, i) (*(__global const veci *)((p) + (i)))
+#define BTFCL_STOREI(p, i, x) (*(__global veci *)((p) + (i)) = (x))
+
+// PoCL 3.0 compiles the select, min, max and convert builtins on vectors to out-of-line
+// calls too; hot loops use these inline forms instead (the ternary operator selects per lane
+// on vectors).
+#define BTFCL_SELECT(a, b, m) ((m) ? (b) : (a))
+#define BTFCL_MAX(a, b) ((a) > (b) ? (a) : (b))
+#define BTFCL_MIN(a, b) ((a) < (b) ? (a) : (b))
+#if VW == 1
+#define BTFCL_TO_INT(x) ((int)(x))
+#define BTFCL_TO_FLOAT(x) ((float)(x))
+#else
+#define BTFCL_TO_INT(x) __builtin_convertvector((x), veci)
+#define BTFCL_TO_FLOAT(x) __builtin_convertvector((x), vecf)
+#endif
+
+// Lane masks: comparisons give -1 per true lane on vectors but 1 on scalars, so masks are
+// only tested through these (and combined with &, |, select).
+#if VW == 1
+#define BTFCL_ANY(m) ((m) != 0)
+#define BTFCL_NOT(m) (!(m))
+#else
+#define BTFCL_ANY(m) any(m)
+#define BTFCL_NOT(m) (~(m))
+#endif
 
 inline float btfcl_hsum(vecf v) {
 #if VW == 1

@@ -77,22 +77,44 @@ vec3 btf_closest_point_weights(vec2 p, vec2 a, vec2 b, vec2 c) {
     return weights;
 }
 
-// The three measured directions to blend for `dir`, and their weights (non-negative, sum 1).
-// `lut`: triangle id per cell of the parabolic disc [-1, 1]^2 (nearest cell); `triangles`:
-// per triangle t the table entries 3t (A.xy, B.xy), 3t + 1 (C.xy), 3t + 2 (the indices).
-// Matches btfcl's Triangulation.lookup_weights: the cell's triangle, or its closest point.
-void btf_direction_weights(usampler2D lut, sampler2DArray triangles, vec3 dir,
-                           out ivec3 ids, out vec3 weights) {
+// The three measured directions to blend for `dir`, their weights (non-negative, sum 1)
+// and their points a, b, c on the parabolic disc. `lut`: triangle id per cell of the
+// parabolic disc [-1, 1]^2 (nearest cell); `triangles`: per triangle t the table entries 3t
+// (A.xy, B.xy), 3t + 1 (C.xy), 3t + 2 (the indices). Matches btfcl's
+// Triangulation.lookup_weights: the cell's triangle, or its closest point.
+void btf_direction_triangle(usampler2D lut, sampler2DArray triangles, vec3 dir,
+                            out ivec3 ids, out vec3 weights, out vec2 a, out vec2 b,
+                            out vec2 c) {
     vec2 p = btf_parabolic(dir);
     ivec2 cells = textureSize(lut, 0);
     ivec2 cell = clamp(ivec2(floor((p + 1.0) * 0.5 * vec2(cells))), ivec2(0), cells - 1);
     int t = int(texelFetch(lut, cell, 0).r);
     vec4 ab = btf_table_fetch(triangles, 3 * t);
-    vec2 c = btf_table_fetch(triangles, 3 * t + 1).xy;
+    a = ab.xy;
+    b = ab.zw;
+    c = btf_table_fetch(triangles, 3 * t + 1).xy;
     ids = ivec3(btf_table_fetch(triangles, 3 * t + 2).xyz + 0.5);
-    weights = btf_barycentric(p, ab.xy, ab.zw, c);
+    weights = btf_barycentric(p, a, b, c);
     if (min(weights.x, min(weights.y, weights.z)) < 0.0)
-        weights = btf_closest_point_weights(p, ab.xy, ab.zw, c);
+        weights = btf_closest_point_weights(p, a, b, c);
+}
+
+// The three measured directions to blend for `dir` and their weights.
+void btf_direction_weights(usampler2D lut, sampler2DArray triangles, vec3 dir,
+                           out ivec3 ids, out vec3 weights) {
+    vec2 a, b, c;
+    btf_direction_triangle(lut, triangles, dir, ids, weights, a, b, c);
+}
+
+// The unit direction at point p of the parabolic disc (the inverse of btf_parabolic).
+vec3 btf_unparabolic(vec2 p) {
+    float r2 = dot(p, p);
+    return vec3(2.0 * p, 1.0 - r2) / (1.0 + r2);
+}
+
+// Slot `slot` of a slot texture held in one array, at `texel`; `size` the material's (W, H).
+vec4 btf_slot_fetch(sampler2DArray slots, ivec2 size, int slot, ivec2 texel) {
+    return texelFetch(slots, btf_slot_address(textureSize(slots, 0), size, slot, texel).xyz, 0);
 }
 
 // Both direction lookups of a (view, light) query: the measured views vi and lights li to

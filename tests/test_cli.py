@@ -156,7 +156,7 @@ def test_fit_errors(material, tmp_path):
                        "--training-texels", "50", "-o", tmp_path / "x")
     assert code == 1 and "need at least as many training texels" in output
     assert not (tmp_path / "x").exists()
-    code, output = run("fit", material, "--model", "laf", "-o", tmp_path / "y")
+    code, output = run("fit", material, "--model", "wavelets", "-o", tmp_path / "y")
     assert code == 2 and "Invalid value for '--model'" in output
     code, output = run("fit", material, "--model", "pca", "--clusters", "4", "-o",
                        tmp_path / "z")

@@ -5,12 +5,14 @@ from __future__ import annotations
 from pathlib import Path
 
 from btfcl.errors import BtfclError
-from btfcl.models import lpca, pca
+from btfcl.models import laf, lpca, pca, rf
 from btfcl.models.base import FittedModel
 from btfcl.models.output import read_manifest, read_textures
 
-DECODERS: dict[str, type[FittedModel]] = {"pca": pca.PcaModel, "lpca": lpca.LpcaModel}
-FITTERS = {"pca": pca.fit, "lpca": lpca.fit}
+DECODERS: dict[str, type[FittedModel]] = {
+    "laf": laf.LafModel, "slaf": laf.SlafModel, "rf": rf.RfModel,
+    "pca": pca.PcaModel, "lpca": lpca.LpcaModel}
+FITTERS = {"laf": laf.fit, "slaf": laf.fit_slaf, "rf": rf.fit, "pca": pca.fit, "lpca": lpca.fit}
 
 
 def load_model(path: str | Path) -> FittedModel:

@@ -47,6 +47,21 @@ def model_output(btf: Btf, model: str, parameters: dict, textures: dict[str, Tex
     return ModelOutput(manifest, textures)
 
 
+def planar_tile(tile: np.ndarray, width: int) -> np.ndarray:
+    """Planar copy (V, L, 3, n) of a tile (V, L, h, w, 3); n is the texel count rounded up to
+    ``width``, with zero padding."""
+    nv, nl, h, w, _ = tile.shape
+    n = -(-(h * w) // width) * width
+    planar = np.zeros((nv, nl, 3, n), dtype=np.float32)
+    planar[..., : h * w] = tile.reshape(nv, nl, h * w, 3).transpose(0, 1, 3, 2)
+    return planar
+
+
+def planar_images(planar: np.ndarray, h: int, w: int) -> np.ndarray:
+    """Planar (..., 3, n) -> images (..., h, w, 3), dropping the padding texels."""
+    return np.moveaxis(planar[..., : h * w], -2, -1).reshape(*planar.shape[:-2], h, w, 3)
+
+
 class Timer:
     """Seconds spent per named phase."""
 

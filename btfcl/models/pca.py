@@ -34,6 +34,8 @@ from btfcl.models.base import (
     Timer,
     check_precision,
     model_output,
+    planar_images,
+    planar_tile,
     timed_tiles,
 )
 from btfcl.models.output import ModelOutput, TextureSet
@@ -56,21 +58,6 @@ def _layouts(components: int, views: int, lights: int, height: int,
     slots = SlotLayout.plan(views * (components + 1), height, width, 3)
     table = TableLayout.plan(views * lights * math.ceil(components / 4), 4)
     return slots, table
-
-
-def _planar(tile: np.ndarray, width: int) -> np.ndarray:
-    """Planar copy (V, L, 3, n) of a tile (V, L, h, w, 3); n is the texel count rounded up to
-    ``width``, with zero padding."""
-    nv, nl, h, w, _ = tile.shape
-    n = -(-(h * w) // width) * width
-    planar = np.zeros((nv, nl, 3, n), dtype=np.float32)
-    planar[..., : h * w] = tile.reshape(nv, nl, h * w, 3).transpose(0, 1, 3, 2)
-    return planar
-
-
-def _images(planar: np.ndarray, h: int, w: int) -> np.ndarray:
-    """Planar (..., 3, n) -> images (..., h, w, 3), dropping the padding texels."""
-    return np.moveaxis(planar[..., : h * w], -2, -1).reshape(*planar.shape[:-2], h, w, 3)
 
 
 class _Projection:
@@ -160,11 +147,11 @@ def fit(btf: Btf, components: int = 16, precision: str = "auto",
     for tile in timed_tiles(btf, tile_shape, timer, "PCA 2/2 projection", progress):
         h, w = tile.data.shape[2:4]
         with timer.phase("projection"):
-            textures, residuals = project(_planar(tile.data, gemm.vw))
+            textures, residuals = project(planar_tile(tile.data, gemm.vw))
         for kind, (eps, squared) in residuals.items():
             errors.add(kind, tile.rows, tile.cols, eps[: h * w].reshape(h, w),
                        squared[: h * w].sum(), nv * nl)
-        images = _images(textures, h, w)
+        images = planar_images(textures, h, w)
         for v in range(nv):
             for c in range(components):
                 slots.put(eigen, v * stride + 1 + c, tile.rows, tile.cols, images[v, c])

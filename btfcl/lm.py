@@ -1,0 +1,234 @@
+"""Batched Levenberg-Marquardt on OpenCL (``kernels/lm.h``): thousands to millions of
+independent small non-linear least-squares problems, one per vector lane.
+
+A model is an OpenCL program ``kernels/lm_<model>.cl`` that defines the model's value and
+analytic Jacobian and includes the solver; the solver is the same for every model. Linear
+coefficients (one per group of consecutive samples) are projected out, so the iteration
+searches only the non-linear parameters. Problems that finish are compacted away between
+launches, so they stop costing work. :mod:`btfcl.lm_reference` is the float64 NumPy
+reference of the same algorithm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pyopencl as cl
+
+from btfcl.errors import ShapeError
+from btfcl.opencl import ClRuntime, get_runtime
+
+RUNNING, CONVERGED, ITERATION_CAP, SINGULAR, NONFINITE = range(5)
+STATUS_NAMES = ("running", "converged", "iteration cap", "singular", "non-finite")
+EXPONENT_MAX = 1000.0      # lobe exponents lie in (0, EXPONENT_MAX)
+C_MAX = 10.0               # steps keep |C_j| <= C_MAX (on luminance normalised to max 1)
+MODELS = ("laf", "slaf", "rf")
+COMPACT_BELOW = 0.75       # compact when fewer than this fraction of columns still run
+
+
+@dataclass(frozen=True)
+class LmOptions:
+    """Stopping rules: relative cost change ``ftol``, relative scaled step ``xtol``, scaled
+    gradient ``gtol``, and at most ``max_iterations`` trial steps; ``steps_per_launch``
+    iterations run between compactions."""
+
+    max_iterations: int = 50
+    ftol: float = 1e-6
+    xtol: float = 1e-6
+    gtol: float = 1e-6
+    steps_per_launch: int = 4
+
+
+@dataclass
+class LmResult:
+    """Per problem: parameters (N, P), linear coefficients (N, G) (G = 0 without any),
+    cost (N,), trial steps taken (N,) and status (N,) (index into STATUS_NAMES)."""
+
+    theta: np.ndarray
+    linear: np.ndarray
+    cost: np.ndarray
+    iterations: np.ndarray
+    status: np.ndarray
+
+    def histograms(self) -> dict:
+        """Problems per status name and per iteration count."""
+        statuses = np.bincount(self.status, minlength=len(STATUS_NAMES))
+        steps, counts = np.unique(self.iterations, return_counts=True)
+        return {"status": {name: int(c) for name, c in zip(STATUS_NAMES, statuses, strict=True)
+                           if c},
+                "iterations": {int(k): int(c) for k, c in zip(steps, counts, strict=True)}}
+
+
+def exponent(u: np.ndarray) -> np.ndarray:
+    """Lobe exponent n from its fitted variable u (kernels/btfcl_lobes.h)."""
+    with np.errstate(over="ignore"):
+        return EXPONENT_MAX / (1.0 + np.exp(-np.asarray(u, dtype=np.float64)))
+
+
+def exponent_variable(n: np.ndarray) -> np.ndarray:
+    """The variable u of exponent n, n clipped into the open range (0, EXPONENT_MAX)."""
+    n = np.clip(np.asarray(n, dtype=np.float64), 1e-6, EXPONENT_MAX * (1 - 1e-6))
+    return np.log(n / (EXPONENT_MAX - n))
+
+
+# per-problem state planes of the solver: name -> planes (a function of P and G)
+def _planes(parameters: int, groups: int) -> dict[str, int]:
+    return {"theta": parameters, "linear": groups, "trial": groups, "cost": 1, "lambda": 1, "nu": 1,
+            "scale": parameters, "jtj": parameters * (parameters + 1) // 2,
+            "gradient": parameters}
+
+
+class LevenbergMarquardt:
+    """The solver for one model, lobe count and sample grouping on one device.
+
+    Parameters
+    ----------
+    model : "laf", "slaf" or "rf"
+        The program ``kernels/lm_<model>.cl``.
+    lobes : int
+        Lobes per problem (4 parameters each).
+    group : int
+        Samples per linear coefficient (all samples for one coefficient); samples must be a
+        multiple of it.
+    """
+
+    def __init__(self, model: str, lobes: int, group: int, groups: int,
+                 runtime: ClRuntime | None = None, vector_width: int | None = None):
+        if model not in MODELS:
+            raise ValueError(f"unknown lobe model {model!r}")
+        self.runtime = runtime or get_runtime()
+        self.vw = vector_width or (16 if self.runtime.is_cpu else 1)   # 16: twice 8 faster here
+        self.parameters = 4 * lobes
+        self.linear = model != "rf"
+        self.groups = groups if self.linear else 0
+        self.samples = group * groups
+        program = self.runtime.program(f"lm_{model}", {
+            "VW": self.vw, "LOBES": lobes, "EXPONENT_MAX": EXPONENT_MAX, "C_MAX": C_MAX,
+            "GROUP": group, "GROUPS": groups})
+        self._start = cl.Kernel(program, "lm_start")
+        self._iterate = cl.Kernel(program, "lm_iterate")
+
+    def _check(self, y: np.ndarray, geometry: np.ndarray, constant: np.ndarray,
+               theta: np.ndarray) -> None:
+        s, n = y.shape
+        expected = {"y": ((self.samples, n), y.shape), "geometry": ((s, 4), geometry.shape),
+                    "constant": ((n,), constant.shape),
+                    "theta": ((n, self.parameters), theta.shape)}
+        for name, (want, got) in expected.items():
+            if tuple(want) != tuple(got):
+                raise ShapeError(f"LM {name} must have shape {want}, got {got}")
+
+    def solve(self, y: np.ndarray, geometry: np.ndarray, constant: np.ndarray,
+              theta: np.ndarray, options: LmOptions | None = None,
+              linear: np.ndarray | None = None) -> LmResult:
+        """Fit N problems: data ``y`` (S, N), shared ``geometry`` (S, 4), per-problem
+        ``constant`` (N,), starting parameters ``theta`` (N, P) and optionally a guess of
+        the linear coefficients (N, G)."""
+        options = options or LmOptions()
+        y = np.asarray(y, dtype=np.float32)
+        self._check(y, geometry, constant, theta)
+        n = y.shape[1]
+        planes = _planes(self.parameters, max(self.groups, 1))
+        state = {name: np.zeros((k, n), np.float32) for name, k in planes.items()}
+        state["theta"][:] = np.asarray(theta, np.float32).T
+        if linear is not None and self.groups:
+            state["linear"][:] = np.asarray(linear, np.float32).T
+        state["status"] = np.zeros((1, n), np.int32)
+        state["iterations"] = np.zeros((1, n), np.int32)
+        columns = np.arange(n)                           # the problem in each column
+        result = {name: np.empty_like(array) for name, array in state.items()}
+        data = _Columns(self, y, np.asarray(geometry, np.float32),
+                        np.asarray(constant, np.float32), state, columns)
+        data.start(options)
+        while True:
+            data.iterate(options)
+            running = data.running()
+            if not running.any():
+                break
+            if running.sum() < COMPACT_BELOW * len(data.columns):
+                data.store(result)
+                data = data.compacted(running)
+        data.store(result)
+        groups = self.groups
+        return LmResult(result["theta"].T.copy(), result["linear"][:groups].T.copy(),
+                        result["cost"][0].astype(np.float64), result["iterations"][0],
+                        result["status"][0])
+
+
+STATE = ("theta", "linear", "trial", "cost", "lambda", "nu", "scale", "jtj", "gradient",
+         "status", "iterations")     # the kernels' state arguments, in order
+
+
+class _Columns:
+    """The solver state of a set of problems on the device, padded to the vector width."""
+
+    def __init__(self, solver: LevenbergMarquardt, y: np.ndarray, geometry: np.ndarray,
+                 constant: np.ndarray, state: dict[str, np.ndarray], columns: np.ndarray):
+        self.solver, self.columns = solver, columns
+        self.y, self.geometry, self.constant = y, geometry, constant
+        rt, vw = solver.runtime, solver.vw
+        n = len(columns)
+        self.width = max(vw, -(-n // vw) * vw)
+        mf = cl.mem_flags
+
+        def padded(array: np.ndarray, fill=0) -> np.ndarray:
+            out = np.full((array.shape[0], self.width), fill, array.dtype)
+            out[:, :n] = array
+            return out
+
+        self.host = {name: padded(array, CONVERGED if name == "status" else 0)
+                     for name, array in state.items()}
+        self.buffers = {name: cl.Buffer(rt.context, mf.READ_WRITE | mf.COPY_HOST_PTR,
+                                        hostbuf=array) for name, array in self.host.items()}
+        blocks = padded(y[:, columns]).reshape(len(y), -1, vw).transpose(1, 0, 2)
+        inputs = {"y": blocks, "constant": padded(constant[None, columns]),
+                  "geometry": geometry}
+        self.inputs = {name: cl.Buffer(rt.context, mf.READ_ONLY | mf.COPY_HOST_PTR,
+                                       hostbuf=np.ascontiguousarray(array))
+                       for name, array in inputs.items()}
+
+    def _common(self) -> list:
+        i = self.inputs
+        return [i["y"], i["geometry"], i["constant"], np.int32(self.solver.samples),
+                np.int32(self.width)]
+
+    def _state(self, names: tuple[str, ...]) -> list:
+        return [self.buffers[name] for name in names]
+
+    def start(self, options: LmOptions) -> None:
+        local = (1,) if self.solver.runtime.is_cpu else None
+        self.solver._start(self.solver.runtime.queue, (self.width // self.solver.vw,), local,
+                           *self._common(), *self._state(STATE), np.float32(options.gtol))
+
+    def iterate(self, options: LmOptions) -> None:
+        local = (1,) if self.solver.runtime.is_cpu else None
+        self.solver._iterate(self.solver.runtime.queue, (self.width // self.solver.vw,), local,
+                             *self._common(), *self._state(STATE),
+                             np.int32(options.max_iterations),
+                             np.int32(options.steps_per_launch), np.float32(options.ftol),
+                             np.float32(options.xtol), np.float32(options.gtol))
+
+    def running(self) -> np.ndarray:
+        """Which of the columns' problems still run (bool per column)."""
+        status = self.host["status"]
+        cl.enqueue_copy(self.solver.runtime.queue, status, self.buffers["status"])
+        return status[0, : len(self.columns)] == RUNNING
+
+    def _download(self) -> None:
+        for name, array in self.host.items():
+            cl.enqueue_copy(self.solver.runtime.queue, array, self.buffers[name])
+
+    def store(self, result: dict[str, np.ndarray]) -> None:
+        """Write every column's state into ``result`` at its problem's index."""
+        self._download()
+        n = len(self.columns)
+        for name, array in self.host.items():
+            result[name][:, self.columns] = array[:, :n]
+
+    def compacted(self, keep: np.ndarray) -> _Columns:
+        """The state of the columns in ``keep`` only (after :meth:`store`)."""
+        n = len(self.columns)
+        state = {name: array[:, :n][:, keep] for name, array in self.host.items()}
+        return _Columns(self.solver, self.y, self.geometry, self.constant, state,
+                        self.columns[keep])

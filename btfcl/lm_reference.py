@@ -1,0 +1,188 @@
+"""float64 NumPy reference of the batched Levenberg-Marquardt solver (``btfcl.lm``,
+``kernels/lm.h``) and of its three lobe models: the same steps, damping and stopping rules,
+vectorised over problems instead of vector lanes. Readable documentation, and the tests'
+yardstick for the OpenCL solver."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from btfcl.lm import (
+    C_MAX,
+    CONVERGED,
+    EXPONENT_MAX,
+    ITERATION_CAP,
+    NONFINITE,
+    RUNNING,
+    SINGULAR,
+    LmOptions,
+    LmResult,
+    exponent,
+)
+
+LAMBDA_START, LAMBDA_MIN, LAMBDA_MAX = 1e-3, 1e-9, 1e9
+
+
+def valid(theta: np.ndarray) -> np.ndarray:
+    """Problems whose lobes (N, 4K) all have |C_j| <= C_MAX."""
+    c = np.abs(theta.reshape(len(theta), -1, 4)[:, :, :3])
+    return (c <= C_MAX).all(axis=(1, 2))
+
+
+def lobes(theta: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sum of the lobes (N, S) of parameters theta (N, 4K) over sample weights w (S, 3), and
+    its derivatives (N, S, 4K) by theta (kernels/btfcl_lobes.h)."""
+    n_problems, count = theta.shape[0], theta.shape[1] // 4
+    total = np.zeros((n_problems, len(w)))
+    grad = np.zeros((n_problems, len(w), 4 * count))
+    for k in range(count):
+        c, u = theta[:, 4 * k:4 * k + 3], theta[:, 4 * k + 3]
+        n = exponent(u)[:, None]
+        base = c @ w.T                                          # (N, S)
+        positive = base > 0
+        clamped = np.where(positive, base, 1.0)
+        lobe = np.where(positive, clamped ** n, 0.0)
+        total += lobe
+        along = np.where(positive, n * lobe / clamped, 0.0)
+        grad[:, :, 4 * k:4 * k + 3] = along[:, :, None] * w[None]
+        slope = n * (1 - n / EXPONENT_MAX)
+        grad[:, :, 4 * k + 3] = np.where(positive, lobe * np.log(clamped), 0.0) * slope
+    return total, grad
+
+
+class LobeModel:
+    """f = c_g A + B per sample for one of the lobe models, as in kernels/lm_<name>.cl.
+
+    ``geometry`` (S, 4) holds the lobe weights w and lz; ``held`` (N,) the held diffuse
+    luminance (SLAF, RF)."""
+
+    def __init__(self, name: str, geometry: np.ndarray, held: np.ndarray):
+        self.name = name
+        self.w = np.asarray(geometry[:, :3], np.float64)
+        self.lz = np.asarray(geometry[:, 3], np.float64)
+        self.held = np.asarray(held, np.float64)[:, None]
+
+    @property
+    def linear(self) -> bool:
+        return self.name != "rf"
+
+    def parts(self, theta: np.ndarray, c: np.ndarray | None = None):
+        """A, B (N, S) and, with per-sample coefficients c (N, S), G = d(cA + B)/dtheta."""
+        s, ds = lobes(theta, self.w)
+        lz = self.lz[None]
+        if self.name == "laf":
+            a, b, factor = np.broadcast_to(lz, s.shape), lz * s, lz
+        elif self.name == "slaf":
+            a, b = lz * (self.held + s), np.zeros_like(s)
+            factor = lz * (c if c is not None else 0.0)
+        else:
+            a, b, factor = np.zeros_like(s), lz * (self.held + s), lz
+        return a, b, (factor[:, :, None] * ds if c is not None else None)
+
+
+def _optimal_coefficients(model: LobeModel, theta: np.ndarray, y: np.ndarray,
+                          group: int) -> np.ndarray:
+    """The coefficients c_g >= 0 (N, G) minimising the cost at theta."""
+    a, b, _ = model.parts(theta)
+    n = y.shape[0]
+    a = a.reshape(n, -1, group)
+    r = (y - b).reshape(n, -1, group)
+    saa = (a * a).sum(-1)
+    c = np.divide((a * r).sum(-1), saa, out=np.zeros_like(saa), where=saa > 1e-30)
+    return np.maximum(c, 0.0)
+
+
+def _evaluate(model: LobeModel, theta: np.ndarray, y: np.ndarray, group: int,
+              jacobian: bool):
+    """(cost (N,), coefficients (N, G)) and with ``jacobian`` also (J^T J (N, P, P), q (N, P))
+    with the variable-projection Jacobian."""
+    n = y.shape[0]
+    c = _optimal_coefficients(model, theta, y, group) if model.linear \
+        else np.zeros((n, y.shape[1] // group))
+    per_sample = np.repeat(c, group, axis=1)
+    a, b, g = model.parts(theta, per_sample if jacobian else None)
+    r = y - per_sample * a - b
+    cost = (r * r).sum(1)
+    if not jacobian:
+        return cost, c
+    jtj = np.einsum("nsi,nsj->nij", g, g)
+    q = np.einsum("nsi,ns->ni", g, r)
+    if model.linear:
+        groups = y.shape[1] // group
+        ag = (a[:, :, None] * g).reshape(n, groups, group, -1).sum(2)        # (N, G, P)
+        aa = (a * a).reshape(n, groups, group).sum(2)
+        weight = np.divide(1.0, aa, out=np.zeros_like(aa), where=(aa > 1e-30) & (c > 0))
+        jtj -= np.einsum("ng,ngi,ngj->nij", weight, ag, ag)
+    return cost, c, jtj, q
+
+
+def _damped_step(jtj: np.ndarray, q: np.ndarray, scale: np.ndarray,
+                 lam: np.ndarray) -> np.ndarray:
+    """Solve (J^T J + lambda D^2) delta = q by Cholesky; the scaled gradient step where the
+    damped matrix is not positive definite."""
+    delta = q / np.maximum((1 + lam[:, None]) * scale**2, 1e-30)
+    m = jtj + lam[:, None, None] * np.einsum("ni,ij->nij", scale**2, np.eye(jtj.shape[1]))
+    for i in range(len(q)):
+        try:
+            factor = np.linalg.cholesky(m[i])
+        except np.linalg.LinAlgError:
+            continue
+        if np.all(np.diag(factor) ** 2 > 1e-7 * np.diag(m[i])):
+            delta[i] = np.linalg.solve(factor.T, np.linalg.solve(factor, q[i]))
+    return delta
+
+
+def solve(model: LobeModel, y: np.ndarray, theta: np.ndarray, group: int,
+          options: LmOptions | None = None) -> LmResult:
+    """Fit every problem: data y (N, S) (problems along rows here), start theta (N, P)."""
+    options = options or LmOptions()
+    y = np.asarray(y, np.float64)
+    theta = np.array(theta, np.float64)
+    n = len(y)
+    cost, c, jtj, q = _evaluate(model, theta, y, group, jacobian=True)
+    norms = np.sqrt(np.maximum(np.einsum("nii->ni", jtj), 0))
+    scale = np.where(norms > 0, norms, 1.0)
+    lam = np.full(n, LAMBDA_START)
+    nu = np.full(n, 2.0)
+    finite = np.isfinite(cost) & np.isfinite(theta).all(1)
+    status = np.where(finite, RUNNING, NONFINITE)
+    status[finite & _small_gradient(q, scale, cost, options.gtol)] = CONVERGED
+    iterations = np.zeros(n, np.int32)
+    while (active := status == RUNNING).any():
+        idx = np.nonzero(active)[0]
+        delta = _damped_step(jtj[idx], q[idx], scale[idx], lam[idx])
+        d = scale[idx]
+        promised = (q[idx] * delta).sum(1) + lam[idx] * (d**2 * delta**2).sum(1)
+        moved = np.sqrt((d**2 * delta**2).sum(1))
+        size = np.sqrt((d**2 * theta[idx] ** 2).sum(1))
+        candidate = theta[idx] + delta
+        with np.errstate(all="ignore"):
+            trial_cost, _ = _evaluate(model, candidate, y[idx], group, jacobian=False)
+        kept = (trial_cost < cost[idx]) & valid(candidate)
+        iterations[idx] += 1
+        done = kept & ((cost[idx] - trial_cost <= options.ftol * cost[idx])
+                       | (moved <= options.xtol * (size + options.xtol)))
+        done |= ~kept & (promised <= options.ftol * cost[idx])
+        with np.errstate(all="ignore"):
+            gain = 2 * (cost[idx] - trial_cost) / np.maximum(promised, 1e-30) - 1
+            shrink = np.maximum(1 / 3, 1 - gain**3)
+        lam[idx] = np.where(kept, np.maximum(lam[idx] * shrink, LAMBDA_MIN), lam[idx] * nu[idx])
+        nu[idx] = np.where(kept, 2.0, nu[idx] * 2)
+        keep = idx[kept]
+        if len(keep):
+            theta[keep] = candidate[kept]
+            cost[keep], c[keep], jtj[keep], q[keep] = _evaluate(
+                model, theta[keep], y[keep], group, jacobian=True)
+            norms = np.sqrt(np.maximum(np.einsum("nii->ni", jtj[keep]), 0))
+            scale[keep] = np.maximum(scale[keep], norms)
+            done[kept] |= _small_gradient(q[keep], scale[keep], cost[keep], options.gtol)
+        status[idx[done]] = CONVERGED
+        status[idx[~done & (lam[idx] > LAMBDA_MAX)]] = SINGULAR
+        status[(status == RUNNING) & (iterations >= options.max_iterations)] = ITERATION_CAP
+    linear = c if model.linear else np.zeros((n, 0))
+    return LmResult(theta, linear, cost, iterations, status)
+
+
+def _small_gradient(q: np.ndarray, scale: np.ndarray, cost: np.ndarray,
+                    gtol: float) -> np.ndarray:
+    return ((np.abs(q) / scale).max(1) <= gtol * np.sqrt(cost)) | (cost <= 0)

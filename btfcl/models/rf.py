@@ -1,0 +1,120 @@
+"""Reflectance fields (RF, Meseth et al. 2003): per texel x and measured view v,
+
+    RF_v(x, l) = lz (rho_d + rho_v sum_k max(a_k lx + b_k ly + c_k lz, 0)^n_k),
+
+blended over the three measured views around a query view. rho_d (RGB) is LAF's diffuse
+albedo, fitted per texel first and held; each view's lobes are then fitted on luminance by
+Levenberg-Marquardt from the LAF lobes (a, b, c) = (Cx vx, Cy vy, Cz vz), and its RGB albedo
+rho_v by non-negative least squares. A (texel, view) whose error sum would exceed LAF's keeps
+LAF's lobes and rho_s there, so RF never fits worse than LAF.
+
+Textures: ``albedo`` (V + 1 RGB slots: rho_d, then rho_v) and ``lobes`` (V K RGBA slots,
+float: slot v K + k holds (a, b, c, n) of lobe k in view v).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from btfcl.btf import Btf
+from btfcl.lm import LevenbergMarquardt
+from btfcl.models.base import Timer, check_precision
+from btfcl.models.laf import LOBE_TILE_BYTES, LafFitter, _fitter
+from btfcl.models.lobes import (
+    KINDS,
+    LUMINANCE,
+    LobeDecoder,
+    TextureSpec,
+    TileFit,
+    colour_candidates,
+    exponent_form,
+    fit_lobe_model,
+    luminance,
+    view_lobes,
+)
+from btfcl.models.output import ModelOutput
+from btfcl.opencl import ClRuntime
+
+
+def storage(lobes: int, views: int) -> dict:
+    """Paper's rule (Table 2): RGB rho_d (1 byte each), per view RGB rho_v and per lobe
+    (a, b, c, n) (2 bytes each)."""
+    return {"paper_values_per_texel": 3 + views * (3 + 4 * lobes),
+            "paper_bytes_per_texel": 3 + views * (6 + 8 * lobes)}
+
+
+class RfFitter:
+    """RF on planar tiles, started from LAF."""
+
+    def __init__(self, laf: LafFitter, runtime: ClRuntime):
+        self.laf = laf
+        nl = len(laf.btf.lights)
+        self.solver = LevenbergMarquardt("rf", laf.lobes, nl, 1, runtime)
+
+    def __call__(self, planar: np.ndarray, texels: int) -> TileFit:
+        laf = self.laf(planar)
+        nv, nl, _, n = planar.shape
+        k = self.laf.lobes
+        rho_d = laf.rho["float"][..., 0]                                        # (n, 3)
+        y = (luminance(planar) / laf.scale).transpose(1, 0, 2).reshape(nl, nv * n)  # (L, V n)
+        start = view_lobes(laf.theta, self.laf.views).reshape(nv * n, 4 * k)
+        held = np.tile((rho_d @ LUMINANCE / laf.scale).astype(np.float32), nv)
+        result = self.solver.solve(y, self.laf.lights, held, start, self.laf.options)
+        lobes = exponent_form(result.theta.reshape(nv, n, 4 * k)).transpose(0, 2, 1)
+        moments = self.laf.kernels.moments(planar, lobes, self.laf.lights)     # (V, 9, n)
+        q1, q2 = moments[:, 1, None], moments[:, 2, None]                       # (V, 1, n)
+        excess = moments[:, 6:9] - rho_d.T[None] * q1
+        rho_v = np.maximum(np.divide(excess, q2, out=np.zeros_like(excess), where=q2 > 0), 0)
+        candidates, _ = colour_candidates({"rho_d": rho_d, "rho_v": rho_v})
+        laf_lobes = self.laf.per_view_lobes(laf.theta)                          # (V, 4K, n)
+        fit = TileFit({}, {}, {}, [result])
+        for kind in KINDS:
+            d, a = candidates[kind]["rho_d"], candidates[kind]["rho_v"]
+            diffuse = np.broadcast_to(d.T, (nv, 3, n))
+            eps, squares = self.laf.kernels.errors(planar, lobes, diffuse, a, self.laf.lights)
+            laf_eps, laf_squares = laf.view_errors[kind]
+            use_laf = laf_eps < eps                                             # (V, n)
+            laf_albedo = np.broadcast_to(laf.rho[kind][..., 1].T, (nv, 3, n))
+            albedo = np.where(use_laf[:, None], laf_albedo, a)                  # (V, 3, n)
+            chosen = np.where(use_laf[:, None], laf_lobes, lobes)               # (V, 4K, n)
+            fit.eps[kind] = np.where(use_laf, laf_eps, eps).sum(0)
+            fit.squares[kind] = np.where(use_laf, laf_squares, squares).sum(0)
+            fit.slots[kind] = {
+                "albedo": np.concatenate([d[None], albedo.transpose(0, 2, 1)]),
+                "lobes": chosen.reshape(nv, k, 4, n).transpose(0, 1, 3, 2).reshape(
+                    nv * k, n, 4)}
+        return fit
+
+
+def fit(btf: Btf, lobes: int = 2, starts: int = 3, iterations: int = 50,
+        precision: str = "auto", tile_shape: tuple[int, int] | None = None,
+        runtime: ClRuntime | None = None, progress: bool = False,
+        log: Callable[[str], None] | None = None) -> ModelOutput:
+    """Fit RF from the LAF solution (parameters as for :func:`btfcl.models.laf.fit`)."""
+    check_precision(precision)
+    fitter = _fitter(btf, lobes, starts, iterations, runtime)
+    rf = RfFitter(fitter, fitter.solver.runtime)
+    timer = Timer()
+    tile_shape = tile_shape or btf.default_tile_shape(LOBE_TILE_BYTES)
+    nv = len(btf.views)
+    specs = {"albedo": TextureSpec(nv + 1, 3, True,
+                                   "slot 0: rho_d; slot 1 + v: rho_v (linear RGB)"),
+             "lobes": TextureSpec(nv * lobes, 4, False,
+                                  "slot v*K + k: lobe k of view v (a, b, c, n)")}
+    parameters = {"lobes": lobes, "starts": starts, "iterations": iterations}
+    return fit_lobe_model(btf, "rf", parameters, specs, rf, storage(lobes, nv), precision,
+                          tile_shape, timer, progress, log, {"tile_shape": list(tile_shape)})
+
+
+class RfModel(LobeDecoder):
+    """Reference decoder of an RF output, blended over the measured views."""
+
+    name = "rf"
+
+    def view_terms(self, rows: slice, cols: slice, v: int) -> tuple:
+        lobes = np.stack([self.slot("lobes", v * self.lobes + k, rows, cols)
+                          for k in range(self.lobes)], -2)
+        return (self.slot("albedo", 0, rows, cols), self.slot("albedo", 1 + v, rows, cols),
+                lobes)

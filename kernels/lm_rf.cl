@@ -1,0 +1,33 @@
+// RF in luminance for Levenberg-Marquardt (lm.h): per texel and measured view, over the
+// lights l,
+//   Y(l) ~ lz (d + sum_k (a_k lx + b_k ly + c_k lz)^n_k),
+// with the diffuse luminance d held (the problem's constant, from LAF) and no linear
+// coefficient. geometry[s] = (lx, ly, lz, lz).
+#include "btfcl_lobes.h"
+
+#define MODEL_PARAMETERS (4 * LOBES)
+// parameters a step may reach
+#define model_valid lobes_valid
+#define MODEL_LINEAR 0
+
+typedef struct { vecf exponent[LOBES], slope[LOBES], diffuse; } model_aux;
+
+inline void model_prepare(const vecf *theta, vecf held, model_aux *aux) {
+    lobe_exponents(theta, aux->exponent, aux->slope);
+    aux->diffuse = held;
+}
+
+inline void model_value(const vecf *theta, const model_aux *aux, float4 geometry,
+                        vecf *a, vecf *b) {
+    *a = (vecf)(0.0f);
+    *b = geometry.w * (aux->diffuse + lobe_sum(theta, aux->exponent, geometry));
+}
+
+inline void model_jacobian(const vecf *theta, const model_aux *aux, float4 geometry, vecf c,
+                           vecf *a, vecf *b, vecf *g) {
+    *a = (vecf)(0.0f);
+    *b = geometry.w * (aux->diffuse + lobe_sum_gradient(theta, aux->exponent, aux->slope,
+                                                        geometry, (vecf)(geometry.w), g));
+}
+
+#include "lm.h"
