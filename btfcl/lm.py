@@ -51,6 +51,11 @@ class LmResult:
     iterations: np.ndarray
     status: np.ndarray
 
+    def select(self, problems: np.ndarray) -> LmResult:
+        """The results of the problems ``problems`` (indices or a mask) only."""
+        return LmResult(self.theta[problems], self.linear[problems], self.cost[problems],
+                        self.iterations[problems], self.status[problems])
+
     def histograms(self) -> dict:
         """Problems per status name and per iteration count."""
         statuses = np.bincount(self.status, minlength=len(STATUS_NAMES))

@@ -62,6 +62,13 @@ class LobeModel:
         self.lz = np.asarray(geometry[:, 3], np.float64)
         self.held = np.asarray(held, np.float64)[:, None]
 
+    def subset(self, problems: np.ndarray) -> LobeModel:
+        """The model of the problems ``problems`` only."""
+        other = LobeModel.__new__(LobeModel)
+        other.name, other.w, other.lz = self.name, self.w, self.lz
+        other.held = self.held[problems]
+        return other
+
     @property
     def linear(self) -> bool:
         return self.name != "rf"
@@ -147,6 +154,7 @@ def solve(model: LobeModel, y: np.ndarray, theta: np.ndarray, group: int,
     finite = np.isfinite(cost) & np.isfinite(theta).all(1)
     status = np.where(finite, RUNNING, NONFINITE)
     status[finite & _small_gradient(q, scale, cost, options.gtol)] = CONVERGED
+    status[finite & _no_information(jtj, cost)] = SINGULAR
     iterations = np.zeros(n, np.int32)
     while (active := status == RUNNING).any():
         idx = np.nonzero(active)[0]
@@ -157,7 +165,8 @@ def solve(model: LobeModel, y: np.ndarray, theta: np.ndarray, group: int,
         size = np.sqrt((d**2 * theta[idx] ** 2).sum(1))
         candidate = theta[idx] + delta
         with np.errstate(all="ignore"):
-            trial_cost, _ = _evaluate(model, candidate, y[idx], group, jacobian=False)
+            trial_cost, _ = _evaluate(model.subset(idx), candidate, y[idx], group,
+                                      jacobian=False)
         kept = (trial_cost < cost[idx]) & valid(candidate)
         iterations[idx] += 1
         done = kept & ((cost[idx] - trial_cost <= options.ftol * cost[idx])
@@ -172,15 +181,20 @@ def solve(model: LobeModel, y: np.ndarray, theta: np.ndarray, group: int,
         if len(keep):
             theta[keep] = candidate[kept]
             cost[keep], c[keep], jtj[keep], q[keep] = _evaluate(
-                model, theta[keep], y[keep], group, jacobian=True)
+                model.subset(keep), theta[keep], y[keep], group, jacobian=True)
             norms = np.sqrt(np.maximum(np.einsum("nii->ni", jtj[keep]), 0))
             scale[keep] = np.maximum(scale[keep], norms)
             done[kept] |= _small_gradient(q[keep], scale[keep], cost[keep], options.gtol)
-        status[idx[done]] = CONVERGED
-        status[idx[~done & (lam[idx] > LAMBDA_MAX)]] = SINGULAR
+            status[keep[_no_information(jtj[keep], cost[keep])]] = SINGULAR
+        done |= lam[idx] > LAMBDA_MAX
+        status[idx[done & (status[idx] == RUNNING)]] = CONVERGED
         status[(status == RUNNING) & (iterations >= options.max_iterations)] = ITERATION_CAP
     linear = c if model.linear else np.zeros((n, 0))
     return LmResult(theta, linear, cost, iterations, status)
+
+
+def _no_information(jtj: np.ndarray, cost: np.ndarray) -> np.ndarray:
+    return (np.einsum("nii->ni", jtj) <= 0).all(1) & (cost > 0)
 
 
 def _small_gradient(q: np.ndarray, scale: np.ndarray, cost: np.ndarray,

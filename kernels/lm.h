@@ -35,7 +35,7 @@
 #define BLOCK 64                 // samples summed in float before adding to the totals
 #define LAMBDA_START 1e-3f
 #define LAMBDA_MIN 1e-9f
-#define LAMBDA_MAX 1e9f           // beyond this no step lowers the cost: stop, singular
+#define LAMBDA_MAX 1e9f           // beyond this no step lowers the cost: converged
 #define TINY 1e-30f
 
 // status codes (btfcl/lm.py)
@@ -177,6 +177,13 @@ inline void update_scales(const vecf *jtj, vecf *scale, veci lanes) {
         scale[i] = select(scale[i], max(scale[i], sqrt(max(jtj[UPPER(i, i)], 0.0f))), lanes);
 }
 
+// Lanes whose Jacobian is zero while the cost is not: nothing tells a step where to go.
+inline veci no_information(const vecf *jtj, vecf cost) {
+    veci zero = cost > 0.0f;
+    for (int i = 0; i < P; ++i) zero &= jtj[UPPER(i, i)] <= 0.0f;
+    return zero;
+}
+
 // Lanes whose gradient is (nearly) orthogonal to every column: max_i |q_i| / (scale_i |r|).
 inline veci small_gradient(const vecf *q, const vecf *scale, vecf cost, float gtol) {
     vecf largest = (vecf)(0.0f);
@@ -232,8 +239,9 @@ __kernel void lm_start(__global const float *y, __global const float4 *geometry,
     for (int i = 0; i < P; ++i) finite &= isfinite(th[i]);
     for (int i = 0; i < PACKED; ++i) finite &= isfinite(m[i]);
     veci done = small_gradient(q, d, c, gtol);
-    veci st = select(select((veci)(RUNNING), (veci)(CONVERGED), done), (veci)(NONFINITE),
-                     BTFCL_NOT(finite));
+    veci st = select(select((veci)(RUNNING), (veci)(CONVERGED), done), (veci)(SINGULAR),
+                     no_information(m, c));
+    st = select(st, (veci)(NONFINITE), BTFCL_NOT(finite));
     BTFCL_STORE(cost, p, select((vecf)(INFINITY), c, finite));
     BTFCL_STORE(lambda, p, (vecf)(LAMBDA_START));
     BTFCL_STORE(nu, p, (vecf)(2.0f));
@@ -247,7 +255,8 @@ __kernel void lm_start(__global const float *y, __global const float4 *geometry,
 // Up to `steps` iterations of the lanes still RUNNING. A lane stops CONVERGED when a kept
 // step lowers the cost by at most ftol (relative), or moves theta by at most xtol
 // (relative, scaled), or leaves a gradient below gtol (small_gradient), or when a rejected
-// step promised at most ftol; SINGULAR when lambda exceeds LAMBDA_MAX; ITERATION_CAP after
+// step promised at most ftol, or when lambda exceeds LAMBDA_MAX (no step lowers the cost in
+// float32); SINGULAR when the Jacobian is zero (no_information); ITERATION_CAP after
 // max_iterations trial steps.
 __kernel void lm_iterate(__global const float *y, __global const float4 *geometry,
                          __global const float *held, const int samples, const int n,
@@ -301,9 +310,10 @@ __kernel void lm_iterate(__global const float *y, __global const float4 *geometr
             c = select(c, select(trial_cost, c2, isfinite(c2)), kept);
             update_scales(m, d, kept);
             done |= kept & small_gradient(q, d, c, gtol);
+            st = select(st, (veci)(SINGULAR), kept & no_information(m, c));
         }
-        st = select(st, (veci)(CONVERGED), active & done);
-        st = select(st, (veci)(SINGULAR), active & (st == RUNNING) & (lam > LAMBDA_MAX));
+        done |= lam > LAMBDA_MAX;
+        st = select(st, (veci)(CONVERGED), active & (st == RUNNING) & done);
         st = select(st, (veci)(ITERATION_CAP), (st == RUNNING) & (it >= max_iterations));
         active = st == RUNNING;
     }

@@ -132,6 +132,7 @@ def test_in_memory_synth_that_does_not_fit_is_refused(tmp_path):
     ("pca", ["--components", "4"]),
     ("lpca", ["--clusters", "4", "--components", "2", "--training-texels", "100",
               "--iterations", "5"]),
+    ("rf", ["--lobes", "1", "--starts", "2", "--iterations", "10"]),
 ])
 def test_fit_then_info_eval_and_show_the_output(material, tmp_path, model, options):
     out = tmp_path / model
@@ -140,8 +141,12 @@ def test_fit_then_info_eval_and_show_the_output(material, tmp_path, model, optio
     summary = json.loads(output)
     assert summary["model"] == model and summary["eps_avg"] > 0
     phases = {"pca": {"read", "gram", "eigen", "projection"},
-              "lpca": {"read", "seeding", "assignment", "update", "projection", "error"}}
+              "lpca": {"read", "seeding", "assignment", "update", "projection", "error"},
+              "rf": {"read", "fit"}}
     assert set(summary["phases"]) == phases[model]
+    if model == "rf":
+        assert summary["parameters"] == {"lobes": 1, "starts": 2, "iterations": 10}
+        assert sum(summary["lm"]["status"].values()) == 81 * 16 * 16
     code, output = run("eval", out, material, "--json", "--no-ciede2000")
     assert code == 0
     assert json.loads(output)["eps_avg"] == pytest.approx(summary["eps_avg"], rel=1e-5)
@@ -161,3 +166,8 @@ def test_fit_errors(material, tmp_path):
     code, output = run("fit", material, "--model", "pca", "--clusters", "4", "-o",
                        tmp_path / "z")
     assert code == 2 and "--clusters applies to --model lpca" in output
+    code, output = run("fit", material, "--model", "pca", "--lobes", "2", "-o", tmp_path / "z")
+    assert code == 2 and "--lobes applies to --model laf, slaf or rf" in output
+    code, output = run("fit", material, "--model", "laf", "--components", "2", "-o",
+                       tmp_path / "z")
+    assert code == 2 and "--components applies to --model pca or lpca" in output

@@ -10,7 +10,7 @@ import pytest
 from btfcl import Btf
 from btfcl.directions import ubo2003, ubo2014
 from btfcl.errors import BtfclError
-from btfcl.models import load_model, lpca, pca
+from btfcl.models import laf, load_model, lpca, pca, rf
 from btfcl.models.output import read_manifest, write_model
 from btfcl.runtime import TARGETS, fragment_source
 from btfcl.synth import synthesize
@@ -34,6 +34,9 @@ def outputs(tmp_path_factory):
     write_model(pca.fit(wide, 5), folder / "pca_ubo2014")
     write_model(lpca.fit(wide, clusters=3, components=6, training_texels=0, iterations=5),
                 folder / "lpca_ubo2014")
+    for name, fit in (("laf", laf.fit), ("slaf", laf.fit_slaf), ("rf", rf.fit)):
+        write_model(fit(square, lobes=2, starts=1, iterations=20), folder / name)
+    write_model(rf.fit(wide, lobes=1, starts=1, iterations=10), folder / "rf_ubo2014")
     saved = textures.MAX_SIZE, textures.MAX_LAYERS
     # 81 x 7 slots of 12 x 12 texels, 16 per 48 x 48 layer, 12 layers an array: 3 arrays
     textures.MAX_SIZE, textures.MAX_LAYERS = 48, 12
@@ -43,7 +46,8 @@ def outputs(tmp_path_factory):
         textures.MAX_SIZE, textures.MAX_LAYERS = saved
     return {"pca": folder / "pca", "lpca": folder / "lpca", "data": square,
             "pca_ubo2014": folder / "pca_ubo2014", "lpca_ubo2014": folder / "lpca_ubo2014",
-            "wide": wide, "pca_arrays": folder / "pca_arrays"}
+            "wide": wide, "pca_arrays": folder / "pca_arrays",
+            **{name: folder / name for name in ("laf", "slaf", "rf", "rf_ubo2014")}}
 
 
 def glslang():
@@ -56,7 +60,7 @@ def glslang():
 
 
 @pytest.mark.parametrize("target", list(TARGETS))
-@pytest.mark.parametrize("model", ["pca", "lpca"])
+@pytest.mark.parametrize("model", ["pca", "lpca", "laf", "slaf", "rf"])
 def test_sources_compile_for_every_target(outputs, tmp_path, model, target):
     validator = glslang()
     source = tmp_path / f"{model}_{target}.frag"
@@ -101,7 +105,8 @@ def unit(v):
 
 @pytest.mark.parametrize(("model", "data"), [
     ("pca", "data"), ("lpca", "data"), ("pca_ubo2014", "wide"), ("lpca_ubo2014", "wide"),
-    ("pca_arrays", "data")])
+    ("pca_arrays", "data"), ("laf", "data"), ("slaf", "data"), ("rf", "data"),
+    ("rf_ubo2014", "wide")])
 def test_gpu_rendering_matches_the_reference_decoder(outputs, model, data, rng):
     from btfcl.runtime import RuntimeModel
 
@@ -121,8 +126,10 @@ def test_gpu_rendering_matches_the_reference_decoder(outputs, model, data, rng):
         expected = decoder.render(view, light)
         got = runtime.render(view, light)
         assert got.shape == expected.shape == (decoder.height, decoder.width, 3)
-        # the runtime's goal is 2e-3 of the data range; float32 shading achieves ~1e-6
-        assert np.abs(got - expected).max() <= 1e-5 * data_range
+        # the runtime's goal is 2e-3 of the data range; float32 shading achieves ~1e-6 (lobe
+        # models ~1e-6 relative to their values, which may exceed the data between samples)
+        scale = max(data_range, float(np.abs(expected).max()))
+        assert np.abs(got - expected).max() <= 1e-5 * scale
     below = runtime.render(d.vectors[5], unit([0.5, 0.5, -0.2]))
     assert np.all(below == 0)
     runtime.release()

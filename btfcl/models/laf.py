@@ -153,7 +153,7 @@ def _laf_tile(fitter: LafFitter) -> Callable[[np.ndarray, int], TileFit]:
             eps={k: e.sum(0) for k, (e, _) in laf.view_errors.items()},
             squares={k: s.sum(0) for k, (_, s) in laf.view_errors.items()},
             slots={k: {"albedo": laf.rho[k].transpose(2, 0, 1), "lobes": lobes} for k in KINDS},
-            lm=[laf.lm])
+            lm=[laf.lm.select(slice(0, texels))])
     return tile_fit
 
 
@@ -189,7 +189,7 @@ class SlafFitter:
         scale /= norm[None, :, None]
         rho *= norm[:, None, None]
         candidates, _ = colour_candidates({"rho": rho, "scale": scale})
-        fit = TileFit({}, {}, {}, [result])
+        fit = TileFit({}, {}, {}, [result.select(slice(0, texels))])
         slaf_lobes = exponent_form(result.theta).reshape(n, -1, 4).transpose(1, 0, 2)
         for kind in KINDS:
             r, sc = candidates[kind]["rho"], candidates[kind]["scale"]

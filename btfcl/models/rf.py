@@ -69,7 +69,7 @@ class RfFitter:
         rho_v = np.maximum(np.divide(excess, q2, out=np.zeros_like(excess), where=q2 > 0), 0)
         candidates, _ = colour_candidates({"rho_d": rho_d, "rho_v": rho_v})
         laf_lobes = self.laf.per_view_lobes(laf.theta)                          # (V, 4K, n)
-        fit = TileFit({}, {}, {}, [result])
+        fit = TileFit({}, {}, {}, [result.select(np.arange(nv * n) % n < texels)])
         for kind in KINDS:
             d, a = candidates[kind]["rho_d"], candidates[kind]["rho_v"]
             diffuse = np.broadcast_to(d.T, (nv, 3, n))

@@ -1,0 +1,151 @@
+"""The batched Levenberg-Marquardt solver against its float64 reference, on recovery problems
+with known parameters and on noisy random data, for each of the three lobe models."""
+
+import numpy as np
+import pytest
+
+from btfcl import lm_reference as ref
+from btfcl.errors import ShapeError
+from btfcl.lm import (
+    CONVERGED,
+    ITERATION_CAP,
+    NONFINITE,
+    LevenbergMarquardt,
+    LmOptions,
+    exponent,
+    exponent_variable,
+)
+from btfcl.models.lobes import light_geometry, pair_geometry
+from tests.conftest import random_directions
+
+
+def random_lobes(rng, count: int, lobes: int, peak: float, sharpest: float) -> np.ndarray:
+    """Plausible lobe parameters (count, 4 K): a specular lobe with an exponent up to
+    ``sharpest``, then broader ones, with bases up to 0.6-1 times ``peak``, as lobes of
+    normalised data have."""
+    theta = np.empty((count, 4 * lobes))
+    for k in range(lobes):
+        size = rng.uniform(0.6, 1.0, count) * peak
+        sign = -1.0 if k % 2 == 0 else 1.0
+        theta[:, 4 * k] = theta[:, 4 * k + 1] = sign * size * rng.uniform(0.9, 1.1, count)
+        theta[:, 4 * k + 2] = size * rng.uniform(0.9, 1.1, count)
+        theta[:, 4 * k + 3] = exponent_variable(rng.uniform(2, sharpest, count) / (k + 1))
+    return theta
+
+
+def problem(rng, model: str, count: int, lobes: int, noise: float, sharpest: float = 30):
+    """(geometry, data y (S, N), held (N,), true theta, group, groups) of random problems
+    whose data follow the model with known parameters plus noise."""
+    views, lights = random_directions(rng, 7, "v"), random_directions(rng, 31, "l")
+    if model == "rf":
+        geometry, group, groups = light_geometry(lights), len(lights), 1
+    else:
+        geometry = pair_geometry(views, lights)
+        group, groups = (len(views) * len(lights), 1) if model == "laf" else (len(lights), 7)
+    held = rng.uniform(0.05, 0.3, count)
+    # the largest base is |C| for LAF's w = v * l, sqrt(3) |C| for RF's w = l
+    theta = random_lobes(rng, count, lobes, 1 / np.sqrt(3) if model == "rf" else 1.0, sharpest)
+    evaluator = ref.LobeModel(model, geometry, held)
+    a, b, _ = evaluator.parts(theta)
+    coefficients = rng.uniform(0.5, 1.5, (count, groups)) if model == "slaf" else \
+        rng.uniform(0.05, 0.3, (count, 1))
+    y = np.repeat(coefficients, group, axis=1) * a + b if model != "rf" else b
+    y = y + rng.normal(0, noise, y.shape)
+    return geometry, y.T.astype(np.float32), held, theta, group, groups
+
+
+def perturbed(rng, theta: np.ndarray, amount: float) -> np.ndarray:
+    start = theta.copy()
+    lobes = start.reshape(len(start), -1, 4)
+    lobes[:, :, :3] *= rng.uniform(1 - amount, 1 + amount, lobes[:, :, :3].shape)
+    lobes[:, :, 3] += rng.normal(0, amount, lobes[:, :, 3].shape)
+    return start
+
+
+@pytest.mark.parametrize("model", ["laf", "slaf", "rf"])
+def test_recovers_known_parameters(rng, model):
+    geometry, y, held, theta, group, groups = problem(rng, model, 48, 1, noise=0.0,
+                                                      sharpest=12)
+    solver = LevenbergMarquardt(model, 1, group, groups)
+    start = perturbed(rng, theta, 0.1)
+    result = solver.solve(y, geometry, held.astype(np.float32), start,
+                          LmOptions(max_iterations=200))
+    data_norm = (y.astype(np.float64) ** 2).sum(0)
+    # one lobe from a 10% perturbation: back to the exact fit (float32 residuals) and its
+    # parameters (exponents above ~20 lie in flat valleys of the cost at 217 samples and
+    # would stop several percent away)
+    assert np.all(result.cost <= 1e-8 * data_norm)
+    np.testing.assert_allclose(exponent(result.theta[:, 3]), exponent(theta[:, 3]), rtol=1e-2)
+    np.testing.assert_allclose(result.theta[:, :3], theta[:, :3], rtol=1e-2, atol=1e-4)
+    assert np.all(result.status == CONVERGED)
+
+
+@pytest.mark.parametrize(("model", "lobes"), [("laf", 1), ("laf", 2), ("slaf", 2), ("rf", 2)])
+def test_final_cost_matches_the_float64_reference(rng, model, lobes):
+    geometry, y, held, theta, group, groups = problem(rng, model, 40, lobes, noise=0.02)
+    start = perturbed(rng, theta, 0.2)
+    # tolerances below float32 resolution: both run to their minimum, not to where a
+    # tolerance happens to stop them on a flat valley floor
+    options = LmOptions(max_iterations=300, ftol=1e-10, xtol=1e-10, gtol=1e-10)
+    result = LevenbergMarquardt(model, lobes, group, groups).solve(
+        y, geometry, held.astype(np.float32), start, options)
+    expected = ref.solve(ref.LobeModel(model, geometry, held), y.T, start, group, options)
+    relative = (result.cost - expected.cost) / expected.cost
+    # the same algorithm in float32: costs agree to ~1e-5; now and then float32 rounding
+    # sends one problem along another path to another local minimum
+    assert np.median(np.abs(relative)) < 1e-4
+    assert np.mean(relative <= 1e-3) >= 0.9
+    if model != "rf":
+        assert result.linear.shape == (40, groups)
+        assert np.all(result.linear >= 0)
+
+
+def test_compaction_does_not_change_results(rng):
+    geometry, y, held, theta, group, groups = problem(rng, "laf", 37, 2, noise=0.01)
+    solver = LevenbergMarquardt("laf", 2, group, groups)
+    start = perturbed(rng, theta, 0.3)
+    results = [solver.solve(y, geometry, held.astype(np.float32), start,
+                            LmOptions(max_iterations=60, steps_per_launch=steps))
+               for steps in (1, 7, 60)]
+    for other in results[1:]:
+        np.testing.assert_array_equal(other.theta, results[0].theta)
+        np.testing.assert_array_equal(other.iterations, results[0].iterations)
+    assert len(np.unique(results[0].iterations)) > 1      # problems finished at different times
+
+
+def test_statuses_and_no_nan_written(rng):
+    geometry, y, held, theta, group, groups = problem(rng, "laf", 16, 1, noise=0.01)
+    start = perturbed(rng, theta, 0.3)
+    start[3, 0] = np.nan                                    # a non-finite start
+    y[:, 5] = 0.0                                           # nothing to fit, exactly
+    start[5, :3] = 0.0
+    solver = LevenbergMarquardt("laf", 1, group, groups)
+    result = solver.solve(y, geometry, held.astype(np.float32), start,
+                          LmOptions(max_iterations=2))
+    assert result.status[3] == NONFINITE
+    np.testing.assert_array_equal(result.theta[3], start[3].astype(np.float32))
+    assert result.status[5] == CONVERGED and result.cost[5] == 0
+    finite = np.delete(np.arange(16), 3)
+    assert np.isfinite(result.theta[finite]).all() and np.isfinite(result.cost[finite]).all()
+    assert (result.status == ITERATION_CAP).any()
+    assert result.iterations.max() == 2
+    counts = result.histograms()
+    assert sum(counts["status"].values()) == 16 and sum(counts["iterations"].values()) == 16
+
+
+def test_steps_keep_lobes_in_bounds(rng):
+    geometry, y, held, theta, group, groups = problem(rng, "rf", 64, 2, noise=0.3)
+    result = LevenbergMarquardt("rf", 2, group, groups).solve(
+        y * 50, geometry, held.astype(np.float32), theta, LmOptions(max_iterations=80))
+    lobes = result.theta.reshape(64, 2, 4)
+    assert np.abs(lobes[:, :, :3]).max() <= 10.0
+    assert np.all((exponent(lobes[:, :, 3]) > 0) & (exponent(lobes[:, :, 3]) <= 1000))
+
+
+def test_shapes_are_checked(rng):
+    geometry, y, held, theta, group, groups = problem(rng, "laf", 8, 1, noise=0.0)
+    solver = LevenbergMarquardt("laf", 1, group, groups)
+    with pytest.raises(ShapeError, match="theta must have shape"):
+        solver.solve(y, geometry, held.astype(np.float32), theta[:, :3])
+    with pytest.raises(ShapeError, match="y must have shape"):
+        solver.solve(y[:-1], geometry, held.astype(np.float32), theta)

@@ -1,0 +1,150 @@
+"""LAF, SLAF and RF: fits, export and decoding, the nesting guarantee, the OpenCL moments and
+error kernels against NumPy, and the paper's storage counts."""
+
+import numpy as np
+import pytest
+
+from btfcl import Btf
+from btfcl.directions import ubo2003
+from btfcl.errors import BtfclError
+from btfcl.lm import exponent_variable
+from btfcl.metrics import evaluate
+from btfcl.models import laf, load_model, rf
+from btfcl.models.lobes import (
+    LobeKernels,
+    light_geometry,
+    lobe_sum,
+    nonnegative_pair,
+    view_lobes,
+)
+from btfcl.models.output import write_model
+from btfcl.opencl import get_runtime
+from btfcl.synth import synthesize
+
+FITTERS = {"laf": laf.fit, "slaf": laf.fit_slaf, "rf": rf.fit}
+
+
+@pytest.fixture(scope="module")
+def material():
+    return synthesize("leather", 5, ubo2003(), seed=2)
+
+
+@pytest.fixture(scope="module")
+def fitted(material, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("lobes")
+    outputs = {}
+    for name, fit in FITTERS.items():
+        outputs[name] = fit(material, lobes=2, tile_shape=(3, 5))
+        write_model(outputs[name], folder / name)
+    return {name: (outputs[name], folder / name) for name in FITTERS}
+
+
+def test_paper_counts_at_the_paper_settings(fitted):
+    assert laf.laf_storage(2) == {"paper_values_per_texel": 14, "paper_bytes_per_texel": 22}
+    assert laf.slaf_storage(2, 81) == {"paper_values_per_texel": 257,
+                                       "paper_bytes_per_texel": 508}
+    assert rf.storage(2, 81) == {"paper_values_per_texel": 894, "paper_bytes_per_texel": 1785}
+    counts = {"laf": 14, "slaf": 257, "rf": 894}
+    for name, (output, _) in fitted.items():
+        assert output.manifest["storage"]["paper_values_per_texel"] == counts[name]
+
+
+def test_decoding_the_export_gives_the_fit_error(fitted, material):
+    for output, path in fitted.values():
+        report = evaluate(load_model(path).btf(), material, ciede2000=False)
+        assert report.eps_avg == pytest.approx(output.manifest["fit"]["eps_avg"], rel=1e-5)
+        assert output.textures["lobes"].precision == "float"      # never half (DESIGN.md)
+
+
+def test_nested_models_never_fit_worse_than_laf(fitted, material):
+    maps = {name: evaluate(load_model(path).btf(), material, ciede2000=False).eps_map
+            for name, (_, path) in fitted.items()}
+    for name in ("slaf", "rf"):
+        assert np.all(maps[name] <= maps["laf"] * (1 + 1e-6) + 1e-9), name
+        assert maps[name].mean() < maps["laf"].mean()
+
+
+def test_fits_recover_an_exact_laf_material(rng):
+    d = ubo2003()
+    h, w = 3, 4
+    c = rng.uniform(0.7, 1.0, (h * w, 1))
+    theta = np.concatenate([-c, -c, c * 1.02, exponent_variable(rng.uniform(8, 20, (h * w, 1)))],
+                           axis=1)
+    rho_d = rng.uniform(0.05, 0.4, (h * w, 3))
+    rho_s = rng.uniform(0.2, 0.8, (h * w, 3))
+    lobes = view_lobes(theta, d.vectors)                                    # (V, n, 4)
+    lobes[..., 3] = 1000 / (1 + np.exp(-lobes[..., 3]))
+    s = lobe_sum(lobes[:, :, None, :], d.vectors)                           # (L, V, n)
+    data = d.vectors[:, 2, None, None, None] * (rho_d + rho_s * s[..., None])
+    btf = Btf.from_array(data.transpose(1, 0, 2, 3).reshape(81, 81, h, w, 3), d, d)
+    for fit in FITTERS.values():
+        report = fit(btf, lobes=1, precision="float").manifest["fit"]
+        assert report["eps_avg"] < 1e-3 * float(np.abs(data).mean())
+
+
+def test_results_do_not_depend_on_the_tile_shape(material, fitted):
+    other = laf.fit(material, lobes=2, tile_shape=(5, 2)).manifest["fit"]
+    assert other["eps_avg"] == pytest.approx(fitted["laf"][0].manifest["fit"]["eps_avg"],
+                                             rel=1e-6)
+
+
+def test_lm_histograms_are_reported(fitted, material):
+    report = fitted["rf"][0].manifest["fit"]["lm"]
+    assert sum(report["status"].values()) == 25 * 81      # one problem per texel and view
+    assert sum(report["iterations"].values()) == 25 * 81
+    assert set(report["status"]) <= {"converged", "iteration cap", "singular", "non-finite"}
+
+
+def test_moment_and_error_kernels_match_numpy(rng):
+    lobes_count, views, lights, n = 2, 3, 10, 16
+    light = rng.normal(size=(lights, 3)) * [1, 1, 0.4] + [0, 0, 1]
+    light /= np.linalg.norm(light, axis=1, keepdims=True)
+    geometry = light_geometry(type("D", (), {"vectors": light})())
+    planar = rng.uniform(0, 1, (views, lights, 3, n)).astype(np.float32)
+    lobes = np.empty((views, 4 * lobes_count, n))
+    lobes[:, 0::4] = rng.uniform(-0.5, 0.5, (views, lobes_count, n))
+    lobes[:, 1::4] = rng.uniform(-0.5, 0.5, (views, lobes_count, n))
+    lobes[:, 2::4] = rng.uniform(0.3, 1.0, (views, lobes_count, n))
+    lobes[:, 3::4] = rng.uniform(0.5, 40, (views, lobes_count, n))
+    lobes = lobes.astype(np.float32)
+    kernels = LobeKernels(get_runtime(), lobes_count)
+    moments = kernels.moments(planar, lobes, geometry)
+    per_lobe = lobes.astype(np.float64).reshape(views, lobes_count, 4, n).transpose(0, 3, 1, 2)
+    s = lobe_sum(per_lobe, light)                                          # (L, V, n)
+    lz = light[:, 2, None, None]
+    y = planar.astype(np.float64).transpose(1, 0, 2, 3)                     # (L, V, 3, n)
+    expected = np.concatenate([
+        np.stack([(lz**2 * s**k).sum(0) for k in range(3)], 1),
+        (lz[..., None] * y).sum(0), (lz[..., None] * s[:, :, None] * y).sum(0)], axis=1)
+    np.testing.assert_allclose(moments, expected, rtol=2e-5, atol=1e-6)
+    diffuse = rng.uniform(0, 0.5, (views, 3, n)).astype(np.float32)
+    albedo = rng.uniform(0, 0.5, (views, 3, n)).astype(np.float32)
+    eps, squares = kernels.errors(planar, lobes, diffuse, albedo, geometry)
+    model = lz[..., None] * (diffuse[None] + albedo[None] * s[:, :, None])
+    error = np.linalg.norm(y - model, axis=2)                               # (L, V, n)
+    np.testing.assert_allclose(eps, error.sum(0), rtol=2e-5)
+    np.testing.assert_allclose(squares, (error**2).sum(0), rtol=2e-5)
+
+
+def test_nonnegative_pair_is_the_constrained_least_squares_solution(rng):
+    a = rng.normal(size=(200, 30, 2))
+    b = rng.normal(size=(200, 30)) + a @ np.array([0.5, -0.3])
+    q = np.stack([(a[..., 0] ** 2).sum(1), (a[..., 0] * a[..., 1]).sum(1),
+                  (a[..., 1] ** 2).sum(1)], -1)
+    m = np.einsum("nsj,ns->nj", a, b)
+    x = nonnegative_pair(q, m)
+    assert np.all(x >= 0)
+    best = [min((np.linalg.norm(a[i] @ g - b[i]), tuple(g))
+                for g in np.stack(np.meshgrid(*[np.linspace(0, 2, 81)] * 2), -1).reshape(-1, 2))
+            for i in range(5)]
+    for i in range(5):
+        assert np.linalg.norm(a[i] @ x[i] - b[i]) <= best[i][0] + 1e-9
+
+
+def test_bad_parameters_are_refused(material):
+    with pytest.raises(BtfclError, match="lobes must be between 1 and 4"):
+        laf.fit(material, lobes=5)
+    with pytest.raises(BtfclError, match="starts must be at least 1"):
+        rf.fit(material, starts=0)
+    with pytest.raises(BtfclError, match="precision must be"):
+        laf.fit_slaf(material, precision="double")
