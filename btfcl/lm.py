@@ -145,7 +145,7 @@ class LevenbergMarquardt:
         result = {name: np.empty_like(array) for name, array in state.items()}
         data = _Columns(self, y, np.asarray(geometry, np.float32),
                         np.asarray(constant, np.float32), state, columns)
-        data.start(options)
+        data.start(options, passes=1 if linear is not None else 2)
         while True:
             data.iterate(options)
             running = data.running()
@@ -201,10 +201,11 @@ class _Columns:
     def _state(self, names: tuple[str, ...]) -> list:
         return [self.buffers[name] for name in names]
 
-    def start(self, options: LmOptions) -> None:
+    def start(self, options: LmOptions, passes: int) -> None:
         local = (1,) if self.solver.runtime.is_cpu else None
         self.solver._start(self.solver.runtime.queue, (self.width // self.solver.vw,), local,
-                           *self._common(), *self._state(STATE), np.float32(options.gtol))
+                           *self._common(), *self._state(STATE), np.int32(passes),
+                           np.float32(options.gtol))
 
     def iterate(self, options: LmOptions) -> None:
         local = (1,) if self.solver.runtime.is_cpu else None

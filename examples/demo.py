@@ -1,9 +1,10 @@
 """End-to-end demo on built-in synthetic data: synthesize, inspect, fit, evaluate.
 
 Run with ``make demo`` (or ``python examples/demo.py --out demo_out``). It renders the four
-synthetic materials on OpenCL and writes their contact sheets, then fits per-view PCA and
-local PCA to one of them, evaluates both against the data, and writes a picture comparing data
-and models for a few (view, light) pairs.
+synthetic materials on OpenCL and writes their contact sheets, then fits the paper's five
+models (LAF, SLAF, RF, PCA, LPCA) to one of them, evaluates each exported model against the
+data, and writes a picture comparing data and models for a few (view, light) pairs (like the
+paper's figures 5 and 6).
 """
 
 from __future__ import annotations
@@ -23,7 +24,10 @@ from btfcl.synth import synthesize
 
 # the paper's settings; LPCA trains on 2048 texels for at most 15 iterations to keep the demo
 # short (btfcl fit's defaults: 8192 texels, 30 iterations)
-MODELS = {"PCA (16)": ("pca", {"components": 16}),
+MODELS = {"LAF (2 lobes)": ("laf", {"lobes": 2}),
+          "SLAF (2 lobes)": ("slaf", {"lobes": 2}),
+          "RF (2 lobes)": ("rf", {"lobes": 2}),
+          "PCA (16)": ("pca", {"components": 16}),
           "LPCA (32 x 8)": ("lpca", {"clusters": 32, "components": 8,
                                      "training_texels": 2048, "iterations": 15})}
 
@@ -51,7 +55,7 @@ def main() -> None:
     save_btf(data, args.out / f"{args.material}.zarr")
 
     print(f"\nmodels of {args.material}:")
-    print(f"  {'model':<14} {'eps avg':>9} {'eps min':>9} {'eps max':>9} {'PSNR dB':>8}"
+    print(f"  {'model':<15} {'eps avg':>9} {'eps min':>9} {'eps max':>9} {'PSNR dB':>8}"
           f" {'values/texel':>13} {'stored MiB':>11} {'fit s':>7}")
     columns = {"data": data}
     for label, (model, options) in MODELS.items():
@@ -63,16 +67,17 @@ def main() -> None:
         fitted = load_model(folder).btf()
         report = evaluate(fitted, data, ciede2000=False)
         storage = output.manifest["storage"]
-        print(f"  {label:<14} {report.eps_avg:>9.5f} {report.eps_min:>9.5f} "
+        print(f"  {label:<15} {report.eps_avg:>9.5f} {report.eps_min:>9.5f} "
               f"{report.eps_max:>9.5f} {report.psnr_db:>8.2f} "
               f"{storage['paper_values_per_texel']:>13.1f} "
               f"{storage['stored_bytes'] / 2**20:>11.1f} {seconds:>7.1f}")
         columns[label] = fitted
     pairs = default_pairs(data)[1::3]
     save_comparison(columns, pairs, args.out / f"{args.material}_models.png")
+    folders = ", ".join(f"{args.material}_{model}/" for model, _ in MODELS.values())
     print(f"\nwritten to {args.out}/: contact sheets, {args.material}.zarr (data), "
-          f"{args.material}_pca/ and {args.material}_lpca/ (fitted models: EXR textures and "
-          f"manifest.json), {args.material}_models.png (data and models side by side)")
+          f"{folders} (fitted models: EXR textures and manifest.json), "
+          f"{args.material}_models.png (data and models side by side)")
     print("eps: the paper's mean RGB error per texel (Meseth et al. 2003); values/texel by "
           "the paper's counting rule (Table 2)")
 

@@ -212,21 +212,21 @@ inline void keep_trial(__global float *linear, __global const float *trial, int 
 
 // Cost, coefficients, normal equations and scales at the starting theta; status RUNNING,
 // or NONFINITE (non-finite parameters or cost: theta is left as given), or CONVERGED
-// (zero gradient). linear must hold zeros or a guess of the coefficients.
+// (zero gradient), or SINGULAR (zero Jacobian). linear holds zeros (passes = 2: the second
+// pass shifts by the first's coefficients, see cost_at) or a close guess (passes = 1).
 __kernel void lm_start(__global const float *y, __global const float4 *geometry,
                        __global const float *held, const int samples, const int n,
                        __global const float *theta, __global float *linear,
                        __global float *trial, __global float *cost, __global float *lambda,
                        __global float *nu, __global float *scale, __global float *jtj,
                        __global float *gradient, __global int *status,
-                       __global int *iterations, const float gtol) {
+                       __global int *iterations, const int passes, const float gtol) {
     const int p = get_global_id(0) * VW;
     vecf th[P], m[PACKED], q[P], d[P];
     load_planes(theta, P, n, p, th);
     vecf k = BTFCL_LOAD(held, p);
     veci all = (veci)(-1);
-    // twice: the second pass shifts by the first's coefficients (see cost_at)
-    for (int pass = 0; pass < 2 * MODEL_LINEAR; ++pass) {
+    for (int pass = 0; pass < passes * MODEL_LINEAR; ++pass) {
         cost_at(th, k, y, geometry, samples, n, p, linear, trial);
         keep_trial(linear, trial, n, p, all);
     }

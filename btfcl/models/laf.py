@@ -19,6 +19,7 @@ Cx, Cy, Cz, n) and for SLAF ``scale`` (V RGB slots: T_v).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -52,6 +53,7 @@ from btfcl.models.output import ModelOutput
 from btfcl.opencl import ClRuntime, get_runtime
 
 START_ITERATIONS = 8        # LM iterations of each start before the best one continues
+START_SAMPLES = 1 / 3       # about this fraction of the samples ranks the starts
 LOBE_TILE_BYTES = 4 * FIT_TILE_BYTES
 
 
@@ -103,19 +105,26 @@ class LafFitter:
         self.lights = light_geometry(btf.lights)
         self.solver = LevenbergMarquardt("laf", lobes, nv * nl, 1, runtime)
         self.kernels = LobeKernels(runtime, lobes)
+        # every stride-th (view, light) pair, the stride coprime with the light count so that
+        # each view contributes a different subset of lights
+        stride = next(k for k in range(round(1 / START_SAMPLES), nl + 2) if math.gcd(k, nl) == 1)
+        self.start_samples = np.arange(0, nv * nl, stride)
+        self.start_solver = LevenbergMarquardt("laf", lobes, len(self.start_samples), 1,
+                                               runtime)
 
     def luminance_fit(self, y: np.ndarray) -> LmResult:
-        """The LM fit of the lobes to luminance y (S, n): the best of the starts after
-        START_ITERATIONS each, continued to convergence."""
+        """The LM fit of the lobes to luminance y (S, n): the starts run START_ITERATIONS
+        each on a subset of the samples, and the best of them continues on all samples."""
         zeros = np.zeros(y.shape[1], np.float32)
         if self.starts == 1:
             return self.solver.solve(y, self.geometry, zeros,
                                      starting_lobes(y, self.geometry, self.lobes, 0),
                                      self.options)
         short = LmOptions(**{**self.options.__dict__, "max_iterations": START_ITERATIONS})
-        best = best_of([self.solver.solve(y, self.geometry, zeros,
-                                          starting_lobes(y, self.geometry, self.lobes, j),
-                                          short) for j in range(self.starts)])
+        subset, geometry = y[self.start_samples], self.geometry[self.start_samples]
+        best = best_of([self.start_solver.solve(subset, geometry, zeros,
+                                                starting_lobes(y, self.geometry, self.lobes, j),
+                                                short) for j in range(self.starts)])
         final = self.solver.solve(y, self.geometry, zeros, best.theta, self.options,
                                   linear=best.linear)
         final.iterations = final.iterations + best.iterations

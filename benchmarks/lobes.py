@@ -1,0 +1,121 @@
+"""Lobe-model benchmarks: LAF, SLAF and RF fit time, memory and error at the paper's settings,
+and btfcl's batched Levenberg-Marquardt against scipy.optimize.least_squares."""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from benchmarks.common import run_measured, timed
+from btfcl import lm_reference
+from btfcl.lm import LmOptions
+from btfcl.models.base import planar_tile
+from btfcl.models.laf import LafFitter
+from btfcl.models.lobes import luminance, normalisation, starting_lobes
+from btfcl.opencl import get_runtime
+from btfcl.summary import format_lm
+from btfcl.synth import synthesize
+
+PAPER_TIME = "several hours"
+GOALS = {"laf": 300, "slaf": 600, "rf": 600}      # seconds on these 2-core machines
+
+
+def _fit_table(size: int) -> list[str]:
+    lines = [f"## LAF, SLAF and RF at the paper's settings ({size}² texels, UBO2003, 2 lobes)",
+             "", f"Stone, {size}² texels, 81 x 81 directions, streamed from a chunked store; "
+             "each fit in its own process (`btfcl fit --model M --lobes 2`, defaults otherwise: "
+             "3 starts, at most 50 LM iterations), peak memory of that process. SLAF and RF "
+             "include the LAF fit they start from.", "",
+             "| model | fit s | goal s | peak GiB | eps avg / min / max | values/texel (paper "
+             "rule) | bytes/texel (paper) | stored MiB | paper (2003 hardware) |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    notes = []
+    with tempfile.TemporaryDirectory() as scratch:
+        store = str(Path(scratch) / "stone.zarr")
+        run_measured(["synth", "stone", "-o", store, "--size", str(size)])
+        for model in ("laf", "slaf", "rf"):
+            output = str(Path(scratch) / model)
+            text, seconds, peak = run_measured(["fit", store, "--model", model, "-o", output,
+                                                "--lobes", "2", "--json"])
+            summary = json.loads(text)
+            lines.append(
+                f"| {model.upper()} | {seconds:.1f} | {GOALS[model]} | {peak:.2f} | "
+                f"{summary['eps_avg']:.4f} / {summary['eps_min']:.4f} / "
+                f"{summary['eps_max']:.4f} | {summary['paper_values_per_texel']:.0f} | "
+                f"{summary['paper_bytes_per_texel']:.0f} | "
+                f"{summary['stored_bytes'] / 2**20:.0f} | {PAPER_TIME} |")
+            notes.append(f"- {model.upper()}: " + format_lm(summary["lm"]).replace("\n", "; "))
+    return [*lines, "", "Levenberg-Marquardt problems (LAF, SLAF: one per texel; RF: one per "
+            "texel and view):", "", *notes, ""]
+
+
+def _scipy_cost(y: np.ndarray, geometry: np.ndarray, start: np.ndarray) -> float:
+    """scipy's MINPACK LM (2-point Jacobian, default tolerances) on the same reduced model:
+    the diffuse luminance solved in closed form inside the residual."""
+    model = lm_reference.LobeModel("laf", geometry, np.zeros(1))
+
+    def residual(theta: np.ndarray) -> np.ndarray:
+        a, b, _ = model.parts(theta[None])
+        c = max(0.0, float(a[0] @ (y - b[0])) / float(a[0] @ a[0]))
+        return y - c * a[0] - b[0]
+
+    solution = least_squares(residual, start, method="lm")
+    return float(solution.fun @ solution.fun)
+
+
+def _scipy_costs(y: np.ndarray, geometry: np.ndarray, theta: np.ndarray,
+                 chosen: np.ndarray) -> list[float]:
+    """scipy's final cost for each chosen texel (column of y (S, N)) from its start theta."""
+    return [_scipy_cost(y[:, i].astype(np.float64), geometry, theta[i]) for i in chosen]
+
+
+def _scipy_comparison(materials: list[str], size: int, sample: int) -> list[str]:
+    starts = 3
+    lines = [f"## Levenberg-Marquardt against scipy ({size}² texels, LAF 2 lobes, luminance)",
+             "", "The luminance fit of `btfcl fit --model laf` (OpenCL, float32, the best of "
+             f"{starts} starting lobe sets after {8} iterations each, continued to convergence) "
+             "against `scipy.optimize.least_squares(method='lm')` (2-point numerical Jacobian, "
+             f"default tolerances, one process) run to convergence from each of the same {starts}"
+             " starts, the best kept, on the same model (luminance normalised per texel, "
+             "diffuse term solved in closed form). Time per texel: btfcl over all "
+             f"{size}² texels at once (steady state), scipy over {sample} random texels; "
+             "costs compared on those texels.", "",
+             "| material | btfcl ms/texel | scipy s/texel | speed-up | btfcl cost <= scipy "
+             "(1e-3 rel.) | median (btfcl - scipy) / scipy | worst |",
+             "|---|---|---|---|---|---|---|"]
+    runtime = get_runtime()
+    rng = np.random.default_rng(0)
+    for name in materials:
+        btf = synthesize(name, size)
+        fitter = LafFitter(btf, 2, starts, LmOptions(), runtime)
+        planar = planar_tile(btf.to_array(), 16)[..., : size * size]
+        y = luminance(planar).reshape(len(btf.views) * len(btf.lights), -1)
+        y = y / normalisation(y, fitter.geometry)
+        fitter.luminance_fit(y[:, :16])                         # programs built, warm
+        result, seconds = timed(fitter.luminance_fit, y)
+        chosen = rng.choice(size * size, sample, replace=False)
+        scipy_costs, scipy_seconds = [], 0.0
+        for j in range(starts):
+            theta = starting_lobes(y, fitter.geometry, 2, j)
+            costs, spent = timed(_scipy_costs, y, fitter.geometry, theta, chosen)
+            scipy_costs.append(costs)
+            scipy_seconds += spent
+        best = np.min(scipy_costs, axis=0)
+        relative = (result.cost[chosen] - best) / best
+        ours = seconds / (size * size)
+        theirs = scipy_seconds / sample
+        lines.append(f"| {name} | {1e3 * ours:.2f} | {theirs:.3f} | {theirs / ours:.0f} | "
+                     f"{100 * np.mean(relative <= 1e-3):.1f}% | {np.median(relative):.2e} | "
+                     f"{relative.max():.2e} |")
+    return [*lines, ""]
+
+
+def section(quick: bool) -> list[str]:
+    """Markdown lines of the lobe-model benchmarks."""
+    materials = ["stone", "leather"] if quick else ["fabric", "stone", "metal", "leather"]
+    return [*_fit_table(64 if quick else 256),
+            *_scipy_comparison(materials, 32, 8 if quick else 64)]
