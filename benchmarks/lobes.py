@@ -14,8 +14,8 @@ from benchmarks.common import run_measured, timed
 from btfcl import lm_reference
 from btfcl.lm import LmOptions
 from btfcl.models.base import planar_tile
-from btfcl.models.laf import LafFitter
-from btfcl.models.lobes import luminance, normalisation, starting_lobes
+from btfcl.models.laf import START_ITERATIONS, LafFitter
+from btfcl.models.lobes import best_of, luminance, normalisation, starting_lobes
 from btfcl.opencl import get_runtime
 from btfcl.summary import format_lm
 from btfcl.synth import synthesize
@@ -73,20 +73,35 @@ def _scipy_costs(y: np.ndarray, geometry: np.ndarray, theta: np.ndarray,
     return [_scipy_cost(y[:, i].astype(np.float64), geometry, theta[i]) for i in chosen]
 
 
+def _all_starts(fitter: LafFitter, y: np.ndarray, starts: int,
+                options: LmOptions) -> np.ndarray:
+    """btfcl's final costs (N,) with every start run to convergence on all samples and the
+    best kept: the protocol scipy gets."""
+    zeros = np.zeros(y.shape[1], np.float32)
+    return best_of([fitter.solver.solve(y, fitter.geometry, zeros,
+                                        starting_lobes(y, fitter.geometry, 2, j), options)
+                    for j in range(starts)]).cost
+
+
 def _scipy_comparison(materials: list[str], size: int, sample: int) -> list[str]:
-    starts = 3
+    starts, long = 3, LmOptions(max_iterations=200)
     lines = [f"## Levenberg-Marquardt against scipy ({size}² texels, LAF 2 lobes, luminance)",
-             "", "The luminance fit of `btfcl fit --model laf` (OpenCL, float32, the best of "
-             f"{starts} starting lobe sets after {8} iterations each, continued to convergence) "
-             "against `scipy.optimize.least_squares(method='lm')` (2-point numerical Jacobian, "
-             f"default tolerances, one process) run to convergence from each of the same {starts}"
-             " starts, the best kept, on the same model (luminance normalised per texel, "
-             "diffuse term solved in closed form). Time per texel: btfcl over all "
-             f"{size}² texels at once (steady state), scipy over {sample} random texels; "
-             "costs compared on those texels.", "",
-             "| material | btfcl ms/texel | scipy s/texel | speed-up | btfcl cost <= scipy "
-             "(1e-3 rel.) | median (btfcl - scipy) / scipy | worst |",
-             "|---|---|---|---|---|---|---|"]
+             "", "`scipy.optimize.least_squares(method='lm')` (MINPACK, 2-point numerical "
+             f"Jacobian, default tolerances, one process) runs to convergence from each of "
+             f"{starts} starting lobe sets, the best kept, on the model btfcl fits (luminance "
+             "normalised per texel, diffuse term solved in closed form inside the residual). "
+             "btfcl (OpenCL, float32) on the same data from the same starts in two ways: "
+             f"*pipeline* is `btfcl fit --model laf`'s luminance fit ({START_ITERATIONS} "
+             "iterations per start on a third of the samples, the best continued to at most "
+             f"{LmOptions().max_iterations} iterations); *all starts* runs every start to "
+             f"convergence on all samples (at most {long.max_iterations} iterations), as scipy "
+             f"does. Time per texel: btfcl over all {size}² texels at once (steady state), "
+             f"scipy over {sample} random texels on which the costs are compared. A share is "
+             "the fraction of those texels where btfcl's cost is at most scipy's times "
+             "(1 + 1e-3).", "",
+             "| material | scipy s/texel | pipeline ms/texel | speed-up | pipeline share | "
+             "all starts ms/texel | speed-up | all starts share | median, worst "
+             "(all starts - scipy) / scipy |", "|---|---|---|---|---|---|---|---|---|"]
     runtime = get_runtime()
     rng = np.random.default_rng(0)
     for name in materials:
@@ -96,21 +111,26 @@ def _scipy_comparison(materials: list[str], size: int, sample: int) -> list[str]
         y = luminance(planar).reshape(len(btf.views) * len(btf.lights), -1)
         y = y / normalisation(y, fitter.geometry)
         fitter.luminance_fit(y[:, :16])                         # programs built, warm
-        result, seconds = timed(fitter.luminance_fit, y)
+        pipeline, pipeline_s = timed(fitter.luminance_fit, y)
+        full, full_s = timed(_all_starts, fitter, y, starts, long)
         chosen = rng.choice(size * size, sample, replace=False)
-        scipy_costs, scipy_seconds = [], 0.0
+        scipy_costs, scipy_s = [], 0.0
         for j in range(starts):
             theta = starting_lobes(y, fitter.geometry, 2, j)
             costs, spent = timed(_scipy_costs, y, fitter.geometry, theta, chosen)
             scipy_costs.append(costs)
-            scipy_seconds += spent
+            scipy_s += spent
         best = np.min(scipy_costs, axis=0)
-        relative = (result.cost[chosen] - best) / best
-        ours = seconds / (size * size)
-        theirs = scipy_seconds / sample
-        lines.append(f"| {name} | {1e3 * ours:.2f} | {theirs:.3f} | {theirs / ours:.0f} | "
-                     f"{100 * np.mean(relative <= 1e-3):.1f}% | {np.median(relative):.2e} | "
-                     f"{relative.max():.2e} |")
+        theirs = scipy_s / sample
+        shares, rates = [], []
+        for costs, seconds in ((pipeline.cost, pipeline_s), (full, full_s)):
+            relative = (costs[chosen] - best) / best
+            shares.append(f"{100 * np.mean(relative <= 1e-3):.1f}%")
+            rates.append(seconds / (size * size))
+        lines.append(f"| {name} | {theirs:.3f} | {1e3 * rates[0]:.2f} | "
+                     f"{theirs / rates[0]:.0f} | {shares[0]} | {1e3 * rates[1]:.2f} | "
+                     f"{theirs / rates[1]:.0f} | {shares[1]} | {np.median(relative):.1e}, "
+                     f"{relative.max():.1e} |")
     return [*lines, ""]
 
 
@@ -118,4 +138,4 @@ def section(quick: bool) -> list[str]:
     """Markdown lines of the lobe-model benchmarks."""
     materials = ["stone", "leather"] if quick else ["fabric", "stone", "metal", "leather"]
     return [*_fit_table(64 if quick else 256),
-            *_scipy_comparison(materials, 32, 8 if quick else 64)]
+            *_scipy_comparison(materials, 32, 8 if quick else 32)]

@@ -11,6 +11,7 @@ which the tests compare with the NumPy reference decoder.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -53,7 +54,7 @@ class Sampler:
         return f"btf_{self.texture}"
 
 
-def _samplers(manifest: dict) -> list[Sampler]:
+def samplers(manifest: dict) -> list[Sampler]:
     """The samplers a model's host code declares, in texture-unit order."""
     textures = manifest["textures"]
     direction = [Sampler(name, "usampler2D" if name.startswith("lookup") else "sampler2DArray")
@@ -72,11 +73,13 @@ def _samplers(manifest: dict) -> list[Sampler]:
     return own + direction
 
 
-def _call(manifest: dict, params: str) -> str:
+def model_call(manifest: dict, params: str, view: str = "", light: str = "") -> str:
     """The snippet call evaluating the model; ``params`` prefixes the scalar uniforms
-    (``btf_`` for plain uniforms, ``btf.`` for Vulkan's uniform block)."""
+    (``btf_`` for plain uniforms, ``btf.`` for Vulkan's uniform block); ``view`` and
+    ``light`` are the direction expressions (default: the ``view`` and ``light`` uniforms)."""
     directions = ", ".join(f"btf_{n}" for n in DIRECTION_TEXTURES)
-    tail = f"uv, normalize({params}view), normalize({params}light)"
+    tail = (f"uv, normalize({view or params + 'view'}), "
+            f"normalize({light or params + 'light'})")
     model = manifest["model"]
     if model == "pca":
         return (f"btf_pca(btf_eigen, btf_weights, {directions}, {params}size, "
@@ -101,34 +104,37 @@ def defines(manifest: dict) -> str:
     return ""
 
 
-def fragment_source(manifest: dict, target: str = "330") -> str:
+def fragment_source(manifest: dict, target: str = "330",
+                    frame: tuple[int, int] | None = None) -> str:
     """A complete fragment shader that writes the model's RGB for each pixel of a W x H
-    target (pixel centres at the texels' uv), for the view and light set as uniforms."""
+    target (pixel centres at the texels' uv), for the view and light set as uniforms; with
+    ``frame`` (width, height) the material instead covers a target of that size."""
     if target not in TARGETS:
         raise BtfclError(f"unknown GLSL target {target!r}; choose {', '.join(TARGETS)}")
-    samplers = _samplers(manifest)
+    declared = samplers(manifest)
     if target == "vk450":
         declarations = ("layout(std140, set = 0, binding = 0) uniform BtfParameters {\n"
                         "    vec4 view;\n    vec4 light;\n    ivec2 size;\n    int components;"
                         "\n    int views;\n    int lights;\n    int lobe_count;\n} btf;\n")
-        for binding, s in enumerate(samplers, start=1):
+        for binding, s in enumerate(declared, start=1):
             suffix = f"[{s.count}]" if s.count else ""
             declarations += (f"layout(set = 0, binding = {binding}) uniform {s.glsl_type} "
                              f"{s.uniform}{suffix};\n")
         declarations += "layout(location = 0) out vec4 btf_color;\n"
-        call = _call(manifest, "btf.").replace("btf.view)", "btf.view.xyz)") \
-            .replace("btf.light)", "btf.light.xyz)")
+        call = model_call(manifest, "btf.", "btf.view.xyz", "btf.light.xyz")
         size = "btf.size"
     else:
         declarations = ("uniform vec3 btf_view;\nuniform vec3 btf_light;\nuniform ivec2 "
                         "btf_size;\nuniform int btf_components;\nuniform int btf_views;\n"
                         "uniform int btf_lights;\nuniform int btf_lobe_count;\n")
-        for s in samplers:
+        for s in declared:
             suffix = f"[{s.count}]" if s.count else ""
             declarations += f"uniform {s.glsl_type} {s.uniform}{suffix};\n"
         declarations += "out vec4 btf_color;\n"
-        call = _call(manifest, "btf_")
+        call = model_call(manifest, "btf_")
         size = "btf_size"
+    if frame is not None:
+        size = f"ivec2({int(frame[0])}, {int(frame[1])})"
     main = (f"void main() {{\n    vec2 uv = gl_FragCoord.xy / vec2({size});\n"
             f"    btf_color = vec4({call}, 1.0);\n}}\n")
     return (TARGETS[target] + defines(manifest) + snippets(manifest["model"]) + "\n"
@@ -159,7 +165,7 @@ class RuntimeModel:
         self.manifest = read_manifest(self.path)
         self.height, self.width = int(self.manifest["height"]), int(self.manifest["width"])
         textures = read_textures(self.path, self.manifest)
-        self.samplers = _samplers(self.manifest)
+        self.samplers = samplers(self.manifest)
         self.textures = {}
         for sampler in self.samplers:
             texture = textures[sampler.texture]
@@ -183,9 +189,9 @@ class RuntimeModel:
         self._quad = ctx.vertex_array(self.program, [(self._vertices, "2f", "position")])
         self._target = ctx.texture((self.width, self.height), 4, dtype="f4")
         self._framebuffer = ctx.framebuffer(color_attachments=[self._target])
-        self._bind()
+        self._bind(self.program)
 
-    def _bind(self) -> None:
+    def _bind(self, program) -> None:
         unit = 0
         for sampler in self.samplers:
             units = []
@@ -193,8 +199,8 @@ class RuntimeModel:
                 texture.use(location=unit)
                 units.append(unit)
                 unit += 1
-            if sampler.uniform in self.program:
-                uniform = self.program[sampler.uniform]
+            if sampler.uniform in program:
+                uniform = program[sampler.uniform]
                 uniform.value = units if uniform.array_length > 1 else units[0]
         parameters = self.manifest["parameters"]
         values = {"btf_size": (self.width, self.height),
@@ -203,8 +209,8 @@ class RuntimeModel:
                   "btf_views": len(self.manifest["views"]["theta_deg"]),
                   "btf_lights": len(self.manifest["lights"]["theta_deg"])}
         for name, value in values.items():
-            if name in self.program:
-                self.program[name].value = value
+            if name in program:
+                program[name].value = value
 
     def release(self) -> None:
         """Free the textures, buffers and program on the context."""
@@ -221,8 +227,34 @@ class RuntimeModel:
         (H, W, 3), rows top to bottom like the material."""
         self.program["btf_view"].value = tuple(float(x) for x in view)
         self.program["btf_light"].value = tuple(float(x) for x in light)
-        self._bind()
+        self._bind(self.program)
         self._framebuffer.use()
         self._quad.render(mode=self.ctx.TRIANGLE_STRIP)
         pixels = np.frombuffer(self._framebuffer.read(components=4, dtype="f4"), "f4")
         return pixels.reshape(self.height, self.width, 4)[::-1, :, :3].copy()
+
+    def frame_seconds(self, view, light, frame: tuple[int, int] = (512, 512),
+                      frames: int = 20) -> float:
+        """Mean wall-clock seconds to render one ``frame`` (width, height) covered by the
+        material, for unit directions ``view`` and ``light``: ``frames`` frames after one
+        warm-up frame, the context finished before the clock stops."""
+        program = self.ctx.program(vertex_shader=VERTEX_SHADER, fragment_shader=fragment_source(
+            self.manifest, "330", frame=frame))
+        quad = self.ctx.vertex_array(program, [(self._vertices, "2f", "position")])
+        target = self.ctx.texture(frame, 4, dtype="f4")
+        framebuffer = self.ctx.framebuffer(color_attachments=[target])
+        try:
+            program["btf_view"].value = tuple(float(x) for x in view)
+            program["btf_light"].value = tuple(float(x) for x in light)
+            self._bind(program)
+            framebuffer.use()
+            quad.render(mode=self.ctx.TRIANGLE_STRIP)
+            self.ctx.finish()
+            start = time.perf_counter()
+            for _ in range(frames):
+                quad.render(mode=self.ctx.TRIANGLE_STRIP)
+            self.ctx.finish()
+            return (time.perf_counter() - start) / frames
+        finally:
+            for resource in (quad, framebuffer, target, program):
+                resource.release()

@@ -44,10 +44,11 @@ vec3 btf_slaf(sampler2DArray albedo, sampler2DArray lobes, sampler2DArray scale,
     ivec2 texel = btf_texel(uv, size);
     vec3 result = vec3(0.0);
     for (int a = 0; a < 3; ++a) {
-        if (vw[a] == 0.0) continue;
-        vec3 measured = btf_unparabolic(points[a]);
-        result += vw[a] * btf_slot_fetch(scale, size, vi[a], texel).rgb
-                  * btf_laf_texel(albedo, lobes, size, lobe_count, texel, measured, light);
+        if (vw[a] != 0.0) {
+            vec3 measured = btf_unparabolic(points[a]);
+            result += vw[a] * btf_slot_fetch(scale, size, vi[a], texel).rgb
+                      * btf_laf_texel(albedo, lobes, size, lobe_count, texel, measured, light);
+        }
     }
     return result;
 }
@@ -63,11 +64,14 @@ vec3 btf_rf(sampler2DArray albedo, sampler2DArray lobes, usampler2D view_lut,
     vec3 diffuse = btf_slot_fetch(albedo, size, 0, texel).rgb;
     vec3 result = vec3(0.0);
     for (int a = 0; a < 3; ++a) {
-        if (vw[a] == 0.0) continue;
-        float s = 0.0;
-        for (int k = 0; k < lobe_count; ++k)
-            s += btf_lobe(btf_slot_fetch(lobes, size, vi[a] * lobe_count + k, texel), light);
-        result += vw[a] * (diffuse + btf_slot_fetch(albedo, size, 1 + vi[a], texel).rgb * s);
+        if (vw[a] != 0.0) {
+            float s = 0.0;
+            for (int k = 0; k < lobe_count; ++k)
+                s += btf_lobe(btf_slot_fetch(lobes, size, vi[a] * lobe_count + k, texel),
+                              light);
+            result += vw[a] * (diffuse + btf_slot_fetch(albedo, size, 1 + vi[a], texel).rgb
+                               * s);
+        }
     }
     return light.z * result;
 }

@@ -49,18 +49,22 @@ vec3 btf_pca(sampler2DArray eigen[BTF_PCA_ARRAYS], sampler2DArray weights,
     int quads = (components + 3) / 4;
     vec3 result = vec3(0.0);
     for (int a = 0; a < 3; ++a) {
-        if (vw[a] == 0.0) continue;
-        int first = vi[a] * (components + 1);
-        // the light weights sum to 1, so the blended mean is the view's mean
-        vec3 value = btf_pca_fetch(eigen, size, first, texel);
-        for (int q = 0; q < quads; ++q) {
-            vec4 alpha = vec4(0.0);
-            for (int b = 0; b < 3; ++b)
-                alpha += lw[b] * btf_table_fetch(weights, (vi[a] * lights + li[b]) * quads + q);
-            for (int j = 0; j < 4 && 4 * q + j < components; ++j)
-                value += alpha[j] * btf_pca_fetch(eigen, size, first + 1 + 4 * q + j, texel);
+        if (vw[a] != 0.0) {
+            int first = vi[a] * (components + 1);
+            // the light weights sum to 1, so the blended mean is the view's mean
+            vec3 value = btf_pca_fetch(eigen, size, first, texel);
+            for (int q = 0; q < quads; ++q) {
+                vec4 alpha = vec4(0.0);
+                for (int b = 0; b < 3; ++b)
+                    alpha += lw[b] * btf_table_fetch(weights, (vi[a] * lights + li[b]) * quads
+                                                              + q);
+                for (int j = 0; j < 4; ++j)
+                    if (4 * q + j < components)
+                        value += alpha[j] * btf_pca_fetch(eigen, size, first + 1 + 4 * q + j,
+                                                          texel);
+            }
+            result += vw[a] * value;
         }
-        result += vw[a] * value;
     }
     return result;
 }
