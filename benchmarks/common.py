@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 from importlib.metadata import version
+from typing import NamedTuple
 
 from btfcl.opencl import get_runtime
 
@@ -25,9 +26,19 @@ def peak_rss_gib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
 
 
-def run_measured(arguments: list[str]) -> tuple[str, float, float]:
-    """Run ``python -m btfcl.cli ARGUMENTS`` in a child process: (stdout, wall seconds,
-    peak resident GiB of that child alone)."""
+class Measured(NamedTuple):
+    """A child process's stdout, wall seconds, CPU seconds (user + system) and peak resident
+    GiB."""
+
+    stdout: str
+    seconds: float
+    cpu_seconds: float
+    peak_gib: float
+
+
+def run_measured(arguments: list[str]) -> Measured:
+    """Run ``python -m btfcl.cli ARGUMENTS`` in a child process and measure that child
+    alone."""
     start = time.perf_counter()
     child = subprocess.Popen([sys.executable, "-m", "btfcl.cli", "-q", *arguments],
                              stdout=subprocess.PIPE, text=True)
@@ -36,7 +47,8 @@ def run_measured(arguments: list[str]) -> tuple[str, float, float]:
     child.returncode = os.waitstatus_to_exitcode(status)
     if child.returncode:
         raise RuntimeError(f"btfcl {' '.join(arguments)} failed with {child.returncode}")
-    return output, time.perf_counter() - start, usage.ru_maxrss / 2**20
+    return Measured(output, time.perf_counter() - start, usage.ru_utime + usage.ru_stime,
+                    usage.ru_maxrss / 2**20)
 
 
 def _processor() -> str:
@@ -50,6 +62,24 @@ def _processor() -> str:
     return platform.processor() or platform.machine()
 
 
+def _renderer() -> str:
+    from btfcl.runtime import standalone_context
+
+    ctx = standalone_context()
+    try:
+        return f"{ctx.info['GL_RENDERER']} (OpenGL {ctx.info['GL_VERSION']})"
+    finally:
+        ctx.release()
+
+
+def _tool_version(command: list[str]) -> str:
+    try:
+        done = subprocess.run(command, capture_output=True, text=True)
+    except OSError:
+        return "not installed"
+    return (done.stdout or done.stderr).strip().splitlines()[0]
+
+
 def machine_lines() -> list[str]:
     runtime = get_runtime()
     return [
@@ -58,5 +88,8 @@ def machine_lines() -> list[str]:
         f"- OpenCL device: {runtime.info.label} ({runtime.info.version})",
         f"- versions: btfcl {version('btfcl')}, numpy {version('numpy')}, "
         f"scipy {version('scipy')}, pyopencl {version('pyopencl')}, zarr {version('zarr')}, "
-        f"colour-science {version('colour-science')}",
+        f"colour-science {version('colour-science')}, moderngl {version('moderngl')}",
+        f"- OpenGL (frame times): {_renderer()}",
+        f"- shader compilers: {_tool_version(['glslangValidator', '--version'])}; "
+        f"{_tool_version(['spirv-opt', '--version'])}",
     ]

@@ -27,11 +27,11 @@ def _fit_table(size: int) -> list[str]:
              "|---|---|---|---|---|---|---|---|"]
     with tempfile.TemporaryDirectory() as scratch:
         store = str(Path(scratch) / "stone.zarr")
-        _, synth_s, _ = run_measured(["synth", "stone", "-o", store, "--size", str(size)])
+        _, synth_s, _, _ = run_measured(["synth", "stone", "-o", store, "--size", str(size)])
         for model, options in (("pca", ["--components", "16"]),
                                ("lpca", ["--clusters", "32", "--components", "8"])):
             output = str(Path(scratch) / model)
-            text, seconds, peak = run_measured(["fit", store, "--model", model, "-o", output,
+            text, seconds, _, peak = run_measured(["fit", store, "--model", model, "-o", output,
                                                 "--json", *options])
             summary = json.loads(text)
             lines.append(

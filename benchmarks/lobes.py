@@ -39,7 +39,7 @@ def _fit_table(size: int) -> list[str]:
         run_measured(["synth", "stone", "-o", store, "--size", str(size)])
         for model in ("laf", "slaf", "rf"):
             output = str(Path(scratch) / model)
-            text, seconds, peak = run_measured(["fit", store, "--model", model, "-o", output,
+            text, seconds, _, peak = run_measured(["fit", store, "--model", model, "-o", output,
                                                 "--lobes", "2", "--json"])
             summary = json.loads(text)
             lines.append(

@@ -1,5 +1,8 @@
 """Exception types raised for bad input, missing devices and failed kernel builds."""
 
+import zipfile
+import zlib
+
 
 class BtfclError(Exception):
     """Base class of every error btfcl raises on purpose; the CLI prints its message."""
@@ -19,3 +22,9 @@ class ShapeError(BtfclError):
 
 class DeviceError(BtfclError):
     """No OpenCL platform, no matching device, or a kernel that does not build."""
+
+
+# What the standard library's zip, zlib and text decoding raise on damaged files; readers turn
+# these into FormatError naming the file.
+DAMAGED_FILE_ERRORS = (OSError, EOFError, ValueError, KeyError, NotImplementedError,
+                       zipfile.BadZipFile, zlib.error)

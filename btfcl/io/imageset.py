@@ -19,7 +19,7 @@ from tqdm import tqdm
 
 from btfcl.btf import Btf
 from btfcl.directions import DirectionSet, identify
-from btfcl.errors import FormatError
+from btfcl.errors import DAMAGED_FILE_ERRORS, FormatError
 from btfcl.io.atomic import atomic_output
 from btfcl.io.images import IMAGE_SUFFIXES, decode_image, write_exr
 
@@ -70,7 +70,7 @@ class _Collection:
         else:
             try:
                 self._zip = zipfile.ZipFile(path)
-            except (zipfile.BadZipFile, OSError) as error:
+            except DAMAGED_FILE_ERRORS as error:
                 raise FormatError(f"{path}: not a readable zip archive ({error})") from None
             self.names = sorted(i.filename for i in self._zip.infolist() if not i.is_dir())
         self.names = [n for n in self.names if not _hidden(n)]
@@ -80,7 +80,7 @@ class _Collection:
             if self._zip is None:
                 return (self.path / name).read_bytes()
             return self._zip.read(name)
-        except (OSError, zipfile.BadZipFile, KeyError) as error:
+        except DAMAGED_FILE_ERRORS as error:
             raise FormatError(f"{self.path}: cannot read {name} ({error})") from None
 
     def close(self) -> None:

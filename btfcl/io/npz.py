@@ -8,14 +8,13 @@ read into memory; use the chunked store for materials larger than memory.
 from __future__ import annotations
 
 import json
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from btfcl.btf import Btf
 from btfcl.directions import DirectionSet, identify
-from btfcl.errors import DirectionError, FormatError
+from btfcl.errors import DAMAGED_FILE_ERRORS, DirectionError, FormatError
 from btfcl.io.atomic import atomic_output
 
 
@@ -58,7 +57,7 @@ def read_npz(path: str | Path) -> Btf:
             provenance = _provenance(archive, path)
     except FormatError:
         raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
+    except DAMAGED_FILE_ERRORS as error:
         raise FormatError(f"{path}: not a readable npz file ({error})") from None
     if not np.issubdtype(data.dtype, np.floating):
         raise FormatError(f"{path}: 'data' must be floating point, got {data.dtype}")

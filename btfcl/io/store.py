@@ -72,7 +72,7 @@ def read_store(path: str | Path) -> Btf:
     try:
         views = DirectionSet.from_dict(attrs["views"])
         lights = DirectionSet.from_dict(attrs["lights"])
-    except (KeyError, BtfclError) as error:
+    except (KeyError, TypeError, ValueError, BtfclError) as error:
         raise FormatError(f"{path}: bad direction sets in the store attributes ({error})") from None
     if data.ndim != 5 or data.shape[:2] != (len(views), len(lights)) or data.shape[4] != 3:
         raise FormatError(f"{path}: 'data' has shape {data.shape}, expected "

@@ -144,7 +144,7 @@ class LafFitter:
         q = moments[:3].T[:, None, :]                                           # (n, 1, 3)
         m = np.stack([moments[3:6].T, moments[6:9].T], axis=-1)                 # (n, 3, 2)
         rho = nonnegative_pair(q, m)
-        candidates, _ = colour_candidates({"rho": rho})
+        candidates = colour_candidates({"rho": rho})
         rounded = {kind: candidates[kind]["rho"] for kind in KINDS}
         errors = {}
         for kind, r in rounded.items():
@@ -162,7 +162,7 @@ def _laf_tile(fitter: LafFitter) -> Callable[[np.ndarray, int], TileFit]:
             eps={k: e.sum(0) for k, (e, _) in laf.view_errors.items()},
             squares={k: s.sum(0) for k, (_, s) in laf.view_errors.items()},
             slots={k: {"albedo": laf.rho[k].transpose(2, 0, 1), "lobes": lobes} for k in KINDS},
-            lm=[laf.lm.select(slice(0, texels))])
+            lm=[laf.lm.select(slice(0, texels))], status=laf.lm.status)
     return tile_fit
 
 
@@ -197,8 +197,8 @@ class SlafFitter:
         norm = np.where(mean > 0, mean, 1.0)
         scale /= norm[None, :, None]
         rho *= norm[:, None, None]
-        candidates, _ = colour_candidates({"rho": rho, "scale": scale})
-        fit = TileFit({}, {}, {}, [result.select(slice(0, texels))])
+        candidates = colour_candidates({"rho": rho, "scale": scale})
+        fit = TileFit({}, {}, {}, [result.select(slice(0, texels))], result.status)
         slaf_lobes = exponent_form(result.theta).reshape(n, -1, 4).transpose(1, 0, 2)
         for kind in KINDS:
             r, sc = candidates[kind]["rho"], candidates[kind]["scale"]

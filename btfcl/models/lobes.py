@@ -137,14 +137,13 @@ def round_half(x: np.ndarray) -> np.ndarray:
     return np.asarray(x).astype(np.float16).astype(np.float64)
 
 
-def colour_candidates(values: dict[str, np.ndarray]) -> tuple[dict, bool]:
-    """The colour parameters as exported in each precision, {kind: {name: array}}, and
-    whether they fit the half-float range."""
-    fits = all(float(np.abs(v).max(initial=0)) < HALF_MAX for v in values.values())
-    with np.errstate(over="ignore"):
-        return ({"half": {k: round_half(v) for k, v in values.items()},
-                 "float": {k: np.asarray(v, np.float32).astype(np.float64)
-                           for k, v in values.items()}}, fits)
+def colour_candidates(values: dict[str, np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
+    """The colour parameters as exported in each precision, {kind: {name: array}}; the half
+    candidates saturate at the half-float range, so their error stays finite (a fit whose
+    values exceed it is exported as float, see ``fit_lobe_model``)."""
+    return {"half": {k: round_half(np.clip(v, -HALF_MAX, HALF_MAX)) for k, v in values.items()},
+            "float": {k: np.asarray(v, np.float32).astype(np.float64)
+                      for k, v in values.items()}}
 
 
 class LobeKernels:
@@ -257,13 +256,15 @@ class LobeDecoder(FittedModel):
 @dataclass
 class TileFit:
     """One tile's fit: per precision kind the per-texel eps sums over (v, l) pairs (n,),
-    squared-error sums (n,) and texture slots {texture: (slots, n, channels)}; and the
-    final LM results of its problems."""
+    squared-error sums (n,) and texture slots {texture: (slots, n, channels)}; the final LM
+    results of its problems, and per texel the status of its problem (n,) (RF: the worst
+    over its views; statuses are ordered by severity)."""
 
     eps: dict[str, np.ndarray]
     squares: dict[str, np.ndarray]
     slots: dict[str, dict[str, np.ndarray]]
     lm: list[LmResult]
+    status: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -304,6 +305,7 @@ def fit_lobe_model(btf, name: str, parameters: dict, specs: dict[str, TextureSpe
     arrays = {kind: {k: layout.allocate("float") for k, layout in layouts.items()}
               for kind in KINDS}
     errors = ErrorAccumulator(height, width)
+    status = np.zeros((height, width), np.uint8)
     histograms: dict = {}
     largest = 0.0
     for tile in timed_tiles(btf, tile_shape, timer, name.upper(), progress):
@@ -312,6 +314,7 @@ def fit_lobe_model(btf, name: str, parameters: dict, specs: dict[str, TextureSpe
             result = tile_fit(planar_tile(tile.data, 16), h * w)
         for r in result.lm:
             merge_histograms(histograms, r)
+        status[tile.rows, tile.cols] = result.status[: h * w].reshape(h, w)
         for kind in KINDS:
             errors.add(kind, tile.rows, tile.cols, result.eps[kind][: h * w].reshape(h, w),
                        result.squares[kind][: h * w].sum(), nv * nl)
@@ -335,4 +338,6 @@ def fit_lobe_model(btf, name: str, parameters: dict, specs: dict[str, TextureSpe
         log(f"{name.upper()}({parameters['lobes']} lobes): eps avg {report['eps_avg']:.5g} "
             f"({chosen} colours); LM problems: {status}")
     fit = {**report, "seconds": timer.rounded(), "lm": histograms, **extra}
-    return model_output(btf, name, parameters, textures, paper_storage, fit)
+    output = model_output(btf, name, parameters, textures, paper_storage, fit)
+    output.maps["lm_status"] = status
+    return output

@@ -1,9 +1,11 @@
-"""A fitted model's output folder: EXR textures and ``manifest.json``.
+"""A fitted model's output folder: EXR textures, ``manifest.json`` and per-texel maps.
 
 Every output holds, beside the model's own textures, the lookup textures of both direction
 sets (DESIGN.md): ``lookup_<set>`` (triangle id per cell of the parabolic disc, uint) and
 ``triangles_<set>`` (per triangle three RGBA entries: vertex A and B on the disc, vertex C and
-0, 0, and the three direction indices and 0).
+0, 0, and the three direction indices and 0). Per-texel maps that are not textures (the lobe
+models' ``lm_status``: the Levenberg-Marquardt status of each texel) are ``NAME.npy`` files
+listed under the manifest's ``maps``.
 """
 
 from __future__ import annotations
@@ -52,10 +54,12 @@ class TextureSet:
 
 @dataclass
 class ModelOutput:
-    """Everything a fit produces: the manifest (without texture entries) and the textures."""
+    """Everything a fit produces: the manifest (without texture entries), the textures and
+    per-texel maps (H, W) that are not textures."""
 
     manifest: dict
     textures: dict[str, TextureSet] = field(default_factory=dict)
+    maps: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 def direction_textures(name: str, directions: DirectionSet) -> dict[str, TextureSet]:
@@ -101,6 +105,9 @@ def write_model(output: ModelOutput, path: str | Path) -> None:
             entries[name] = {"layout": texture.layout.to_dict(), "precision": texture.precision,
                              "files": files, "content": texture.content}
         manifest["textures"] = entries
+        for name, values in output.maps.items():
+            np.save(temporary / f"{name}.npy", values, allow_pickle=False)
+        manifest["maps"] = {name: f"{name}.npy" for name in output.maps}
         (temporary / MANIFEST).write_text(json.dumps(manifest, indent=1))
 
 
@@ -124,6 +131,23 @@ def read_manifest(path: str | Path) -> dict:
         if key not in manifest:
             raise FormatError(f"{file}: missing key {key!r}")
     return manifest
+
+
+def read_map(path: str | Path, manifest: dict, name: str) -> np.ndarray:
+    """A per-texel map (H, W) of an output folder, e.g. ``lm_status``."""
+    path = Path(path)
+    entry = manifest.get("maps", {}).get(name)
+    if entry is None:
+        raise FormatError(f"{path / MANIFEST}: no map {name!r} (maps: "
+                          f"{', '.join(manifest.get('maps', {})) or 'none'})")
+    try:
+        values = np.load(path / entry, allow_pickle=False)
+    except (OSError, ValueError, EOFError) as error:
+        raise FormatError(f"{path / entry}: not a readable map ({error})") from None
+    expected = (int(manifest["height"]), int(manifest["width"]))
+    if values.shape != expected:
+        raise FormatError(f"{path / entry}: shape {values.shape}, expected {expected}")
+    return values
 
 
 def read_textures(path: str | Path, manifest: dict) -> dict[str, TextureSet]:

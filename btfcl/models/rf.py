@@ -67,9 +67,10 @@ class RfFitter:
         q1, q2 = moments[:, 1, None], moments[:, 2, None]                       # (V, 1, n)
         excess = moments[:, 6:9] - rho_d.T[None] * q1
         rho_v = np.maximum(np.divide(excess, q2, out=np.zeros_like(excess), where=q2 > 0), 0)
-        candidates, _ = colour_candidates({"rho_d": rho_d, "rho_v": rho_v})
+        candidates = colour_candidates({"rho_d": rho_d, "rho_v": rho_v})
         laf_lobes = self.laf.per_view_lobes(laf.theta)                          # (V, 4K, n)
-        fit = TileFit({}, {}, {}, [result.select(np.arange(nv * n) % n < texels)])
+        fit = TileFit({}, {}, {}, [result.select(np.arange(nv * n) % n < texels)],
+                      result.status.reshape(nv, n).max(0))
         for kind in KINDS:
             d, a = candidates[kind]["rho_d"], candidates[kind]["rho_v"]
             diffuse = np.broadcast_to(d.T, (nv, 3, n))
