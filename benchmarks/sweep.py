@@ -89,17 +89,19 @@ def _measure(store: str, material: str, model: str, setting: str, options: list[
                  cost.to_dict())
 
 
-def sweep(materials: list[str], size: int, quick: bool) -> list[Point]:
-    """Fit every sweep point to every material (each fit and evaluation in its own
-    process)."""
+def sweep(swept: list[str], paper_only: list[str], size: int, quick: bool) -> list[Point]:
+    """Fit every sweep point to the ``swept`` materials and the paper's settings to the
+    ``paper_only`` ones (each fit and evaluation in its own process)."""
     ctx = standalone_context()
     points = []
     with tempfile.TemporaryDirectory() as scratch:
-        for material in materials:
+        for material in swept + paper_only:
             store = str(Path(scratch) / f"{material}.zarr")
             run_measured(["synth", material, "-o", store, "--size", str(size)])
             for model, settings in _settings(quick).items():
                 for setting, options in settings:
+                    if material in paper_only and setting != PAPER_SETTINGS[model]:
+                        continue
                     output = Path(scratch) / f"{material}-{model}-{len(points)}"
                     points.append(_measure(store, material, model, setting, options, output,
                                            ctx, size * size))
@@ -278,10 +280,11 @@ def _size_sweep(sizes: list[int], wide_sizes: list[int]) -> list[str]:
 
 def section(quick: bool) -> list[str]:
     """Markdown lines of the run-time-against-error benchmarks."""
-    materials = ["stone", "metal"] if quick else ["fabric", "stone", "metal", "leather"]
+    swept = ["stone"] if quick else ["stone", "metal"]
+    paper_only = ["metal"] if quick else ["fabric", "leather"]
     size = 32 if quick else 64
-    points = sweep(materials, size, quick)
-    return [*_sweep_table(points, materials, size), *_plots(points, "pareto"),
-            *_paper_tables(points, materials, size),
-            *_size_sweep([16, 32] if quick else [32, 64, 128, 256],
-                         [16] if quick else [32, 64])]
+    points = sweep(swept, paper_only, size, quick)
+    in_sweep = [p for p in points if p.material in swept]
+    return [*_sweep_table(in_sweep, swept, size), *_plots(in_sweep, "pareto"),
+            *_paper_tables(points, swept + paper_only, size),
+            *_size_sweep([16, 32] if quick else [32, 64, 128], [16] if quick else [32, 64])]

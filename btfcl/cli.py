@@ -209,10 +209,13 @@ LOBE_MODELS = ("laf", "slaf", "rf")
               show_default=True,
               help="Texture precision; auto: half floats unless they add over 1% to eps.")
 @click.option("--tile", default=None, metavar="ROWSxCOLS", help="Texel tile size.")
+@click.option("--mask-nonfinite", is_flag=True,
+              help="Mask NaN and infinite samples instead of refusing the data: they are "
+                   "filled and refitted (EM) and left out of eps.")
 @click.option("--json", "as_json", is_flag=True, help="Print the fit summary as JSON.")
 @click.pass_context
 def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precision: str,
-        tile: str | None, as_json: bool, **parameters) -> None:
+        tile: str | None, mask_nonfinite: bool, as_json: bool, **parameters) -> None:
     """Fit MODEL to the BTF at SOURCE and write its textures and manifest."""
     from btfcl.io import open_btf
     from btfcl.models import FITTERS
@@ -235,8 +238,14 @@ def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precisi
     btf = open_btf(source, progress=_progress(ctx))
     log = None if ctx.obj["quiet"] or as_json else (lambda line: click.echo(line, err=True))
     start = time.perf_counter()
-    result = FITTERS[model_name](btf, precision=precision, tile_shape=_tile_shape(tile),
-                                 runtime=runtime, progress=_progress(ctx), log=log, **given)
+    options = dict(precision=precision, tile_shape=_tile_shape(tile), runtime=runtime,
+                   progress=_progress(ctx), **given)
+    if mask_nonfinite:
+        from btfcl.masking import fit_masked
+
+        result = fit_masked(FITTERS[model_name], btf, log=log, **options)
+    else:
+        result = FITTERS[model_name](btf, log=log, **options)
     write_model(result, output)
     manifest = result.manifest
     fit_report, storage = manifest["fit"], manifest["storage"]
@@ -251,6 +260,8 @@ def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precisi
                "stored_bytes": storage["stored_bytes"]}
     if "lm" in fit_report:
         summary["lm"] = fit_report["lm"]
+    if "masked" in fit_report:
+        summary["masked"] = fit_report["masked"]
     if as_json:
         click.echo(json.dumps(summary, indent=2))
         return
@@ -272,9 +283,12 @@ def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precisi
               help="Write the per-texel eps as .png (colour scale), .exr or .npy.")
 @click.option("--no-ciede2000", is_flag=True, help="Skip the CIEDE2000 colour difference.")
 @click.option("--tile", default=None, metavar="ROWSxCOLS", help="Texel tile size.")
+@click.option("--mask-nonfinite", is_flag=True,
+              help="Leave the reference's NaN and infinite samples out instead of refusing.")
 @click.pass_context
 def evaluate_command(ctx: click.Context, candidate: Path, reference: Path, as_json: bool,
-                     error_map: Path | None, no_ciede2000: bool, tile: str | None) -> None:
+                     error_map: Path | None, no_ciede2000: bool, tile: str | None,
+                     mask_nonfinite: bool) -> None:
     """Compare CANDIDATE with REFERENCE: the paper's eps, RMSE, PSNR, CIEDE2000."""
     from btfcl.io import open_btf
     from btfcl.metrics import evaluate
@@ -282,7 +296,8 @@ def evaluate_command(ctx: click.Context, candidate: Path, reference: Path, as_js
 
     start = time.perf_counter()
     report = evaluate(open_btf(candidate), open_btf(reference), _tile_shape(tile),
-                      ciede2000=not no_ciede2000, progress=_progress(ctx))
+                      ciede2000=not no_ciede2000, progress=_progress(ctx),
+                      masked=mask_nonfinite)
     if error_map is not None:
         save_error_map(report.eps_map, error_map, title=candidate.name)
     summary = {"candidate": str(candidate), "reference": str(reference), **report.to_dict(),

@@ -102,7 +102,8 @@ def check_compatible(candidate: Btf, reference: Btf) -> None:
             raise ShapeError(f"candidate and reference have different {what} directions")
 
 
-def check_finite(tile: np.ndarray, rows: slice, cols: slice, what: str) -> None:
+def check_finite(tile: np.ndarray, rows: slice, cols: slice, what: str,
+                 hint: str = "") -> None:
     """NonFiniteError naming the count and the first bad texel and direction pair."""
     bad = ~np.isfinite(tile)
     if bad.any():
@@ -110,7 +111,7 @@ def check_finite(tile: np.ndarray, rows: slice, cols: slice, what: str) -> None:
         raise NonFiniteError(
             f"{what} has {int(bad.sum())} NaN or infinite values in texels rows "
             f"{rows.start}..{rows.stop - 1}, cols {cols.start}..{cols.stop - 1}; the first at "
-            f"texel (row {rows.start + r}, col {cols.start + c}), view {v}, light {li}"
+            f"texel (row {rows.start + r}, col {cols.start + c}), view {v}, light {li}{hint}"
         )
 
 
@@ -136,7 +137,8 @@ def luminance_quantile(btf: Btf, quantile: float = LUMINANCE_QUANTILE,
     values = [luminance(_subsample(t.data.astype(np.float64), t.rows, t.cols, btf.width,
                                    stride)).ravel()
               for t in btf.tiles(tile_shape)]
-    return float(np.quantile(np.concatenate(values), quantile))
+    values = np.concatenate(values)
+    return float(np.quantile(values[np.isfinite(values)], quantile))
 
 
 def _lab(rgb: np.ndarray) -> np.ndarray:
@@ -145,20 +147,22 @@ def _lab(rgb: np.ndarray) -> np.ndarray:
 
 
 def evaluate(candidate: Btf, reference: Btf, tile_shape: tuple[int, int] | None = None,
-             ciede2000: bool = True, progress: bool = False) -> ErrorReport:
-    """Compare ``candidate`` with ``reference`` texel tile by texel tile.
+             ciede2000: bool = True, progress: bool = False, masked: bool = False) -> ErrorReport:
+    """Compare ``candidate`` with ``reference`` texel tile by texel tile. With ``masked``,
+    reference samples whose RGB is not finite are left out of every measure (a texel's eps
+    averages its finite samples; a texel without any has eps 0).
 
     Raises
     ------
     ShapeError
         Different shapes or direction sets.
     NonFiniteError
-        NaN or infinite values in either.
+        NaN or infinite values in the candidate, or (unless ``masked``) in the reference.
     """
     check_compatible(candidate, reference)
-    nv, nl, height, width, _ = reference.shape
+    height, width = reference.height, reference.width
     eps_map = np.zeros((height, width))
-    squared = 0.0
+    squared, compared = 0.0, 0
     peak = -np.inf
     scale = None
     stride = _stride(reference, SAMPLE_CAP)
@@ -172,21 +176,32 @@ def evaluate(candidate: Btf, reference: Btf, tile_shape: tuple[int, int] | None 
                            leave=False):
         ref = reference.read(rows, cols).astype(np.float64)
         cand = candidate.read(rows, cols).astype(np.float64)
-        check_finite(ref, rows, cols, "the reference")
         check_finite(cand, rows, cols, "the candidate")
+        if masked:
+            valid = np.isfinite(ref).all(axis=-1)                  # (V, L, h, w)
+            ref = np.where(valid[..., None], ref, cand)            # masked: no difference
+        else:
+            check_finite(ref, rows, cols, "the reference",
+                         "; --mask-nonfinite leaves such samples out")
+            valid = np.ones(ref.shape[:-1], dtype=bool)
         diff = cand - ref
-        eps_map[rows, cols] = np.linalg.norm(diff, axis=-1).mean(axis=(0, 1))
+        counts = valid.sum(axis=(0, 1))
+        eps_map[rows, cols] = np.linalg.norm(diff, axis=-1).sum(axis=(0, 1)) / np.maximum(
+            counts, 1)
         squared += float(np.sum(diff * diff))
-        peak = max(peak, float(ref.max()))
+        compared += int(counts.sum())
+        if valid.any():
+            peak = max(peak, float(ref[valid].max()))
         if ciede2000:
-            a = _subsample(ref, rows, cols, width, stride).reshape(-1, 3) * scale
-            b = _subsample(cand, rows, cols, width, stride).reshape(-1, 3) * scale
+            keep = _subsample(valid, rows, cols, width, stride).reshape(-1)
+            a = _subsample(ref, rows, cols, width, stride).reshape(-1, 3)[keep] * scale
+            b = _subsample(cand, rows, cols, width, stride).reshape(-1, 3)[keep] * scale
             if len(a):
                 delta = colour.delta_E(_lab(a), _lab(b), method="CIE 2000")
                 delta_sum += float(np.sum(delta))
                 delta_count += len(a)
-    samples = nv * nl * height * width * 3
-    rmse = math.sqrt(squared / samples)
+    samples = 3 * compared
+    rmse = math.sqrt(squared / max(samples, 1))
     psnr = math.inf if rmse == 0 else 20.0 * math.log10(max(peak, 1e-30) / rmse)
     return ErrorReport(
         eps_map=eps_map, rmse=rmse, psnr_db=psnr, peak=peak,

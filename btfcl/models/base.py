@@ -16,7 +16,8 @@ from btfcl.btf import Btf, Tile
 from btfcl.directions import DirectionSet
 from btfcl.errors import BtfclError
 from btfcl.interpolation import lookup_weights
-from btfcl.metrics import check_finite
+from btfcl.masking import count_masked
+from btfcl.metrics import NonFiniteError, check_finite
 from btfcl.models.output import (
     ModelOutput,
     TextureSet,
@@ -94,7 +95,14 @@ def timed_tiles(btf: Btf, tile_shape: tuple[int, int], timer: Timer, description
                 tile = next(tiles, None)
             if tile is None:
                 return
-            check_finite(tile.data, tile.rows, tile.cols, "the input")
+            try:
+                check_finite(tile.data, tile.rows, tile.cols, "the input")
+            except NonFiniteError as error:
+                count = count_masked(btf, tile_shape)
+                raise NonFiniteError(
+                    f"{error}; in all {count.samples} (view, light, texel) samples of "
+                    f"{count.texels} texels are not finite; fit with --mask-nonfinite "
+                    "(btfcl.masking.fit_masked) to leave them out") from None
             yield tile
             bar.update()
 
