@@ -4,6 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 BASE_STAMP := $(VENV)/.installed-base
 TEST_STAMP := $(VENV)/.installed-test
+BENCH_STAMP := $(VENV)/.installed-bench
 DEMO_OUT ?= demo_out
 
 .PHONY: demo test bench lint clean
@@ -20,6 +21,10 @@ $(TEST_STAMP): pyproject.toml | $(VENV)/bin/python
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $@ $(BASE_STAMP)
 
+$(BENCH_STAMP): pyproject.toml | $(VENV)/bin/python
+	$(BIN)/python -m pip install --quiet -e '.[bench]'
+	touch $@ $(BASE_STAMP)
+
 demo: $(BASE_STAMP)
 	$(BIN)/python examples/demo.py --out $(DEMO_OUT)
 
@@ -27,7 +32,7 @@ test: $(TEST_STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
-bench: $(BASE_STAMP)
+bench: $(BENCH_STAMP)
 	$(BIN)/python -m benchmarks.run $(if $(QUICK),--quick)
 
 lint: $(TEST_STAMP)

@@ -7,8 +7,10 @@ import platform
 import resource
 import subprocess
 import sys
+import tempfile
 import time
 from importlib.metadata import version
+from pathlib import Path
 from typing import NamedTuple
 
 from btfcl.opencl import get_runtime
@@ -37,18 +39,21 @@ class Measured(NamedTuple):
 
 
 def run_measured(arguments: list[str]) -> Measured:
-    """Run ``python -m btfcl.cli ARGUMENTS`` in a child process and measure that child
-    alone."""
-    start = time.perf_counter()
-    child = subprocess.Popen([sys.executable, "-m", "btfcl.cli", "-q", *arguments],
-                             stdout=subprocess.PIPE, text=True)
-    output = child.stdout.read()
-    _, status, usage = os.wait4(child.pid, 0)
-    child.returncode = os.waitstatus_to_exitcode(status)
-    if child.returncode:
-        raise RuntimeError(f"btfcl {' '.join(arguments)} failed with {child.returncode}")
-    return Measured(output, time.perf_counter() - start, usage.ru_utime + usage.ru_stime,
-                    usage.ru_maxrss / 2**20)
+    """Run ``btfcl ARGUMENTS`` in a child process (``benchmarks.child``) and measure that
+    child alone."""
+    with tempfile.TemporaryDirectory() as scratch:
+        report = Path(scratch) / "peak"
+        start = time.perf_counter()
+        child = subprocess.Popen([sys.executable, "-m", "benchmarks.child", str(report), "-q",
+                                  *arguments], stdout=subprocess.PIPE, text=True)
+        output = child.stdout.read()
+        _, status, usage = os.wait4(child.pid, 0)
+        seconds = time.perf_counter() - start
+        child.returncode = os.waitstatus_to_exitcode(status)
+        if child.returncode:
+            raise RuntimeError(f"btfcl {' '.join(arguments)} failed with {child.returncode}")
+        peak = int(report.read_text()) / 2**30
+    return Measured(output, seconds, usage.ru_utime + usage.ru_stime, peak)
 
 
 def _processor() -> str:

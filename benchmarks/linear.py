@@ -8,7 +8,6 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from scipy.cluster.vq import kmeans2
 
 from benchmarks.common import run_measured, timed
 from btfcl.models import lpca, lpca_reference, pca, pca_reference
@@ -66,16 +65,21 @@ def _pca_accuracy(materials: list[str], size: int) -> list[str]:
 
 
 def _kmeans_pca(x: np.ndarray, clusters: int, components: int, seed: int) -> float:
-    """Mean squared error of k-means (k-means++ seeding) followed by per-cluster PCA."""
-    _, labels = kmeans2(x, clusters, minit="++", seed=seed)
+    """Mean squared error of scikit-learn's KMeans (k-means++ seeding, one run) followed by
+    scikit-learn's PCA in each cluster."""
+    from sklearn.cluster import KMeans
+    from sklearn.decomposition import PCA
+
+    labels = KMeans(clusters, init="k-means++", n_init=1, random_state=seed).fit_predict(x)
     error = 0.0
     for k in range(clusters):
         members = x[labels == k]
         if len(members) == 0:
             continue
-        centred = members - members.mean(axis=0)
-        s = np.linalg.svd(centred, compute_uv=False)
-        error += float(np.sum(s[components:] ** 2))
+        keep = min(components, len(members))
+        model = PCA(keep, svd_solver="full").fit(members)
+        error += float(np.sum((model.inverse_transform(model.transform(members))
+                               - members) ** 2))
     return error / len(x)
 
 
@@ -86,8 +90,8 @@ def _lpca_accuracy(materials: list[str], size: int, training: int, clusters: int
              "Mean squared error per texel on the training texels after the last assignment: "
              "btfcl (OpenCL assignment, float32), the float64 NumPy reference of the same "
              "algorithm from the same seeding (`btfcl.models.lpca_reference`), and one run of "
-             "scipy's k-means (`kmeans2`, k-means++ seeding) followed by one PCA per cluster "
-             "(float64 SVD).",
+             "scikit-learn's `KMeans` (k-means++ seeding) followed by scikit-learn's `PCA` in "
+             "each cluster (float64).",
              "", "| material | btfcl | float64 Lloyd | k-means + PCA | btfcl / Lloyd | "
              "btfcl / k-means | btfcl s | Lloyd s |", "|---|---|---|---|---|---|---|---|"]
     for name in materials:

@@ -98,10 +98,12 @@ def _scipy_comparison(materials: list[str], size: int, sample: int) -> list[str]
              f"does. Time per texel: btfcl over all {size}² texels at once (steady state), "
              f"scipy over {sample} random texels on which the costs are compared. A share is "
              "the fraction of those texels where btfcl's cost is at most scipy's times "
-             "(1 + 1e-3).", "",
+             "(1 + 1e-3); *lower* the fraction where it is below scipy's divided by "
+             "(1 + 1e-3). Both solvers find local minima of a multimodal problem, and from "
+             "the same start they can end in different ones, either way.", "",
              "| material | scipy s/texel | pipeline ms/texel | speed-up | pipeline share | "
-             "all starts ms/texel | speed-up | all starts share | median, worst "
-             "(all starts - scipy) / scipy |", "|---|---|---|---|---|---|---|---|---|"]
+             "all starts ms/texel | speed-up | all starts share | all starts lower | median, "
+             "worst (all starts - scipy) / scipy |", "|---|---|---|---|---|---|---|---|---|---|"]
     runtime = get_runtime()
     rng = np.random.default_rng(0)
     for name in materials:
@@ -127,10 +129,11 @@ def _scipy_comparison(materials: list[str], size: int, sample: int) -> list[str]
             relative = (costs[chosen] - best) / best
             shares.append(f"{100 * np.mean(relative <= 1e-3):.1f}%")
             rates.append(seconds / (size * size))
+        lower = np.mean(full[chosen] * (1 + 1e-3) < best)
         lines.append(f"| {name} | {theirs:.3f} | {1e3 * rates[0]:.2f} | "
                      f"{theirs / rates[0]:.0f} | {shares[0]} | {1e3 * rates[1]:.2f} | "
-                     f"{theirs / rates[1]:.0f} | {shares[1]} | {np.median(relative):.1e}, "
-                     f"{relative.max():.1e} |")
+                     f"{theirs / rates[1]:.0f} | {shares[1]} | {100 * lower:.1f}% | "
+                     f"{np.median(relative):.1e}, {relative.max():.1e} |")
     return [*lines, ""]
 
 

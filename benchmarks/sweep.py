@@ -83,7 +83,7 @@ def _measure(store: str, material: str, model: str, setting: str, options: list[
         runtime.release()
     return Point(material, model, setting, fit.seconds, fit.cpu_seconds, fit.peak_gib,
                  errors["eps_avg"], errors["eps_min"], errors["eps_max"], errors["rmse"],
-                 errors["psnr_db"], errors["ciede2000_mean"],
+                 errors["psnr_db"] or math.inf, errors["ciede2000_mean"],
                  summary["paper_values_per_texel"], summary["paper_bytes_per_texel"],
                  summary["stored_bytes"] / texels, cost.tex(), cost.alu(), 1e3 * frame,
                  cost.to_dict())
@@ -178,7 +178,7 @@ def _paper_tables(points: list[Point], materials: list[str], size: int) -> list[
               "every branch count). Each runtime call evaluates one (view, light) pair "
               "independently, so nothing but the texel coordinate is shared between lights. "
               f"Frame: one {FRAME[0]}x{FRAME[1]} frame, one light, rendered by moderngl "
-              "headless (this machine's OpenGL driver; see the device line above), mean of "
+              "headless (the OpenGL driver named above), mean of "
               "20 frames.", "",
               "| model | fixed TEX | fixed ALU | per light TEX | per light ALU | frame ms | "
               "paper fps (2003 GPU) |", "|---|---|---|---|---|---|---|"]
@@ -247,8 +247,9 @@ def _plots(points: list[Point], stem: str) -> list[str]:
 def _size_sweep(sizes: list[int], wide_sizes: list[int]) -> list[str]:
     lines = ["## Growth with the data", "",
              "Stone, fitted with `btfcl fit` (LAF 2 lobes, PCA 16, LPCA 32 x 8) in its own "
-             "process, at growing texel counts with UBO2003 sampling (81 x 81 directions) and "
-             "UBO2014 sampling (151 x 151).", "",
+             "process, at growing texel counts with UBO2003 sampling (81 x 81 directions) and, "
+             "for LAF and PCA, UBO2014 sampling (151 x 151). The 256² fits are in the tables "
+             "above.", "",
              "| sampling | texels | model | fit s | peak GiB |", "|---|---|---|---|---|"]
     options = {"laf": ["--lobes", "2"], "pca": ["--components", "16"],
                "lpca": ["--clusters", "32", "--components", "8"]}
@@ -260,6 +261,8 @@ def _size_sweep(sizes: list[int], wide_sizes: list[int]) -> list[str]:
                 run_measured(["synth", "stone", "-o", store, "--size", str(size),
                               "--directions", directions])
                 for model, extra in options.items():
+                    if directions == "ubo2014" and model == "lpca":
+                        continue
                     fit = run_measured(["fit", store, "--model", model, "-o",
                                         str(Path(scratch) / f"{model}-{directions}-{size}"),
                                         *extra])
@@ -280,8 +283,8 @@ def _size_sweep(sizes: list[int], wide_sizes: list[int]) -> list[str]:
 
 def section(quick: bool) -> list[str]:
     """Markdown lines of the run-time-against-error benchmarks."""
-    swept = ["stone"] if quick else ["stone", "metal"]
-    paper_only = ["metal"] if quick else ["fabric", "leather"]
+    swept = ["stone"]
+    paper_only = ["metal"] if quick else ["fabric", "metal", "leather"]
     size = 32 if quick else 64
     points = sweep(swept, paper_only, size, quick)
     in_sweep = [p for p in points if p.material in swept]

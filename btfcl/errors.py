@@ -24,7 +24,8 @@ class DeviceError(BtfclError):
     """No OpenCL platform, no matching device, or a kernel that does not build."""
 
 
-# What the standard library's zip, zlib and text decoding raise on damaged files; readers turn
-# these into FormatError naming the file.
+# What the standard library's zip, zlib and text decoding raise on damaged files (zipfile
+# raises RuntimeError for a member flagged as encrypted); readers turn these into FormatError
+# naming the file.
 DAMAGED_FILE_ERRORS = (OSError, EOFError, ValueError, KeyError, NotImplementedError,
-                       zipfile.BadZipFile, zlib.error)
+                       RuntimeError, zipfile.BadZipFile, zlib.error)

@@ -16,7 +16,7 @@ from btfcl import Btf
 from btfcl.directions import DirectionSet
 from btfcl.lm import EXPONENT_MAX, RUNNING, STATUS_NAMES
 from btfcl.metrics import evaluate
-from btfcl.models import FITTERS, load_model
+from btfcl.models import FITTERS, load_model, pca_reference
 from btfcl.models.output import ModelOutput, read_map, write_model
 
 MODELS = list(FITTERS)
@@ -182,3 +182,16 @@ def test_same_result_across_tile_sizes_and_runs(rng, model):
     _, again = fit_and_check(model, btf, tile_shape=(5, 6))
     np.testing.assert_array_equal(whole, again)
     np.testing.assert_allclose(rows, whole, rtol=1e-3, atol=1e-4 * np.abs(whole).max())
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(btf=hdr_materials(), components=st.integers(1, 3))
+def test_pca_on_hdr_data_matches_the_float64_reference(btf, components):
+    """float32 PCA against a float64 SVD of the same data: eps within 1% (or the float32
+    floor) at every magnitude."""
+    data = btf.to_array().astype(np.float64)
+    eps = FITTERS["pca"](btf, components=components, precision="float").manifest["fit"]
+    reference = pca_reference.fit(data, components)
+    optimum = np.linalg.norm(pca_reference.reconstruct(*reference, data.shape) - data,
+                             axis=-1).mean()
+    assert eps["eps_avg"] <= optimum * 1.01 + FLOAT32_FLOOR * np.abs(data).mean()
