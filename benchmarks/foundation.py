@@ -18,8 +18,8 @@ from btfcl.opencl import get_runtime
 from btfcl.synth import provenance, render_views, synthesize
 
 
-def section(quick: bool) -> list[str]:
-    """Markdown lines of the foundation benchmarks."""
+def section(quick: bool, pages: Path) -> list[str]:
+    """Markdown lines (for a page in the folder ``pages``) of the foundation benchmarks."""
     runtime = get_runtime()
     sizes = (32, 64) if quick else (64, 128, 256)
     d = ubo2003()

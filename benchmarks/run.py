@@ -26,7 +26,7 @@ def main() -> None:
              f"{' --quick' if args.quick else ''}`). One run, one machine; compare numbers "
              "within this page, not across machines.", "", *machine_lines(), ""]
     for section in (foundation, linear, lobes, sweep, stability):
-        lines += section.section(args.quick)
+        lines += section.section(args.quick, args.output.parent)
     lines += [f"Total benchmark time {time.perf_counter() - start:.0f} s; peak resident memory "
               f"of the benchmark process {peak_rss_gib():.2f} GiB (fits run in their own "
               "processes).", ""]

@@ -85,6 +85,6 @@ def _scale_invariance(size: int) -> list[str]:
     return [*lines, ""]
 
 
-def section(quick: bool) -> list[str]:
-    """Markdown lines of the stability measurements."""
+def section(quick: bool, pages: Path) -> list[str]:
+    """Markdown lines (for a page in the folder ``pages``) of the stability measurements."""
     return [*_lobe_precision(1024 if quick else 8192), *_scale_invariance(16 if quick else 32)]

@@ -17,7 +17,6 @@ from btfcl.models.output import read_manifest
 from btfcl.runtime import RuntimeModel, standalone_context
 from btfcl.shader_cost import shader_cost
 
-IMAGES = Path("docs/images")
 FRAME = (512, 512)
 MODELS = ("laf", "slaf", "rf", "pca", "lpca")
 # the paper's settings (Tables 1 to 3): 2 lobes, 16 PCA components, LPCA 32 clusters x 8
@@ -202,7 +201,7 @@ def _pareto(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.array(front)
 
 
-def _plots(points: list[Point], stem: str) -> list[str]:
+def _plots(points: list[Point], pages: Path, stem: str) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -233,14 +232,14 @@ def _plots(points: list[Point], stem: str) -> list[str]:
     axes[0].set_ylabel("eps (mean over materials)")
     axes[0].legend(fontsize=8)
     figure.tight_layout()
-    IMAGES.mkdir(parents=True, exist_ok=True)
-    path = IMAGES / f"{stem}.png"
+    (pages / "images").mkdir(parents=True, exist_ok=True)
+    path = pages / "images" / f"{stem}.png"
     figure.savefig(path, dpi=110)
     plt.close(figure)
     return ["Pareto fronts: eps against fit time, stored bytes per texel and frame time, one "
             "point per model setting (means over the materials); the grey line joins the "
             "settings no other setting beats on both axes.", "",
-            f"![eps against fit time, bytes per texel and frame time]({path.relative_to('docs')})",
+            f"![eps against fit time, bytes per texel and frame time](images/{path.name})",
             ""]
 
 
@@ -281,13 +280,14 @@ def _size_sweep(sizes: list[int], wide_sizes: list[int]) -> list[str]:
     return [*lines, ""]
 
 
-def section(quick: bool) -> list[str]:
-    """Markdown lines of the run-time-against-error benchmarks."""
+def section(quick: bool, pages: Path) -> list[str]:
+    """Markdown lines (for a page in the folder ``pages``, whose ``images/`` receives the
+    plots) of the run-time-against-error benchmarks."""
     swept = ["stone"]
     paper_only = ["metal"] if quick else ["fabric", "metal", "leather"]
     size = 32 if quick else 64
     points = sweep(swept, paper_only, size, quick)
     in_sweep = [p for p in points if p.material in swept]
-    return [*_sweep_table(in_sweep, swept, size), *_plots(in_sweep, "pareto"),
+    return [*_sweep_table(in_sweep, swept, size), *_plots(in_sweep, pages, "pareto"),
             *_paper_tables(points, swept + paper_only, size),
             *_size_sweep([16, 32] if quick else [32, 64, 128], [16] if quick else [32, 64])]
