@@ -10,12 +10,14 @@ import pytest
 from btfcl import Btf
 from btfcl.directions import ubo2003, ubo2014
 from btfcl.errors import BtfclError
+from btfcl.lm import EXPONENT_MAX
 from btfcl.models import laf, load_model, lpca, pca, rf
 from btfcl.models.output import read_manifest, write_model
 from btfcl.runtime import TARGETS, fragment_source
 from btfcl.synth import synthesize
 
 IN_CI = os.environ.get("CI") == "true"
+LOBE_MODELS = ("laf", "slaf", "rf")
 
 
 @pytest.fixture(scope="module")
@@ -126,10 +128,12 @@ def test_gpu_rendering_matches_the_reference_decoder(outputs, model, data, rng):
         expected = decoder.render(view, light)
         got = runtime.render(view, light)
         assert got.shape == expected.shape == (decoder.height, decoder.width, 3)
-        # the runtime's goal is 2e-3 of the data range; float32 shading achieves ~1e-6 (lobe
-        # models ~1e-6 relative to their values, which may exceed the data between samples)
+        # the runtime's goal is 2e-3 of the data range; float32 shading of the linear models
+        # achieves ~1e-6 of it; a lobe cos^n amplifies the cosine's rounding (2^-24) n times,
+        # n up to EXPONENT_MAX, relative to lobe values that may exceed the data between samples
         scale = max(data_range, float(np.abs(expected).max()))
-        assert np.abs(got - expected).max() <= 1e-5 * scale
+        relative = EXPONENT_MAX * 2.0 ** -23 if model.split("_")[0] in LOBE_MODELS else 1e-5
+        assert np.abs(got - expected).max() <= relative * scale
     below = runtime.render(d.vectors[5], unit([0.5, 0.5, -0.2]))
     assert np.all(below == 0)
     runtime.release()
