@@ -21,7 +21,7 @@ from btfcl.synth import provenance, render_views, synthesize
 def section(quick: bool, pages: Path) -> list[str]:
     """Markdown lines (for a page in the folder ``pages``) of the foundation benchmarks."""
     runtime = get_runtime()
-    sizes = (32, 64) if quick else (64, 128, 256)
+    sizes = (32,) if quick else (64, 128, 256)
     d = ubo2003()
     synthesize("stone", 8, runtime=runtime)        # build the program outside the timings
     lines = ["## Synthetic rendering (`btfcl synth`), UBO2003 sampling", "",

@@ -112,6 +112,6 @@ def _lpca_accuracy(materials: list[str], size: int, training: int, clusters: int
 
 def section(quick: bool, pages: Path) -> list[str]:
     """Markdown lines (for a page in the folder ``pages``) of the linear-model benchmarks."""
-    materials = ["stone", "leather"] if quick else ["fabric", "stone", "metal", "leather"]
-    return [*_fit_table(64 if quick else 256), *_pca_accuracy(materials, 32 if quick else 64),
-            *_lpca_accuracy(materials, 64, 1024 if quick else 2048, 32, 8)]
+    materials = ["stone"] if quick else ["fabric", "stone", "metal", "leather"]
+    return [*_fit_table(32 if quick else 256), *_pca_accuracy(materials, 32 if quick else 64),
+            *_lpca_accuracy(materials, 32 if quick else 64, 512 if quick else 2048, 32, 8)]

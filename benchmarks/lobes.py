@@ -139,6 +139,6 @@ def _scipy_comparison(materials: list[str], size: int, sample: int) -> list[str]
 
 def section(quick: bool, pages: Path) -> list[str]:
     """Markdown lines (for a page in the folder ``pages``) of the lobe-model benchmarks."""
-    materials = ["stone", "leather"] if quick else ["fabric", "stone", "metal", "leather"]
-    return [*_fit_table(64 if quick else 256),
+    materials = ["stone"] if quick else ["fabric", "stone", "metal", "leather"]
+    return [*_fit_table(32 if quick else 256),
             *_scipy_comparison(materials, 32, 8 if quick else 32)]

@@ -31,7 +31,7 @@ LIGHT = np.array([-0.4, 0.1, 0.9])
 
 def _settings(quick: bool) -> dict[str, list[tuple[str, list[str]]]]:
     """Per model the (label, ``btfcl fit`` options) of each sweep point."""
-    lobes = (1, 2) if quick else (1, 2, 3)
+    lobes = (2,) if quick else (1, 2, 3)
     components = (4, 16) if quick else (4, 8, 16, 32)
     grid = ([(8, 4), (32, 8)] if quick
             else [(c, k) for c in (8, 16, 32, 64) for k in (4, 8, 16)])
@@ -284,7 +284,7 @@ def section(quick: bool, pages: Path) -> list[str]:
     """Markdown lines (for a page in the folder ``pages``, whose ``images/`` receives the
     plots) of the run-time-against-error benchmarks."""
     swept = ["stone"]
-    paper_only = ["metal"] if quick else ["fabric", "metal", "leather"]
+    paper_only = [] if quick else ["fabric", "metal", "leather"]
     size = 32 if quick else 64
     points = sweep(swept, paper_only, size, quick)
     in_sweep = [p for p in points if p.material in swept]

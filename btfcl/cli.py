@@ -1,4 +1,4 @@
-"""The ``btfcl`` command line: devices, synth, info, show, eval, convert."""
+"""The ``btfcl`` command line: devices, synth, info, show, fit, eval, convert, build."""
 
 from __future__ import annotations
 
@@ -323,6 +323,36 @@ def convert(ctx: click.Context, source: Path, target: Path, half: bool) -> None:
     btf = convert_btf(source, target, half=half, progress=_progress(ctx))
     click.echo(f"{source} -> {target}: {btf.shape[0]} views x {btf.shape[1]} lights, "
                f"{btf.width} x {btf.height} texels")
+
+
+@main.command()
+@click.argument("manifest", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
+              help="Output folder: scene.json, scene.glsl, materials/ (rebuilt in place).")
+@click.option("--cache", "cache_dir", type=click.Path(path_type=Path), default=None,
+              help="Cache folder of fits and trials (default: OUTPUT/.cache).")
+@click.option("--plan-only", is_flag=True, help="Print the plan and stop.")
+@click.option("--json", "as_json", is_flag=True, help="Print the build summary as JSON.")
+@click.pass_context
+def build(ctx: click.Context, manifest: Path, output: Path, cache_dir: Path | None,
+          plan_only: bool, as_json: bool) -> None:
+    """Build the scene MANIFEST (TOML): fit only what the scene needs, write its textures,
+    scene.json and the trimmed scene.glsl."""
+    from btfcl.opencl import get_runtime
+    from btfcl.scene.build import SceneBuild
+    from btfcl.scene.manifest import read_scene
+    from btfcl.scene.report import format_summary
+
+    quiet = ctx.obj["quiet"] or as_json
+    log = (lambda line: None) if quiet else (lambda line: click.echo(line, err=True))
+    builder = SceneBuild(read_scene(manifest), output, cache_dir,
+                         get_runtime(ctx.obj["device"]), log, _progress(ctx))
+    if not as_json:
+        click.echo("\n".join(builder.plan_lines()))
+    if plan_only:
+        return
+    summary = builder.run()
+    click.echo(json.dumps(summary, indent=2) if as_json else format_summary(summary))
 
 
 if __name__ == "__main__":

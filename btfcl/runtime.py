@@ -11,6 +11,7 @@ which the tests compare with the NumPy reference decoder.
 
 from __future__ import annotations
 
+import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +32,10 @@ SNIPPETS = {"pca": ("btf_common.glsl", "btf_pca.glsl"),
             "lpca": ("btf_common.glsl", "btf_lpca.glsl"),
             **{m: ("btf_common.glsl", "btf_lobes.glsl") for m in ("laf", "slaf", "rf")}}
 DIRECTION_TEXTURES = ("lookup_views", "triangles_views", "lookup_lights", "triangles_lights")
+# the direction textures each model's runtime looks up: LAF is analytic in both directions,
+# SLAF and RF blend measured views only
+SAMPLED_DIRECTIONS = {"pca": DIRECTION_TEXTURES, "lpca": DIRECTION_TEXTURES,
+                      "laf": (), "slaf": DIRECTION_TEXTURES[:2], "rf": DIRECTION_TEXTURES[:2]}
 
 LOBE_TEXTURES = {"laf": ("albedo", "lobes"), "slaf": ("albedo", "lobes", "scale"),
                  "rf": ("albedo", "lobes")}
@@ -54,14 +59,17 @@ class Sampler:
         return f"btf_{self.texture}"
 
 
-def samplers(manifest: dict) -> list[Sampler]:
-    """The samplers a model's host code declares, in texture-unit order."""
+def samplers(manifest: dict, library: str | None = None) -> list[Sampler]:
+    """The samplers a model's host code declares, in texture-unit order; with a scene
+    ``library``, PCA's Eigen-Texture array has the length the library defines."""
     textures = manifest["textures"]
-    direction = [Sampler(name, "usampler2D" if name.startswith("lookup") else "sampler2DArray")
-                 for name in DIRECTION_TEXTURES]
     model = manifest["model"]
+    direction = [Sampler(name, "usampler2D" if name.startswith("lookup") else "sampler2DArray")
+                 for name in SAMPLED_DIRECTIONS.get(model, ())]
     if model == "pca":
         arrays = len(textures["eigen"]["files"])
+        if library is not None:
+            arrays = library_pca_arrays(library, arrays)
         own = [Sampler("eigen", "sampler2DArray", arrays), Sampler("weights", "sampler2DArray")]
     elif model == "lpca":
         own = [Sampler("clusters", "usampler2D"), Sampler("weights", "sampler2DArray"),
@@ -77,24 +85,36 @@ def model_call(manifest: dict, params: str, view: str = "", light: str = "") -> 
     """The snippet call evaluating the model; ``params`` prefixes the scalar uniforms
     (``btf_`` for plain uniforms, ``btf.`` for Vulkan's uniform block); ``view`` and
     ``light`` are the direction expressions (default: the ``view`` and ``light`` uniforms)."""
-    directions = ", ".join(f"btf_{n}" for n in DIRECTION_TEXTURES)
+    model = manifest["model"]
+    directions = "".join(f"btf_{n}, " for n in SAMPLED_DIRECTIONS.get(model, ()))
     tail = (f"uv, normalize({view or params + 'view'}), "
             f"normalize({light or params + 'light'})")
-    model = manifest["model"]
     if model == "pca":
-        return (f"btf_pca(btf_eigen, btf_weights, {directions}, {params}size, "
+        return (f"btf_pca(btf_eigen, btf_weights, {directions}{params}size, "
                 f"{params}components, {params}lights, {tail})")
     if model in LOBE_TEXTURES:
         own = ", ".join(f"btf_{name}" for name in LOBE_TEXTURES[model])
-        views = "" if model == "laf" else "btf_lookup_views, btf_triangles_views, "
-        return (f"btf_{model}({own}, {views}{params}size, {params}lobe_count, {tail})")
-    return (f"btf_lpca(btf_clusters, btf_weights, btf_bases, {directions}, {params}size, "
+        return f"btf_{model}({own}, {directions}{params}size, {params}lobe_count, {tail})"
+    return (f"btf_lpca(btf_clusters, btf_weights, btf_bases, {directions}{params}size, "
             f"{params}components, {params}views, {params}lights, {tail})")
 
 
 def snippets(model: str) -> str:
     """The ``runtime_glsl`` sources a model needs, in dependency order."""
     return "\n".join((glsl_dir() / name).read_text() for name in SNIPPETS[model])
+
+
+def library_pca_arrays(library: str, needed: int) -> int:
+    """The Eigen-Texture arrays a scene library's PCA functions take (``BTF_PCA_ARRAYS``);
+    BtfclError when a material needs more."""
+    match = re.search(r"^#define BTF_PCA_ARRAYS (\d+)", library, re.MULTILINE)
+    if match is None:
+        raise BtfclError("the scene library has no PCA evaluation")
+    arrays = int(match.group(1))
+    if arrays < needed:
+        raise BtfclError(f"the scene library's PCA takes {arrays} Eigen-Texture arrays; the "
+                         f"material has {needed}")
+    return arrays
 
 
 def defines(manifest: dict) -> str:
@@ -105,13 +125,15 @@ def defines(manifest: dict) -> str:
 
 
 def fragment_source(manifest: dict, target: str = "330",
-                    frame: tuple[int, int] | None = None) -> str:
+                    frame: tuple[int, int] | None = None, library: str | None = None) -> str:
     """A complete fragment shader that writes the model's RGB for each pixel of a W x H
     target (pixel centres at the texels' uv), for the view and light set as uniforms; with
-    ``frame`` (width, height) the material instead covers a target of that size."""
+    ``frame`` (width, height) the material instead covers a target of that size. The model's
+    code comes from the ``runtime_glsl`` snippets, or from a scene's ``library``
+    (``scene.glsl``)."""
     if target not in TARGETS:
         raise BtfclError(f"unknown GLSL target {target!r}; choose {', '.join(TARGETS)}")
-    declared = samplers(manifest)
+    declared = samplers(manifest, library)
     if target == "vk450":
         declarations = ("layout(std140, set = 0, binding = 0) uniform BtfParameters {\n"
                         "    vec4 view;\n    vec4 light;\n    ivec2 size;\n    int components;"
@@ -137,8 +159,8 @@ def fragment_source(manifest: dict, target: str = "330",
         size = f"ivec2({int(frame[0])}, {int(frame[1])})"
     main = (f"void main() {{\n    vec2 uv = gl_FragCoord.xy / vec2({size});\n"
             f"    btf_color = vec4({call}, 1.0);\n}}\n")
-    return (TARGETS[target] + defines(manifest) + snippets(manifest["model"]) + "\n"
-            + declarations + main)
+    code = defines(manifest) + snippets(manifest["model"]) if library is None else library
+    return TARGETS[target] + code + "\n" + declarations + main
 
 
 def standalone_context():
@@ -157,15 +179,16 @@ def standalone_context():
 class RuntimeModel:
     """A fitted model's textures on a moderngl context, with a program that evaluates it."""
 
-    def __init__(self, ctx, path: str | Path):
+    def __init__(self, ctx, path: str | Path, library: str | None = None):
         import moderngl
 
         self.ctx = ctx
         self.path = Path(path)
+        self.library = library
         self.manifest = read_manifest(self.path)
         self.height, self.width = int(self.manifest["height"]), int(self.manifest["width"])
         textures = read_textures(self.path, self.manifest)
-        self.samplers = samplers(self.manifest)
+        self.samplers = samplers(self.manifest, library)
         self.textures = {}
         for sampler in self.samplers:
             texture = textures[sampler.texture]
@@ -183,7 +206,8 @@ class RuntimeModel:
                 uploaded.append(gl_texture)
             self.textures[sampler.texture] = uploaded
         self.program = ctx.program(vertex_shader=VERTEX_SHADER,
-                                   fragment_shader=fragment_source(self.manifest, "330"))
+                                   fragment_shader=fragment_source(self.manifest, "330",
+                                                                   library=library))
         quad = np.array([-1, -1, 1, -1, -1, 1, 1, 1], dtype="f4")
         self._vertices = ctx.buffer(quad.tobytes())
         self._quad = ctx.vertex_array(self.program, [(self._vertices, "2f", "position")])
@@ -201,7 +225,9 @@ class RuntimeModel:
                 unit += 1
             if sampler.uniform in program:
                 uniform = program[sampler.uniform]
-                uniform.value = units if uniform.array_length > 1 else units[0]
+                # a scene library's sampler array may be longer than this model needs
+                padded = units + units[:1] * (uniform.array_length - len(units))
+                uniform.value = padded if uniform.array_length > 1 else units[0]
         parameters = self.manifest["parameters"]
         values = {"btf_size": (self.width, self.height),
                   "btf_components": int(parameters.get("components", 0)),
@@ -239,7 +265,7 @@ class RuntimeModel:
         material, for unit directions ``view`` and ``light``: ``frames`` frames after one
         warm-up frame, the context finished before the clock stops."""
         program = self.ctx.program(vertex_shader=VERTEX_SHADER, fragment_shader=fragment_source(
-            self.manifest, "330", frame=frame))
+            self.manifest, "330", frame=frame, library=self.library))
         quad = self.ctx.vertex_array(program, [(self._vertices, "2f", "position")])
         target = self.ctx.texture(frame, 4, dtype="f4")
         framebuffer = self.ctx.framebuffer(color_attachments=[target])
@@ -258,3 +284,20 @@ class RuntimeModel:
         finally:
             for resource in (quad, framebuffer, target, program):
                 resource.release()
+
+
+def load_scene(ctx, folder: str | Path) -> dict[str, RuntimeModel]:
+    """Every material of a scene built by ``btfcl build``, on a moderngl context, each
+    with a program compiled from the scene's own ``scene.glsl``."""
+    import json
+
+    folder = Path(folder)
+    try:
+        scene = json.loads((folder / "scene.json").read_text())
+        library = (folder / scene["library"]).read_text()
+        materials = scene["materials"]
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise BtfclError(f"{folder}: not a complete scene build ({error})") from None
+    return {name: RuntimeModel(ctx, folder / entry["path"], library)
+            for name, entry in materials.items()}
+

@@ -1,23 +1,16 @@
 """The GLSL runtime: sources compile for every target, and render what the decoder does."""
 
-import os
-import shutil
-import subprocess
-
 import numpy as np
 import pytest
+from gl_support import check_compiles, context, render_tolerance
 
 from btfcl import Btf
 from btfcl.directions import ubo2003, ubo2014
 from btfcl.errors import BtfclError
-from btfcl.lm import EXPONENT_MAX
 from btfcl.models import laf, load_model, lpca, pca, rf
 from btfcl.models.output import read_manifest, write_model
 from btfcl.runtime import TARGETS, fragment_source
 from btfcl.synth import synthesize
-
-IN_CI = os.environ.get("CI") == "true"
-LOBE_MODELS = ("laf", "slaf", "rf")
 
 
 @pytest.fixture(scope="module")
@@ -52,26 +45,10 @@ def outputs(tmp_path_factory):
             **{name: folder / name for name in ("laf", "slaf", "rf", "rf_ubo2014")}}
 
 
-def glslang():
-    found = shutil.which("glslangValidator")
-    if found is None:
-        if IN_CI:
-            pytest.fail("glslangValidator is missing in CI (.ci/run installs glslang-tools)")
-        pytest.skip("glslangValidator not installed (Debian package glslang-tools)")
-    return found
-
-
 @pytest.mark.parametrize("target", list(TARGETS))
 @pytest.mark.parametrize("model", ["pca", "lpca", "laf", "slaf", "rf"])
 def test_sources_compile_for_every_target(outputs, tmp_path, model, target):
-    validator = glslang()
-    source = tmp_path / f"{model}_{target}.frag"
-    source.write_text(fragment_source(read_manifest(outputs[model]), target))
-    command = [validator, str(source)]
-    if target == "vk450":
-        command = [validator, "-V", str(source), "-o", str(tmp_path / "out.spv")]
-    result = subprocess.run(command, capture_output=True, text=True)
-    assert result.returncode == 0, result.stdout + result.stderr
+    check_compiles(fragment_source(read_manifest(outputs[model]), target), target, tmp_path)
 
 
 def test_snippets_declare_no_resources_and_no_version():
@@ -87,17 +64,6 @@ def test_snippets_declare_no_resources_and_no_version():
                                                      "buffer")), f"{path.name}: {line}"
             depth += sum(line.count(c) for c in "({") - sum(line.count(c) for c in ")}")
         assert "#ifndef BTF_" in text and "#endif  // BTF_" in text
-
-
-def context():
-    from btfcl.runtime import standalone_context
-
-    try:
-        return standalone_context()
-    except BtfclError as error:
-        if IN_CI:
-            pytest.fail(f"no headless OpenGL in CI: {error}")
-        pytest.skip(f"no headless OpenGL context here: {error}")
 
 
 def unit(v):
@@ -128,12 +94,8 @@ def test_gpu_rendering_matches_the_reference_decoder(outputs, model, data, rng):
         expected = decoder.render(view, light)
         got = runtime.render(view, light)
         assert got.shape == expected.shape == (decoder.height, decoder.width, 3)
-        # the runtime's goal is 2e-3 of the data range; float32 shading of the linear models
-        # achieves ~1e-6 of it; a lobe cos^n amplifies the cosine's rounding (2^-24) n times,
-        # n up to EXPONENT_MAX, relative to lobe values that may exceed the data between samples
         scale = max(data_range, float(np.abs(expected).max()))
-        relative = EXPONENT_MAX * 2.0 ** -23 if model.split("_")[0] in LOBE_MODELS else 1e-5
-        assert np.abs(got - expected).max() <= relative * scale
+        assert np.abs(got - expected).max() <= render_tolerance(model.split("_")[0], scale)
     below = runtime.render(d.vectors[5], unit([0.5, 0.5, -0.2]))
     assert np.all(below == 0)
     runtime.release()

@@ -171,10 +171,22 @@ class FittedModel(ABC):
         self.textures = textures
         self.views = DirectionSet.from_dict(manifest["views"])
         self.lights = DirectionSet.from_dict(manifest["lights"])
-        self._lookups = {name: _stored_lookup(textures, name) for name in ("views", "lights")}
+        self._lookups: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self.height = int(manifest["height"])
         self.width = int(manifest["width"])
         self.parameters = manifest["parameters"]
+
+    def lookup(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(lookup (R, R), corners (T, 3, 2), vertices (T, 3)) of the ``views`` or ``lights``:
+        from the output's lookup textures, or for an output that leaves them out (its
+        runtime never looks them up) from the stored triangulation."""
+        if name not in self._lookups:
+            if f"lookup_{name}" in self.textures:
+                self._lookups[name] = _stored_lookup(self.textures, name)
+            else:
+                tri = getattr(self, name).triangulation
+                self._lookups[name] = (tri.lookup, tri.points[tri.triangles], tri.triangles)
+        return self._lookups[name]
 
     @abstractmethod
     def decode(self, rows: slice, cols: slice, views: np.ndarray,
@@ -204,8 +216,8 @@ class FittedModel(ABC):
         shape = (rows.stop - rows.start, cols.stop - cols.start, 3)
         if light[2] <= 0:
             return np.zeros(shape)
-        view_ids, view_w = lookup_weights(*self._lookups["views"], view[None])
-        light_ids, light_w = lookup_weights(*self._lookups["lights"], light[None])
+        view_ids, view_w = lookup_weights(*self.lookup("views"), view[None])
+        light_ids, light_w = lookup_weights(*self.lookup("lights"), light[None])
         v, li = np.meshgrid(view_ids[0], light_ids[0], indexing="ij")
         weights = (view_w[0][:, None] * light_w[0][None, :]).ravel()
         values = self.decode(rows, cols, v.ravel(), li.ravel())

@@ -243,7 +243,7 @@ class LobeDecoder(FittedModel):
         shape = (rows.stop - rows.start, cols.stop - cols.start, 3)
         if light[2] <= 0:
             return np.zeros(shape)
-        ids, weights = lookup_weights(*self._lookups["views"],
+        ids, weights = lookup_weights(*self.lookup("views"),
                                       np.asarray(view, np.float64)[None])
         out = np.zeros(shape)
         for v, weight in zip(ids[0], weights[0], strict=True):

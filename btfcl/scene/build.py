@@ -1,0 +1,372 @@
+"""``btfcl build``: plan a scene's work, do only what the plan needs, and write the scene.
+
+Output folder::
+
+    DIR/scene.json            materials, their textures and parameters (schema btfcl-scene)
+    DIR/scene.glsl            the runtime code the scene's models reach (btfcl.scene.glsl)
+    DIR/materials/NAME/       each material's model output (manifest.json and textures)
+    DIR/.cache/               content-addressed fits and trials (btfcl.scene.cache)
+
+For every material the plan keeps the measured directions the scene reaches
+(btfcl.scene.directions), filters the data down to the resolution the scene uses
+(btfcl.scene.sources), chooses a model for ``auto`` (btfcl.scene.auto) and fits it, unless the
+cache holds that exact result already.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from btfcl.btf import Btf
+from btfcl.directions import DirectionSet, named
+from btfcl.errors import BtfclError
+from btfcl.io.atomic import OutputError, atomic_output
+from btfcl.models.output import (
+    ModelOutput,
+    read_manifest,
+    read_textures,
+    storage_summary,
+    write_model,
+)
+from btfcl.runtime import DIRECTION_TEXTURES, SAMPLED_DIRECTIONS
+from btfcl.scene import auto
+from btfcl.scene.cache import Cache, digest_of, link_tree, software_digest
+from btfcl.scene.directions import restricted, used_indices
+from btfcl.scene.glsl import scene_library
+from btfcl.scene.manifest import Material, Scene, SceneError, Synthetic
+from btfcl.scene.sources import scene_btf
+
+SCENE_FORMAT = "btfcl-scene"
+SCHEMA_VERSION = 1
+SCENE_FILE = "scene.json"
+LIBRARY_FILE = "scene.glsl"
+CACHE_DIR = ".cache"
+
+
+@dataclass
+class MaterialPlan:
+    """What a material needs: its source, the directions and resolution the scene uses, and
+    (once chosen) the model setting and the cache key of its fit."""
+
+    material: Material
+    views: DirectionSet                  # the source's measured sets
+    lights: DirectionSet
+    source_size: tuple[int, int]         # (height, width)
+    data_digest: str
+    view_indices: np.ndarray
+    light_indices: np.ndarray
+    resolution: tuple[int, int]
+    model: str = ""
+    options: dict = field(default_factory=dict)
+    reason: str = ""
+    trials: list[auto.Trial] = field(default_factory=list)
+
+    @property
+    def scene_part(self) -> dict:
+        """The part of the scene the fitted data depends on."""
+        return {"resolution": list(self.resolution), "views": self.view_indices.tolist(),
+                "lights": self.light_indices.tolist(), "colour": self.material.colour}
+
+    @property
+    def trials_key(self) -> str:
+        return digest_of({"data": self.data_digest, "scene": self.scene_part,
+                          "candidates": auto.CANDIDATES, "texels": auto.TRIAL_TEXELS,
+                          "software": software_digest()})
+
+    @property
+    def fit_key(self) -> str:
+        return digest_of({"data": self.data_digest, "scene": self.scene_part,
+                          "model": self.model, "options": self.options,
+                          "software": software_digest()})
+
+    @property
+    def samples(self) -> tuple[int, int]:
+        """Values fitted (texels x directions pairs) for the scene, and in the full data."""
+        h, w = self.resolution
+        full = self.source_size[0] * self.source_size[1] * len(self.views) * len(self.lights)
+        return h * w * len(self.view_indices) * len(self.light_indices), full
+
+
+@dataclass
+class Step:
+    """One timed step of a build."""
+
+    material: str
+    name: str
+    seconds: float
+    note: str = ""
+
+
+class SceneBuild:
+    """Plans and runs the build of ``scene`` into ``output``.
+
+    ``fit(btf, model, options, log, progress)`` fits a model and returns its ModelOutput (the
+    default runs btfcl's fitters on ``runtime``); ``log`` receives progress lines.
+    """
+
+    def __init__(self, scene: Scene, output: str | Path, cache_dir: str | Path | None = None,
+                 runtime=None, log: Callable[[str], None] = print, progress: bool = False):
+        self.start = time.perf_counter()
+        self.scene = scene
+        self.output = Path(output)
+        _check_output(self.output)
+        self.cache = Cache(cache_dir or self.output / CACHE_DIR)
+        self.runtime = runtime
+        self.log = log
+        self.progress = progress
+        self.steps: list[Step] = []
+        self._operations: dict[str, int] = {}
+        self.plans = [self._plan(material) for material in scene.materials]
+
+    # -- planning --------------------------------------------------------------------------
+
+    def _timed(self, material: str, name: str, note: str, start: float) -> None:
+        self.steps.append(Step(material, name, time.perf_counter() - start, note))
+
+    def _plan(self, material: Material) -> MaterialPlan:
+        start = time.perf_counter()
+        if isinstance(material.source, Synthetic):
+            spec = material.source
+            views = lights = named(spec.directions)
+            size = (spec.size, spec.size)
+            digest = digest_of({"synthetic": spec.__dict__, "software": software_digest()})
+            note = f"synthetic {spec.name} {spec.size}^2 (rendered only if a fit needs it)"
+        else:
+            from btfcl.io import open_btf
+
+            btf = open_btf(material.source)
+            views, lights, size = btf.views, btf.lights, (btf.height, btf.width)
+            digest = self.cache.file_digest(material.source)
+            note = f"{material.source.name} hashed"
+        view_indices = used_indices(views, material.views)
+        light_indices = used_indices(lights, material.lights)
+        for what, indices in (("views", view_indices), ("lights", light_indices)):
+            if len(indices) == 0:
+                raise SceneError(f"{self.scene.path}:{material.line}: material "
+                                 f"{material.name!r}: the {what} lie entirely below the horizon")
+        resolution = material.resolution or size
+        if resolution[0] > size[0] or resolution[1] > size[1]:
+            raise SceneError(f"{self.scene.path}:{material.line}: material {material.name!r}: "
+                             f"resolution {resolution[0]} x {resolution[1]} exceeds the "
+                             f"source's {size[0]} x {size[1]} texels")
+        plan = MaterialPlan(material, views, lights, size, digest, view_indices, light_indices,
+                            resolution)
+        if material.model != "auto":
+            plan.model = material.model
+            plan.options = {**auto.fitter_defaults(material.model), **material.options}
+            plan.reason = "given"
+        self._timed(material.name, "plan", note, start)
+        return plan
+
+    def plan_lines(self) -> list[str]:
+        """The plan as a person reads it: per material what is kept and what will be done."""
+        lines = [f"scene {self.scene.name}: {len(self.plans)} materials -> {self.output}"]
+        for name in self.scene.unused:
+            lines.append(f"  {name}: not used by the scene, skipped")
+        for p in self.plans:
+            m = p.material
+            used, full = p.samples
+            model = (f"auto ({len(auto.CANDIDATES)} candidates, "
+                     f"{'trials cached' if self.cache.has('trials', p.trials_key) else 'trials'}"
+                     ")" if m.model == "auto" else
+                     f"{auto.label(p.model, p.options)}"
+                     f" ({'cached' if self.cache.has('fits', p.fit_key) else 'fit'})")
+            lines.append(
+                f"  {m.name}: {p.source_size[0]}x{p.source_size[1]} -> "
+                f"{p.resolution[0]}x{p.resolution[1]} texels, views {len(p.view_indices)}/"
+                f"{len(p.views)}, lights {len(p.light_indices)}/{len(p.lights)}, {m.colour}; "
+                f"{used / full:.3%} of the data; {model}")
+        return lines
+
+    # -- running ---------------------------------------------------------------------------
+
+    def scene_data(self, plan: MaterialPlan) -> Btf:
+        """The material's data as the scene uses it (rendering a synthetic source)."""
+        start = time.perf_counter()
+        spec = plan.material.source
+        if isinstance(spec, Synthetic):
+            from btfcl.synth import synthesize
+
+            btf = synthesize(spec.name, spec.size, plan.views, plan.lights, spec.seed,
+                             self.runtime)
+            self._timed(plan.material.name, "render", f"synthetic {spec.name}", start)
+        else:
+            from btfcl.io import open_btf
+
+            btf = open_btf(spec)
+        return scene_btf(btf, restricted(plan.views, plan.view_indices), plan.view_indices,
+                         restricted(plan.lights, plan.light_indices), plan.light_indices,
+                         plan.resolution, plan.material.colour == "luminance")
+
+    def _fit(self, btf: Btf, model: str, options: dict, quiet: bool = False) -> ModelOutput:
+        from btfcl.models import FITTERS
+
+        return runtime_only(FITTERS[model](btf, runtime=self.runtime,
+                                           log=None if quiet else self.log,
+                                           progress=self.progress and not quiet, **options))
+
+    def _shader_operations(self, manifest: dict) -> int:
+        from btfcl.shader_cost import shader_cost
+
+        key = f"{manifest['model']} {json.dumps(manifest['parameters'], sort_keys=True)}"
+        if key not in self._operations:
+            try:
+                cost = shader_cost(manifest)
+                self._operations[key] = cost.tex(1) + cost.alu(1)
+            except BtfclError as error:      # no glslangValidator: ties go by bytes alone
+                self.log(f"shader costs not counted ({error})")
+                self._operations[key] = 0
+        return self._operations[key]
+
+    def _trials(self, plan: MaterialPlan, data: Callable[[], Btf]) -> list[auto.Trial]:
+        path = self.cache.path("trials", plan.trials_key)
+        if path.exists():
+            return [auto.Trial(**t) for t in json.loads((path / "trials.json").read_text())]
+        start = time.perf_counter()
+        self.log(f"{plan.material.name}: trial fits of {len(auto.CANDIDATES)} candidates")
+        btf = data()
+        with atomic_output(path, directory=True) as temporary:
+            temporary.mkdir()
+
+            def fit(sample: Btf, model: str, options: dict):
+                folder = temporary / auto.label(model, options).replace(" ", "-")
+                write_model(self._fit(sample, model, options, quiet=True), folder)
+                manifest = read_manifest(folder)
+                return manifest, read_textures(folder, manifest)
+
+            trials = auto.run_trials(btf, *plan.resolution, fit, self._shader_operations,
+                                     self.log)
+            (temporary / "trials.json").write_text(
+                json.dumps([t.to_dict() for t in trials], indent=1))
+        self._timed(plan.material.name, "trials", f"{len(trials)} candidates on a texel "
+                    "subset", start)
+        return trials
+
+    def _choose(self, data: dict[str, Callable[[], Btf]]) -> None:
+        """Settle every auto material's model: per material, then the scene's budget."""
+        choices: dict[str, auto.Trial] = {}
+        tried: dict[str, list[auto.Trial]] = {}
+        for plan in self.plans:
+            m = plan.material
+            if m.model != "auto":
+                continue
+            plan.trials = tried[m.name] = self._trials(plan, data[m.name])
+            budget = None if m.budget_mib is None else m.budget_mib * 2**20
+            choices[m.name], plan.reason = auto.choose(plan.trials, m.eps_target, budget)
+        if self.scene.budget_mib is not None and choices:
+            shared = auto.share_budget(choices, tried, self.scene.budget_mib * 2**20)
+            for name, trial in shared.items():
+                if trial is not choices[name]:
+                    next(p for p in self.plans if p.material.name == name).reason = (
+                        f"scene budget {self.scene.budget_mib:g} MiB: gave up trial eps "
+                        f"{choices[name].eps_avg:.4f} -> {trial.eps_avg:.4f}")
+            choices = shared
+        for plan in self.plans:
+            if plan.material.name in choices:
+                chosen = choices[plan.material.name]
+                plan.model, plan.options = chosen.model, dict(chosen.options)
+
+    def run(self) -> dict:
+        """Build the scene; returns the summary also written to ``scene.json``."""
+        loaded: dict[str, Btf] = {}
+
+        def data_of(plan: MaterialPlan) -> Callable[[], Btf]:
+            def load() -> Btf:
+                if plan.material.name not in loaded:
+                    loaded[plan.material.name] = self.scene_data(plan)
+                return loaded[plan.material.name]
+            return load
+
+        self._choose({p.material.name: data_of(p) for p in self.plans})
+        previous = _previous_scene(self.output)
+        entries = {}
+        for plan in self.plans:
+            name = plan.material.name
+            fitted = self.cache.path("fits", plan.fit_key)
+            if fitted.exists():
+                self.steps.append(Step(name, "fit", 0.0, "cached"))
+            else:
+                fit_start = time.perf_counter()
+                self.log(f"{name}: fitting {auto.label(plan.model, plan.options)}")
+                write_model(self._fit(data_of(plan)(), plan.model, plan.options), fitted)
+                self._timed(name, "fit", "", fit_start)
+            loaded.pop(name, None)
+            target = self.output / "materials" / name
+            if previous.get(name, {}).get("key") != plan.fit_key or not target.is_dir():
+                export_start = time.perf_counter()
+                link_tree(fitted, target)
+                self._timed(name, "export", "", export_start)
+            entries[name] = self._entry(plan, read_manifest(target))
+        for name, entry in previous.items():
+            if name not in entries:
+                shutil.rmtree(self.output / entry["path"], ignore_errors=True)
+        models = {e["model"] for e in entries.values()}
+        arrays = max([len(read_manifest(self.output / e["path"])["textures"]["eigen"]["files"])
+                      for e in entries.values() if e["model"] == "pca"], default=1)
+        library = scene_library(models, arrays, self.scene.name)
+        with atomic_output(self.output / LIBRARY_FILE) as temporary:
+            temporary.write_text(library)
+        summary = {"format": SCENE_FORMAT, "schema_version": SCHEMA_VERSION,
+                   "name": self.scene.name, "library": LIBRARY_FILE, "pca_arrays": arrays,
+                   "materials": entries, "unused": list(self.scene.unused),
+                   "seconds": round(time.perf_counter() - self.start, 3),
+                   "steps": [s.__dict__ for s in self.steps]}
+        with atomic_output(self.output / SCENE_FILE) as temporary:
+            temporary.write_text(json.dumps(summary, indent=1))
+        return summary
+
+    def _entry(self, plan: MaterialPlan, manifest: dict) -> dict:
+        fit, storage = manifest["fit"], manifest["storage"]
+        used, full = plan.samples
+        return {"path": f"materials/{plan.material.name}", "key": plan.fit_key,
+                "model": plan.model, "parameters": manifest["parameters"],
+                "function": f"btf_{plan.model}", "reason": plan.reason,
+                "resolution": list(plan.resolution), "source_size": list(plan.source_size),
+                "views": [len(plan.view_indices), len(plan.views)],
+                "lights": [len(plan.light_indices), len(plan.lights)],
+                "colour": plan.material.colour, "samples": [used, full],
+                "eps_avg": fit["eps_avg"], "eps_min": fit["eps_min"],
+                "eps_max": fit["eps_max"], "stored_bytes": storage["stored_bytes"],
+                "fit_seconds": round(sum(fit["seconds"].values()), 3),
+                "trials": [t.to_dict() for t in plan.trials]}
+
+
+def runtime_only(output: ModelOutput) -> ModelOutput:
+    """A fit's output without the direction textures its runtime never looks up (LAF's
+    both, SLAF's and RF's light lookup), storage recounted."""
+    sampled = SAMPLED_DIRECTIONS[output.manifest["model"]]
+    textures = {name: texture for name, texture in output.textures.items()
+                if name not in DIRECTION_TEXTURES or name in sampled}
+    manifest = dict(output.manifest)
+    texels = int(manifest["height"]) * int(manifest["width"])
+    manifest["storage"] = {**manifest["storage"], **storage_summary(textures, texels)}
+    return ModelOutput(manifest, textures, output.maps)
+
+
+def _previous_scene(output: Path) -> dict:
+    """The materials of an earlier build in ``output`` (empty when there is none)."""
+    try:
+        return json.loads((output / SCENE_FILE).read_text())["materials"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return {}
+
+
+def _check_output(output: Path) -> None:
+    """An output folder must be new, empty, or an earlier scene build."""
+    if output.exists() and not output.is_dir():
+        raise OutputError(f"{output} is a file; a scene is written into a folder")
+    if output.is_dir() and any(p.name != CACHE_DIR for p in output.iterdir()):
+        try:
+            written = json.loads((output / SCENE_FILE).read_text()).get("format")
+        except (OSError, ValueError, AttributeError):
+            written = None
+        if written != SCENE_FORMAT:
+            raise OutputError(f"{output} exists and is not a btfcl scene build; remove it or "
+                              "choose another folder")

@@ -1,0 +1,336 @@
+"""The scene manifest: a TOML file listing materials, how each is modelled, at what
+resolution it is used and from which view and light directions it is seen (docs/scenes.md).
+
+:func:`read_scene` parses and validates it; every error names the file, the line and the key.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from btfcl.errors import BtfclError
+
+try:
+    import tomllib
+except ModuleNotFoundError:          # Python 3.10
+    import tomli as tomllib
+
+MODELS = ("laf", "slaf", "rf", "pca", "lpca")
+SYNTHETIC = ("fabric", "stone", "metal", "leather")
+COLOURS = ("rgb", "luminance")
+# model options a material may set, per model (the options of `btfcl fit`)
+MODEL_OPTIONS = {
+    "laf": {"lobes", "starts", "iterations"}, "slaf": {"lobes", "starts", "iterations"},
+    "rf": {"lobes", "starts", "iterations"}, "pca": {"components"},
+    "lpca": {"components", "clusters", "training_texels", "iterations", "tolerance", "seed"},
+}
+_NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+
+class SceneError(BtfclError):
+    """A scene manifest that cannot be parsed or does not validate."""
+
+
+@dataclass(frozen=True)
+class Synthetic:
+    """A built-in synthetic material rendered by btfcl (``btfcl synth``)."""
+
+    name: str
+    size: int
+    seed: int = 0
+    directions: str = "ubo2003"
+
+
+@dataclass(frozen=True)
+class Directions:
+    """Directions the scene produces, in the material's local frame (degrees).
+
+    ``kind`` is ``"all"``, ``"cone"`` (within ``cone_deg`` of the direction ``axis``, given
+    as (theta, phi)) or ``"fixed"`` (the directions ``fixed``, as (theta, phi) pairs).
+    """
+
+    kind: str = "all"
+    cone_deg: float = 90.0
+    axis: tuple[float, float] = (0.0, 0.0)
+    fixed: tuple[tuple[float, float], ...] = ()
+
+    def to_dict(self) -> dict:
+        if self.kind == "all":
+            return {"kind": "all"}
+        if self.kind == "cone":
+            return {"kind": "cone", "cone_deg": self.cone_deg, "axis": list(self.axis)}
+        return {"kind": "fixed", "fixed": [list(d) for d in self.fixed]}
+
+
+@dataclass(frozen=True)
+class Material:
+    """One material of the scene, as the manifest states it."""
+
+    name: str
+    source: Path | Synthetic
+    model: str                                     # one of MODELS or "auto"
+    options: dict = field(default_factory=dict)    # fixed model: `btfcl fit` options
+    resolution: tuple[int, int] | None = None      # (height, width) used; None: the source's
+    colour: str = "rgb"
+    views: Directions = Directions()
+    lights: Directions = Directions()
+    eps_target: float | None = None                # auto: average eps to reach
+    budget_mib: float | None = None                # auto: most texture memory
+    line: int = 0                                  # of its [[materials]] header
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A validated scene manifest."""
+
+    path: Path
+    name: str
+    materials: tuple[Material, ...]                # only those the scene uses
+    unused: tuple[str, ...]                        # listed but not used: never fitted
+    budget_mib: float | None = None                # auto materials together
+
+
+class _Locator:
+    """Finds the line of a key in the manifest's text, for error messages."""
+
+    def __init__(self, path: Path, text: str):
+        self.path = path
+        self.lines = text.splitlines()
+        self.headers = [i + 1 for i, line in enumerate(self.lines)
+                        if line.strip().startswith("[[materials]]")]
+
+    def line(self, key: str, material: int | None = None) -> int:
+        first, last = 1, len(self.lines)
+        if material is not None and material < len(self.headers):
+            first = self.headers[material]
+            following = self.headers[material + 1:]
+            last = following[0] - 1 if following else last
+        for number in range(first, last + 1):
+            if re.match(rf"\s*{re.escape(key)}\s*=", self.lines[number - 1]):
+                return number
+        return first
+
+    def error(self, message: str, key: str, material: int | None = None) -> SceneError:
+        where = f"materials[{material}].{key}" if material is not None else key
+        return SceneError(f"{self.path}:{self.line(key, material)}: {where}: {message}")
+
+
+def _positive(value, what: str, integer: bool = False) -> float:
+    kinds = (int,) if integer else (int, float)
+    if isinstance(value, bool) or not isinstance(value, kinds) or not math.isfinite(value) \
+            or value <= 0:
+        raise ValueError(f"expected a positive {'integer' if integer else 'number'} for "
+                         f"{what}, got {value!r}")
+    return value
+
+
+def _angles(value, what: str) -> tuple[float, float]:
+    if (not isinstance(value, list) or len(value) != 2
+            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)):
+        raise ValueError(f"{what}: expected [theta, phi] in degrees, got {value!r}")
+    theta, phi = float(value[0]), float(value[1])
+    if not (0.0 <= theta < 90.0) or not math.isfinite(phi):
+        raise ValueError(f"{what}: theta {theta:g} degrees is outside the upper hemisphere "
+                         "[0, 90)")
+    return theta, phi
+
+
+def _directions(value) -> Directions:
+    if value == "all":
+        return Directions()
+    if not isinstance(value, dict):
+        raise ValueError(f"expected \"all\", {{ cone = DEGREES }} or {{ fixed = [[theta, phi], "
+                         f"...] }}, got {value!r}")
+    unknown = set(value) - {"cone", "axis", "fixed"}
+    if unknown:
+        raise ValueError(f"unknown key {sorted(unknown)[0]!r}; use cone (with axis) or fixed")
+    if "fixed" in value:
+        if set(value) != {"fixed"}:
+            raise ValueError("fixed directions take no cone or axis")
+        fixed = value["fixed"]
+        if not isinstance(fixed, list) or not fixed:
+            raise ValueError("fixed: expected a non-empty list of [theta, phi] pairs")
+        return Directions("fixed", fixed=tuple(_angles(d, f"fixed[{i}]")
+                                               for i, d in enumerate(fixed)))
+    if "cone" not in value:
+        raise ValueError("an axis needs a cone angle: { cone = DEGREES, axis = [theta, phi] }")
+    cone = float(_positive(value["cone"], "cone"))
+    if cone > 180.0:
+        raise ValueError(f"cone {cone:g} degrees is more than 180")
+    axis = _angles(value.get("axis", [0.0, 0.0]), "axis")
+    return Directions("cone", cone_deg=cone, axis=axis)
+
+
+def _source(value, base: Path) -> Path | Synthetic:
+    if isinstance(value, str):
+        path = (base / value).resolve()
+        if not path.exists():
+            raise ValueError(f"{path} does not exist")
+        return path
+    if not isinstance(value, dict) or "synth" not in value:
+        raise ValueError(f"expected a path or {{ synth = NAME, size = N }}, got {value!r}")
+    unknown = set(value) - {"synth", "size", "seed", "directions"}
+    if unknown:
+        raise ValueError(f"unknown key {sorted(unknown)[0]!r} of a synthetic source")
+    if value["synth"] not in SYNTHETIC:
+        raise ValueError(f"unknown synthetic material {value['synth']!r}; choose "
+                         f"{', '.join(SYNTHETIC)}")
+    if value.get("directions", "ubo2003") not in ("ubo2003", "ubo2014"):
+        raise ValueError(f"unknown direction set {value['directions']!r}; choose ubo2003 "
+                         "or ubo2014")
+    seed = value.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed: expected a non-negative integer, got {seed!r}")
+    return Synthetic(value["synth"], int(_positive(value.get("size"), "size", integer=True)),
+                     seed, value.get("directions", "ubo2003"))
+
+
+def _resolution(value) -> tuple[int, int]:
+    if isinstance(value, list) and len(value) == 2:
+        return (int(_positive(value[0], "height", integer=True)),
+                int(_positive(value[1], "width", integer=True)))
+    size = int(_positive(value, "resolution", integer=True))
+    return size, size
+
+
+def _options(value, model: str) -> dict:
+    if not isinstance(value, dict):
+        raise ValueError(f"expected a table of model options, got {value!r}")
+    if model == "auto":
+        if value:
+            raise ValueError("model \"auto\" chooses its own options; give eps_target or "
+                             "budget_mib instead")
+        return {}
+    unknown = set(value) - MODEL_OPTIONS[model]
+    if unknown:
+        raise ValueError(f"{sorted(unknown)[0]!r} is not an option of {model}; it takes "
+                         f"{', '.join(sorted(MODEL_OPTIONS[model]))}")
+    for key, option in value.items():
+        if key == "tolerance":
+            if not isinstance(option, (int, float)) or isinstance(option, bool) or option < 0:
+                raise ValueError(f"tolerance: expected a number >= 0, got {option!r}")
+        elif isinstance(option, bool) or not isinstance(option, int) or option < 0:
+            raise ValueError(f"{key}: expected a non-negative integer, got {option!r}")
+    return dict(value)
+
+
+MATERIAL_KEYS = {"name", "source", "model", "options", "resolution", "colour", "views",
+                 "lights", "eps_target", "budget_mib"}
+
+
+def _material(entry, index: int, base: Path, where: _Locator) -> Material:
+    if not isinstance(entry, dict):
+        raise where.error("expected a table", "materials")
+    unknown = sorted(set(entry) - MATERIAL_KEYS)
+    if unknown:
+        raise where.error(f"unknown key; a material takes {', '.join(sorted(MATERIAL_KEYS))}",
+                          unknown[0], index)
+    for key in ("name", "source", "model"):
+        if key not in entry:
+            raise where.error("missing", key, index)
+    values = {"line": where.headers[index] if index < len(where.headers) else 0}
+    parsers = {
+        "name": _name,
+        "source": lambda v: _source(v, base),
+        "model": lambda v: _choice(v, (*MODELS, "auto")),
+        "resolution": _resolution,
+        "colour": lambda v: _choice(v, COLOURS),
+        "views": _directions,
+        "lights": _directions,
+        "eps_target": lambda v: float(_positive(v, "eps_target")),
+        "budget_mib": lambda v: float(_positive(v, "budget_mib")),
+    }
+    for key, parse in parsers.items():
+        if key in entry:
+            try:
+                values[key] = parse(entry[key])
+            except ValueError as error:
+                raise where.error(str(error), key, index) from None
+    try:
+        values["options"] = _options(entry.get("options", {}), values["model"])
+    except ValueError as error:
+        raise where.error(str(error), "options", index) from None
+    if values["model"] != "auto":
+        for key in ("eps_target", "budget_mib"):
+            if key in values:
+                raise where.error(f"applies to model \"auto\", not {values['model']!r}", key,
+                                  index)
+    return Material(**values)
+
+
+def _name(value) -> str:
+    if not isinstance(value, str) or not _NAME.match(value):
+        raise ValueError(f"expected 1 to 64 letters, digits, '_' or '-', got {value!r}")
+    return value
+
+
+def _choice(value, choices: tuple[str, ...]) -> str:
+    if value not in choices:
+        raise ValueError(f"{value!r} is not one of {', '.join(choices)}")
+    return value
+
+
+def read_scene(path: str | Path) -> Scene:
+    """Parse and validate a scene manifest; SceneError with the line and key otherwise."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as error:
+        raise SceneError(f"{path}: {error.strerror or error}") from None
+    except UnicodeDecodeError:
+        raise SceneError(f"{path}: not a UTF-8 text file") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise SceneError(f"{path}: {error}") from None
+    where = _Locator(path, text)
+    unknown = sorted(set(data) - {"scene", "materials"})
+    if unknown:
+        raise where.error("unknown table; a scene has [scene] and [[materials]]", unknown[0])
+    header = data.get("scene", {})
+    if not isinstance(header, dict):
+        raise where.error("expected a table", "scene")
+    unknown = sorted(set(header) - {"name", "uses", "eps_target", "budget_mib"})
+    if unknown:
+        raise where.error("unknown key of [scene]; it takes name, uses, eps_target, "
+                          "budget_mib", unknown[0])
+    entries = data.get("materials")
+    if not isinstance(entries, list) or not entries:
+        raise SceneError(f"{path}: the scene lists no [[materials]]")
+    defaults = {}
+    try:
+        name = _name(header.get("name", path.stem))
+        for key in ("eps_target", "budget_mib"):
+            if key in header:
+                defaults[key] = float(_positive(header[key], key))
+    except ValueError as error:
+        key = next(k for k in ("name", "eps_target", "budget_mib") if k in header)
+        raise where.error(str(error), key) from None
+    materials = [_material(entry, i, path.parent, where) for i, entry in enumerate(entries)]
+    names = [m.name for m in materials]
+    for i, material in enumerate(materials):
+        if material.name in names[:i]:
+            raise where.error(f"{material.name!r} is listed twice", "name", i)
+    uses = header.get("uses", names)
+    if not isinstance(uses, list) or not all(isinstance(u, str) for u in uses) or not uses:
+        raise where.error("expected a non-empty list of material names", "uses")
+    for used in uses:
+        if used not in names:
+            raise where.error(f"{used!r} is not a listed material ({', '.join(names)})", "uses")
+    materials = [_with_defaults(m, defaults) for m in materials]
+    for i, material in enumerate(materials):
+        if (material.model == "auto" and material.name in uses and material.eps_target is None
+                and material.budget_mib is None and "budget_mib" not in defaults):
+            raise where.error("model \"auto\" needs an eps_target or a budget_mib (here or in "
+                              "[scene])", "model", i)
+    return Scene(path, name, tuple(m for m in materials if m.name in uses),
+                 tuple(n for n in names if n not in uses), defaults.get("budget_mib"))
+
+
+def _with_defaults(material: Material, defaults: dict) -> Material:
+    if material.model != "auto" or material.eps_target is not None:
+        return material
+    return replace(material, eps_target=defaults.get("eps_target"))

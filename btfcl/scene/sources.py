@@ -1,0 +1,72 @@
+"""Texel sources that give a fitter only what a scene uses: some measured directions, a lower
+resolution (area-filtered, before fitting), luminance instead of colour. Each reads its
+input tile by tile, so a large BTF is never held in memory whole."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from btfcl.btf import Btf
+from btfcl.colorspace import LUMINANCE_WEIGHTS
+from btfcl.directions import DirectionSet
+from btfcl.errors import ShapeError
+
+
+def area_weights(source: int, target: int) -> np.ndarray:
+    """(target, source) matrix averaging ``source`` samples into ``target`` equal cells,
+    fractional overlaps weighted by length (a box filter); rows sum to 1."""
+    if not 1 <= target <= source:
+        raise ShapeError(f"cannot filter {source} texels down to {target}")
+    edges = np.arange(target + 1) * (source / target)
+    lows, highs = edges[:-1, None], edges[1:, None]
+    cells = np.arange(source)[None, :]
+    overlap = np.clip(np.minimum(highs, cells + 1) - np.maximum(lows, cells), 0.0, None)
+    return overlap / overlap.sum(axis=1, keepdims=True)
+
+
+class SceneSource:
+    """A BTF's texel source reduced to the given view and light indices, area-filtered to
+    ``resolution`` (height, width), and optionally turned into luminance (R = G = B = Y)."""
+
+    def __init__(self, btf: Btf, views: np.ndarray, lights: np.ndarray,
+                 resolution: tuple[int, int], luminance: bool = False):
+        height, width = resolution
+        if height > btf.height or width > btf.width:
+            raise ShapeError(f"resolution {height} x {width} exceeds the source's "
+                             f"{btf.height} x {btf.width} texels; btfcl filters down only")
+        self.btf = btf
+        self.views, self.lights = np.asarray(views), np.asarray(lights)
+        self.luminance = luminance
+        self.row_weights = area_weights(btf.height, height)
+        self.col_weights = area_weights(btf.width, width)
+        self._shape = (len(self.views), len(self.lights), height, width, 3)
+
+    @property
+    def shape(self) -> tuple[int, int, int, int, int]:
+        return self._shape
+
+    def read(self, rows: slice, cols: slice) -> np.ndarray:
+        wr, wc = self.row_weights[rows], self.col_weights[cols]
+        used_rows, used_cols = np.flatnonzero(wr.any(axis=0)), np.flatnonzero(wc.any(axis=0))
+        source_rows = slice(int(used_rows[0]), int(used_rows[-1]) + 1)
+        source_cols = slice(int(used_cols[0]), int(used_cols[-1]) + 1)
+        tile = self.btf.read(source_rows, source_cols)[self.views][:, self.lights]
+        if self.luminance:
+            tile = np.repeat(tile @ LUMINANCE_WEIGHTS.astype(np.float32), 3).reshape(tile.shape)
+        if self._shape[2:4] == self.btf.shape[2:4]:             # full resolution
+            return np.ascontiguousarray(tile, dtype=np.float32)
+        filtered = np.einsum("ih,vlhwc,jw->vlijc", wr[:, source_rows], tile.astype(np.float64),
+                             wc[:, source_cols], optimize=True)
+        return filtered.astype(np.float32)
+
+
+def scene_btf(btf: Btf, views: DirectionSet, view_indices: np.ndarray, lights: DirectionSet,
+              light_indices: np.ndarray, resolution: tuple[int, int],
+              luminance: bool = False) -> Btf:
+    """The part of ``btf`` a scene uses, as a BTF over the restricted direction sets."""
+    source = SceneSource(btf, view_indices, light_indices, resolution, luminance)
+    return Btf(source, views, lights, btf.value_scale,
+               {**btf.provenance, "scene": {"resolution": list(resolution),
+                                            "views": len(view_indices),
+                                            "lights": len(light_indices),
+                                            "colour": "luminance" if luminance else "rgb"}})

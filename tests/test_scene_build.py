@@ -1,0 +1,242 @@
+"""``btfcl build``: the plan, the cache (hit, miss, invalidation), the exported materials
+and the trimmed scene.glsl on every GLSL target and on a headless GPU context."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from gl_support import check_compiles, context, render_tolerance
+
+from btfcl.cli import main
+from btfcl.io import save_btf
+from btfcl.io.atomic import OutputError
+from btfcl.metrics import evaluate
+from btfcl.models import load_model
+from btfcl.models.output import read_manifest
+from btfcl.runtime import TARGETS, fragment_source, load_scene
+from btfcl.scene import build as build_module
+from btfcl.scene.build import SceneBuild
+from btfcl.scene.manifest import read_scene
+from btfcl.synth import synthesize
+
+SCENE = """\
+[scene]
+name = "test-room"
+uses = ["tiles", "cloth", "chosen"]
+
+[[materials]]
+name = "tiles"
+source = "tiles.npz"
+model = "laf"
+options = { lobes = 1 }
+resolution = 4
+lights = { fixed = [[30, 40]] }
+
+[[materials]]
+name = "cloth"
+source = { synth = "leather", size = 6, seed = 2 }
+model = "pca"
+options = { components = 2 }
+views = { cone = 30 }
+
+[[materials]]
+name = "chosen"
+source = { synth = "metal", size = 6, seed = 3 }
+model = "auto"
+eps_target = 0.2
+resolution = [3, 4]
+lights = { fixed = [[30, 40], [60, 100]] }
+colour = "luminance"
+
+[[materials]]
+name = "spare"
+source = { synth = "fabric", size = 6 }
+model = "pca"
+"""
+
+
+def write_scene(folder, text=SCENE):
+    if not (folder / "tiles.npz").exists():
+        save_btf(synthesize("stone", 8, seed=1), folder / "tiles.npz")
+    (folder / "scene.toml").write_text(text)
+    return read_scene(folder / "scene.toml")
+
+
+def quiet_build(scene, output):
+    return SceneBuild(scene, output, log=lambda line: None)
+
+
+def fit_steps(summary):
+    return {s["material"]: s["note"] for s in summary["steps"] if s["name"] == "fit"}
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("scene")
+    scene = write_scene(folder)
+    output = folder / "out"
+    return folder, output, quiet_build(scene, output).run()
+
+
+def test_the_first_build_fits_each_used_material_once(built):
+    _, output, summary = built
+    assert set(summary["materials"]) == {"tiles", "cloth", "chosen"}
+    assert summary["unused"] == ["spare"]
+    assert fit_steps(summary) == {"tiles": "", "cloth": "", "chosen": ""}
+    assert not (output / "materials" / "spare").exists()
+    tiles, cloth, chosen = (summary["materials"][n] for n in ("tiles", "cloth", "chosen"))
+    assert tiles["views"] == [81, 81] and tiles["lights"][0] < 81
+    assert cloth["views"][0] < 81 and cloth["lights"] == [81, 81]
+    assert chosen["trials"] and chosen["reason"]
+    manifest = read_manifest(output / chosen["path"])
+    assert (manifest["height"], manifest["width"]) == (3, 4)
+    # exported textures cover only the directions the scene reaches
+    assert len(manifest["lights"]["theta_deg"]) == chosen["lights"][0]
+    cloth_manifest = read_manifest(output / cloth["path"])
+    assert len(cloth_manifest["views"]["theta_deg"]) == cloth["views"][0]
+
+
+def test_reported_eps_is_on_the_data_the_scene_uses(built):
+    """The build's eps equals an independent evaluation of the exported model against the
+    source, filtered and restricted the same way (float32 sums: 1e-4 relative)."""
+    folder, output, summary = built
+    scene = read_scene(folder / "scene.toml")
+    builder = quiet_build(scene, folder / "unused-output")
+    for plan in builder.plans:
+        entry = summary["materials"][plan.material.name]
+        model = load_model(output / entry["path"])
+        report = evaluate(model.btf(), builder.scene_data(plan), ciede2000=False)
+        assert report.eps_avg == pytest.approx(entry["eps_avg"], rel=1e-4)
+        if plan.material.colour == "luminance":
+            data = builder.scene_data(plan).to_array()
+            np.testing.assert_array_equal(data[..., 0], data[..., 2])
+
+
+def test_a_rebuild_with_nothing_changed_fits_nothing(built, tmp_path):
+    folder, output, summary = built
+    again = quiet_build(read_scene(folder / "scene.toml"), output).run()
+    assert set(fit_steps(again).values()) == {"cached"}
+    assert not [s for s in again["steps"] if s["name"] in ("render", "trials", "export")]
+    assert {n: m["key"] for n, m in again["materials"].items()} == \
+        {n: m["key"] for n, m in summary["materials"].items()}
+
+
+def test_editing_one_material_refits_only_that_one(built, tmp_path):
+    folder, output, _ = built
+    copy = tmp_path / "out"
+    shutil.copytree(output, copy)
+    scene = write_scene(folder, SCENE.replace("components = 2 }\nviews",
+                                              "components = 3 }\nviews"))
+    try:
+        summary = quiet_build(scene, copy).run()
+    finally:
+        write_scene(folder)
+    assert fit_steps(summary) == {"tiles": "cached", "cloth": "", "chosen": "cached"}
+    assert summary["materials"]["cloth"]["parameters"]["components"] == 3
+    # dropping a material from the scene removes its folder
+    scene = write_scene(tmp_path, SCENE.replace('uses = ["tiles", "cloth", "chosen"]',
+                                                'uses = ["tiles"]'))
+    shutil.copy(folder / "tiles.npz", tmp_path / "tiles.npz")
+    summary = quiet_build(scene, copy).run()
+    assert set(summary["materials"]) == {"tiles"}
+    assert not (copy / "materials" / "cloth").exists()
+
+
+@pytest.mark.parametrize(("old", "new", "changed"), [
+    ("resolution = 4", "resolution = 2", {"tiles"}),
+    ("[[30, 40]]", "[[50, 40]]", {"tiles"}),
+    ("views = { cone = 30 }", "views = { cone = 50 }", {"cloth"}),
+    ('colour = "luminance"', 'colour = "rgb"', {"chosen"}),
+    ("seed = 2", "seed = 5", {"cloth"}),
+    ("lobes = 1", "lobes = 2", {"tiles"}),
+])
+def test_every_input_of_a_result_is_in_its_key(built, old, new, changed):
+    folder, output, _ = built
+    baseline = {p.material.name: p for p in quiet_build(read_scene(folder / "scene.toml"),
+                                                        output).plans}
+    try:
+        plans = quiet_build(write_scene(folder, SCENE.replace(old, new)), output).plans
+    finally:
+        write_scene(folder)
+    for plan in plans:
+        name = plan.material.name
+        key = plan.fit_key if plan.model else plan.trials_key
+        old_key = baseline[name].fit_key if plan.model else baseline[name].trials_key
+        assert (key != old_key) == (name in changed), name
+
+
+def test_changed_data_and_software_miss_the_cache(built, tmp_path, monkeypatch):
+    folder, output, _ = built
+    scene = read_scene(folder / "scene.toml")
+    before = {p.material.name: p.fit_key or p.trials_key for p in
+              quiet_build(scene, output).plans}
+    save_btf(synthesize("stone", 8, seed=7), folder / "tiles.npz")     # new bytes, same name
+    try:
+        after = {p.material.name: p.fit_key or p.trials_key for p in
+                 quiet_build(scene, output).plans}
+    finally:
+        save_btf(synthesize("stone", 8, seed=1), folder / "tiles.npz")
+    assert after["tiles"] != before["tiles"] and after["cloth"] == before["cloth"]
+    monkeypatch.setattr(build_module, "software_digest", lambda: "another version")
+    other = {p.material.name: p.fit_key or p.trials_key for p in
+             quiet_build(scene, output).plans}
+    assert all(other[name] != before[name] for name in before)
+
+
+def test_the_output_folder_must_be_a_scene_build(tmp_path):
+    (tmp_path / "notes.txt").write_text("mine")
+    with pytest.raises(OutputError, match="is not a btfcl scene build"):
+        SceneBuild(write_scene(tmp_path), tmp_path, log=lambda line: None)
+    assert (tmp_path / "notes.txt").read_text() == "mine"
+
+
+@pytest.mark.parametrize("target", list(TARGETS))
+def test_scene_glsl_compiles_for_every_target(built, tmp_path, target):
+    _, output, summary = built
+    library = (output / "scene.glsl").read_text()
+    assert "btf_lpca(" not in library or "lpca" in {m["model"] for m in
+                                                  summary["materials"].values()}
+    for entry in summary["materials"].values():
+        manifest = read_manifest(output / entry["path"])
+        check_compiles(fragment_source(manifest, target, library=library), target, tmp_path)
+
+
+def test_the_built_scene_renders_like_the_decoder(built, rng):
+    _, output, summary = built
+    models = load_scene(context(), output)
+    assert set(models) == set(summary["materials"])
+    for name, runtime in models.items():
+        decoder = load_model(output / summary["materials"][name]["path"])
+        data_range = float(np.abs(decoder.btf().to_array()).max())
+        for _ in range(3):
+            view = rng.normal(size=3) * [0.3, 0.3, 0.1] + [0, 0, 1]
+            light = rng.normal(size=3) * [0.3, 0.3, 0.1] + [0, 0, 1]
+            view, light = view / np.linalg.norm(view), light / np.linalg.norm(light)
+            expected = decoder.render(view, light)
+            got = runtime.render(view, light)
+            scale = max(data_range, float(np.abs(expected).max()))
+            assert np.abs(got - expected).max() <= render_tolerance(runtime.manifest["model"],
+                                                                    scale)
+        runtime.release()
+
+
+def test_the_command_line_prints_plan_steps_and_skips(built, tmp_path):
+    folder, output, _ = built
+    copy = tmp_path / "out"
+    shutil.copytree(output, copy)
+    result = CliRunner().invoke(main, ["build", str(folder / "scene.toml"), "-o", str(copy)])
+    assert result.exit_code == 0, result.output
+    assert "spare: not used by the scene, skipped" in result.output
+    assert "fit reused from the cache" in result.output and "steps:" in result.output
+    plan = CliRunner().invoke(main, ["build", str(folder / "scene.toml"), "-o", str(copy),
+                                     "--plan-only"])
+    assert plan.exit_code == 0 and "cached" in plan.output and "steps:" not in plan.output
+    bad = folder / "bad.toml"
+    bad.write_text(SCENE.replace('model = "laf"', 'model = "lafx"'))
+    failed = CliRunner().invoke(main, ["build", str(bad), "-o", str(tmp_path / "x")])
+    assert failed.exit_code != 0 and "bad.toml:8: materials[0].model" in failed.output
+    assert not (tmp_path / "x").exists()
+    summary = json.loads((copy / "scene.json").read_text())
+    assert summary["format"] == "btfcl-scene"
