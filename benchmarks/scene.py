@@ -99,9 +99,10 @@ def _table(manifest: Path, title: str, scratch: Path) -> list[str]:
         "resolution, two under fixed lamps, one seen only from the front, one listed but "
         "unused) against fitting every listed material at full resolution with every "
         "direction (`btfcl synth` + `btfcl fit`, the models the scene build chose). eps is "
-        "measured on what the scene uses: its directions, at its resolution (the full fit "
-        "decoded there and area-filtered). Each build is `btfcl build --json` in its own "
-        "process; times include rendering the synthetic sources.", "",
+        "measured on what the scene uses: at its resolution, over the measured directions its "
+        "directions are blended from (the full fit decoded there and area-filtered). Each "
+        "build is `btfcl build --json` in its own process; times include rendering the "
+        "synthetic sources.", "",
         f"Chosen: {chosen}.", "",
         f"| build | wall s | fits | texture MiB | eps avg on the scene ({' / '.join(names)}) |",
         "|---|---|---|---|---|",
@@ -128,5 +129,5 @@ def section(quick: bool, pages: Path) -> list[str]:
             text = EXAMPLE.read_text().replace("size = 64", "size = 32")
             text = text.replace("resolution = 32", "resolution = 16")
             manifest = _write(Path(scratch) / "scene.toml", text)
-            title += " at half size (sources 32², used at 16² and 8²)"
+            title += " at half size (sources 32², used at 16²)"
         return _table(manifest, title, Path(scratch))

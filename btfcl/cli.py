@@ -338,15 +338,14 @@ def build(ctx: click.Context, manifest: Path, output: Path, cache_dir: Path | No
           plan_only: bool, as_json: bool) -> None:
     """Build the scene MANIFEST (TOML): fit only what the scene needs, write its textures,
     scene.json and the trimmed scene.glsl."""
-    from btfcl.opencl import get_runtime
     from btfcl.scene.build import SceneBuild
     from btfcl.scene.manifest import read_scene
     from btfcl.scene.report import format_summary
 
     quiet = ctx.obj["quiet"] or as_json
     log = (lambda line: None) if quiet else (lambda line: click.echo(line, err=True))
-    builder = SceneBuild(read_scene(manifest), output, cache_dir,
-                         get_runtime(ctx.obj["device"]), log, _progress(ctx))
+    builder = SceneBuild(read_scene(manifest), output, cache_dir, ctx.obj["device"], log,
+                         _progress(ctx))
     if not as_json:
         click.echo("\n".join(builder.plan_lines()))
     if plan_only:

@@ -20,7 +20,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import colour
 import numpy as np
 from tqdm import tqdm
 
@@ -31,7 +30,6 @@ from btfcl.errors import BtfclError, ShapeError
 SAMPLE_CAP = 2**22
 EVALUATION_TILE_BYTES = 32 * 2**20   # float32 bytes per tile; float64 work arrays are larger
 LUMINANCE_QUANTILE = 0.999
-_SRGB = colour.RGB_COLOURSPACES["sRGB"]
 
 
 class NonFiniteError(BtfclError):
@@ -141,9 +139,17 @@ def luminance_quantile(btf: Btf, quantile: float = LUMINANCE_QUANTILE,
     return float(np.quantile(values[np.isfinite(values)], quantile))
 
 
-def _lab(rgb: np.ndarray) -> np.ndarray:
-    xyz = rgb @ _SRGB.matrix_RGB_to_XYZ.T
-    return colour.XYZ_to_Lab(xyz, illuminant=_SRGB.whitepoint)
+def _ciede2000(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """CIEDE2000 between linear sRGB colours a and b (N, 3), through CIE Lab (D65).
+    colour-science is imported here: it takes seconds to import, and only this needs it."""
+    import colour
+
+    srgb = colour.RGB_COLOURSPACES["sRGB"]
+
+    def lab(rgb: np.ndarray) -> np.ndarray:
+        return colour.XYZ_to_Lab(rgb @ srgb.matrix_RGB_to_XYZ.T, illuminant=srgb.whitepoint)
+
+    return colour.delta_E(lab(a), lab(b), method="CIE 2000")
 
 
 def evaluate(candidate: Btf, reference: Btf, tile_shape: tuple[int, int] | None = None,
@@ -197,7 +203,7 @@ def evaluate(candidate: Btf, reference: Btf, tile_shape: tuple[int, int] | None 
             a = _subsample(ref, rows, cols, width, stride).reshape(-1, 3)[keep] * scale
             b = _subsample(cand, rows, cols, width, stride).reshape(-1, 3)[keep] * scale
             if len(a):
-                delta = colour.delta_E(_lab(a), _lab(b), method="CIE 2000")
+                delta = _ciede2000(a, b)
                 delta_sum += float(np.sum(delta))
                 delta_count += len(a)
     samples = 3 * compared

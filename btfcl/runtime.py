@@ -294,10 +294,11 @@ def load_scene(ctx, folder: str | Path) -> dict[str, RuntimeModel]:
     folder = Path(folder)
     try:
         scene = json.loads((folder / "scene.json").read_text())
+        if scene.get("format") != "btfcl-scene" or scene.get("schema_version") != 1:
+            raise ValueError("scene.json is not btfcl-scene schema 1")
         library = (folder / scene["library"]).read_text()
-        materials = scene["materials"]
-    except (OSError, ValueError, KeyError, TypeError) as error:
+        paths = {name: folder / entry["path"] for name, entry in scene["materials"].items()}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as error:
         raise BtfclError(f"{folder}: not a complete scene build ({error})") from None
-    return {name: RuntimeModel(ctx, folder / entry["path"], library)
-            for name, entry in materials.items()}
+    return {name: RuntimeModel(ctx, path, library) for name, path in paths.items()}
 

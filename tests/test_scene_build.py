@@ -18,7 +18,7 @@ from btfcl.models.output import read_manifest
 from btfcl.runtime import TARGETS, fragment_source, load_scene
 from btfcl.scene import build as build_module
 from btfcl.scene.build import SceneBuild
-from btfcl.scene.manifest import read_scene
+from btfcl.scene.manifest import SceneError, read_scene
 from btfcl.synth import synthesize
 
 SCENE = """\
@@ -167,22 +167,56 @@ def test_every_input_of_a_result_is_in_its_key(built, old, new, changed):
         assert (key != old_key) == (name in changed), name
 
 
-def test_changed_data_and_software_miss_the_cache(built, tmp_path, monkeypatch):
+def keys(scene, output):
+    """Per material the key of its result: the fit, or for auto the trials."""
+    return {p.material.name: p.fit_key if p.model else p.trials_key
+            for p in quiet_build(scene, output).plans}
+
+
+def test_changed_data_and_software_miss_the_cache(built, monkeypatch):
     folder, output, _ = built
     scene = read_scene(folder / "scene.toml")
-    before = {p.material.name: p.fit_key or p.trials_key for p in
-              quiet_build(scene, output).plans}
+    before = keys(scene, output)
     save_btf(synthesize("stone", 8, seed=7), folder / "tiles.npz")     # new bytes, same name
     try:
-        after = {p.material.name: p.fit_key or p.trials_key for p in
-                 quiet_build(scene, output).plans}
+        after = keys(scene, output)
     finally:
         save_btf(synthesize("stone", 8, seed=1), folder / "tiles.npz")
     assert after["tiles"] != before["tiles"] and after["cloth"] == before["cloth"]
     monkeypatch.setattr(build_module, "software_digest", lambda: "another version")
-    other = {p.material.name: p.fit_key or p.trials_key for p in
-             quiet_build(scene, output).plans}
+    other = keys(scene, output)
     assert all(other[name] != before[name] for name in before)
+
+
+def test_a_failed_build_leaves_the_previous_output(built, tmp_path, monkeypatch):
+    folder, output, _ = built
+    copy = tmp_path / "out"
+    shutil.copytree(output, copy)
+    before = (copy / "scene.json").read_text()
+    scene = write_scene(folder, SCENE.replace("lobes = 1", "lobes = 2"))
+    write_scene(folder)
+
+    def broken(self, btf, model, options, quiet=False):
+        raise RuntimeError("the device went away")
+
+    monkeypatch.setattr(SceneBuild, "_fit", broken)
+    with pytest.raises(RuntimeError, match="went away"):
+        quiet_build(scene, copy).run()
+    assert (copy / "scene.json").read_text() == before
+    assert read_manifest(copy / "materials" / "tiles")["parameters"]["lobes"] == 1
+
+
+@pytest.mark.parametrize(("old", "new", "message"), [
+    ("resolution = 4", "resolution = 16", "resolution 16 x 16 exceeds the source's 8 x 8"),
+    ("components = 2 }\nviews = { cone = 30 }", "components = 4 }\nlights = { fixed = "
+     "[[10, 0]] }", "4 PCA components, but the scene keeps 3 measured lights"),
+])
+def test_planning_errors_name_the_material(built, tmp_path, old, new, message):
+    folder, _, _ = built
+    shutil.copy(folder / "tiles.npz", tmp_path / "tiles.npz")
+    scene = write_scene(tmp_path, SCENE.replace(old, new))
+    with pytest.raises(SceneError, match=rf"scene\.toml:\d+: material '\w+': ({message})"):
+        quiet_build(scene, tmp_path / "out")
 
 
 def test_the_output_folder_must_be_a_scene_build(tmp_path):

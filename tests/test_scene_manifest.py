@@ -88,6 +88,14 @@ def test_a_valid_manifest_reads_into_materials(tmp_path):
      'model = "auto"'),
     ('model = "pca"', 'model = "pca"\neps_target = 0.2',
      r"materials\[1\]\.eps_target: applies to model \"auto\"", "eps_target = 0.2"),
+    ('model = "laf"', 'model = "laf"\noptions = { lobes = 9 }',
+     r"materials\[2\]\.options: lobes: expected an integer from 1 to 4, got 9",
+     "options = { lobes = 9"),
+    ("eps_target = 0.1", "eps_target = -1", r"eps_target: expected a positive number",
+     "eps_target = -1"),
+    ('name = "room"', 'name = "a room"', r"name: expected 1 to 64 letters", 'name = "a room"'),
+    ("[[30, 45], [60, 200]]", "[[30, nan], [60, 200]]", r"fixed\[0\]: \[30, nan\] is not finite",
+     "lights ="),
 ])
 def test_errors_name_the_line_and_key(tmp_path, old, new, message, key):
     assert old in GOOD
@@ -102,6 +110,12 @@ def _line(text: str, key: str) -> int:
     """The line where ``key`` (a fragment, possibly spanning lines) starts."""
     at = text.index(key)
     return text.count("\n", 0, at) + 1
+
+
+def test_the_scene_name_defaults_to_the_file_name(tmp_path):
+    path = write(tmp_path, GOOD.replace('name = "room"\n', ""))
+    named = path.rename(tmp_path / "my scene.v2.toml")
+    assert read_scene(named).name == "my-scene-v2"
 
 
 def test_syntax_errors_and_empty_scenes_are_refused(tmp_path):

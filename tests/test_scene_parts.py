@@ -71,23 +71,32 @@ def test_area_weights_are_a_box_filter():
 
 
 @pytest.mark.parametrize("luminance_only", [False, True])
-def test_scene_source_matches_a_float64_reference(rng, luminance_only):
-    """Restriction, area filtering and luminance, tile by tile, against the whole-array
-    float64 computation (tolerance: float32 rounding of values ~1)."""
+@pytest.mark.parametrize("resolution", [(5, 4), (13, 11)])
+@pytest.mark.parametrize("read_texels", [1000, 7])
+def test_scene_source_matches_a_float64_reference(rng, monkeypatch, luminance_only,
+                                                  resolution, read_texels):
+    """Restriction, area filtering and luminance, tile by tile and read in blocks of a few
+    texels, against the whole-array float64 computation (tolerance: float32 rounding of
+    values ~1)."""
+    import btfcl.scene.sources as sources
+
+    monkeypatch.setattr(sources, "READ_BYTES", read_texels * 81 * 81 * 12)
     d = ubo2003()
     data = rng.random((81, 81, 13, 11, 3)).astype(np.float32)
     btf = Btf.from_array(data, d, d)
     views = np.sort(rng.choice(81, 9, replace=False))
     lights = np.sort(rng.choice(81, 5, replace=False))
-    source = SceneSource(btf, views, lights, (5, 4), luminance_only)
+    height, width = resolution
+    source = SceneSource(btf, views, lights, resolution, luminance_only)
     expected = data[views][:, lights].astype(np.float64)
     if luminance_only:
         expected = np.repeat(luminance(expected)[..., None], 3, axis=-1)
-    expected = np.einsum("ih,vlhwc,jw->vlijc", area_weights(13, 5), expected,
-                         area_weights(11, 4))
-    got = np.concatenate([np.concatenate([source.read(slice(r, r + 2), slice(c, c + 3))
-                                          for c in range(0, 4, 3)], axis=3)
-                          for r in range(0, 5, 2)], axis=2)
+    expected = np.einsum("ih,vlhwc,jw->vlijc", area_weights(13, height), expected,
+                         area_weights(11, width))
+    got = np.concatenate([np.concatenate([source.read(slice(r, min(r + 2, height)),
+                                                      slice(c, min(c + 3, width)))
+                                          for c in range(0, width, 3)], axis=3)
+                          for r in range(0, height, 2)], axis=2)
     np.testing.assert_allclose(got, expected, rtol=1e-6, atol=1e-6)
     with pytest.raises(ShapeError, match="exceeds the source's 13 x 11"):
         SceneSource(btf, views, lights, (14, 4))

@@ -120,6 +120,8 @@ def choose(trials: list[Trial], eps_target: float | None,
            budget_bytes: float | None) -> tuple[Trial, str]:
     """The trial a material takes and why: the fewest bytes meeting ``eps_target`` within
     ``budget_bytes``; without a target, the lowest eps within the budget."""
+    if not trials:
+        raise BtfclError("no auto candidate could be fitted to this material's data")
     affordable = [t for t in trials if budget_bytes is None or t.stored_bytes <= budget_bytes]
     if not affordable:
         cheapest = min(trials, key=_order)
@@ -142,8 +144,8 @@ def choose(trials: list[Trial], eps_target: float | None,
 
 def share_budget(choices: dict[str, Trial], trials: dict[str, list[Trial]],
                  budget_bytes: float) -> dict[str, Trial]:
-    """Meet a budget for several materials together: while the total is over it, move the
-    material whose next smaller candidate raises eps the least per byte saved."""
+    """Meet a budget for several materials together: while the total is over it, move one
+    material to a smaller candidate, the move that raises eps the least per byte saved."""
     chosen = dict(choices)
     while sum(t.stored_bytes for t in chosen.values()) > budget_bytes:
         best = None

@@ -17,9 +17,11 @@ from __future__ import annotations
 
 import json
 import shutil
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +42,7 @@ from btfcl.scene import auto
 from btfcl.scene.cache import Cache, digest_of, link_tree, software_digest
 from btfcl.scene.directions import restricted, used_indices
 from btfcl.scene.glsl import scene_library
-from btfcl.scene.manifest import Material, Scene, SceneError, Synthetic
+from btfcl.scene.manifest import MATERIAL_NAME, Material, Scene, SceneError, Synthetic
 from btfcl.scene.sources import scene_btf
 
 SCENE_FORMAT = "btfcl-scene"
@@ -105,27 +107,38 @@ class Step:
 
 
 class SceneBuild:
-    """Plans and runs the build of ``scene`` into ``output``.
+    """Plans the build of ``scene`` into ``output`` on construction; :meth:`run` does it.
 
-    ``fit(btf, model, options, log, progress)`` fits a model and returns its ModelOutput (the
-    default runs btfcl's fitters on ``runtime``); ``log`` receives progress lines.
+    ``device`` is the OpenCL device (as for ``btfcl --device``), opened only when something
+    is fitted or rendered; ``log`` receives progress lines.
     """
 
     def __init__(self, scene: Scene, output: str | Path, cache_dir: str | Path | None = None,
-                 runtime=None, log: Callable[[str], None] = print, progress: bool = False):
+                 device: str | None = None, log: Callable[[str], None] = print,
+                 progress: bool = False):
         self.start = time.perf_counter()
         self.scene = scene
         self.output = Path(output)
         _check_output(self.output)
         self.cache = Cache(cache_dir or self.output / CACHE_DIR)
-        self.runtime = runtime
+        self.device = device
         self.log = log
         self.progress = progress
         self.steps: list[Step] = []
         self._operations: dict[str, int] = {}
         self.plans = [self._plan(material) for material in scene.materials]
 
+    @cached_property
+    def runtime(self):
+        from btfcl.opencl import get_runtime
+
+        return get_runtime(self.device)
+
     # -- planning --------------------------------------------------------------------------
+
+    def _error(self, material: Material, message: str) -> SceneError:
+        return SceneError(f"{self.scene.path}:{material.line}: material {material.name!r}: "
+                          f"{message}")
 
     def _timed(self, material: str, name: str, note: str, start: float) -> None:
         self.steps.append(Step(material, name, time.perf_counter() - start, note))
@@ -147,15 +160,14 @@ class SceneBuild:
             note = f"{material.source.name} hashed"
         view_indices = used_indices(views, material.views)
         light_indices = used_indices(lights, material.lights)
-        for what, indices in (("views", view_indices), ("lights", light_indices)):
-            if len(indices) == 0:
-                raise SceneError(f"{self.scene.path}:{material.line}: material "
-                                 f"{material.name!r}: the {what} lie entirely below the horizon")
         resolution = material.resolution or size
         if resolution[0] > size[0] or resolution[1] > size[1]:
-            raise SceneError(f"{self.scene.path}:{material.line}: material {material.name!r}: "
-                             f"resolution {resolution[0]} x {resolution[1]} exceeds the "
-                             f"source's {size[0]} x {size[1]} texels")
+            raise self._error(material, f"resolution {resolution[0]} x {resolution[1]} exceeds "
+                              f"the source's {size[0]} x {size[1]} texels")
+        components = material.options.get("components", 0)
+        if material.model == "pca" and components > len(light_indices):
+            raise self._error(material, f"{components} PCA components, but the scene keeps "
+                              f"{len(light_indices)} measured lights; use at most that many")
         plan = MaterialPlan(material, views, lights, size, digest, view_indices, light_indices,
                             resolution)
         if material.model != "auto":
@@ -173,11 +185,13 @@ class SceneBuild:
         for p in self.plans:
             m = p.material
             used, full = p.samples
-            model = (f"auto ({len(auto.CANDIDATES)} candidates, "
-                     f"{'trials cached' if self.cache.has('trials', p.trials_key) else 'trials'}"
-                     ")" if m.model == "auto" else
-                     f"{auto.label(p.model, p.options)}"
-                     f" ({'cached' if self.cache.has('fits', p.fit_key) else 'fit'})")
+            if m.model == "auto":
+                trials = self.cache.has("trials", p.trials_key, ".json")
+                model = (f"auto ({len(auto.CANDIDATES)} candidates, "
+                         f"{'trials cached' if trials else 'trials'})")
+            else:
+                fitted = "cached" if self.cache.has("fits", p.fit_key) else "fit"
+                model = f"{auto.label(p.model, p.options)} ({fitted})"
             lines.append(
                 f"  {m.name}: {p.source_size[0]}x{p.source_size[1]} -> "
                 f"{p.resolution[0]}x{p.resolution[1]} texels, views {len(p.view_indices)}/"
@@ -221,30 +235,31 @@ class SceneBuild:
                 cost = shader_cost(manifest)
                 self._operations[key] = cost.tex(1) + cost.alu(1)
             except BtfclError as error:      # no glslangValidator: ties go by bytes alone
-                self.log(f"shader costs not counted ({error})")
+                if not any(v == 0 for v in self._operations.values()):
+                    self.log(f"shader costs not counted ({error})")
                 self._operations[key] = 0
         return self._operations[key]
 
     def _trials(self, plan: MaterialPlan, data: Callable[[], Btf]) -> list[auto.Trial]:
-        path = self.cache.path("trials", plan.trials_key)
+        path = self.cache.path("trials", plan.trials_key, ".json")
         if path.exists():
-            return [auto.Trial(**t) for t in json.loads((path / "trials.json").read_text())]
+            return [auto.Trial(**t) for t in json.loads(path.read_text())]
         start = time.perf_counter()
         self.log(f"{plan.material.name}: trial fits of {len(auto.CANDIDATES)} candidates")
         btf = data()
-        with atomic_output(path, directory=True) as temporary:
-            temporary.mkdir()
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=path.parent) as scratch:
 
             def fit(sample: Btf, model: str, options: dict):
-                folder = temporary / auto.label(model, options).replace(" ", "-")
+                folder = Path(scratch) / auto.label(model, options).replace(" ", "-")
                 write_model(self._fit(sample, model, options, quiet=True), folder)
                 manifest = read_manifest(folder)
                 return manifest, read_textures(folder, manifest)
 
             trials = auto.run_trials(btf, *plan.resolution, fit, self._shader_operations,
                                      self.log)
-            (temporary / "trials.json").write_text(
-                json.dumps([t.to_dict() for t in trials], indent=1))
+        with atomic_output(path) as temporary:
+            temporary.write_text(json.dumps([t.to_dict() for t in trials], indent=1))
         self._timed(plan.material.name, "trials", f"{len(trials)} candidates on a texel "
                     "subset", start)
         return trials
@@ -271,7 +286,8 @@ class SceneBuild:
         for plan in self.plans:
             if plan.material.name in choices:
                 chosen = choices[plan.material.name]
-                plan.model, plan.options = chosen.model, dict(chosen.options)
+                plan.model = chosen.model
+                plan.options = {**auto.fitter_defaults(chosen.model), **chosen.options}
 
     def run(self) -> dict:
         """Build the scene; returns the summary also written to ``scene.json``."""
@@ -285,28 +301,35 @@ class SceneBuild:
             return load
 
         self._choose({p.material.name: data_of(p) for p in self.plans})
+        # every fit lands in the cache before the output changes, so a failed build leaves
+        # the previous output as it was
+        for plan in self.plans:
+            name = plan.material.name
+            if self.cache.has("fits", plan.fit_key):
+                self.steps.append(Step(name, "fit", 0.0, "cached"))
+                continue
+            fit_start = time.perf_counter()
+            self.log(f"{name}: fitting {auto.label(plan.model, plan.options)}")
+            write_model(self._fit(data_of(plan)(), plan.model, plan.options),
+                        self.cache.path("fits", plan.fit_key))
+            loaded.pop(name, None)
+            self._timed(name, "fit", "", fit_start)
         previous = _previous_scene(self.output)
         entries = {}
         for plan in self.plans:
             name = plan.material.name
-            fitted = self.cache.path("fits", plan.fit_key)
-            if fitted.exists():
-                self.steps.append(Step(name, "fit", 0.0, "cached"))
-            else:
-                fit_start = time.perf_counter()
-                self.log(f"{name}: fitting {auto.label(plan.model, plan.options)}")
-                write_model(self._fit(data_of(plan)(), plan.model, plan.options), fitted)
-                self._timed(name, "fit", "", fit_start)
-            loaded.pop(name, None)
             target = self.output / "materials" / name
             if previous.get(name, {}).get("key") != plan.fit_key or not target.is_dir():
                 export_start = time.perf_counter()
-                link_tree(fitted, target)
+                link_tree(self.cache.path("fits", plan.fit_key), target)
                 self._timed(name, "export", "", export_start)
             entries[name] = self._entry(plan, read_manifest(target))
-        for name, entry in previous.items():
-            if name not in entries:
-                shutil.rmtree(self.output / entry["path"], ignore_errors=True)
+        for name in previous:
+            if name not in entries and MATERIAL_NAME.match(name):
+                shutil.rmtree(self.output / "materials" / name, ignore_errors=True)
+        warnings = self._over_budget(entries)
+        for line in warnings:
+            self.log(f"warning: {line}")
         models = {e["model"] for e in entries.values()}
         arrays = max([len(read_manifest(self.output / e["path"])["textures"]["eigen"]["files"])
                       for e in entries.values() if e["model"] == "pca"], default=1)
@@ -316,11 +339,28 @@ class SceneBuild:
         summary = {"format": SCENE_FORMAT, "schema_version": SCHEMA_VERSION,
                    "name": self.scene.name, "library": LIBRARY_FILE, "pca_arrays": arrays,
                    "materials": entries, "unused": list(self.scene.unused),
+                   "warnings": warnings,
                    "seconds": round(time.perf_counter() - self.start, 3),
                    "steps": [s.__dict__ for s in self.steps]}
         with atomic_output(self.output / SCENE_FILE) as temporary:
             temporary.write_text(json.dumps(summary, indent=1))
         return summary
+
+    def _over_budget(self, entries: dict) -> list[str]:
+        """Budgets the fitted textures exceed (auto predicts bytes from its trial fits, whose
+        texture precision may differ from the full fit's)."""
+        lines = []
+        automatic = [p.material for p in self.plans if p.material.model == "auto"]
+        for m in automatic:
+            stored = entries[m.name]["stored_bytes"]
+            if m.budget_mib is not None and stored > m.budget_mib * 2**20:
+                lines.append(f"{m.name}: {stored / 2**20:.3g} MiB of textures, over its budget "
+                             f"of {m.budget_mib:g} MiB")
+        total = sum(entries[m.name]["stored_bytes"] for m in automatic)
+        if self.scene.budget_mib is not None and total > self.scene.budget_mib * 2**20:
+            lines.append(f"the auto materials take {total / 2**20:.3g} MiB, over the scene's "
+                         f"budget of {self.scene.budget_mib:g} MiB")
+        return lines
 
     def _entry(self, plan: MaterialPlan, manifest: dict) -> dict:
         fit, storage = manifest["fit"], manifest["storage"]

@@ -51,7 +51,8 @@ def _stat_key(path: Path) -> list:
 
 
 class Cache:
-    """Folders of results under ``root``: ``fits/KEY``, ``sources/KEY.npz``, ``trials/KEY``."""
+    """Results under ``root``: model folders ``fits/KEY`` and trial tables
+    ``trials/KEY.json``."""
 
     def __init__(self, root: str | Path):
         self.root = Path(root)

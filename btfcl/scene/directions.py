@@ -55,8 +55,6 @@ def used_indices(directions: DirectionSet, usage: Directions) -> np.ndarray:
     queries = scene_directions(usage)
     if queries is None:
         return np.arange(len(directions))
-    if len(queries) == 0:            # a cone entirely below the horizon
-        return np.zeros(0, dtype=np.int64)
     tri = directions.triangulation
     exact, _ = tri.vertex_weights(queries)
     lookup, _ = tri.lookup_weights(queries)

@@ -27,7 +27,11 @@ MODEL_OPTIONS = {
     "rf": {"lobes", "starts", "iterations"}, "pca": {"components"},
     "lpca": {"components", "clusters", "training_texels", "iterations", "tolerance", "seed"},
 }
-_NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+# the ranges `btfcl fit` accepts
+OPTION_RANGES = {"lobes": (1, 4), "starts": (1, math.inf), "iterations": (1, math.inf),
+                 "components": (1, math.inf), "clusters": (1, math.inf),
+                 "training_texels": (0, math.inf), "seed": (0, math.inf)}
+MATERIAL_NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
 
 class SceneError(BtfclError):
@@ -56,13 +60,6 @@ class Directions:
     cone_deg: float = 90.0
     axis: tuple[float, float] = (0.0, 0.0)
     fixed: tuple[tuple[float, float], ...] = ()
-
-    def to_dict(self) -> dict:
-        if self.kind == "all":
-            return {"kind": "all"}
-        if self.kind == "cone":
-            return {"kind": "cone", "cone_deg": self.cone_deg, "axis": list(self.axis)}
-        return {"kind": "fixed", "fixed": [list(d) for d in self.fixed]}
 
 
 @dataclass(frozen=True)
@@ -132,7 +129,9 @@ def _angles(value, what: str) -> tuple[float, float]:
             or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)):
         raise ValueError(f"{what}: expected [theta, phi] in degrees, got {value!r}")
     theta, phi = float(value[0]), float(value[1])
-    if not (0.0 <= theta < 90.0) or not math.isfinite(phi):
+    if not (math.isfinite(theta) and math.isfinite(phi)):
+        raise ValueError(f"{what}: [{theta:g}, {phi:g}] is not finite")
+    if not 0.0 <= theta < 90.0:
         raise ValueError(f"{what}: theta {theta:g} degrees is outside the upper hemisphere "
                          "[0, 90)")
     return theta, phi
@@ -210,10 +209,14 @@ def _options(value, model: str) -> dict:
                          f"{', '.join(sorted(MODEL_OPTIONS[model]))}")
     for key, option in value.items():
         if key == "tolerance":
-            if not isinstance(option, (int, float)) or isinstance(option, bool) or option < 0:
-                raise ValueError(f"tolerance: expected a number >= 0, got {option!r}")
-        elif isinstance(option, bool) or not isinstance(option, int) or option < 0:
-            raise ValueError(f"{key}: expected a non-negative integer, got {option!r}")
+            if (not isinstance(option, (int, float)) or isinstance(option, bool)
+                    or not math.isfinite(option) or option < 0):
+                raise ValueError(f"tolerance: expected a finite number >= 0, got {option!r}")
+            continue
+        low, high = OPTION_RANGES[key]
+        if isinstance(option, bool) or not isinstance(option, int) or not low <= option <= high:
+            raise ValueError(f"{key}: expected an integer from {low} to "
+                             f"{'any' if high == math.inf else high}, got {option!r}")
     return dict(value)
 
 
@@ -262,9 +265,14 @@ def _material(entry, index: int, base: Path, where: _Locator) -> Material:
 
 
 def _name(value) -> str:
-    if not isinstance(value, str) or not _NAME.match(value):
+    if not isinstance(value, str) or not MATERIAL_NAME.match(value):
         raise ValueError(f"expected 1 to 64 letters, digits, '_' or '-', got {value!r}")
     return value
+
+
+def _file_name(path: Path) -> str:
+    """The scene's name from its file name, made valid."""
+    return re.sub(r"[^A-Za-z0-9_-]", "-", path.stem)[:64] or "scene"
 
 
 def _choice(value, choices: tuple[str, ...]) -> str:
@@ -302,13 +310,15 @@ def read_scene(path: str | Path) -> Scene:
         raise SceneError(f"{path}: the scene lists no [[materials]]")
     defaults = {}
     try:
-        name = _name(header.get("name", path.stem))
-        for key in ("eps_target", "budget_mib"):
-            if key in header:
-                defaults[key] = float(_positive(header[key], key))
+        name = _name(header["name"]) if "name" in header else _file_name(path)
     except ValueError as error:
-        key = next(k for k in ("name", "eps_target", "budget_mib") if k in header)
-        raise where.error(str(error), key) from None
+        raise where.error(str(error), "name") from None
+    for key in ("eps_target", "budget_mib"):
+        if key in header:
+            try:
+                defaults[key] = float(_positive(header[key], key))
+            except ValueError as error:
+                raise where.error(str(error), key) from None
     materials = [_material(entry, i, path.parent, where) for i, entry in enumerate(entries)]
     names = [m.name for m in materials]
     for i, material in enumerate(materials):

@@ -49,10 +49,12 @@ def format_summary(summary: dict) -> str:
             f"{m['views'][0]}/{m['views'][1]} | {m['lights'][0]}/{m['lights'][1]} | "
             f"{m['eps_avg']:.4f} / {m['eps_min']:.4f} / {m['eps_max']:.4f} | "
             f"{m['stored_bytes'] / 2**20:.2f} |")
-    lines += ["", "eps is measured on the directions and at the resolution the scene uses.",
+    lines += ["", "eps: at the resolution the scene uses, over the measured directions its "
+              "directions are blended from.",
               "", "steps:"]
     for name in summary["materials"]:
         lines.append(f"  {name}: {_steps(summary, name)}")
+    lines += [f"warning: {line}" for line in summary.get("warnings", [])]
     skipped = skipped_lines(summary)
     if skipped:
         lines += ["skipped:", *skipped]

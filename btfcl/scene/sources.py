@@ -1,6 +1,6 @@
 """Texel sources that give a fitter only what a scene uses: some measured directions, a lower
-resolution (area-filtered, before fitting), luminance instead of colour. Each reads its
-input tile by tile, so a large BTF is never held in memory whole."""
+resolution (area-filtered, before fitting), luminance instead of colour. The input is read
+in blocks of bounded size, so a large BTF is never held in memory whole."""
 
 from __future__ import annotations
 
@@ -10,6 +10,8 @@ from btfcl.btf import Btf
 from btfcl.colorspace import LUMINANCE_WEIGHTS
 from btfcl.directions import DirectionSet
 from btfcl.errors import ShapeError
+
+READ_BYTES = 64 * 2**20     # float32 bytes of source read at a time
 
 
 def area_weights(source: int, target: int) -> np.ndarray:
@@ -45,19 +47,36 @@ class SceneSource:
     def shape(self) -> tuple[int, int, int, int, int]:
         return self._shape
 
+    def _part(self, rows: slice, cols: slice) -> np.ndarray:
+        """Source texels (rows, cols) at the kept directions, (v, l, h, w, 3) float32."""
+        part = self.btf.read(rows, cols)[self.views][:, self.lights]
+        if self.luminance:
+            part = np.repeat(part @ LUMINANCE_WEIGHTS.astype(np.float32), 3).reshape(part.shape)
+        return part
+
     def read(self, rows: slice, cols: slice) -> np.ndarray:
         wr, wc = self.row_weights[rows], self.col_weights[cols]
         used_rows, used_cols = np.flatnonzero(wr.any(axis=0)), np.flatnonzero(wc.any(axis=0))
-        source_rows = slice(int(used_rows[0]), int(used_rows[-1]) + 1)
-        source_cols = slice(int(used_cols[0]), int(used_cols[-1]) + 1)
-        tile = self.btf.read(source_rows, source_cols)[self.views][:, self.lights]
-        if self.luminance:
-            tile = np.repeat(tile @ LUMINANCE_WEIGHTS.astype(np.float32), 3).reshape(tile.shape)
-        if self._shape[2:4] == self.btf.shape[2:4]:             # full resolution
-            return np.ascontiguousarray(tile, dtype=np.float32)
-        filtered = np.einsum("ih,vlhwc,jw->vlijc", wr[:, source_rows], tile.astype(np.float64),
-                             wc[:, source_cols], optimize=True)
-        return filtered.astype(np.float32)
+        first_row, last_row = int(used_rows[0]), int(used_rows[-1]) + 1
+        first_col, last_col = int(used_cols[0]), int(used_cols[-1]) + 1
+        # the source is read in blocks of at most READ_BYTES: it has all V x L directions
+        per_texel = self.btf.shape[0] * self.btf.shape[1] * 3 * 4
+        block_cols = max(1, min(last_col - first_col, READ_BYTES // per_texel))
+        block_rows = max(1, READ_BYTES // (per_texel * block_cols))
+        identity = self._shape[2:4] == self.btf.shape[2:4]       # full resolution: copies
+        out = np.zeros((*self._shape[:2], wr.shape[0], wc.shape[0], 3),
+                       np.float32 if identity else np.float64)
+        for r0 in range(first_row, last_row, block_rows):
+            r1 = min(r0 + block_rows, last_row)
+            for c0 in range(first_col, last_col, block_cols):
+                c1 = min(c0 + block_cols, last_col)
+                part = self._part(slice(r0, r1), slice(c0, c1))
+                if identity:
+                    out[:, :, r0 - first_row:r1 - first_row, c0 - first_col:c1 - first_col] = part
+                    continue
+                out += np.einsum("ih,vlhwc,jw->vlijc", wr[:, r0:r1], part.astype(np.float64),
+                                 wc[:, c0:c1], optimize=True)
+        return out.astype(np.float32, copy=False)
 
 
 def scene_btf(btf: Btf, views: DirectionSet, view_indices: np.ndarray, lights: DirectionSet,
