@@ -331,8 +331,9 @@ def convert(ctx: click.Context, source: Path, target: Path, half: bool) -> None:
               help="Output folder: scene.json, scene.glsl, materials/ (rebuilt in place).")
 @click.option("--cache", "cache_dir", type=click.Path(path_type=Path), default=None,
               help="Cache folder of fits and trials (default: OUTPUT/.cache).")
-@click.option("--plan-only", is_flag=True, help="Print the plan and stop.")
-@click.option("--json", "as_json", is_flag=True, help="Print the build summary as JSON.")
+@click.option("--plan-only", is_flag=True, help="Print the plan and stop (nothing is fitted).")
+@click.option("--json", "as_json", is_flag=True,
+              help="Print the build summary (scene.json's content), or the plan, as JSON.")
 @click.pass_context
 def build(ctx: click.Context, manifest: Path, output: Path, cache_dir: Path | None,
           plan_only: bool, as_json: bool) -> None:
@@ -346,10 +347,12 @@ def build(ctx: click.Context, manifest: Path, output: Path, cache_dir: Path | No
     log = (lambda line: None) if quiet else (lambda line: click.echo(line, err=True))
     builder = SceneBuild(read_scene(manifest), output, cache_dir, ctx.obj["device"], log,
                          _progress(ctx))
+    if plan_only:
+        click.echo(json.dumps(builder.plan_summary(), indent=2) if as_json
+                   else "\n".join(builder.plan_lines()))
+        return
     if not as_json:
         click.echo("\n".join(builder.plan_lines()))
-    if plan_only:
-        return
     summary = builder.run()
     click.echo(json.dumps(summary, indent=2) if as_json else format_summary(summary))
 

@@ -118,7 +118,8 @@ def test_a_rebuild_with_nothing_changed_fits_nothing(built, tmp_path):
     folder, output, summary = built
     again = quiet_build(read_scene(folder / "scene.toml"), output).run()
     assert set(fit_steps(again).values()) == {"cached"}
-    assert not [s for s in again["steps"] if s["name"] in ("render", "trials", "export")]
+    assert not [s for s in again["steps"] if s["name"] in ("render", "export")]
+    assert [s["note"] for s in again["steps"] if s["name"] == "trials"] == ["cached"]
     assert {n: m["key"] for n, m in again["materials"].items()} == \
         {n: m["key"] for n, m in summary["materials"].items()}
 
@@ -267,6 +268,10 @@ def test_the_command_line_prints_plan_steps_and_skips(built, tmp_path):
     plan = CliRunner().invoke(main, ["build", str(folder / "scene.toml"), "-o", str(copy),
                                      "--plan-only"])
     assert plan.exit_code == 0 and "cached" in plan.output and "steps:" not in plan.output
+    as_json = CliRunner().invoke(main, ["build", str(folder / "scene.toml"), "-o", str(copy),
+                                        "--plan-only", "--json"])
+    planned = json.loads(as_json.output)["materials"]
+    assert planned["tiles"]["cached"] and planned["tiles"]["lights"][0] < 81
     bad = folder / "bad.toml"
     bad.write_text(SCENE.replace('model = "laf"', 'model = "lafx"'))
     failed = CliRunner().invoke(main, ["build", str(bad), "-o", str(tmp_path / "x")])

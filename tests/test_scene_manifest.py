@@ -119,7 +119,7 @@ def test_the_scene_name_defaults_to_the_file_name(tmp_path):
 
 
 def test_syntax_errors_and_empty_scenes_are_refused(tmp_path):
-    with pytest.raises(Exception, match=r"scene\.toml: .*line 2"):
+    with pytest.raises(Exception, match=r"scene\.toml:2:\d+: TOML syntax: Invalid value"):
         read_scene(write(tmp_path, "[scene]\nname = \n"))
     with pytest.raises(Exception, match="lists no \\[\\[materials\\]\\]"):
         read_scene(write(tmp_path, "[scene]\nname = \"x\"\n"))

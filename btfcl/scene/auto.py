@@ -166,13 +166,14 @@ def share_budget(choices: dict[str, Trial], trials: dict[str, list[Trial]],
 
 
 def run_trials(btf: Btf, height: int, width: int, fit: Callable[..., tuple[dict, dict]],
-               count_operations: Callable[[dict], int], log: Callable[[str], None],
-               seed: int = 0) -> list[Trial]:
+               count_operations: Callable[[dict], int],
+               seed: int = 0) -> tuple[list[Trial], dict[str, str]]:
     """Fit every candidate to a texel subset of ``btf``; ``fit(sample, model, options)``
     returns the fit's (manifest, textures), ``count_operations(manifest)`` its shader cost.
-    Candidates the data cannot take (more PCA components than lights, say) are left out."""
+    Candidates the data cannot take (more PCA components than lights, say) are left out;
+    returns the trials and, per left-out candidate's label, why."""
     samples: dict[int, Btf] = {}
-    trials = []
+    trials, left_out = [], {}
     for model, options in CANDIDATES:
         count = TRIAL_TEXELS[model]
         if count not in samples:
@@ -180,8 +181,8 @@ def run_trials(btf: Btf, height: int, width: int, fit: Callable[..., tuple[dict,
         try:
             manifest, textures = fit(samples[count], model, options)
         except BtfclError as error:
-            log(f"  {label(model, options)} left out: {error}")
+            left_out[label(model, options)] = str(error)
             continue
         trials.append(Trial(model, dict(options), float(manifest["fit"]["eps_avg"]),
                             bytes_at(textures, height, width), count_operations(manifest)))
-    return trials
+    return trials, left_out

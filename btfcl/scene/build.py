@@ -69,6 +69,7 @@ class MaterialPlan:
     options: dict = field(default_factory=dict)
     reason: str = ""
     trials: list[auto.Trial] = field(default_factory=list)
+    left_out: dict[str, str] = field(default_factory=dict)    # auto candidates, and why
 
     @property
     def scene_part(self) -> dict:
@@ -150,11 +151,20 @@ class SceneBuild:
             views = lights = named(spec.directions)
             size = (spec.size, spec.size)
             digest = digest_of({"synthetic": spec.__dict__, "software": software_digest()})
-            note = f"synthetic {spec.name} {spec.size}^2 (rendered only if a fit needs it)"
+            from btfcl.synth import check_size
+
+            try:
+                check_size(spec.size)
+            except BtfclError as error:
+                raise self._error(material, f"source: {error}") from None
+            note = f"synthetic {spec.name} {spec.size}^2, rendered only if a fit needs it"
         else:
             from btfcl.io import open_btf
 
-            btf = open_btf(material.source)
+            try:
+                btf = open_btf(material.source)
+            except BtfclError as error:
+                raise self._error(material, f"source: {error}") from None
             views, lights, size = btf.views, btf.lights, (btf.height, btf.width)
             digest = self.cache.file_digest(material.source)
             note = f"{material.source.name} hashed"
@@ -176,6 +186,21 @@ class SceneBuild:
             plan.reason = "given"
         self._timed(material.name, "plan", note, start)
         return plan
+
+    def plan_summary(self) -> dict:
+        """The plan as JSON-ready data: per material what is kept and the cache's state."""
+        materials = {}
+        for p in self.plans:
+            cached = (self.cache.has("trials", p.trials_key, ".json") if p.material.model ==
+                      "auto" else self.cache.has("fits", p.fit_key))
+            materials[p.material.name] = {
+                "source_size": list(p.source_size), "resolution": list(p.resolution),
+                "views": [len(p.view_indices), len(p.views)],
+                "lights": [len(p.light_indices), len(p.lights)],
+                "colour": p.material.colour, "samples": list(p.samples),
+                "model": p.material.model, "options": p.options, "cached": cached}
+        return {"scene": self.scene.name, "output": str(self.output),
+                "materials": materials, "unused": list(self.scene.unused)}
 
     def plan_lines(self) -> list[str]:
         """The plan as a person reads it: per material what is kept and what will be done."""
@@ -240,13 +265,18 @@ class SceneBuild:
                 self._operations[key] = 0
         return self._operations[key]
 
-    def _trials(self, plan: MaterialPlan, data: Callable[[], Btf]) -> list[auto.Trial]:
+    def _trials(self, plan: MaterialPlan, data: Callable[[], Btf]) -> None:
+        """Run (or read from the cache) the material's trials into ``plan``."""
         path = self.cache.path("trials", plan.trials_key, ".json")
         if path.exists():
-            return [auto.Trial(**t) for t in json.loads(path.read_text())]
-        start = time.perf_counter()
+            stored = json.loads(path.read_text())
+            plan.trials = [auto.Trial(**t) for t in stored["trials"]]
+            plan.left_out = stored["left_out"]
+            self.steps.append(Step(plan.material.name, "trials", 0.0, "cached"))
+            return
         self.log(f"{plan.material.name}: trial fits of {len(auto.CANDIDATES)} candidates")
         btf = data()
+        start = time.perf_counter()
         path.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=path.parent) as scratch:
 
@@ -256,13 +286,15 @@ class SceneBuild:
                 manifest = read_manifest(folder)
                 return manifest, read_textures(folder, manifest)
 
-            trials = auto.run_trials(btf, *plan.resolution, fit, self._shader_operations,
-                                     self.log)
+            plan.trials, plan.left_out = auto.run_trials(btf, *plan.resolution, fit,
+                                                         self._shader_operations)
+        for name, reason in plan.left_out.items():
+            self.log(f"  {name} left out: {reason}")
         with atomic_output(path) as temporary:
-            temporary.write_text(json.dumps([t.to_dict() for t in trials], indent=1))
-        self._timed(plan.material.name, "trials", f"{len(trials)} candidates on a texel "
+            temporary.write_text(json.dumps({"trials": [t.to_dict() for t in plan.trials],
+                                             "left_out": plan.left_out}, indent=1))
+        self._timed(plan.material.name, "trials", f"{len(plan.trials)} candidates on a texel "
                     "subset", start)
-        return trials
 
     def _choose(self, data: dict[str, Callable[[], Btf]]) -> None:
         """Settle every auto material's model: per material, then the scene's budget."""
@@ -272,7 +304,8 @@ class SceneBuild:
             m = plan.material
             if m.model != "auto":
                 continue
-            plan.trials = tried[m.name] = self._trials(plan, data[m.name])
+            self._trials(plan, data[m.name])
+            tried[m.name] = plan.trials
             budget = None if m.budget_mib is None else m.budget_mib * 2**20
             choices[m.name], plan.reason = auto.choose(plan.trials, m.eps_target, budget)
         if self.scene.budget_mib is not None and choices:
@@ -308,9 +341,10 @@ class SceneBuild:
             if self.cache.has("fits", plan.fit_key):
                 self.steps.append(Step(name, "fit", 0.0, "cached"))
                 continue
-            fit_start = time.perf_counter()
             self.log(f"{name}: fitting {auto.label(plan.model, plan.options)}")
-            write_model(self._fit(data_of(plan)(), plan.model, plan.options),
+            data = data_of(plan)()
+            fit_start = time.perf_counter()
+            write_model(self._fit(data, plan.model, plan.options),
                         self.cache.path("fits", plan.fit_key))
             loaded.pop(name, None)
             self._timed(name, "fit", "", fit_start)
@@ -375,7 +409,7 @@ class SceneBuild:
                 "eps_avg": fit["eps_avg"], "eps_min": fit["eps_min"],
                 "eps_max": fit["eps_max"], "stored_bytes": storage["stored_bytes"],
                 "fit_seconds": round(sum(fit["seconds"].values()), 3),
-                "trials": [t.to_dict() for t in plan.trials]}
+                "trials": [t.to_dict() for t in plan.trials], "left_out": plan.left_out}
 
 
 def runtime_only(output: ModelOutput) -> ModelOutput:

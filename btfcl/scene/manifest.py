@@ -188,10 +188,12 @@ def _source(value, base: Path) -> Path | Synthetic:
 
 
 def _resolution(value) -> tuple[int, int]:
-    if isinstance(value, list) and len(value) == 2:
+    if isinstance(value, list):
+        if len(value) != 2:
+            raise ValueError(f"expected N or [height, width], got {value!r}")
         return (int(_positive(value[0], "height", integer=True)),
                 int(_positive(value[1], "width", integer=True)))
-    size = int(_positive(value, "resolution", integer=True))
+    size = int(_positive(value, "resolution (N or [height, width])", integer=True))
     return size, size
 
 
@@ -293,7 +295,10 @@ def read_scene(path: str | Path) -> Scene:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
-        raise SceneError(f"{path}: {error}") from None
+        at = re.search(r"\(at line (\d+), column (\d+)\)", str(error))
+        where = f"{path}:{at.group(1)}:{at.group(2)}" if at else str(path)
+        message = re.sub(r"\s*\(at line \d+, column \d+\)", "", str(error))
+        raise SceneError(f"{where}: TOML syntax: {message}") from None
     where = _Locator(path, text)
     unknown = sorted(set(data) - {"scene", "materials"})
     if unknown:

@@ -25,13 +25,19 @@ def skipped_lines(summary: dict) -> list[str]:
         for what in ("views", "lights"):
             kept, total = m[what]
             if kept < total:
-                parts.append(f"{what} {kept} of {total}")
+                parts.append(f"{total - kept} of {total} measured {what} dropped")
         if used < full:
-            parts.append(f"fitted {used / full:.2%} of the values")
-        if m["trials"]:
-            parts.append(f"auto tried {len(m['trials'])} settings on a texel subset, fitted 1")
-        if any(s["material"] == name and s["name"] == "fit" and s["note"] == "cached"
-               for s in summary["steps"]):
+            parts.append(f"the fit sees {used / full:.2%} of the source's values")
+        notes = {s["name"]: s["note"] for s in summary["steps"] if s["material"] == name}
+        if notes.get("trials") == "cached":
+            parts.append("auto's trials reused from the cache")
+        elif m["trials"]:
+            parts.append(f"auto tried {len(m['trials'])} settings on a texel subset and fitted "
+                         "one")
+        if m["left_out"]:
+            parts.append("left out " + ", ".join(f"{label} ({reason})"
+                                                 for label, reason in m["left_out"].items()))
+        if notes.get("fit") == "cached":
             parts.append(f"fit reused from the cache (it took {m['fit_seconds']:.1f} s)")
         if parts:
             lines.append(f"  {name}: " + "; ".join(parts))
