@@ -122,12 +122,13 @@ def _table(manifest: Path, title: str, scratch: Path) -> list[str]:
 
 
 def section(quick: bool, pages: Path) -> list[str]:
-    """Markdown lines of the scene-build benchmark (quick: the example at half size)."""
+    """Markdown lines of the scene-build benchmark (quick: the example at a quarter size)."""
     with tempfile.TemporaryDirectory() as scratch:
         manifest, title = EXAMPLE, "`examples/scene/scene.toml`"
         if quick:
-            text = EXAMPLE.read_text().replace("size = 64", "size = 32")
-            text = text.replace("resolution = 32", "resolution = 16")
+            text = EXAMPLE.read_text().replace("size = 64", "size = 16")
+            text = text.replace("resolution = 32", "resolution = 8")
+            text = text.replace("resolution = 16", "resolution = 8")
             manifest = _write(Path(scratch) / "scene.toml", text)
-            title += " at half size (sources 32², used at 16²)"
+            title += " at a quarter size (sources 16², used at 8²)"
         return _table(manifest, title, Path(scratch))
