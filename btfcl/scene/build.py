@@ -127,6 +127,7 @@ class SceneBuild:
         self.progress = progress
         self.steps: list[Step] = []
         self._operations: dict[str, int] = {}
+        self._data: dict[str, Btf] = {}
         self.plans = [self._plan(material) for material in scene.materials]
 
     @cached_property
@@ -187,18 +188,22 @@ class SceneBuild:
         self._timed(material.name, "plan", note, start)
         return plan
 
+    def _cached(self, plan: MaterialPlan) -> bool:
+        """Whether the cache holds the material's trials (auto) or its fit."""
+        if plan.material.model == "auto":
+            return self.cache.has("trials", plan.trials_key, ".json")
+        return self.cache.has("fits", plan.fit_key)
+
     def plan_summary(self) -> dict:
         """The plan as JSON-ready data: per material what is kept and the cache's state."""
         materials = {}
         for p in self.plans:
-            cached = (self.cache.has("trials", p.trials_key, ".json") if p.material.model ==
-                      "auto" else self.cache.has("fits", p.fit_key))
             materials[p.material.name] = {
                 "source_size": list(p.source_size), "resolution": list(p.resolution),
                 "views": [len(p.view_indices), len(p.views)],
                 "lights": [len(p.light_indices), len(p.lights)],
                 "colour": p.material.colour, "samples": list(p.samples),
-                "model": p.material.model, "options": p.options, "cached": cached}
+                "model": p.material.model, "options": p.options, "cached": self._cached(p)}
         return {"scene": self.scene.name, "output": str(self.output),
                 "materials": materials, "unused": list(self.scene.unused)}
 
@@ -211,12 +216,11 @@ class SceneBuild:
             m = p.material
             used, full = p.samples
             if m.model == "auto":
-                trials = self.cache.has("trials", p.trials_key, ".json")
                 model = (f"auto ({len(auto.CANDIDATES)} candidates, "
-                         f"{'trials cached' if trials else 'trials'})")
+                         f"{'trials cached' if self._cached(p) else 'trials'})")
             else:
-                fitted = "cached" if self.cache.has("fits", p.fit_key) else "fit"
-                model = f"{auto.label(p.model, p.options)} ({fitted})"
+                model = (f"{auto.label(p.model, p.options)} "
+                         f"({'cached' if self._cached(p) else 'fit'})")
             lines.append(
                 f"  {m.name}: {p.source_size[0]}x{p.source_size[1]} -> "
                 f"{p.resolution[0]}x{p.resolution[1]} texels, views {len(p.view_indices)}/"
@@ -265,7 +269,13 @@ class SceneBuild:
                 self._operations[key] = 0
         return self._operations[key]
 
-    def _trials(self, plan: MaterialPlan, data: Callable[[], Btf]) -> None:
+    def _loaded(self, plan: MaterialPlan) -> Btf:
+        """The scene data of a material, prepared once for its trials and its fit."""
+        if plan.material.name not in self._data:
+            self._data[plan.material.name] = self.scene_data(plan)
+        return self._data[plan.material.name]
+
+    def _trials(self, plan: MaterialPlan) -> None:
         """Run (or read from the cache) the material's trials into ``plan``."""
         path = self.cache.path("trials", plan.trials_key, ".json")
         if path.exists():
@@ -275,7 +285,7 @@ class SceneBuild:
             self.steps.append(Step(plan.material.name, "trials", 0.0, "cached"))
             return
         self.log(f"{plan.material.name}: trial fits of {len(auto.CANDIDATES)} candidates")
-        btf = data()
+        btf = self._loaded(plan)
         start = time.perf_counter()
         path.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=path.parent) as scratch:
@@ -296,7 +306,7 @@ class SceneBuild:
         self._timed(plan.material.name, "trials", f"{len(plan.trials)} candidates on a texel "
                     "subset", start)
 
-    def _choose(self, data: dict[str, Callable[[], Btf]]) -> None:
+    def _choose(self) -> None:
         """Settle every auto material's model: per material, then the scene's budget."""
         choices: dict[str, auto.Trial] = {}
         tried: dict[str, list[auto.Trial]] = {}
@@ -304,7 +314,7 @@ class SceneBuild:
             m = plan.material
             if m.model != "auto":
                 continue
-            self._trials(plan, data[m.name])
+            self._trials(plan)
             tried[m.name] = plan.trials
             budget = None if m.budget_mib is None else m.budget_mib * 2**20
             choices[m.name], plan.reason = auto.choose(plan.trials, m.eps_target, budget)
@@ -324,16 +334,7 @@ class SceneBuild:
 
     def run(self) -> dict:
         """Build the scene; returns the summary also written to ``scene.json``."""
-        loaded: dict[str, Btf] = {}
-
-        def data_of(plan: MaterialPlan) -> Callable[[], Btf]:
-            def load() -> Btf:
-                if plan.material.name not in loaded:
-                    loaded[plan.material.name] = self.scene_data(plan)
-                return loaded[plan.material.name]
-            return load
-
-        self._choose({p.material.name: data_of(p) for p in self.plans})
+        self._choose()
         # every fit lands in the cache before the output changes, so a failed build leaves
         # the previous output as it was
         for plan in self.plans:
@@ -342,11 +343,11 @@ class SceneBuild:
                 self.steps.append(Step(name, "fit", 0.0, "cached"))
                 continue
             self.log(f"{name}: fitting {auto.label(plan.model, plan.options)}")
-            data = data_of(plan)()
+            data = self._loaded(plan)
             fit_start = time.perf_counter()
             write_model(self._fit(data, plan.model, plan.options),
                         self.cache.path("fits", plan.fit_key))
-            loaded.pop(name, None)
+            self._data.pop(name, None)
             self._timed(name, "fit", "", fit_start)
         previous = _previous_scene(self.output)
         entries = {}
