@@ -173,3 +173,24 @@ def test_directions_json_errors_and_cosine_flag(rng, tmp_path):
     (folder / "directions.json").write_text("{")
     with pytest.raises(FormatError, match="not valid JSON"):
         open_btf(folder)
+
+
+def test_a_zip_entry_without_a_name_is_a_clear_error(tmp_path):
+    """A damaged central directory whose entry has an empty name (ZipInfo.is_dir would raise
+    IndexError on it) reads as an archive without images."""
+    import struct
+
+    path = tmp_path / "damaged.zip"
+    with zipfile.ZipFile(path, "w") as archive:
+        archive.writestr("tv000_pv000_tl000_pl000.png", b"not an image")
+    data = bytearray(path.read_bytes())
+    entry = data.rfind(b"PK\x01\x02")
+    length = struct.unpack_from("<H", data, entry + 28)[0]
+    data[entry + 28:entry + 30] = struct.pack("<H", 0)
+    del data[entry + 46:entry + 46 + length]
+    end = data.rfind(b"PK\x05\x06")
+    size = struct.unpack_from("<I", data, end + 12)[0]
+    data[end + 12:end + 16] = struct.pack("<I", size - length)
+    path.write_bytes(data)
+    with pytest.raises(FormatError, match="damaged.zip"):
+        open_btf(path)

@@ -72,7 +72,10 @@ class _Collection:
                 self._zip = zipfile.ZipFile(path)
             except DAMAGED_FILE_ERRORS as error:
                 raise FormatError(f"{path}: not a readable zip archive ({error})") from None
-            self.names = sorted(i.filename for i in self._zip.infolist() if not i.is_dir())
+            # a damaged central directory can hold an entry with an empty name, on which
+            # ZipInfo.is_dir raises IndexError
+            self.names = sorted(i.filename for i in self._zip.infolist()
+                                if i.filename and not i.is_dir())
         self.names = [n for n in self.names if not _hidden(n)]
 
     def read(self, name: str) -> bytes:
