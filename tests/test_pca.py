@@ -101,8 +101,10 @@ def test_render_interpolates_between_measured_directions(rng, tmp_path):
     model = load_model(tmp_path / "m")
     measured = model.measured(slice(0, 7), slice(0, 11))
     v, li = 2, 4
+    # at a measured pair the blend is that pair, up to the stored float32 vertex coordinates
+    # (weights of ~1e-7 on its neighbours), the same bound as inside a triangle below
     np.testing.assert_allclose(model.render(model.views.vectors[v], model.lights.vectors[li]),
-                               measured[v, li], atol=1e-6)
+                               measured[v, li], atol=1e-5)
     # directions well inside a triangle (barycentric weights >= 0.2, far more than the lookup
     # texture's cell from every edge): the blend is the exact barycentric one, up to the
     # stored float32 vertex coordinates
