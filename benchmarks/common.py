@@ -13,7 +13,7 @@ from importlib.metadata import version
 from pathlib import Path
 from typing import NamedTuple
 
-from btfcl.opencl import get_runtime
+from btfcl.compute.device import get_device
 
 
 def timed(function, *args, **kwargs):
@@ -68,7 +68,7 @@ def _processor() -> str:
 
 
 def _renderer() -> str:
-    from btfcl.runtime import standalone_context
+    from btfcl.glsl.host import standalone_context
 
     ctx = standalone_context()
     try:
@@ -86,11 +86,11 @@ def _tool_version(command: list[str]) -> str:
 
 
 def machine_lines() -> list[str]:
-    runtime = get_runtime()
+    device = get_device()
     return [
         f"- machine: {_processor()}, {os.cpu_count()} cores, "
         f"Python {platform.python_version()}",
-        f"- OpenCL device: {runtime.info.label} ({runtime.info.version})",
+        f"- OpenCL device: {device.info.label} ({device.info.version})",
         f"- versions: btfcl {version('btfcl')}, numpy {version('numpy')}, "
         f"scipy {version('scipy')}, pyopencl {version('pyopencl')}, zarr {version('zarr')}, "
         f"colour-science {version('colour-science')}, moderngl {version('moderngl')}",

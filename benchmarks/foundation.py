@@ -9,21 +9,21 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.common import timed
-from btfcl.directions import ubo2003, ubo2014
+from btfcl.compute.device import get_device
+from btfcl.core.directions import ubo2003, ubo2014
+from btfcl.core.metrics import evaluate
 from btfcl.io import open_btf, save_btf
 from btfcl.io.store import StoreWriter
-from btfcl.materials import material_maps, material_names
-from btfcl.metrics import evaluate
-from btfcl.opencl import get_runtime
-from btfcl.synth import provenance, render_views, synthesize
+from btfcl.synth.materials import material_maps, material_names
+from btfcl.synth.render import provenance, render_views, synthesize
 
 
 def section(quick: bool, pages: Path) -> list[str]:
     """Markdown lines (for a page in the folder ``pages``) of the foundation benchmarks."""
-    runtime = get_runtime()
+    device = get_device()
     sizes = (32,) if quick else (64, 128, 256)
     d = ubo2003()
-    synthesize("stone", 8, runtime=runtime)        # build the program outside the timings
+    synthesize("stone", 8, device=device)        # build the program outside the timings
     lines = ["## Synthetic rendering (`btfcl synth`), UBO2003 sampling", "",
              "Rendered into a chunked store (streamed view by view, as `btfcl synth -o "
              "X.zarr` does).", "",
@@ -35,14 +35,14 @@ def section(quick: bool, pages: Path) -> list[str]:
                 shape = (81, 81, size, size, 3)
                 start = time.perf_counter()
                 with StoreWriter(path, shape, d, d, provenance=provenance(name, size, 0)) as w:
-                    render_views(material_maps(name), size, d, d, w.write_view, runtime)
+                    render_views(material_maps(name), size, d, d, w.write_view, device)
                 seconds = time.perf_counter() - start
                 samples = 81 * 81 * size * size
                 lines.append(f"| {name} | {size}² | {samples:.3g} | {seconds:.1f} | "
                              f"{samples / seconds:.3g} |")
         d14 = ubo2014()
         size = sizes[0]
-        _, seconds = timed(synthesize, "stone", size, d14, d14, runtime=runtime)
+        _, seconds = timed(synthesize, "stone", size, d14, d14, device=device)
         samples = 151 * 151 * size * size
         lines += [f"| stone (UBO2014, 151 x 151) | {size}² | {samples:.3g} | {seconds:.1f} | "
                   f"{samples / seconds:.3g} |", ""]
@@ -61,7 +61,7 @@ def section(quick: bool, pages: Path) -> list[str]:
         report, full_s = timed(evaluate, store, store)
         lines.append(f"| `btfcl eval` with CIEDE2000 on {report.ciede2000_samples:.3g} samples "
                      f"| {full_s:.1f} | {store.nbytes / 2**30 / full_s:.2f} |")
-        small = synthesize("stone", sizes[0], runtime=runtime)
+        small = synthesize("stone", sizes[0], device=device)
         _, npz_s = timed(save_btf, small, Path(scratch) / "s.npz")
         _, exr_s = timed(save_btf, small, Path(scratch) / "s_exr", half=True)
         lines += [f"| write {sizes[0]}² as npz | {npz_s:.2f} | "

@@ -11,7 +11,7 @@ import numpy as np
 
 from benchmarks.common import run_measured, timed
 from btfcl.models import lpca, lpca_reference, pca, pca_reference
-from btfcl.synth import synthesize
+from btfcl.synth.render import synthesize
 
 PAPER_TIME = {"pca": "a few minutes", "lpca": "one to two hours"}
 

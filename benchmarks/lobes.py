@@ -11,14 +11,14 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from benchmarks.common import run_measured, timed
-from btfcl import lm_reference
-from btfcl.lm import LmOptions
+from btfcl.cli.summary import format_lm
+from btfcl.compute import lm_reference
+from btfcl.compute.device import get_device
+from btfcl.compute.lm import LmOptions
 from btfcl.models.base import planar_tile
 from btfcl.models.laf import START_ITERATIONS, LafFitter
 from btfcl.models.lobes import best_of, luminance, normalisation, starting_lobes
-from btfcl.opencl import get_runtime
-from btfcl.summary import format_lm
-from btfcl.synth import synthesize
+from btfcl.synth.render import synthesize
 
 PAPER_TIME = "several hours"
 GOALS = {"laf": 300, "slaf": 600, "rf": 600}      # seconds on these 2-core machines
@@ -104,11 +104,11 @@ def _scipy_comparison(materials: list[str], size: int, sample: int) -> list[str]
              "| material | scipy s/texel | pipeline ms/texel | speed-up | pipeline share | "
              "all starts ms/texel | speed-up | all starts share | all starts lower | median, "
              "worst (all starts - scipy) / scipy |", "|---|---|---|---|---|---|---|---|---|---|"]
-    runtime = get_runtime()
+    device = get_device()
     rng = np.random.default_rng(0)
     for name in materials:
         btf = synthesize(name, size)
-        fitter = LafFitter(btf, 2, starts, LmOptions(), runtime)
+        fitter = LafFitter(btf, 2, starts, LmOptions(), device)
         planar = planar_tile(btf.to_array(), 16)[..., : size * size]
         y = luminance(planar).reshape(len(btf.views) * len(btf.lights), -1)
         y = y / normalisation(y, fitter.geometry)

@@ -9,7 +9,7 @@ import tempfile
 from pathlib import Path
 
 from benchmarks.common import run_measured
-from btfcl.metrics import evaluate
+from btfcl.core.metrics import evaluate
 from btfcl.models import load_model
 from btfcl.scene.build import SceneBuild
 from btfcl.scene.directions import restricted

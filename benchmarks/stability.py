@@ -7,13 +7,13 @@ from pathlib import Path
 
 import numpy as np
 
-from btfcl.directions import ubo2003
-from btfcl.metrics import evaluate
+from btfcl.compute.device import get_device
+from btfcl.core.directions import ubo2003
+from btfcl.core.metrics import evaluate
 from btfcl.models import laf, load_model, pca, pca_reference
 from btfcl.models.lobes import LobeKernels, light_geometry, lobe_sum
-from btfcl.models.output import write_model
-from btfcl.opencl import get_runtime
-from btfcl.synth import synthesize
+from btfcl.output.model import write_model
+from btfcl.synth.render import synthesize
 
 EXPONENTS = (1, 10, 100, 1000)
 SCALES = (1e-6, 1e-3, 1.0, 1e4)
@@ -23,8 +23,8 @@ def _lobe_precision(texels: int) -> list[str]:
     """The lobe error kernel (float32, inline exp2/log2) against float64 NumPy on the model
     values themselves (data 0, no diffuse term), per exponent: relative difference of the
     per-view sums."""
-    runtime = get_runtime()
-    kernels = LobeKernels(runtime, 1)
+    device = get_device()
+    kernels = LobeKernels(device, 1)
     lights = ubo2003()
     geometry = light_geometry(lights)
     rng = np.random.default_rng(0)

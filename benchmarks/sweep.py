@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.common import run_measured
-from btfcl.models.output import read_manifest
-from btfcl.runtime import RuntimeModel, standalone_context
-from btfcl.shader_cost import shader_cost
+from btfcl.glsl.host import RuntimeModel, standalone_context
+from btfcl.glsl.shader_cost import shader_cost
+from btfcl.output.model import read_manifest
 
 FRAME = (512, 512)
 MODELS = ("laf", "slaf", "rf", "pca", "lpca")
@@ -125,7 +125,7 @@ def _sweep_table(points: list[Point], materials: list[str], size: int) -> list[s
              "--json` in its own process (wall and CPU seconds, peak resident memory), its "
              "error `btfcl eval` against the data (eps, RMSE, PSNR, mean CIEDE2000), its "
              "render cost the shader's operations per fragment for one light "
-             "(`btfcl.shader_cost`) and the time of one "
+             "(`btfcl.glsl.shader_cost`) and the time of one "
              f"{FRAME[0]}x{FRAME[1]} frame rendered by the GLSL runtime on the moderngl "
              "headless context.", "",
              "| model | setting | fit s | CPU s | peak GiB | eps avg / min / max | RMSE | "
@@ -172,7 +172,7 @@ def _paper_tables(points: list[Point], materials: list[str], size: int) -> list[
     table3 = ["", "## Table 3: per-fragment operations and frame time", "",
               "TEX (texture fetches) and ALU (arithmetic, comparison, conversion and built-in "
               "function instructions) per fragment, counted in the optimised SPIR-V of the "
-              "GLSL runtime (`btfcl.shader_cost`: `glslangValidator`, then `spirv-opt -O` "
+              "GLSL runtime (`btfcl.glsl.shader_cost`: `glslangValidator`, then `spirv-opt -O` "
               "until every loop is unrolled; vector instructions count once, both sides of "
               "every branch count). Each runtime call evaluates one (view, light) pair "
               "independently, so nothing but the texel coordinate is shared between lights. "

@@ -1,9 +1,9 @@
 """btfcl: fit compact BTF models on OpenCL and render them with a GLSL runtime."""
 
-from btfcl.btf import Btf, Tile
-from btfcl.directions import DirectionSet, ubo2003, ubo2014
-from btfcl.errors import BtfclError
-from btfcl.interpolation import Triangulation
+from btfcl.core.btf import Btf, Tile
+from btfcl.core.directions import DirectionSet, ubo2003, ubo2014
+from btfcl.core.errors import BtfclError
+from btfcl.core.interpolation import Triangulation
 
 __version__ = "0.1.0"
 

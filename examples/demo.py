@@ -13,14 +13,14 @@ import argparse
 import time
 from pathlib import Path
 
+from btfcl.cli.preview import default_pairs, save_comparison, save_contact_sheet
+from btfcl.compute.device import get_device
+from btfcl.core.metrics import evaluate
 from btfcl.io import save_btf
-from btfcl.materials import material_names
-from btfcl.metrics import evaluate
 from btfcl.models import FITTERS, load_model
-from btfcl.models.output import write_model
-from btfcl.opencl import get_runtime
-from btfcl.preview import default_pairs, save_comparison, save_contact_sheet
-from btfcl.synth import synthesize
+from btfcl.output.model import write_model
+from btfcl.synth.materials import material_names
+from btfcl.synth.render import synthesize
 
 # the paper's settings; LPCA trains on 2048 texels for at most 15 iterations to keep the demo
 # short (btfcl fit's defaults: 8192 texels, 30 iterations)
@@ -39,15 +39,15 @@ def main() -> None:
     parser.add_argument("--material", default="leather", choices=material_names())
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
-    runtime = get_runtime()
-    print(f"OpenCL device: {runtime.info.label}\n")
+    device = get_device()
+    print(f"OpenCL device: {device.info.label}\n")
 
     print(f"synthetic materials, {args.size} x {args.size} texels, UBO2003 sampling "
           "(81 views x 81 lights):")
     materials = {}
     for name in material_names():
         start = time.perf_counter()
-        materials[name] = synthesize(name, args.size, runtime=runtime)
+        materials[name] = synthesize(name, args.size, device=device)
         seconds = time.perf_counter() - start
         save_contact_sheet(materials[name], args.out / f"{name}_sheet.png")
         print(f"  {name:<8} rendered in {seconds:5.1f} s -> {name}_sheet.png")
@@ -60,7 +60,7 @@ def main() -> None:
     columns = {"data": data}
     for label, (model, options) in MODELS.items():
         start = time.perf_counter()
-        output = FITTERS[model](data, runtime=runtime, **options)
+        output = FITTERS[model](data, device=device, **options)
         seconds = time.perf_counter() - start
         folder = args.out / f"{args.material}_{model}"
         write_model(output, folder)

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from btfcl.errors import BtfclError
-from btfcl.lm import EXPONENT_MAX
+from btfcl.compute.lm import EXPONENT_MAX
+from btfcl.core.errors import BtfclError
 
 IN_CI = os.environ.get("CI") == "true"
 LOBE_MODELS = ("laf", "slaf", "rf")
@@ -38,7 +38,7 @@ def check_compiles(source: str, target: str, folder: Path) -> None:
 
 def context():
     """A headless moderngl context; skips (fails in CI) when there is none."""
-    from btfcl.runtime import standalone_context
+    from btfcl.glsl.host import standalone_context
 
     try:
         return standalone_context()

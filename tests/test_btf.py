@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from btfcl import Btf
-from btfcl.errors import ShapeError
+from btfcl.core.errors import ShapeError
 from tests.conftest import random_btf, random_directions
 
 

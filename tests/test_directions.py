@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from btfcl.directions import (
+from btfcl.core.directions import (
     DirectionSet,
     angles_to_vectors,
     identify,
@@ -10,7 +10,7 @@ from btfcl.directions import (
     ubo2014,
     vectors_to_angles,
 )
-from btfcl.errors import DirectionError
+from btfcl.core.errors import DirectionError
 
 
 def test_ubo2003_rings_match_the_design():

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from conftest import random_btf
 
-from btfcl.errors import BtfclError
+from btfcl.core.errors import BtfclError
 from btfcl.io import open_btf, save_btf
 from btfcl.io.images import write_exr
 from btfcl.io.radiance import decode_hdr, encode_hdr

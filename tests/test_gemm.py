@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from btfcl.errors import ShapeError
-from btfcl.gemm import Gemm, nt_reference
+from btfcl.compute.gemm import Gemm, nt_reference
+from btfcl.core.errors import ShapeError
 
 
 @pytest.fixture(scope="module")

@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 from scipy.spatial import Delaunay
 
-from btfcl.directions import DirectionSet, ubo2003, ubo2014
-from btfcl.errors import DirectionError
-from btfcl.interpolation import Triangulation, parabolic
+from btfcl.core.directions import DirectionSet, ubo2003, ubo2014
+from btfcl.core.errors import DirectionError
+from btfcl.core.interpolation import Triangulation, parabolic
 from tests.conftest import random_directions
 
 

@@ -6,9 +6,9 @@ import zipfile
 import numpy as np
 import pytest
 
-from btfcl.errors import FormatError
+from btfcl.core.atomic import atomic_output
+from btfcl.core.errors import FormatError
 from btfcl.io import convert, describe_format, open_btf, save_btf
-from btfcl.io.atomic import atomic_output
 from btfcl.io.npz import read_npz
 from btfcl.io.store import read_store
 from tests.conftest import random_btf

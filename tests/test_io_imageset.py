@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from btfcl.colorspace import srgb_to_linear
-from btfcl.directions import ubo2003
-from btfcl.errors import FormatError
+from btfcl.core.colorspace import srgb_to_linear
+from btfcl.core.directions import ubo2003
+from btfcl.core.errors import FormatError
 from btfcl.io import open_btf
 from btfcl.io.imageset import parse_angles, read_image_set
 from btfcl.io.radiance import encode_hdr

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from btfcl.directions import ubo2014
-from btfcl.errors import FormatError
+from btfcl.core.directions import ubo2014
+from btfcl.core.errors import FormatError
 from btfcl.io import open_btf
 from btfcl.io.ubo_btf import DRR_EPS, YUV_TO_RGB, read_ubo_btf
 from tests.ubo_btf_writer import dfmf_body, fmf_body, pvf_body, write_btf

@@ -4,9 +4,8 @@ with known parameters and on noisy random data, for each of the three lobe model
 import numpy as np
 import pytest
 
-from btfcl import lm_reference as ref
-from btfcl.errors import ShapeError
-from btfcl.lm import (
+from btfcl.compute import lm_reference as ref
+from btfcl.compute.lm import (
     CONVERGED,
     ITERATION_CAP,
     NONFINITE,
@@ -15,6 +14,7 @@ from btfcl.lm import (
     exponent,
     exponent_variable,
 )
+from btfcl.core.errors import ShapeError
 from btfcl.models.lobes import light_geometry, pair_geometry
 from tests.conftest import random_directions
 

@@ -5,10 +5,11 @@ import numpy as np
 import pytest
 
 from btfcl import Btf
-from btfcl.directions import ubo2003
-from btfcl.errors import BtfclError
-from btfcl.lm import exponent_variable
-from btfcl.metrics import evaluate
+from btfcl.compute.device import get_device
+from btfcl.compute.lm import exponent_variable
+from btfcl.core.directions import ubo2003
+from btfcl.core.errors import BtfclError
+from btfcl.core.metrics import evaluate
 from btfcl.models import laf, load_model, rf
 from btfcl.models.lobes import (
     LobeKernels,
@@ -17,9 +18,8 @@ from btfcl.models.lobes import (
     nonnegative_pair,
     view_lobes,
 )
-from btfcl.models.output import write_model
-from btfcl.opencl import get_runtime
-from btfcl.synth import synthesize
+from btfcl.output.model import write_model
+from btfcl.synth.render import synthesize
 
 FITTERS = {"laf": laf.fit, "slaf": laf.fit_slaf, "rf": rf.fit}
 
@@ -107,7 +107,7 @@ def test_moment_and_error_kernels_match_numpy(rng):
     lobes[:, 2::4] = rng.uniform(0.3, 1.0, (views, lobes_count, n))
     lobes[:, 3::4] = rng.uniform(0.5, 40, (views, lobes_count, n))
     lobes = lobes.astype(np.float32)
-    kernels = LobeKernels(get_runtime(), lobes_count)
+    kernels = LobeKernels(get_device(), lobes_count)
     moments = kernels.moments(planar, lobes, geometry)
     per_lobe = lobes.astype(np.float64).reshape(views, lobes_count, 4, n).transpose(0, 3, 1, 2)
     s = lobe_sum(per_lobe, light)                                          # (L, V, n)

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from btfcl import Btf
-from btfcl.errors import BtfclError
-from btfcl.gemm import Gemm
-from btfcl.metrics import evaluate
+from btfcl.compute.gemm import Gemm
+from btfcl.core.errors import BtfclError
+from btfcl.core.metrics import evaluate
 from btfcl.models import load_model, lpca, lpca_reference
-from btfcl.models.output import write_model
+from btfcl.output.model import write_model
 from tests.conftest import random_directions
 
 
@@ -167,7 +167,7 @@ def test_seeding_and_kmeans_find_separated_groups(rng):
 
 
 def test_non_finite_input_stops_the_fit(rng):
-    from btfcl.metrics import NonFiniteError
+    from btfcl.core.metrics import NonFiniteError
 
     btf, _ = clustered_btf(rng)
     data = btf.to_array()

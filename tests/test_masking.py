@@ -11,11 +11,12 @@ from test_stress import SMALL
 
 from btfcl import Btf
 from btfcl.cli import main
+from btfcl.core.masking import count_masked, mean_fill
+from btfcl.core.metrics import NonFiniteError, evaluate
 from btfcl.io import save_btf
-from btfcl.masking import count_masked, fit_masked, mean_fill
-from btfcl.metrics import NonFiniteError, evaluate
 from btfcl.models import FITTERS, pca
-from btfcl.synth import synthesize
+from btfcl.models.masked import fit_masked
+from btfcl.synth.render import synthesize
 
 
 def with_holes(rng, btf: Btf, fraction: float) -> tuple[Btf, np.ndarray]:

@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 
 from btfcl import Btf
-from btfcl import metrics as metrics_module
-from btfcl.errors import ShapeError
-from btfcl.metrics import NonFiniteError, evaluate, luminance_quantile
+from btfcl.core import metrics as metrics_module
+from btfcl.core.errors import ShapeError
+from btfcl.core.metrics import NonFiniteError, evaluate, luminance_quantile
 from tests.conftest import random_btf, random_directions
 
 

@@ -1,15 +1,15 @@
 import pyopencl as cl
 import pytest
 
-from btfcl import opencl
-from btfcl.errors import DeviceError
+from btfcl.compute import device as opencl
+from btfcl.core.errors import DeviceError
 
 
 def test_default_device_is_pocl_cpu():
-    runtime = opencl.get_runtime()
-    assert "portable computing language" in runtime.device.platform.name.lower()
-    assert runtime.is_cpu
-    assert opencl.get_runtime() is runtime          # one context per process and device
+    device = opencl.get_device()
+    assert "portable computing language" in device.cl_device.platform.name.lower()
+    assert device.is_cpu
+    assert opencl.get_device() is device          # one context per process and device
 
 
 def test_listing_and_selection_by_index_and_name(monkeypatch):
@@ -17,9 +17,9 @@ def test_listing_and_selection_by_index_and_name(monkeypatch):
     assert devices and all(d.compute_units >= 1 and d.version.startswith("OpenCL")
                            for d in devices)
     first = devices[0]
-    assert opencl.select_device("0").name.strip() == first.name
-    assert opencl.select_device(f"{first.platform_index}:{first.device_index}") is not None
-    assert opencl.select_device(first.name[:6].upper()).name.strip() == first.name
+    assert opencl.find_cl_device("0").name.strip() == first.name
+    assert opencl.find_cl_device(f"{first.platform_index}:{first.device_index}") is not None
+    assert opencl.find_cl_device(first.name[:6].upper()).name.strip() == first.name
     monkeypatch.setenv(opencl.DEVICE_ENV, "0")
     assert opencl.selected_index() == 0
 
@@ -31,7 +31,7 @@ def test_listing_and_selection_by_index_and_name(monkeypatch):
 ])
 def test_bad_device_specs_name_the_choices(spec, message):
     with pytest.raises(DeviceError, match=message):
-        opencl.select_device(spec)
+        opencl.find_cl_device(spec)
 
 
 def test_missing_platform_says_how_to_install_one(monkeypatch):
@@ -51,11 +51,11 @@ def test_programs_build_once_with_headers_and_report_build_logs(tmp_path, monkey
                                       "float *x) { x[0] = twice(x[0]); }\n")
     (tmp_path / "bad.cl").write_text("__kernel void k(__global float *x) { x[0] = y; }\n")
     monkeypatch.setattr(opencl, "kernel_dir", lambda: tmp_path)
-    runtime = opencl.get_runtime()
-    program = runtime.program("good", {"SCALE": 2.0})
-    assert runtime.program("good", {"SCALE": 2.0}) is program
-    assert runtime.program("good", {"SCALE": 3.0}) is not program
+    device = opencl.get_device()
+    program = device.program("good", {"SCALE": 2.0})
+    assert device.program("good", {"SCALE": 2.0}) is program
+    assert device.program("good", {"SCALE": 3.0}) is not program
     with pytest.raises(DeviceError, match=r"bad.cl failed to build on .*\n.*undeclared"):
-        runtime.program("bad")
+        device.program("bad")
     with pytest.raises(DeviceError, match="no kernel source"):
-        runtime.program("missing")
+        device.program("missing")

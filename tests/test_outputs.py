@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from btfcl import Btf, DirectionSet
-from btfcl.errors import BtfclError, FormatError
+from btfcl.core.atomic import OutputError, atomic_output
+from btfcl.core.errors import BtfclError, FormatError
 from btfcl.io import describe_format, open_btf, save_btf
-from btfcl.io.atomic import OutputError, atomic_output
 from tests.conftest import random_btf
 
 

@@ -20,9 +20,10 @@ def test_wheel_ships_kernels_and_runs_outside_the_checkout(tmp_path):
     assert shaders and all(f"btfcl/runtime_glsl/{s}" in names for s in shaders)
     site = tmp_path / "site"
     zipfile.ZipFile(wheel).extractall(site)
-    script = ("import btfcl.resources as r, btfcl.synth as s; "
+    script = ("import btfcl.core.resources as r, btfcl.synth.render as s; "
               "print(r.kernel_dir()); "
-              "from btfcl.directions import DirectionSet as D; d = D([0, 40, 40], [0, 0, 90]); "
+              "from btfcl.core.directions import DirectionSet as D; "
+              "d = D([0, 40, 40], [0, 0, 90]); "
               "print(s.synthesize('stone', 4, d, d).to_array().shape)")
     env = {**os.environ, "PYTHONPATH": str(site)}
     out = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, env=env, check=True,

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 
 from btfcl import Btf
-from btfcl.directions import DirectionSet
-from btfcl.errors import BtfclError
+from btfcl.core.directions import DirectionSet
+from btfcl.core.errors import BtfclError
 from btfcl.models import load_model, pca, pca_reference
-from btfcl.models.output import write_model
-from btfcl.textures import SlotLayout
+from btfcl.output.model import write_model
+from btfcl.output.textures import SlotLayout
 from tests.conftest import random_directions
 
 
@@ -80,7 +80,7 @@ def test_half_precision_is_chosen_when_it_costs_under_one_percent(rng, tmp_path)
     exact = pca.fit(low_rank_btf(rng, rank=2, noise=0.0), 2)
     assert exact.manifest["fit"]["precision"] == "float"
     write_model(auto, tmp_path / "half")
-    from btfcl.metrics import evaluate
+    from btfcl.core.metrics import evaluate
 
     report = evaluate(load_model(tmp_path / "half").btf(), btf, ciede2000=False)
     assert report.eps_avg == pytest.approx(auto.manifest["fit"]["eps_avg"], rel=1e-4)
@@ -127,7 +127,7 @@ def test_paper_storage_counts_and_layout():
 
 
 def test_slots_round_trip_across_arrays(monkeypatch, rng):
-    import btfcl.textures as textures
+    import btfcl.output.textures as textures
 
     monkeypatch.setattr(textures, "MAX_LAYERS", 3)   # force several arrays
     layout = SlotLayout.plan(50, 300, 200, 3)
@@ -161,7 +161,7 @@ def test_bad_parameters(rng):
 def test_projection_kernel_matches_numpy_including_half_rounding(rng):
     """pca_project against NumPy: Eigen-Textures, and errors with float and half-rounded
     textures (the kernel's float16 rounding must equal numpy's, subnormals included)."""
-    from btfcl.gemm import Gemm
+    from btfcl.compute.gemm import Gemm
 
     nv, nl, n, c = 3, 7, 24, 5
     scale = 10.0 ** rng.uniform(-6, 3, (nv, nl, 3, n))      # subnormal to large halves
@@ -194,7 +194,7 @@ def test_half_export_of_values_beyond_the_half_range_is_refused(rng):
 
 
 def test_non_finite_input_is_reported_with_its_place(rng):
-    from btfcl.metrics import NonFiniteError
+    from btfcl.core.metrics import NonFiniteError
 
     data = low_rank_btf(rng).to_array()
     data[1, 2, 3, 4, 0] = np.nan

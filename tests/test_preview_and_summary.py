@@ -3,16 +3,16 @@ import pytest
 from PIL import Image
 
 from btfcl import Btf
-from btfcl.colorspace import linear_to_srgb, srgb_to_linear
-from btfcl.errors import BtfclError, DirectionError
-from btfcl.preview import (
+from btfcl.cli.preview import (
     auto_exposure,
     direction_index,
     save_contact_sheet,
     save_error_map,
     tonemap,
 )
-from btfcl.summary import describe, format_description
+from btfcl.cli.summary import describe, format_description
+from btfcl.core.colorspace import linear_to_srgb, srgb_to_linear
+from btfcl.core.errors import BtfclError, DirectionError
 from tests.conftest import random_btf
 
 

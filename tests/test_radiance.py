@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from btfcl.errors import FormatError
+from btfcl.core.errors import FormatError
 from btfcl.io.radiance import decode_hdr, encode_hdr
 
 

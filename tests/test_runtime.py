@@ -5,19 +5,19 @@ import pytest
 from gl_support import check_compiles, context, render_tolerance
 
 from btfcl import Btf
-from btfcl.directions import ubo2003, ubo2014
-from btfcl.errors import BtfclError
+from btfcl.core.directions import ubo2003, ubo2014
+from btfcl.core.errors import BtfclError
+from btfcl.glsl.host import TARGETS, fragment_source
 from btfcl.models import laf, load_model, lpca, pca, rf
-from btfcl.models.output import read_manifest, write_model
-from btfcl.runtime import TARGETS, fragment_source
-from btfcl.synth import synthesize
+from btfcl.output.model import read_manifest, write_model
+from btfcl.synth.render import synthesize
 
 
 @pytest.fixture(scope="module")
 def outputs(tmp_path_factory):
     """Models of a square UBO2003 material, of a non-square UBO2014 one, and a PCA whose
     Eigen-Textures span several texture arrays."""
-    import btfcl.textures as textures
+    import btfcl.output.textures as textures
 
     folder = tmp_path_factory.mktemp("runtime")
     square = synthesize("leather", 12, ubo2003(), seed=4)
@@ -52,7 +52,7 @@ def test_sources_compile_for_every_target(outputs, tmp_path, model, target):
 
 
 def test_snippets_declare_no_resources_and_no_version():
-    from btfcl.resources import glsl_dir
+    from btfcl.core.resources import glsl_dir
 
     for path in glsl_dir().glob("*.glsl"):
         text = path.read_text()
@@ -76,7 +76,7 @@ def unit(v):
     ("pca_arrays", "data"), ("laf", "data"), ("slaf", "data"), ("rf", "data"),
     ("rf_ubo2014", "wide")])
 def test_gpu_rendering_matches_the_reference_decoder(outputs, model, data, rng):
-    from btfcl.runtime import RuntimeModel
+    from btfcl.glsl.host import RuntimeModel
 
     if model == "pca_arrays":
         assert len(read_manifest(outputs[model])["textures"]["eigen"]["files"]) == 3

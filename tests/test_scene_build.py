@@ -10,16 +10,16 @@ from click.testing import CliRunner
 from gl_support import check_compiles, context, render_tolerance
 
 from btfcl.cli import main
+from btfcl.core.atomic import OutputError
+from btfcl.core.metrics import evaluate
+from btfcl.glsl.host import TARGETS, fragment_source, load_scene
 from btfcl.io import save_btf
-from btfcl.io.atomic import OutputError
-from btfcl.metrics import evaluate
 from btfcl.models import load_model
-from btfcl.models.output import read_manifest
-from btfcl.runtime import TARGETS, fragment_source, load_scene
+from btfcl.output.model import read_manifest
 from btfcl.scene import build as build_module
 from btfcl.scene.build import SceneBuild
 from btfcl.scene.manifest import SceneError, read_scene
-from btfcl.synth import synthesize
+from btfcl.synth.render import synthesize
 
 SCENE = """\
 [scene]

@@ -5,16 +5,16 @@ import numpy as np
 import pytest
 
 from btfcl import Btf
-from btfcl.colorspace import luminance
-from btfcl.directions import angles_to_vectors, ubo2003, ubo2014
-from btfcl.errors import BtfclError, ShapeError
+from btfcl.core.colorspace import luminance
+from btfcl.core.directions import angles_to_vectors, ubo2003, ubo2014
+from btfcl.core.errors import BtfclError, ShapeError
+from btfcl.glsl.library import scene_library, segments
 from btfcl.models import pca
 from btfcl.scene import auto
 from btfcl.scene.directions import cone_samples, restricted, used_indices
-from btfcl.scene.glsl import scene_library, segments
 from btfcl.scene.manifest import Directions
 from btfcl.scene.sources import SceneSource, area_weights
-from btfcl.synth import synthesize
+from btfcl.synth.render import synthesize
 
 
 def random_directions(rng, count, cone_deg=None):

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from conftest import random_btf
 
-from btfcl.errors import BtfclError
+from btfcl.core.errors import BtfclError
+from btfcl.glsl.shader_cost import count_operations, shader_cost
 from btfcl.models import laf, lpca, pca
-from btfcl.models.output import read_manifest, write_model
-from btfcl.shader_cost import count_operations, shader_cost
+from btfcl.output.model import read_manifest, write_model
 
 IN_CI = os.environ.get("CI") == "true"
 

@@ -13,11 +13,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from btfcl import Btf
-from btfcl.directions import DirectionSet
-from btfcl.lm import EXPONENT_MAX, RUNNING, STATUS_NAMES
-from btfcl.metrics import evaluate
+from btfcl.compute.lm import EXPONENT_MAX, RUNNING, STATUS_NAMES
+from btfcl.core.directions import DirectionSet
+from btfcl.core.metrics import evaluate
 from btfcl.models import FITTERS, load_model, pca_reference
-from btfcl.models.output import ModelOutput, read_map, write_model
+from btfcl.output.model import ModelOutput, read_map, write_model
 
 MODELS = list(FITTERS)
 SMALL = {"laf": {"lobes": 2, "starts": 2, "iterations": 15},

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from btfcl.directions import DirectionSet, ubo2003, ubo2014
-from btfcl.errors import BtfclError
-from btfcl.materials import material_maps, material_names
-from btfcl.synth import synthesize
-from btfcl.synth_reference import grid_sample, render_texels
+from btfcl.core.directions import DirectionSet, ubo2003, ubo2014
+from btfcl.core.errors import BtfclError
+from btfcl.synth.materials import material_maps, material_names
+from btfcl.synth.reference import grid_sample, render_texels
+from btfcl.synth.render import synthesize
 
 # float32 kernel against the float64 reference: |kernel - reference| <= RTOL |ref| + ATOL
 RTOL, ATOL = 5e-3, 5e-4

@@ -1,8 +1,9 @@
 """Readers and writers for every BTF format btfcl knows (docs/formats.md).
 
 ``open_btf`` recognises a path by its form: ``*.npz``, ``*.btf`` (Bonn binary), a zarr store
-folder, a fitted model's output folder (decoded at its measured directions), or a folder /
-``*.zip`` of (view, light) images. ``save_btf`` writes ``*.npz``,
+folder, or a folder / ``*.zip`` of (view, light) images. A fitted model's output folder is
+recognised (``describe_format`` says ``model``) but decoded by the models layer:
+:func:`btfcl.models.open_btf_or_model`. ``save_btf`` writes ``*.npz``,
 ``*.zarr`` (chunked store) or a folder of EXR images (a name without suffix or ending in
 ``.exr``).
 """
@@ -11,8 +12,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from btfcl.btf import Btf
-from btfcl.errors import FormatError
+from btfcl.core.btf import Btf
+from btfcl.core.errors import FormatError
 from btfcl.io.imageset import ImageSet, read_image_set, write_exr_folder
 from btfcl.io.npz import read_npz, write_npz
 from btfcl.io.store import StoreWriter, is_store, read_store, write_store
@@ -49,7 +50,8 @@ def describe_format(path: str | Path) -> str:
 
 
 def open_btf(path: str | Path, progress: bool = False) -> Btf:
-    """Open a BTF of any supported format (image sets are decoded into memory)."""
+    """Open a BTF of any data format (image sets are decoded into memory); FormatError for a
+    fitted model's output folder."""
     kind = describe_format(path)
     if kind == "npz":
         return read_npz(path)
@@ -58,9 +60,8 @@ def open_btf(path: str | Path, progress: bool = False) -> Btf:
     if kind == "store":
         return read_store(path)
     if kind == "model":
-        from btfcl.models import load_model
-
-        return load_model(path).btf()
+        raise FormatError(f"{path}: a fitted model's output folder, not BTF data; decode it "
+                          "with btfcl.models.open_btf_or_model or load_model")
     return read_image_set(path, progress=progress)  # image-set and exr-folder
 
 
@@ -81,9 +82,13 @@ def save_btf(btf: Btf, path: str | Path, half: bool = False, progress: bool = Fa
         )
 
 
-def convert(source: str | Path, target: str | Path, half: bool = False,
+def convert(source: str | Path | Btf, target: str | Path, half: bool = False,
             progress: bool = False) -> Btf:
-    """Convert between formats; image sets stream into a store view by view."""
+    """Write ``source`` (a path or an opened BTF) in ``target``'s format; image sets stream
+    into a store view by view."""
+    if isinstance(source, Btf):
+        save_btf(source, target, half=half, progress=progress)
+        return open_btf(target)
     if describe_format(source) == "image-set" and Path(target).suffix.lower() == ".zarr":
         with ImageSet(source) as images, StoreWriter(
             target, images.shape, images.views, images.lights, images.value_scale,

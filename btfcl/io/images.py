@@ -10,8 +10,8 @@ import numpy as np
 import OpenEXR
 from PIL import Image, UnidentifiedImageError
 
-from btfcl.colorspace import SRGB8_TO_LINEAR, srgb_to_linear
-from btfcl.errors import FormatError
+from btfcl.core.colorspace import SRGB8_TO_LINEAR, srgb_to_linear
+from btfcl.core.errors import FormatError
 from btfcl.io.radiance import decode_hdr
 
 LDR_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")

@@ -17,10 +17,10 @@ from pathlib import Path, PurePosixPath
 import numpy as np
 from tqdm import tqdm
 
-from btfcl.btf import Btf
-from btfcl.directions import DirectionSet, identify
-from btfcl.errors import DAMAGED_FILE_ERRORS, FormatError
-from btfcl.io.atomic import atomic_output
+from btfcl.core.atomic import atomic_output
+from btfcl.core.btf import Btf
+from btfcl.core.directions import DirectionSet, identify
+from btfcl.core.errors import DAMAGED_FILE_ERRORS, FormatError
 from btfcl.io.images import IMAGE_SUFFIXES, decode_image, write_exr
 
 DIRECTIONS_FILE = "directions.json"

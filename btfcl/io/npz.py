@@ -12,10 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-from btfcl.btf import Btf
-from btfcl.directions import DirectionSet, identify
-from btfcl.errors import DAMAGED_FILE_ERRORS, DirectionError, FormatError
-from btfcl.io.atomic import atomic_output
+from btfcl.core.atomic import atomic_output
+from btfcl.core.btf import Btf
+from btfcl.core.directions import DirectionSet, identify
+from btfcl.core.errors import DAMAGED_FILE_ERRORS, DirectionError, FormatError
 
 
 def _directions(archive, key: str, path: Path) -> DirectionSet:

@@ -10,7 +10,7 @@ import re
 
 import numpy as np
 
-from btfcl.errors import FormatError
+from btfcl.core.errors import FormatError
 
 _RESOLUTION = re.compile(rb"^-Y (\d+) \+X (\d+)$")
 

@@ -15,10 +15,10 @@ import numpy as np
 import zarr
 from zarr.codecs import BloscCodec
 
-from btfcl.btf import ArraySource, Btf
-from btfcl.directions import DirectionSet
-from btfcl.errors import BtfclError, FormatError
-from btfcl.io.atomic import atomic_output
+from btfcl.core.atomic import atomic_output
+from btfcl.core.btf import ArraySource, Btf
+from btfcl.core.directions import DirectionSet
+from btfcl.core.errors import BtfclError, FormatError
 
 STORE_FORMAT = "btfcl-store"
 STORE_VERSION = 1

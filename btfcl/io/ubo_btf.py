@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from btfcl.btf import Btf
-from btfcl.directions import DirectionSet, identify
-from btfcl.errors import FormatError
+from btfcl.core.btf import Btf
+from btfcl.core.directions import DirectionSet, identify
+from btfcl.core.errors import FormatError
 
 SIGNATURES = ("!DFMF08FCR", "!FMF12FCER", "!FMF06FCR", "!PVF06FCR", "!FMF06FC", "!PVF06FC")
 SCALAR_TYPES = {2: np.dtype("<f2"), 4: np.dtype("<f4"), 8: np.dtype("<f8")}

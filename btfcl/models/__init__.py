@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from btfcl.errors import BtfclError
+from btfcl.core.errors import BtfclError
 from btfcl.models import laf, lpca, pca, rf
 from btfcl.models.base import FittedModel
-from btfcl.models.output import read_manifest, read_textures
+from btfcl.output.model import read_manifest, read_textures
 
 DECODERS: dict[str, type[FittedModel]] = {
     "laf": laf.LafModel, "slaf": laf.SlafModel, "rf": rf.RfModel,
@@ -24,3 +24,13 @@ def load_model(path: str | Path) -> FittedModel:
         raise BtfclError(f"{path}: model {manifest['model']!r} is not one btfcl decodes "
                          f"({', '.join(DECODERS)})")
     return decoder(path, manifest, read_textures(path, manifest))
+
+
+def open_btf_or_model(path: str | Path, progress: bool = False):
+    """The BTF at ``path``: data in any format :func:`btfcl.io.open_btf` reads, or a fitted
+    model's output folder decoded at its measured directions."""
+    from btfcl.io import describe_format, open_btf
+
+    if describe_format(path) == "model":
+        return load_model(path).btf()
+    return open_btf(path, progress=progress)

@@ -12,13 +12,13 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from btfcl.btf import Btf, Tile
-from btfcl.directions import DirectionSet
-from btfcl.errors import BtfclError
-from btfcl.interpolation import lookup_weights
-from btfcl.masking import count_masked
-from btfcl.metrics import NonFiniteError, check_finite
-from btfcl.models.output import (
+from btfcl.core.btf import Btf, Tile
+from btfcl.core.directions import DirectionSet
+from btfcl.core.errors import BtfclError
+from btfcl.core.interpolation import lookup_weights
+from btfcl.core.masking import count_masked
+from btfcl.core.metrics import NonFiniteError, check_finite
+from btfcl.output.model import (
     ModelOutput,
     TextureSet,
     direction_textures,
@@ -102,7 +102,7 @@ def timed_tiles(btf: Btf, tile_shape: tuple[int, int], timer: Timer, description
                 raise NonFiniteError(
                     f"{error}; in all {count.samples} (view, light, texel) samples of "
                     f"{count.texels} texels are not finite; fit with --mask-nonfinite "
-                    "(btfcl.masking.fit_masked) to leave them out") from None
+                    "(btfcl.models.masked.fit_masked) to leave them out") from None
             yield tile
             bar.update()
 
@@ -206,7 +206,7 @@ class FittedModel(ABC):
 
         Blends the model's outputs at the 3 x 3 neighbouring measured pairs with weights
         w_v w_l from the lookup procedure on the output's stored lookup textures, exactly as
-        the GLSL runtime does (:func:`btfcl.interpolation.lookup_weights`); a light at or
+        the GLSL runtime does (:func:`btfcl.core.interpolation.lookup_weights`); a light at or
         below the horizon gives 0.
         """
         rows = rows or slice(0, self.height)

@@ -7,7 +7,7 @@ et al. 2001), per texel x:
 
 with RGB albedos rho_d, rho_s and RGB view scales T_v (SLAF, per measured view, mean
 luminance 1 over views). The lobes are fitted on luminance by Levenberg-Marquardt
-(:mod:`btfcl.lm`) with the amplitude carried by |C| (rho_s = 1 there) and the diffuse
+(:mod:`btfcl.compute.lm`) with the amplitude carried by |C| (rho_s = 1 there) and the diffuse
 luminance (LAF) or the view scales (SLAF) projected out; LAF keeps the best of several
 starting lobes; SLAF starts from the LAF solution. The RGB albedos (and SLAF's RGB scales)
 then follow by non-negative linear least squares. A SLAF texel whose eps would exceed its
@@ -25,9 +25,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from btfcl.btf import Btf
-from btfcl.errors import BtfclError
-from btfcl.lm import LevenbergMarquardt, LmOptions, LmResult
+from btfcl.compute.device import Device, get_device
+from btfcl.compute.lm import LevenbergMarquardt, LmOptions, LmResult
+from btfcl.core.btf import Btf
+from btfcl.core.errors import BtfclError
 from btfcl.models.base import FIT_TILE_BYTES, Timer, check_precision
 from btfcl.models.lobes import (
     KINDS,
@@ -49,8 +50,7 @@ from btfcl.models.lobes import (
     starting_lobes,
     view_lobes,
 )
-from btfcl.models.output import ModelOutput
-from btfcl.opencl import ClRuntime, get_runtime
+from btfcl.output.model import ModelOutput
 
 START_ITERATIONS = 8        # LM iterations of each start before the best one continues
 START_SAMPLES = 1 / 3       # about this fraction of the samples ranks the starts
@@ -94,7 +94,7 @@ class LafFitter:
     """Fits LAF to planar tiles of one BTF; the building block of all three lobe models."""
 
     def __init__(self, btf: Btf, lobes: int, starts: int, options: LmOptions,
-                 runtime: ClRuntime):
+                 device: Device):
         check_lobes(lobes)
         if starts < 1:
             raise BtfclError(f"starts must be at least 1, got {starts}")
@@ -103,14 +103,14 @@ class LafFitter:
         self.views = btf.views.vectors
         self.geometry = pair_geometry(btf.views, btf.lights)
         self.lights = light_geometry(btf.lights)
-        self.solver = LevenbergMarquardt("laf", lobes, nv * nl, 1, runtime)
-        self.kernels = LobeKernels(runtime, lobes)
+        self.solver = LevenbergMarquardt("laf", lobes, nv * nl, 1, device)
+        self.kernels = LobeKernels(device, lobes)
         # every stride-th (view, light) pair, the stride coprime with the light count so that
         # each view contributes a different subset of lights
         stride = next(k for k in range(round(1 / START_SAMPLES), nl + 2) if math.gcd(k, nl) == 1)
         self.start_samples = np.arange(0, nv * nl, stride)
         self.start_solver = LevenbergMarquardt("laf", lobes, len(self.start_samples), 1,
-                                               runtime)
+                                               device)
 
     def luminance_fit(self, y: np.ndarray) -> LmResult:
         """The LM fit of the lobes to luminance y (S, n): the starts run START_ITERATIONS
@@ -169,10 +169,10 @@ def _laf_tile(fitter: LafFitter) -> Callable[[np.ndarray, int], TileFit]:
 class SlafFitter:
     """SLAF on planar tiles, started from LAF."""
 
-    def __init__(self, laf: LafFitter, runtime: ClRuntime):
+    def __init__(self, laf: LafFitter, device: Device):
         self.laf = laf
         nv, nl = len(laf.btf.views), len(laf.btf.lights)
-        self.solver = LevenbergMarquardt("slaf", laf.lobes, nl, nv, runtime)
+        self.solver = LevenbergMarquardt("slaf", laf.lobes, nl, nv, device)
 
     def __call__(self, planar: np.ndarray, texels: int) -> TileFit:
         laf = self.laf(planar)
@@ -218,9 +218,9 @@ class SlafFitter:
 
 
 def _fitter(btf: Btf, lobes: int, starts: int, iterations: int,
-            runtime: ClRuntime | None) -> LafFitter:
+            device: Device | None) -> LafFitter:
     return LafFitter(btf, lobes, starts, LmOptions(max_iterations=iterations),
-                     runtime or get_runtime())
+                     device or get_device())
 
 
 def _lobe_textures(lobes: int) -> dict[str, TextureSpec]:
@@ -230,12 +230,12 @@ def _lobe_textures(lobes: int) -> dict[str, TextureSpec]:
 
 def fit(btf: Btf, lobes: int = 2, starts: int = 3, iterations: int = 50,
         precision: str = "auto", tile_shape: tuple[int, int] | None = None,
-        runtime: ClRuntime | None = None, progress: bool = False,
+        device: Device | None = None, progress: bool = False,
         log: Callable[[str], None] | None = None) -> ModelOutput:
     """Fit LAF with ``lobes`` lobes, keeping per texel the best of ``starts`` starting lobe
     sets; ``iterations`` caps the LM iterations; ``precision`` applies to the albedos."""
     check_precision(precision)
-    fitter = _fitter(btf, lobes, starts, iterations, runtime)
+    fitter = _fitter(btf, lobes, starts, iterations, device)
     timer = Timer()
     tile_shape = tile_shape or btf.default_tile_shape(LOBE_TILE_BYTES)
     parameters = {"lobes": lobes, "starts": starts, "iterations": iterations}
@@ -246,12 +246,12 @@ def fit(btf: Btf, lobes: int = 2, starts: int = 3, iterations: int = 50,
 
 def fit_slaf(btf: Btf, lobes: int = 2, starts: int = 3, iterations: int = 50,
              precision: str = "auto", tile_shape: tuple[int, int] | None = None,
-             runtime: ClRuntime | None = None, progress: bool = False,
+             device: Device | None = None, progress: bool = False,
              log: Callable[[str], None] | None = None) -> ModelOutput:
     """Fit SLAF from the LAF solution (same parameters as :func:`fit`)."""
     check_precision(precision)
-    fitter = _fitter(btf, lobes, starts, iterations, runtime)
-    slaf = SlafFitter(fitter, fitter.solver.runtime)
+    fitter = _fitter(btf, lobes, starts, iterations, device)
+    slaf = SlafFitter(fitter, fitter.solver.device)
     timer = Timer()
     tile_shape = tile_shape or btf.default_tile_shape(LOBE_TILE_BYTES)
     specs = {**_lobe_textures(lobes),

@@ -16,12 +16,12 @@ from dataclasses import dataclass
 import numpy as np
 import pyopencl as cl
 
-from btfcl.directions import DirectionSet
-from btfcl.errors import BtfclError
-from btfcl.interpolation import lookup_weights
-from btfcl.lm import C_MAX, EXPONENT_MAX, LmResult, exponent
+from btfcl.compute.device import Device
+from btfcl.compute.lm import C_MAX, EXPONENT_MAX, LmResult, exponent
+from btfcl.core.directions import DirectionSet
+from btfcl.core.errors import BtfclError
+from btfcl.core.interpolation import lookup_weights
 from btfcl.models.base import HALF_MAX, FittedModel
-from btfcl.opencl import ClRuntime
 
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 MAX_LOBES = 4
@@ -149,29 +149,29 @@ def colour_candidates(values: dict[str, np.ndarray]) -> dict[str, dict[str, np.n
 class LobeKernels:
     """``lobe_moments`` and ``lobe_error`` (kernels/lobes.cl) for one lobe count."""
 
-    def __init__(self, runtime: ClRuntime, lobes: int):
-        self.runtime, self.lobes = runtime, lobes
-        self.vw = 8 if runtime.is_cpu else 1
-        program = runtime.program("lobes", {"VW": self.vw, "LOBES": lobes,
+    def __init__(self, device: Device, lobes: int):
+        self.device, self.lobes = device, lobes
+        self.vw = 8 if device.is_cpu else 1
+        program = device.program("lobes", {"VW": self.vw, "LOBES": lobes,
                                             "EXPONENT_MAX": EXPONENT_MAX, "C_MAX": C_MAX})
         self._moments = cl.Kernel(program, "lobe_moments")
         self._error = cl.Kernel(program, "lobe_error")
 
     def _input(self, array: np.ndarray) -> cl.Buffer:
         mf = cl.mem_flags
-        return cl.Buffer(self.runtime.context, mf.READ_ONLY | mf.COPY_HOST_PTR,
+        return cl.Buffer(self.device.context, mf.READ_ONLY | mf.COPY_HOST_PTR,
                          hostbuf=np.ascontiguousarray(array, dtype=np.float32))
 
     def _run(self, kernel, planar: np.ndarray, lobes: np.ndarray, lights: np.ndarray,
              extra: list, planes: int) -> np.ndarray:
-        rt = self.runtime
+        device = self.device
         nv, nl, _, n = planar.shape
         out = np.empty((planes, nv, n) if kernel is self._error else (nv, planes, n), np.float32)
-        buffer = cl.Buffer(rt.context, cl.mem_flags.WRITE_ONLY, size=out.nbytes)
-        kernel(rt.queue, (n // self.vw, nv), (1, 1) if rt.is_cpu else None, self._input(planar),
-               self._input(lobes), *extra, self._input(lights), np.int32(nl), np.int32(n),
-               buffer)
-        cl.enqueue_copy(rt.queue, out, buffer)
+        buffer = cl.Buffer(device.context, cl.mem_flags.WRITE_ONLY, size=out.nbytes)
+        local = (1, 1) if device.is_cpu else None
+        kernel(device.queue, (n // self.vw, nv), local, self._input(planar), self._input(lobes),
+               *extra, self._input(lights), np.int32(nl), np.int32(n), buffer)
+        cl.enqueue_copy(device.queue, out, buffer)
         return out.astype(np.float64)
 
     def moments(self, planar: np.ndarray, lobes: np.ndarray, lights: np.ndarray) -> np.ndarray:
@@ -293,8 +293,8 @@ def fit_lobe_model(btf, name: str, parameters: dict, specs: dict[str, TextureSpe
     colour textures in the chosen precision (auto: half unless eps grows by over 1%), lobe
     parameters as float."""
     from btfcl.models.base import ErrorAccumulator, model_output, planar_tile, timed_tiles
-    from btfcl.models.output import TextureSet
-    from btfcl.textures import SlotLayout
+    from btfcl.output.model import TextureSet
+    from btfcl.output.textures import SlotLayout
 
     nv, nl, height, width, _ = btf.shape
     layouts = {k: SlotLayout.plan(s.count, height, width, s.channels) for k, s in specs.items()}

@@ -32,9 +32,10 @@ import numpy as np
 import pyopencl as cl
 from tqdm import tqdm
 
-from btfcl.btf import Btf
-from btfcl.errors import BtfclError
-from btfcl.gemm import Gemm, Operand
+from btfcl.compute.device import Device
+from btfcl.compute.gemm import Gemm, Operand
+from btfcl.core.btf import Btf
+from btfcl.core.errors import BtfclError
 from btfcl.models.base import (
     FIT_TILE_BYTES,
     HALF_MAX,
@@ -45,9 +46,8 @@ from btfcl.models.base import (
     model_output,
     timed_tiles,
 )
-from btfcl.models.output import ModelOutput, TextureSet
-from btfcl.opencl import ClRuntime
-from btfcl.textures import SlotLayout, TableLayout
+from btfcl.output.model import ModelOutput, TextureSet
+from btfcl.output.textures import SlotLayout, TableLayout
 
 NAME = "lpca"
 INITIAL_SUBSPACE_ITERATIONS = 8
@@ -206,33 +206,33 @@ class Assigner:
         self.rows = gemm.upload(rows.astype(np.float32))
         self.mu2 = np.einsum("kd,kd->k", means, means, dtype=np.float64).astype(np.float32)
         self.mu_b = np.einsum("kd,kdc->kc", means, bases, dtype=np.float64).astype(np.float32)
-        program = gemm.runtime.program("lpca", {"VW": gemm.vw, "CLUSTERS": k,
+        program = gemm.device.program("lpca", {"VW": gemm.vw, "CLUSTERS": k,
                                                 "COMPONENTS": c})
         self._squares = cl.Kernel(program, "row_squares")
         self._assign = cl.Kernel(program, "lpca_assign")
 
     def __call__(self, x: np.ndarray | Operand) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Cluster (n,), squared error (n,) and coefficients (n, C) of rows x (n, D)."""
-        rt, mf = self.gemm.runtime, cl.mem_flags
+        device, mf = self.gemm.device, cl.mem_flags
         x = x if isinstance(x, Operand) else self.gemm.upload(x)
         n = x.shape[1]
         proj = self.gemm.nt(x, self.rows)[0].astype(np.float32)
-        squares = cl.Buffer(rt.context, mf.READ_WRITE, size=4 * n)
-        self._squares(rt.queue, (n,), None, x.buffer, np.int32(x.padded_k), squares)
+        squares = cl.Buffer(device.context, mf.READ_WRITE, size=4 * n)
+        self._squares(device.queue, (n,), None, x.buffer, np.int32(x.padded_k), squares)
 
         def upload(a):
-            return cl.Buffer(rt.context, mf.READ_ONLY | mf.COPY_HOST_PTR,
+            return cl.Buffer(device.context, mf.READ_ONLY | mf.COPY_HOST_PTR,
                              hostbuf=np.ascontiguousarray(a, dtype=np.float32))
 
         cluster = np.empty(n, np.int32)
         error = np.empty(n, np.float32)
         coefficients = np.empty((n, self.components), np.float32)
-        outputs = [cl.Buffer(rt.context, mf.WRITE_ONLY, size=a.nbytes)
+        outputs = [cl.Buffer(device.context, mf.WRITE_ONLY, size=a.nbytes)
                    for a in (cluster, error, coefficients)]
-        self._assign(rt.queue, (n,), None, upload(proj), squares, upload(self.mu2),
+        self._assign(device.queue, (n,), None, upload(proj), squares, upload(self.mu2),
                      upload(self.mu_b), *outputs)
         for array, buffer in zip((cluster, error, coefficients), outputs, strict=True):
-            cl.enqueue_copy(rt.queue, array, buffer)
+            cl.enqueue_copy(device.queue, array, buffer)
         return cluster, error, coefficients
 
 
@@ -269,7 +269,7 @@ def update(x: np.ndarray, assignment: np.ndarray, errors: np.ndarray, means: np.
 
 def fit(btf: Btf, clusters: int = 32, components: int = 8, training_texels: int = 8192,
         iterations: int = 30, tolerance: float = 1e-4, seed: int = 0, precision: str = "auto",
-        tile_shape: tuple[int, int] | None = None, runtime: ClRuntime | None = None,
+        tile_shape: tuple[int, int] | None = None, device: Device | None = None,
         progress: bool = False, log: Callable[[str], None] | None = None) -> ModelOutput:
     """Fit local PCA with ``clusters`` clusters of ``components`` Eigen-BRDFs.
 
@@ -295,7 +295,7 @@ def fit(btf: Btf, clusters: int = 32, components: int = 8, training_texels: int 
         raise BtfclError(f"{clusters} clusters need at least as many training texels; the "
                          f"material has {texels} and {training} are used for training")
     rng = np.random.default_rng(seed)
-    gemm = Gemm(runtime)
+    gemm = Gemm(device)
     timer = Timer()
     tile_shape = tile_shape or btf.default_tile_shape(FIT_TILE_BYTES)
     chosen = np.sort(rng.choice(texels, training, replace=False))

@@ -23,9 +23,10 @@ from collections.abc import Callable
 import numpy as np
 import pyopencl as cl
 
-from btfcl.btf import Btf
-from btfcl.errors import BtfclError
-from btfcl.gemm import Gemm
+from btfcl.compute.device import Device
+from btfcl.compute.gemm import Gemm
+from btfcl.core.btf import Btf
+from btfcl.core.errors import BtfclError
 from btfcl.models.base import (
     FIT_TILE_BYTES,
     HALF_MAX,
@@ -38,9 +39,8 @@ from btfcl.models.base import (
     planar_tile,
     timed_tiles,
 )
-from btfcl.models.output import ModelOutput, TextureSet
-from btfcl.opencl import ClRuntime
-from btfcl.textures import SlotLayout, TableLayout
+from btfcl.output.model import ModelOutput, TextureSet
+from btfcl.output.textures import SlotLayout, TableLayout
 
 NAME = "pca"
 GRAM_SPLIT = 512     # fastest measured here for 81 x 81 Gram matrices (2x split 2048)
@@ -65,33 +65,33 @@ class _Projection:
     error of the float and of the half-rounded model."""
 
     def __init__(self, gemm: Gemm, components: int, basis: np.ndarray):
-        self.runtime, self.vw, self.components = gemm.runtime, gemm.vw, components
+        self.device, self.vw, self.components = gemm.device, gemm.vw, components
         self.padded = -(-components // 4) * 4
-        program = self.runtime.program("pca", {"VW": self.vw, "COMPONENTS": self.padded})
+        program = self.device.program("pca", {"VW": self.vw, "COMPONENTS": self.padded})
         self.kernel = cl.Kernel(program, "pca_project")
         padded = np.zeros((*basis.shape[:2], self.padded), dtype=np.float32)
         padded[..., :components] = basis
         mf = cl.mem_flags
-        self.basis = cl.Buffer(self.runtime.context, mf.READ_ONLY | mf.COPY_HOST_PTR,
+        self.basis = cl.Buffer(self.device.context, mf.READ_ONLY | mf.COPY_HOST_PTR,
                                hostbuf=padded)
 
     def __call__(self, planar: np.ndarray) -> tuple[np.ndarray, dict]:
         """Eigen-Textures (V, C, 3, n) and {"float" | "half": (eps summed over (v, l) per
         texel (n,), squared errors summed per texel (n,))}."""
-        rt, mf = self.runtime, cl.mem_flags
+        device, mf = self.device, cl.mem_flags
         nv, nl, _, n = planar.shape
         eigen = np.empty((nv, self.padded, 3, n), np.float32)
         errors = np.empty((4, nv, n), np.float32)
-        eigen_buffer = cl.Buffer(rt.context, mf.WRITE_ONLY, size=eigen.nbytes)
-        error_buffer = cl.Buffer(rt.context, mf.WRITE_ONLY, size=errors.nbytes)
-        data = cl.Buffer(rt.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=planar)
+        eigen_buffer = cl.Buffer(device.context, mf.WRITE_ONLY, size=eigen.nbytes)
+        error_buffer = cl.Buffer(device.context, mf.WRITE_ONLY, size=errors.nbytes)
+        data = cl.Buffer(device.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=planar)
         # on CPUs a work-group of one: PoCL keeps every work-item's private arrays (the
         # Eigen-Texture accumulators) on one stack, which a large default group overflows
-        local = (1, 1) if rt.is_cpu else None
-        self.kernel(rt.queue, (n // self.vw, nv), local, data, self.basis, np.int32(nl),
+        local = (1, 1) if device.is_cpu else None
+        self.kernel(device.queue, (n // self.vw, nv), local, data, self.basis, np.int32(nl),
                     np.int32(n), eigen_buffer, error_buffer)
-        cl.enqueue_copy(rt.queue, eigen, eigen_buffer)
-        cl.enqueue_copy(rt.queue, errors, error_buffer)
+        cl.enqueue_copy(device.queue, eigen, eigen_buffer)
+        cl.enqueue_copy(device.queue, errors, error_buffer)
         sums = errors.sum(axis=1, dtype=np.float64)
         residuals = {"float": (sums[0], sums[1]), "half": (sums[2], sums[3])}
         return eigen[:, : self.components], residuals
@@ -108,7 +108,7 @@ def leading_eigenvectors(gram: np.ndarray, components: int) -> tuple[np.ndarray,
 
 
 def fit(btf: Btf, components: int = 16, precision: str = "auto",
-        tile_shape: tuple[int, int] | None = None, runtime: ClRuntime | None = None,
+        tile_shape: tuple[int, int] | None = None, device: Device | None = None,
         progress: bool = False, log: Callable[[str], None] | None = None) -> ModelOutput:
     """Fit per-view PCA with ``components`` Eigen-Textures per view.
 
@@ -125,7 +125,7 @@ def fit(btf: Btf, components: int = 16, precision: str = "auto",
         raise BtfclError(f"PCA components must be between 1 and the {nl} lights, "
                          f"got {components}")
     slots, table = _layouts(components, nv, nl, height, width)
-    gemm = Gemm(runtime)
+    gemm = Gemm(device)
     timer = Timer()
     tile_shape = tile_shape or btf.default_tile_shape(FIT_TILE_BYTES)
     eigen = slots.allocate("float")

@@ -18,8 +18,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from btfcl.btf import Btf
-from btfcl.lm import LevenbergMarquardt
+from btfcl.compute.device import Device
+from btfcl.compute.lm import LevenbergMarquardt
+from btfcl.core.btf import Btf
 from btfcl.models.base import Timer, check_precision
 from btfcl.models.laf import LOBE_TILE_BYTES, LafFitter, _fitter
 from btfcl.models.lobes import (
@@ -34,8 +35,7 @@ from btfcl.models.lobes import (
     luminance,
     view_lobes,
 )
-from btfcl.models.output import ModelOutput
-from btfcl.opencl import ClRuntime
+from btfcl.output.model import ModelOutput
 
 
 def storage(lobes: int, views: int) -> dict:
@@ -48,10 +48,10 @@ def storage(lobes: int, views: int) -> dict:
 class RfFitter:
     """RF on planar tiles, started from LAF."""
 
-    def __init__(self, laf: LafFitter, runtime: ClRuntime):
+    def __init__(self, laf: LafFitter, device: Device):
         self.laf = laf
         nl = len(laf.btf.lights)
-        self.solver = LevenbergMarquardt("rf", laf.lobes, nl, 1, runtime)
+        self.solver = LevenbergMarquardt("rf", laf.lobes, nl, 1, device)
 
     def __call__(self, planar: np.ndarray, texels: int) -> TileFit:
         laf = self.laf(planar)
@@ -91,12 +91,12 @@ class RfFitter:
 
 def fit(btf: Btf, lobes: int = 2, starts: int = 3, iterations: int = 50,
         precision: str = "auto", tile_shape: tuple[int, int] | None = None,
-        runtime: ClRuntime | None = None, progress: bool = False,
+        device: Device | None = None, progress: bool = False,
         log: Callable[[str], None] | None = None) -> ModelOutput:
     """Fit RF from the LAF solution (parameters as for :func:`btfcl.models.laf.fit`)."""
     check_precision(precision)
-    fitter = _fitter(btf, lobes, starts, iterations, runtime)
-    rf = RfFitter(fitter, fitter.solver.runtime)
+    fitter = _fitter(btf, lobes, starts, iterations, device)
+    rf = RfFitter(fitter, fitter.solver.device)
     timer = Timer()
     tile_shape = tile_shape or btf.default_tile_shape(LOBE_TILE_BYTES)
     nv = len(btf.views)

@@ -17,11 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from btfcl.btf import Btf
-from btfcl.errors import BtfclError
-from btfcl.models.output import TextureSet
+from btfcl.core.btf import Btf
+from btfcl.core.errors import BtfclError
+from btfcl.output.model import TextureSet
+from btfcl.output.textures import PRECISIONS, SlotLayout
 from btfcl.scene.manifest import MODEL_OPTIONS
-from btfcl.textures import PRECISIONS, SlotLayout
 
 # (model, options) tried for "auto", from the cheapest to render to the most expensive family
 CANDIDATES: tuple[tuple[str, dict], ...] = (

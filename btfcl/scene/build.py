@@ -3,7 +3,7 @@
 Output folder::
 
     DIR/scene.json            materials, their textures and parameters (schema btfcl-scene)
-    DIR/scene.glsl            the runtime code the scene's models reach (btfcl.scene.glsl)
+    DIR/scene.glsl            the runtime code the scene's models reach (btfcl.glsl.library)
     DIR/materials/NAME/       each material's model output (manifest.json and textures)
     DIR/.cache/               content-addressed fits and trials (btfcl.scene.cache)
 
@@ -26,22 +26,22 @@ from pathlib import Path
 
 import numpy as np
 
-from btfcl.btf import Btf
-from btfcl.directions import DirectionSet, named
-from btfcl.errors import BtfclError
-from btfcl.io.atomic import OutputError, atomic_output
-from btfcl.models.output import (
+from btfcl.core.atomic import OutputError, atomic_output
+from btfcl.core.btf import Btf
+from btfcl.core.directions import DirectionSet, named
+from btfcl.core.errors import BtfclError
+from btfcl.glsl.host import DIRECTION_TEXTURES, SAMPLED_DIRECTIONS
+from btfcl.glsl.library import scene_library
+from btfcl.output.model import (
     ModelOutput,
     read_manifest,
     read_textures,
     storage_summary,
     write_model,
 )
-from btfcl.runtime import DIRECTION_TEXTURES, SAMPLED_DIRECTIONS
 from btfcl.scene import auto
 from btfcl.scene.cache import Cache, digest_of, link_tree, software_digest
 from btfcl.scene.directions import restricted, used_indices
-from btfcl.scene.glsl import scene_library
 from btfcl.scene.manifest import MATERIAL_NAME, Material, Scene, SceneError, Synthetic
 from btfcl.scene.sources import scene_btf
 
@@ -110,19 +110,20 @@ class Step:
 class SceneBuild:
     """Plans the build of ``scene`` into ``output`` on construction; :meth:`run` does it.
 
-    ``device`` is the OpenCL device (as for ``btfcl --device``), opened only when something
+    ``device_spec`` names the OpenCL device (as ``btfcl --device`` does); the device is
+    opened only when something
     is fitted or rendered; ``log`` receives progress lines.
     """
 
     def __init__(self, scene: Scene, output: str | Path, cache_dir: str | Path | None = None,
-                 device: str | None = None, log: Callable[[str], None] = print,
+                 device_spec: str | None = None, log: Callable[[str], None] = print,
                  progress: bool = False):
         self.start = time.perf_counter()
         self.scene = scene
         self.output = Path(output)
         _check_output(self.output)
         self.cache = Cache(cache_dir or self.output / CACHE_DIR)
-        self.device = device
+        self.device_spec = device_spec
         self.log = log
         self.progress = progress
         self.steps: list[Step] = []
@@ -131,10 +132,10 @@ class SceneBuild:
         self.plans = [self._plan(material) for material in scene.materials]
 
     @cached_property
-    def runtime(self):
-        from btfcl.opencl import get_runtime
+    def device(self):
+        from btfcl.compute.device import get_device
 
-        return get_runtime(self.device)
+        return get_device(self.device_spec)
 
     # -- planning --------------------------------------------------------------------------
 
@@ -152,7 +153,7 @@ class SceneBuild:
             views = lights = named(spec.directions)
             size = (spec.size, spec.size)
             digest = digest_of({"synthetic": spec.__dict__, "software": software_digest()})
-            from btfcl.synth import check_size
+            from btfcl.synth.render import check_size
 
             try:
                 check_size(spec.size)
@@ -160,10 +161,10 @@ class SceneBuild:
                 raise self._error(material, f"source: {error}") from None
             note = f"synthetic {spec.name} {spec.size}^2, rendered only if a fit needs it"
         else:
-            from btfcl.io import open_btf
+            from btfcl.models import open_btf_or_model
 
             try:
-                btf = open_btf(material.source)
+                btf = open_btf_or_model(material.source)
             except BtfclError as error:
                 raise self._error(material, f"source: {error}") from None
             views, lights, size = btf.views, btf.lights, (btf.height, btf.width)
@@ -235,15 +236,15 @@ class SceneBuild:
         start = time.perf_counter()
         spec = plan.material.source
         if isinstance(spec, Synthetic):
-            from btfcl.synth import synthesize
+            from btfcl.synth.render import synthesize
 
             btf = synthesize(spec.name, spec.size, plan.views, plan.lights, spec.seed,
-                             self.runtime)
+                             self.device)
             self._timed(plan.material.name, "render", f"synthetic {spec.name}", start)
         else:
-            from btfcl.io import open_btf
+            from btfcl.models import open_btf_or_model
 
-            btf = open_btf(spec)
+            btf = open_btf_or_model(spec)
         return scene_btf(btf, restricted(plan.views, plan.view_indices), plan.view_indices,
                          restricted(plan.lights, plan.light_indices), plan.light_indices,
                          plan.resolution, plan.material.colour == "luminance")
@@ -251,12 +252,12 @@ class SceneBuild:
     def _fit(self, btf: Btf, model: str, options: dict, quiet: bool = False) -> ModelOutput:
         from btfcl.models import FITTERS
 
-        return runtime_only(FITTERS[model](btf, runtime=self.runtime,
+        return runtime_only(FITTERS[model](btf, device=self.device,
                                            log=None if quiet else self.log,
                                            progress=self.progress and not quiet, **options))
 
     def _shader_operations(self, manifest: dict) -> int:
-        from btfcl.shader_cost import shader_cost
+        from btfcl.glsl.shader_cost import shader_cost
 
         key = f"{manifest['model']} {json.dumps(manifest['parameters'], sort_keys=True)}"
         if key not in self._operations:

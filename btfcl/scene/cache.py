@@ -18,7 +18,7 @@ from functools import cache
 from pathlib import Path
 
 from btfcl import __version__
-from btfcl.io.atomic import atomic_output
+from btfcl.core.atomic import atomic_output
 
 _CHUNK = 8 * 2**20
 
@@ -32,7 +32,7 @@ def digest_of(value) -> str:
 @cache
 def software_digest() -> str:
     """btfcl's version and the digest of every source file, kernel and shader it runs."""
-    from btfcl.resources import glsl_dir, kernel_dir
+    from btfcl.core.resources import glsl_dir, kernel_dir
 
     package = Path(__file__).resolve().parents[1]
     files = sorted(package.rglob("*.py")) + sorted(kernel_dir().glob("*")) \

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from btfcl.directions import DirectionSet, angles_to_vectors
-from btfcl.interpolation import Triangulation, parabolic
+from btfcl.core.directions import DirectionSet, angles_to_vectors
+from btfcl.core.interpolation import Triangulation, parabolic
 from btfcl.scene.manifest import Directions
 
 CONE_SAMPLES = 8192      # directions sampled over a cone's cap (and 1024 on its rim)

@@ -11,7 +11,7 @@ import re
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from btfcl.errors import BtfclError
+from btfcl.core.errors import BtfclError
 
 try:
     import tomllib

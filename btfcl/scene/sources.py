@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from btfcl.btf import Btf
-from btfcl.colorspace import LUMINANCE_WEIGHTS
-from btfcl.directions import DirectionSet
-from btfcl.errors import ShapeError
+from btfcl.core.btf import Btf
+from btfcl.core.colorspace import LUMINANCE_WEIGHTS
+from btfcl.core.directions import DirectionSet
+from btfcl.core.errors import ShapeError
 
 READ_BYTES = 64 * 2**20     # float32 bytes of source read at a time
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import click
 
-from btfcl.errors import BtfclError
+from btfcl.core.errors import BtfclError
 
 
 def _progress(ctx: click.Context) -> bool:
@@ -64,7 +64,7 @@ def main(ctx: click.Context, device: str | None, quiet: bool) -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 def devices(as_json: bool) -> None:
     """List OpenCL devices with version, compute units and fp64/fp16 support."""
-    from btfcl.opencl import list_devices, selected_index
+    from btfcl.compute.device import list_devices, selected_index
 
     found = list_devices()
     chosen = selected_index(click.get_current_context().obj["device"])
@@ -95,27 +95,27 @@ def devices(as_json: bool) -> None:
 def synth(ctx: click.Context, name: str, output: Path, size: int, directions: str, seed: int,
           half: bool) -> None:
     """Render a synthetic BTF of material NAME on OpenCL."""
-    from btfcl.directions import named
+    from btfcl.compute.device import get_device
+    from btfcl.core.directions import named
     from btfcl.io import save_btf
     from btfcl.io.store import StoreWriter
-    from btfcl.materials import material_maps
-    from btfcl.opencl import get_runtime
-    from btfcl.synth import provenance, render_views, synthesize
+    from btfcl.synth.materials import material_maps
+    from btfcl.synth.render import provenance, render_views, synthesize
 
-    runtime = get_runtime(ctx.obj["device"])
+    device = get_device(ctx.obj["device"])
     d = named(directions)
     start = time.perf_counter()
     if output.suffix.lower() == ".zarr":
         shape = (len(d), len(d), size, size, 3)
         with StoreWriter(output, shape, d, d, provenance=provenance(name, size, seed),
                          dtype="float16" if half else "float32") as writer:
-            render_views(material_maps(name, seed), size, d, d, writer.write_view, runtime,
+            render_views(material_maps(name, seed), size, d, d, writer.write_view, device,
                          _progress(ctx))
     else:
-        btf = synthesize(name, size, d, d, seed, runtime, _progress(ctx))
+        btf = synthesize(name, size, d, d, seed, device, _progress(ctx))
         save_btf(btf, output, half=half, progress=_progress(ctx))
     click.echo(f"{name}: {size} x {size} texels, {len(d)} x {len(d)} directions ({directions})"
-               f" on {runtime.info.name} in {time.perf_counter() - start:.1f} s -> {output}")
+               f" on {device.info.name} in {time.perf_counter() - start:.1f} s -> {output}")
 
 
 @main.command()
@@ -125,12 +125,13 @@ def synth(ctx: click.Context, name: str, output: Path, size: int, directions: st
 @click.pass_context
 def info(ctx: click.Context, path: Path, as_json: bool, no_stats: bool) -> None:
     """Describe a BTF or a fitted model: format, sizes, direction sets, value range."""
-    from btfcl.io import describe_format, open_btf
-    from btfcl.models.output import read_manifest
-    from btfcl.summary import describe, format_description, format_model
+    from btfcl.cli.summary import describe, format_description, format_model
+    from btfcl.io import describe_format
+    from btfcl.models import open_btf_or_model
+    from btfcl.output.model import read_manifest
 
     manifest = read_manifest(path) if describe_format(path) == "model" else None
-    description = describe(open_btf(path, progress=_progress(ctx)), not no_stats,
+    description = describe(open_btf_or_model(path, progress=_progress(ctx)), not no_stats,
                            _progress(ctx))
     description["path"] = str(path)
     if as_json:
@@ -160,10 +161,10 @@ def info(ctx: click.Context, path: Path, as_json: bool, no_stats: bool) -> None:
 def show(ctx: click.Context, path: Path, output: Path, view: str, light: str, sheet: bool,
          exposure: float | None) -> None:
     """Write a tone-mapped image (or a contact sheet) of a BTF."""
-    from btfcl.io import open_btf
-    from btfcl.preview import direction_index, save_contact_sheet, save_image
+    from btfcl.cli.preview import direction_index, save_contact_sheet, save_image
+    from btfcl.models import open_btf_or_model
 
-    btf = open_btf(path, progress=_progress(ctx))
+    btf = open_btf_or_model(path, progress=_progress(ctx))
     if sheet:
         used = save_contact_sheet(btf, output, exposure=exposure)
         click.echo(f"contact sheet of 12 (view, light) pairs, exposure x{used:.3g} -> {output}")
@@ -217,11 +218,10 @@ LOBE_MODELS = ("laf", "slaf", "rf")
 def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precision: str,
         tile: str | None, mask_nonfinite: bool, as_json: bool, **parameters) -> None:
     """Fit MODEL to the BTF at SOURCE and write its textures and manifest."""
-    from btfcl.io import open_btf
-    from btfcl.models import FITTERS
-    from btfcl.models.output import write_model
-    from btfcl.opencl import get_runtime
-    from btfcl.summary import format_lm
+    from btfcl.cli.summary import format_lm
+    from btfcl.compute.device import get_device
+    from btfcl.models import FITTERS, open_btf_or_model
+    from btfcl.output.model import write_model
 
     given = {k: v for k, v in parameters.items() if v is not None}
     misplaced = [k for k in given if k in LPCA_ONLY and model_name != "lpca"]
@@ -234,14 +234,14 @@ def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precisi
         raise click.UsageError("--components applies to --model pca or lpca")
     if "iterations" in given and model_name == "pca":
         raise click.UsageError("--iterations applies to --model lpca, laf, slaf or rf")
-    runtime = get_runtime(ctx.obj["device"])
-    btf = open_btf(source, progress=_progress(ctx))
+    device = get_device(ctx.obj["device"])
+    btf = open_btf_or_model(source, progress=_progress(ctx))
     log = None if ctx.obj["quiet"] or as_json else (lambda line: click.echo(line, err=True))
     start = time.perf_counter()
-    options = dict(precision=precision, tile_shape=_tile_shape(tile), runtime=runtime,
+    options = dict(precision=precision, tile_shape=_tile_shape(tile), device=device,
                    progress=_progress(ctx), **given)
     if mask_nonfinite:
-        from btfcl.masking import fit_masked
+        from btfcl.models.masked import fit_masked
 
         result = fit_masked(FITTERS[model_name], btf, log=log, **options)
     else:
@@ -250,7 +250,7 @@ def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precisi
     manifest = result.manifest
     fit_report, storage = manifest["fit"], manifest["storage"]
     summary = {"model": model_name, "parameters": manifest["parameters"],
-               "output": str(output), "device": runtime.info.label,
+               "output": str(output), "device": device.info.label,
                "seconds": round(time.perf_counter() - start, 3),
                "phases": fit_report["seconds"],
                **{k: fit_report[k] for k in ("eps_avg", "eps_min", "eps_max", "rmse",
@@ -290,12 +290,12 @@ def evaluate_command(ctx: click.Context, candidate: Path, reference: Path, as_js
                      error_map: Path | None, no_ciede2000: bool, tile: str | None,
                      mask_nonfinite: bool) -> None:
     """Compare CANDIDATE with REFERENCE: the paper's eps, RMSE, PSNR, CIEDE2000."""
-    from btfcl.io import open_btf
-    from btfcl.metrics import evaluate
-    from btfcl.preview import save_error_map
+    from btfcl.cli.preview import save_error_map
+    from btfcl.core.metrics import evaluate
+    from btfcl.models import open_btf_or_model
 
     start = time.perf_counter()
-    report = evaluate(open_btf(candidate), open_btf(reference), _tile_shape(tile),
+    report = evaluate(open_btf_or_model(candidate), open_btf_or_model(reference), _tile_shape(tile),
                       ciede2000=not no_ciede2000, progress=_progress(ctx),
                       masked=mask_nonfinite)
     if error_map is not None:
@@ -319,7 +319,11 @@ def evaluate_command(ctx: click.Context, candidate: Path, reference: Path, as_js
 def convert(ctx: click.Context, source: Path, target: Path, half: bool) -> None:
     """Convert SOURCE to TARGET (.npz, .zarr, or a folder of EXR images)."""
     from btfcl.io import convert as convert_btf
+    from btfcl.io import describe_format
+    from btfcl.models import load_model
 
+    if describe_format(source) == "model":
+        source = load_model(source).btf()
     btf = convert_btf(source, target, half=half, progress=_progress(ctx))
     click.echo(f"{source} -> {target}: {btf.shape[0]} views x {btf.shape[1]} lights, "
                f"{btf.width} x {btf.height} texels")

@@ -7,8 +7,8 @@ from itertools import pairwise
 import numpy as np
 from tqdm import tqdm
 
-from btfcl.btf import Btf
-from btfcl.directions import DirectionSet
+from btfcl.core.btf import Btf
+from btfcl.core.directions import DirectionSet
 
 
 def _directions(d: DirectionSet) -> dict:

@@ -11,8 +11,8 @@ from functools import cached_property
 
 import numpy as np
 
-from btfcl.errors import DirectionError
-from btfcl.interpolation import Triangulation
+from btfcl.core.errors import DirectionError
+from btfcl.core.interpolation import Triangulation
 
 # (theta in degrees, azimuth count, azimuth offset in degrees) per ring.
 UBO2003_RINGS = ((0.0, 1, 0.0), (15.0, 6, 0.0), (30.0, 12, 0.0), (45.0, 18, 0.0),

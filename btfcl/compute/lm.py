@@ -5,7 +5,7 @@ A model is an OpenCL program ``kernels/lm_<model>.cl`` that defines the model's 
 analytic Jacobian and includes the solver; the solver is the same for every model. Linear
 coefficients (one per group of consecutive samples) are projected out, so the iteration
 searches only the non-linear parameters. Problems that finish are compacted away between
-launches, so they stop costing work. :mod:`btfcl.lm_reference` is the float64 NumPy
+launches, so they stop costing work. :mod:`btfcl.compute.lm_reference` is the float64 NumPy
 reference of the same algorithm.
 """
 
@@ -16,8 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 import pyopencl as cl
 
-from btfcl.errors import ShapeError
-from btfcl.opencl import ClRuntime, get_runtime
+from btfcl.compute.device import Device, get_device
+from btfcl.core.errors import ShapeError
 
 RUNNING, CONVERGED, ITERATION_CAP, SINGULAR, NONFINITE = range(5)
 STATUS_NAMES = ("running", "converged", "iteration cap", "singular", "non-finite")
@@ -99,16 +99,16 @@ class LevenbergMarquardt:
     """
 
     def __init__(self, model: str, lobes: int, group: int, groups: int,
-                 runtime: ClRuntime | None = None, vector_width: int | None = None):
+                 device: Device | None = None, vector_width: int | None = None):
         if model not in MODELS:
             raise ValueError(f"unknown lobe model {model!r}")
-        self.runtime = runtime or get_runtime()
-        self.vw = vector_width or (16 if self.runtime.is_cpu else 1)   # 16: twice 8 faster here
+        self.device = device or get_device()
+        self.vw = vector_width or (16 if self.device.is_cpu else 1)   # 16: twice 8 faster here
         self.parameters = 4 * lobes
         self.linear = model != "rf"
         self.groups = groups if self.linear else 0
         self.samples = group * groups
-        program = self.runtime.program(f"lm_{model}", {
+        program = self.device.program(f"lm_{model}", {
             "VW": self.vw, "LOBES": lobes, "EXPONENT_MAX": EXPONENT_MAX, "C_MAX": C_MAX,
             "GROUP": group, "GROUPS": groups})
         self._start = cl.Kernel(program, "lm_start")
@@ -172,7 +172,7 @@ class _Columns:
                  constant: np.ndarray, state: dict[str, np.ndarray], columns: np.ndarray):
         self.solver, self.columns = solver, columns
         self.y, self.geometry, self.constant = y, geometry, constant
-        rt, vw = solver.runtime, solver.vw
+        device, vw = solver.device, solver.vw
         n = len(columns)
         self.width = max(vw, -(-n // vw) * vw)
         mf = cl.mem_flags
@@ -184,12 +184,12 @@ class _Columns:
 
         self.host = {name: padded(array, CONVERGED if name == "status" else 0)
                      for name, array in state.items()}
-        self.buffers = {name: cl.Buffer(rt.context, mf.READ_WRITE | mf.COPY_HOST_PTR,
+        self.buffers = {name: cl.Buffer(device.context, mf.READ_WRITE | mf.COPY_HOST_PTR,
                                         hostbuf=array) for name, array in self.host.items()}
         blocks = padded(y[:, columns]).reshape(len(y), -1, vw).transpose(1, 0, 2)
         inputs = {"y": blocks, "constant": padded(constant[None, columns]),
                   "geometry": geometry}
-        self.inputs = {name: cl.Buffer(rt.context, mf.READ_ONLY | mf.COPY_HOST_PTR,
+        self.inputs = {name: cl.Buffer(device.context, mf.READ_ONLY | mf.COPY_HOST_PTR,
                                        hostbuf=np.ascontiguousarray(array))
                        for name, array in inputs.items()}
 
@@ -202,14 +202,14 @@ class _Columns:
         return [self.buffers[name] for name in names]
 
     def start(self, options: LmOptions, passes: int) -> None:
-        local = (1,) if self.solver.runtime.is_cpu else None
-        self.solver._start(self.solver.runtime.queue, (self.width // self.solver.vw,), local,
+        local = (1,) if self.solver.device.is_cpu else None
+        self.solver._start(self.solver.device.queue, (self.width // self.solver.vw,), local,
                            *self._common(), *self._state(STATE), np.int32(passes),
                            np.float32(options.gtol))
 
     def iterate(self, options: LmOptions) -> None:
-        local = (1,) if self.solver.runtime.is_cpu else None
-        self.solver._iterate(self.solver.runtime.queue, (self.width // self.solver.vw,), local,
+        local = (1,) if self.solver.device.is_cpu else None
+        self.solver._iterate(self.solver.device.queue, (self.width // self.solver.vw,), local,
                              *self._common(), *self._state(STATE),
                              np.int32(options.max_iterations),
                              np.int32(options.steps_per_launch), np.float32(options.ftol),
@@ -218,12 +218,12 @@ class _Columns:
     def running(self) -> np.ndarray:
         """Which of the columns' problems still run (bool per column)."""
         status = self.host["status"]
-        cl.enqueue_copy(self.solver.runtime.queue, status, self.buffers["status"])
+        cl.enqueue_copy(self.solver.device.queue, status, self.buffers["status"])
         return status[0, : len(self.columns)] == RUNNING
 
     def _download(self) -> None:
         for name, array in self.host.items():
-            cl.enqueue_copy(self.solver.runtime.queue, array, self.buffers[name])
+            cl.enqueue_copy(self.solver.device.queue, array, self.buffers[name])
 
     def store(self, result: dict[str, np.ndarray]) -> None:
         """Write every column's state into ``result`` at its problem's index."""

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import pyopencl as cl
 
-from btfcl.errors import DeviceError
-from btfcl.resources import kernel_dir
+from btfcl.core.errors import DeviceError
+from btfcl.core.resources import kernel_dir
 
 DEVICE_ENV = "BTFCL_DEVICE"
 
@@ -102,7 +102,7 @@ def _is_pocl_cpu(device: cl.Device) -> bool:
     )
 
 
-def select_device(spec: str | None = None) -> cl.Device:
+def find_cl_device(spec: str | None = None) -> cl.Device:
     """The device named by ``spec``, else by ``$BTFCL_DEVICE``, else PoCL's CPU device.
 
     Parameters
@@ -142,7 +142,7 @@ def select_device(spec: str | None = None) -> cl.Device:
 
 def selected_index(spec: str | None = None) -> int:
     """Flat index (as in :func:`list_devices`) of the device ``spec`` selects."""
-    chosen = select_device(spec)
+    chosen = find_cl_device(spec)
     return next(i for i, (_, _, device) in enumerate(_all_devices()) if device == chosen)
 
 
@@ -169,21 +169,22 @@ def _define_options(defines: Mapping[str, object]) -> list[str]:
 
 
 @dataclass
-class ClRuntime:
-    """A device with its context, an in-order queue and the programs built for it."""
+class Device:
+    """An OpenCL device with its context, an in-order queue and the programs built for it:
+    what every kernel launch needs (the ``device=`` argument of the fitters)."""
 
-    device: cl.Device
+    cl_device: cl.Device
     context: cl.Context
     queue: cl.CommandQueue
     _programs: dict = field(default_factory=dict, repr=False)
 
     @property
     def info(self) -> DeviceInfo:
-        return _describe(-1, -1, -1, self.device)
+        return _describe(-1, -1, -1, self.cl_device)
 
     @property
     def is_cpu(self) -> bool:
-        return bool(self.device.type & cl.device_type.CPU)
+        return bool(self.cl_device.type & cl.device_type.CPU)
 
     def program(self, name: str, defines: Mapping[str, object] | None = None) -> cl.Program:
         """Build ``kernels/<name>.cl`` with ``-D`` options, once per process and option set.
@@ -210,7 +211,7 @@ class ClRuntime:
                 program.build(options=options)
         except cl.Error as error:
             try:
-                log = program.get_build_info(self.device, cl.program_build_info.LOG)
+                log = program.get_build_info(self.cl_device, cl.program_build_info.LOG)
             except cl.Error:
                 log = str(error)
             raise DeviceError(
@@ -222,15 +223,15 @@ class ClRuntime:
 
 
 @cache
-def _runtime_for(device_key: tuple[str, str, int]) -> ClRuntime:
+def _device_for(device_key: tuple[str, str, int]) -> Device:
     for _, _, device in _all_devices():
         if (device.platform.name, device.name, device.int_ptr) == device_key:
             context = cl.Context([device])
-            return ClRuntime(device, context, cl.CommandQueue(context))
+            return Device(device, context, cl.CommandQueue(context))
     raise DeviceError(f"device {device_key[1]} disappeared")  # pragma: no cover
 
 
-def get_runtime(spec: str | None = None) -> ClRuntime:
-    """The shared runtime (context, queue, program cache) of the device ``spec`` selects."""
-    device = select_device(spec)
-    return _runtime_for((device.platform.name, device.name, device.int_ptr))
+def get_device(spec: str | None = None) -> Device:
+    """The shared :class:`Device` (context, queue, program cache) that ``spec`` selects."""
+    chosen = find_cl_device(spec)
+    return _device_for((chosen.platform.name, chosen.name, chosen.int_ptr))

@@ -17,10 +17,10 @@ from pathlib import Path
 import numpy as np
 
 from btfcl import __version__
-from btfcl.directions import DirectionSet
-from btfcl.errors import FormatError
-from btfcl.io.atomic import atomic_output
-from btfcl.textures import (
+from btfcl.core.atomic import atomic_output
+from btfcl.core.directions import DirectionSet
+from btfcl.core.errors import FormatError
+from btfcl.output.textures import (
     PRECISIONS,
     SlotLayout,
     TableLayout,

@@ -20,7 +20,7 @@ from functools import cached_property
 import numpy as np
 from scipy.spatial import Delaunay, QhullError
 
-from btfcl.errors import DirectionError
+from btfcl.core.errors import DirectionError
 
 LOOKUP_RESOLUTION = 512
 _INSIDE_TOLERANCE = 1e-9

@@ -11,7 +11,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from btfcl.errors import BtfclError
+from btfcl.core.errors import BtfclError
 
 # Files btfcl writes into the folders it creates (EXR folders and zarr stores).
 _OWN_FOLDER_FILES = ("directions.json", "zarr.json")

@@ -2,7 +2,7 @@
 
 Each material is a periodic height field over the unit texture square with spatially varying
 BRDF parameters (diffuse albedo, specular F0, GGX roughness). The maps are built here on a
-regular grid, in NumPy, from a seed; ``btfcl.synth`` renders them on OpenCL.
+regular grid, in NumPy, from a seed; ``btfcl.synth.render`` renders them on OpenCL.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from btfcl.errors import BtfclError
+from btfcl.core.errors import BtfclError
 
 MAP_RESOLUTION = 256
 

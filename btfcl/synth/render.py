@@ -16,11 +16,11 @@ import pyopencl as cl
 from tqdm import tqdm
 
 from btfcl import __version__
-from btfcl.btf import Btf
-from btfcl.directions import DirectionSet, ubo2003
-from btfcl.errors import BtfclError
-from btfcl.materials import MaterialMaps, material_maps
-from btfcl.opencl import ClRuntime, get_runtime
+from btfcl.compute.device import Device, get_device
+from btfcl.core.btf import Btf
+from btfcl.core.directions import DirectionSet, ubo2003
+from btfcl.core.errors import BtfclError
+from btfcl.synth.materials import MaterialMaps, material_maps
 
 TRACE_STEP = 0.5      # march step, in map cells
 BISECTIONS = 10       # refinements of a view ray's crossing
@@ -57,23 +57,23 @@ def check_size(size: int) -> None:
 
 
 def render_views(maps: MaterialMaps, size: int, views: DirectionSet, lights: DirectionSet,
-                 write: Callable[[int, np.ndarray], None], runtime: ClRuntime | None = None,
+                 write: Callable[[int, np.ndarray], None], device: Device | None = None,
                  progress: bool = False) -> None:
     """Render every view and pass ``write(view, slab)`` float32 slabs of shape (L, H, W, 3)."""
     check_size(size)
-    rt = runtime or get_runtime()
+    device = device or get_device()
     slab_bytes = len(lights) * size * size * 3 * 4
-    if slab_bytes > rt.device.max_mem_alloc_size:
+    if slab_bytes > device.cl_device.max_mem_alloc_size:
         raise BtfclError(
             f"one view of {size} x {size} texels and {len(lights)} lights takes "
-            f"{slab_bytes / 2**30:.1f} GiB, more than {rt.info.name} allocates at once "
-            f"({rt.device.max_mem_alloc_size / 2**30:.1f} GiB); use a smaller size"
+            f"{slab_bytes / 2**30:.1f} GiB, more than {device.info.name} allocates at once "
+            f"({device.cl_device.max_mem_alloc_size / 2**30:.1f} GiB); use a smaller size"
         )
-    program = rt.program("synth", build_options(maps))
+    program = device.program("synth", build_options(maps))
     trace_views, shadow_map, shade = (cl.Kernel(program, k)
                                       for k in ("trace_views", "shadow_map", "shade"))
     mf = cl.mem_flags
-    ctx, queue = rt.context, rt.queue
+    ctx, queue = device.context, device.queue
     texels, nv, nl, g = size * size, len(views), len(lights), maps.resolution
 
     def upload(array):
@@ -101,13 +101,14 @@ def render_views(maps: MaterialMaps, size: int, views: DirectionSet, lights: Dir
 
 def synthesize(name: str, size: int = 64, views: DirectionSet | None = None,
                lights: DirectionSet | None = None, seed: int = 0,
-               runtime: ClRuntime | None = None, progress: bool = False) -> Btf:
+               device: Device | None = None, progress: bool = False) -> Btf:
     """A synthetic BTF of a named material, held in memory.
 
     Parameters
     ----------
     name : str
-        ``fabric``, ``stone``, ``metal`` or ``leather`` (:func:`btfcl.materials.material_names`).
+        ``fabric``, ``stone``, ``metal`` or ``leather``
+        (:func:`btfcl.synth.materials.material_names`).
     size : int
         Texels per side; the material's period spans the texture once.
     views, lights : DirectionSet, optional
@@ -137,7 +138,7 @@ def synthesize(name: str, size: int = 64, views: DirectionSet | None = None,
     def write(v: int, slab: np.ndarray) -> None:
         data[v] = slab
 
-    render_views(maps, size, views, lights, write, runtime, progress)
+    render_views(maps, size, views, lights, write, device, progress)
     return Btf.from_array(data, views, lights, provenance=provenance(name, size, seed))
 
 

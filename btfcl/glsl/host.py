@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from btfcl.errors import BtfclError
-from btfcl.models.output import read_manifest, read_textures
-from btfcl.resources import glsl_dir
+from btfcl.core.errors import BtfclError
+from btfcl.core.resources import glsl_dir
+from btfcl.output.model import read_manifest, read_textures
 
 TARGETS = {
     "330": "#version 330 core\n",

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 import pyopencl as cl
 
-from btfcl.errors import ShapeError
-from btfcl.opencl import ClRuntime, get_runtime
+from btfcl.compute.device import Device, get_device
+from btfcl.core.errors import ShapeError
 
 SPLIT = 1024      # default shared-axis chunk of one float32 partial sum in ``nt``
 
@@ -63,27 +63,27 @@ class Operand:
 
 
 class Gemm:
-    """Matrix products on one OpenCL device; programs are built once per runtime.
+    """Matrix products on one OpenCL device; programs are built once per device.
 
     Parameters
     ----------
-    runtime : ClRuntime, optional
-        Default: the shared runtime of the default device.
+    device : Device, optional
+        Default: the shared default device (:func:`btfcl.compute.device.get_device`).
     vector_width : int, optional
         Elements per vector load: 8 on CPUs (AVX2 registers), 4 elsewhere by default.
     """
 
-    def __init__(self, runtime: ClRuntime | None = None, vector_width: int | None = None,
+    def __init__(self, device: Device | None = None, vector_width: int | None = None,
                  block: tuple[int, int] = (2, 4)):
-        self.runtime = runtime or get_runtime()
-        self.vw = vector_width or (8 if self.runtime.is_cpu else 4)
+        self.device = device or get_device()
+        self.vw = vector_width or (8 if self.device.is_cpu else 4)
         self.tm, self.tn = block
-        program = self.runtime.program("gemm", {"VW": self.vw, "TM": self.tm, "TN": self.tn})
+        program = self.device.program("gemm", {"VW": self.vw, "TM": self.tm, "TN": self.tn})
         self._nt = cl.Kernel(program, "gemm_nt")
 
     def _buffer(self, array: np.ndarray) -> cl.Buffer:
         mf = cl.mem_flags
-        return cl.Buffer(self.runtime.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=array)
+        return cl.Buffer(self.device.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=array)
 
     def upload(self, a: np.ndarray) -> Operand:
         """Keep ``a`` (M, K) or (batch, M, K) on the device for repeated :meth:`nt` calls.
@@ -92,9 +92,9 @@ class Gemm:
         """
         a = _batched(a, "a")
         padded = _padded(a, self.vw)
-        if self.runtime.is_cpu:
+        if self.device.is_cpu:
             mf = cl.mem_flags
-            buffer = cl.Buffer(self.runtime.context, mf.READ_ONLY | mf.USE_HOST_PTR,
+            buffer = cl.Buffer(self.device.context, mf.READ_ONLY | mf.USE_HOST_PTR,
                                hostbuf=padded)
             return Operand(buffer, a.shape, padded.shape[2], padded)
         return Operand(self._buffer(padded), a.shape, padded.shape[2])
@@ -121,9 +121,9 @@ class Gemm:
         split = min(split, k)
         splits = -(-k // split)
         out = np.empty((batch * splits, m, n), dtype=np.float32)
-        c = cl.Buffer(self.runtime.context, cl.mem_flags.WRITE_ONLY, size=out.nbytes)
+        c = cl.Buffer(self.device.context, cl.mem_flags.WRITE_ONLY, size=out.nbytes)
         if gram:   # the skipped lower blocks then read back as zeros
-            cl.enqueue_fill_buffer(self.runtime.queue, c, np.float32(0), 0, out.nbytes)
+            cl.enqueue_fill_buffer(self.device.queue, c, np.float32(0), 0, out.nbytes)
         grid = (-(-n // self.tn), -(-m // self.tm), batch * splits)
         if offsets is not None:
             offsets = _padded(np.asarray(offsets, dtype=np.float32).reshape(batch, 1, -1),
@@ -131,11 +131,11 @@ class Gemm:
             if offsets.shape[2] != k:
                 raise ShapeError(f"nt: offsets of length {offsets.shape[2]} for K = {k}")
         centre = self._buffer(offsets if offsets is not None else np.zeros(self.vw, "f4"))
-        self._nt(self.runtime.queue, grid, None, a.buffer, b.buffer, c,
+        self._nt(self.device.queue, grid, None, a.buffer, b.buffer, c,
                  np.int32(m), np.int32(n), np.int32(k), np.int32(k), np.int32(k),
                  np.int32(split), np.int64(m * k), np.int64(n * k), np.int32(splits),
                  np.int32(offsets is not None), centre, np.int32(gram))
-        cl.enqueue_copy(self.runtime.queue, out, c)
+        cl.enqueue_copy(self.device.queue, out, c)
         result = out.reshape(batch, splits, m, n).sum(axis=1, dtype=np.float64)
         if gram:   # mirror the computed upper triangle
             upper = np.triu(result)

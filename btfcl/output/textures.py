@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import OpenEXR
 
-from btfcl.errors import BtfclError, FormatError
+from btfcl.core.errors import BtfclError, FormatError
 
 MAX_SIZE = 1024        # GL_MAX_TEXTURE_SIZE guaranteed by OpenGL 3.3 and OpenGL ES 3.0
 MAX_LAYERS = 256       # GL_MAX_ARRAY_TEXTURE_LAYERS guaranteed by both

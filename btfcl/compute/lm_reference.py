@@ -1,4 +1,4 @@
-"""float64 NumPy reference of the batched Levenberg-Marquardt solver (``btfcl.lm``,
+"""float64 NumPy reference of the batched Levenberg-Marquardt solver (``btfcl.compute.lm``,
 ``kernels/lm.h``) and of its three lobe models: the same steps, damping and stopping rules,
 vectorised over problems instead of vector lanes. Readable documentation, and the tests'
 yardstick for the OpenCL solver."""
@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from btfcl.lm import (
+from btfcl.compute.lm import (
     C_MAX,
     CONVERGED,
     EXPONENT_MAX,

@@ -12,9 +12,9 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from btfcl.errors import BtfclError
-from btfcl.resources import glsl_dir
-from btfcl.runtime import SNIPPETS
+from btfcl.core.errors import BtfclError
+from btfcl.core.resources import glsl_dir
+from btfcl.glsl.host import SNIPPETS
 
 _DEFINITION = re.compile(r"^[A-Za-z_]\w*\s+(btf_\w+)\s*\(")
 _CALL = re.compile(r"\b(btf_\w+)\s*\(")

@@ -23,8 +23,8 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from btfcl.errors import BtfclError
-from btfcl.runtime import defines, model_call, samplers, snippets
+from btfcl.core.errors import BtfclError
+from btfcl.glsl.host import defines, model_call, samplers, snippets
 
 TEX_OPCODES = re.compile(r"^OpImage(Sparse)?(Sample\w*|Fetch|Gather|DrefGather|Read)$")
 ALU_OPCODES = re.compile(

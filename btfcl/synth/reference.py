@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from btfcl.directions import DirectionSet
-from btfcl.materials import MaterialMaps
-from btfcl.synth import BISECTIONS, MAX_STEPS, PENUMBRA, TRACE_STEP, packed_params
+from btfcl.core.directions import DirectionSet
+from btfcl.synth.materials import MaterialMaps
+from btfcl.synth.render import BISECTIONS, MAX_STEPS, PENUMBRA, TRACE_STEP, packed_params
 
 
 def _bilinear(uv: np.ndarray, g: int) -> tuple[np.ndarray, ...]:

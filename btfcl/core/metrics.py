@@ -23,9 +23,9 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm import tqdm
 
-from btfcl.btf import Btf
-from btfcl.colorspace import luminance
-from btfcl.errors import BtfclError, ShapeError
+from btfcl.core.btf import Btf
+from btfcl.core.colorspace import luminance
+from btfcl.core.errors import BtfclError, ShapeError
 
 SAMPLE_CAP = 2**22
 EVALUATION_TILE_BYTES = 32 * 2**20   # float32 bytes per tile; float64 work arrays are larger

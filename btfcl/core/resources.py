@@ -7,7 +7,7 @@ source checkout or an editable install they are the top-level folders of the rep
 from functools import cache
 from pathlib import Path
 
-_PACKAGE_DIR = Path(__file__).resolve().parent
+_PACKAGE_DIR = Path(__file__).resolve().parents[1]
 
 
 def _data_dir(name: str) -> Path:

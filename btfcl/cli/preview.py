@@ -8,10 +8,10 @@ import numpy as np
 from matplotlib.figure import Figure
 from PIL import Image
 
-from btfcl.btf import Btf
-from btfcl.colorspace import linear_to_srgb, luminance
-from btfcl.errors import BtfclError, DirectionError
-from btfcl.io.atomic import atomic_output
+from btfcl.core.atomic import atomic_output
+from btfcl.core.btf import Btf
+from btfcl.core.colorspace import linear_to_srgb, luminance
+from btfcl.core.errors import BtfclError, DirectionError
 from btfcl.io.images import write_exr
 
 WHITE_QUANTILE = 0.99

@@ -1,4 +1,5 @@
-"""Fitting data with NaN or infinite samples (``btfcl fit --mask-nonfinite``).
+"""Data with NaN or infinite samples: which samples are masked, and BTFs with them filled
+(``btfcl fit --mask-nonfinite``, fitted by :mod:`btfcl.models.masked`).
 
 A sample (view, light, texel) whose RGB is not all finite is masked. The fit then runs on
 filled data: first each masked sample takes the mean of its texel's finite samples in the
@@ -7,22 +8,17 @@ same view (over all views where that view has none; 0 for a texel without any), 
 algorithm for least squares with missing values: at its fixed point a masked sample has no
 residual and so no pull on the fit, and each pass brings the fit closer to the one that
 ignores the masked samples. The reported eps, RMSE and PSNR use the finite samples only
-(``btfcl.metrics.evaluate(..., masked=True)``).
+(``btfcl.core.metrics.evaluate(..., masked=True)``).
 """
 
 from __future__ import annotations
 
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from btfcl.btf import Btf
-from btfcl.errors import BtfclError
-
-DEFAULT_PASSES = 2
+from btfcl.core.btf import Btf
 
 
 def finite_samples(tile: np.ndarray) -> np.ndarray:
@@ -92,39 +88,7 @@ def count_masked(btf: Btf, tile_shape: tuple[int, int] | None = None) -> MaskCou
     return MaskCount(samples, texels)
 
 
-def _filled(btf: Btf, fill: Callable[..., np.ndarray]) -> Btf:
+def filled(btf: Btf, fill: Callable[..., np.ndarray]) -> Btf:
+    """``btf`` with its masked samples replaced by ``fill`` (see :class:`FilledSource`)."""
     return Btf(FilledSource(btf, fill), btf.views, btf.lights, btf.value_scale,
                dict(btf.provenance))
-
-
-def fit_masked(fitter: Callable, btf: Btf, passes: int = DEFAULT_PASSES,
-               log: Callable[[str], None] | None = None, **options):
-    """``fitter(btf, **options)`` on ``btf`` with its non-finite samples masked (module
-    docstring); the output's manifest reports eps over the finite samples and, under
-    ``fit.masked``, the masked counts and passes."""
-    from btfcl.metrics import evaluate
-    from btfcl.models import load_model
-    from btfcl.models.output import write_model
-
-    if passes < 1:
-        raise BtfclError(f"masking needs at least 1 pass, got {passes}")
-    count = count_masked(btf, options.get("tile_shape"))
-    if log and count.samples:
-        log(f"masking {count.samples} non-finite samples in {count.texels} texels "
-            f"({passes} passes)")
-    fill: Callable[..., np.ndarray] = mean_fill
-    with tempfile.TemporaryDirectory() as scratch:
-        for index in range(passes if count.samples else 1):
-            output = fitter(_filled(btf, fill), log=log, **options)
-            folder = Path(scratch) / str(index)
-            write_model(output, folder)
-            model = load_model(folder)
-            fill = ModelFill(model)
-        report = evaluate(model.btf(), btf, tile_shape=options.get("tile_shape"),
-                          ciede2000=False, masked=True)
-    output.manifest["fit"].update(
-        eps_avg=report.eps_avg, eps_min=report.eps_min, eps_max=report.eps_max,
-        rmse=report.rmse,
-        masked={"samples": count.samples, "texels": count.texels,
-                "passes": passes if count.samples else 0})
-    return output

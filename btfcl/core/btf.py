@@ -14,8 +14,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from btfcl.directions import DirectionSet
-from btfcl.errors import ShapeError
+from btfcl.core.directions import DirectionSet
+from btfcl.core.errors import ShapeError
 
 DEFAULT_TILE_BYTES = 128 * 2**20
 
