@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.common import run_measured, timed
-from btfcl.models import lpca, lpca_reference, pca, pca_reference
+from btfcl.models import fit_model, lpca, lpca_reference, pca_reference
 from btfcl.synth.render import synthesize
 
 PAPER_TIME = {"pca": "a few minutes", "lpca": "one to two hours"}
@@ -53,7 +53,7 @@ def _pca_accuracy(materials: list[str], size: int) -> list[str]:
              "|---|---|---|---|---|---|"]
     for name in materials:
         btf = synthesize(name, size)
-        output, fit_s = timed(pca.fit, btf, 16)
+        output, fit_s = timed(fit_model, "pca", btf, components=16)
         data = btf.to_array().astype(np.float64)
         model, svd_s = timed(pca_reference.fit, data, 16)
         optimum = np.linalg.norm(pca_reference.reconstruct(*model, data.shape) - data,
@@ -96,7 +96,8 @@ def _lpca_accuracy(materials: list[str], size: int, training: int, clusters: int
              "btfcl / k-means | btfcl s | Lloyd s |", "|---|---|---|---|---|---|---|---|"]
     for name in materials:
         btf = synthesize(name, size)
-        output, fit_s = timed(lpca.fit, btf, clusters, components, training_texels=training)
+        output, fit_s = timed(fit_model, "lpca", btf, clusters=clusters, components=components,
+                              training_texels=training)
         ours = output.manifest["fit"]["objective"][-1]
         rng = np.random.default_rng(0)                      # the fit's draws, replayed
         chosen = np.sort(rng.choice(size * size, training, replace=False))

@@ -12,12 +12,12 @@ from scipy.optimize import least_squares
 
 from benchmarks.common import run_measured, timed
 from btfcl.cli.summary import format_lm
-from btfcl.compute import lm_reference
 from btfcl.compute.device import get_device
 from btfcl.compute.lm import LmOptions
-from btfcl.models.base import planar_tile
-from btfcl.models.laf import START_ITERATIONS, LafFitter
-from btfcl.models.lobes import best_of, luminance, normalisation, starting_lobes
+from btfcl.models.fitter import planar_tile
+from btfcl.models.laf import START_ITERATIONS, LafSolver
+from btfcl.models.lobe_fit import best_of, luminance, normalisation, starting_lobes
+from btfcl.models.lobe_reference import LafLuminance
 from btfcl.synth.render import synthesize
 
 PAPER_TIME = "several hours"
@@ -56,7 +56,7 @@ def _fit_table(size: int) -> list[str]:
 def _scipy_cost(y: np.ndarray, geometry: np.ndarray, start: np.ndarray) -> float:
     """scipy's MINPACK LM (2-point Jacobian, default tolerances) on the same reduced model:
     the diffuse luminance solved in closed form inside the residual."""
-    model = lm_reference.LobeModel("laf", geometry, np.zeros(1))
+    model = LafLuminance(geometry, np.zeros(1))
 
     def residual(theta: np.ndarray) -> np.ndarray:
         a, b, _ = model.parts(theta[None])
@@ -73,7 +73,7 @@ def _scipy_costs(y: np.ndarray, geometry: np.ndarray, theta: np.ndarray,
     return [_scipy_cost(y[:, i].astype(np.float64), geometry, theta[i]) for i in chosen]
 
 
-def _all_starts(fitter: LafFitter, y: np.ndarray, starts: int,
+def _all_starts(fitter: LafSolver, y: np.ndarray, starts: int,
                 options: LmOptions) -> np.ndarray:
     """btfcl's final costs (N,) with every start run to convergence on all samples and the
     best kept: the protocol scipy gets."""
@@ -108,7 +108,7 @@ def _scipy_comparison(materials: list[str], size: int, sample: int) -> list[str]
     rng = np.random.default_rng(0)
     for name in materials:
         btf = synthesize(name, size)
-        fitter = LafFitter(btf, 2, starts, LmOptions(), device)
+        fitter = LafSolver(btf, 2, starts, LmOptions(), device)
         planar = planar_tile(btf.to_array(), 16)[..., : size * size]
         y = luminance(planar).reshape(len(btf.views) * len(btf.lights), -1)
         y = y / normalisation(y, fitter.geometry)

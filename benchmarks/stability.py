@@ -10,8 +10,9 @@ import numpy as np
 from btfcl.compute.device import get_device
 from btfcl.core.directions import ubo2003
 from btfcl.core.metrics import evaluate
-from btfcl.models import laf, load_model, pca, pca_reference
-from btfcl.models.lobes import LobeKernels, light_geometry, lobe_sum
+from btfcl.models import fit_model, load_model, pca_reference
+from btfcl.models.lobe_fit import LobeKernels, light_geometry
+from btfcl.models.lobes import lobe_sum
 from btfcl.output.model import write_model
 from btfcl.synth.render import synthesize
 
@@ -71,8 +72,8 @@ def _scale_invariance(size: int) -> list[str]:
         reference = pca_reference.fit(data * scale, 8)
         optimum = np.linalg.norm(pca_reference.reconstruct(*reference, data.shape)
                                  - data * scale, axis=-1).mean()
-        linear = pca.fit(btf, 8)
-        lobes = laf.fit(btf, lobes=2, starts=1)
+        linear = fit_model("pca", btf, components=8)
+        lobes = fit_model("laf", btf, lobes=2, starts=1)
         with tempfile.TemporaryDirectory() as folder:
             write_model(lobes, Path(folder) / "laf")
             eps = evaluate(load_model(Path(folder) / "laf").btf(), btf,

@@ -17,7 +17,7 @@ from btfcl.cli.preview import default_pairs, save_comparison, save_contact_sheet
 from btfcl.compute.device import get_device
 from btfcl.core.metrics import evaluate
 from btfcl.io import save_btf
-from btfcl.models import FITTERS, load_model
+from btfcl.models import fit_model, load_model
 from btfcl.output.model import write_model
 from btfcl.synth.materials import material_names
 from btfcl.synth.render import synthesize
@@ -60,7 +60,7 @@ def main() -> None:
     columns = {"data": data}
     for label, (model, options) in MODELS.items():
         start = time.perf_counter()
-        output = FITTERS[model](data, device=device, **options)
+        output = fit_model(model, data, device=device, **options)
         seconds = time.perf_counter() - start
         folder = args.out / f"{args.material}_{model}"
         write_model(output, folder)

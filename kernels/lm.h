@@ -11,8 +11,8 @@
 //   model_jacobian(theta, aux, geometry, c, a, b, g) also g = d(c A + B) / d theta
 //
 // Problem p has samples s = 0..S-1 with data y[p / VW][s][p % VW] (each work-item's lanes
-// read one contiguous stream), the shared
-// geometry[s] and a held value held[p] (the model's per-problem input). The cost is sum_s r_s^2 with r = y - f. With the column
+// read one contiguous stream), the shared geometry[s] and a held value held[p] (the model's
+// per-problem input). The cost is sum_s r_s^2 with r = y - f. With the column
 // sums G^T G, G^T r, G^T A and A^T A of the model's derivatives G, each group contributes
 // the projected G^T G - (G^T A)(A^T G) / A^T A to J^T J (Kaufman's variable-projection
 // Jacobian) and G^T r to the gradient q (r is orthogonal to A at the optimal c); groups
@@ -208,6 +208,13 @@ inline void keep_trial(__global float *linear, __global const float *trial, int 
         BTFCL_STORE(linear, at, select(BTFCL_LOAD(linear, at), BTFCL_LOAD(trial, at), lanes));
     }
 #endif
+}
+
+// What the host learns of the model (btfcl/compute/lm.py): its parameter count and whether
+// it has linear coefficients.
+__kernel void lm_describe(__global int *out) {
+    out[0] = MODEL_PARAMETERS;
+    out[1] = MODEL_LINEAR;
 }
 
 // Cost, coefficients, normal equations and scales at the starting theta; status RUNNING,

@@ -1,6 +1,6 @@
 // btfcl runtime: local PCA (Mueller et al. 2003), BTF(x, v, l) ~ mu_k(v, l) + sum_c w_c(x)
 // b_kc(v, l) with k the texel's cluster, blended over the 3 x 3 neighbouring measured
-// (view, light) pairs. Needs btf_common.glsl.
+// (view, light) pairs. Needs btf_texture.glsl and btf_directions.glsl.
 #ifndef BTF_LPCA_GLSL
 #define BTF_LPCA_GLSL
 

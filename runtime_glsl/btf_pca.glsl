@@ -1,6 +1,6 @@
 // btfcl runtime: per-view PCA (Sattler et al. 2003), BTF(x, v, l) ~ m_v(x) + sum_c
 // alpha_c(v, l) E_c(x, v), blended over the 3 x 3 neighbouring measured (view, light) pairs.
-// Needs btf_common.glsl.
+// Needs btf_texture.glsl and btf_directions.glsl.
 #ifndef BTF_PCA_GLSL
 #define BTF_PCA_GLSL
 

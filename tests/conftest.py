@@ -31,3 +31,12 @@ def random_btf(rng: np.random.Generator, views: int = 5, lights: int = 6, height
     return Btf.from_array(data, random_directions(rng, views, "views"),
                           random_directions(rng, lights, "lights"),
                           provenance={"origin": "random test data"})
+
+
+def exponent_variable(n: np.ndarray) -> np.ndarray:
+    """The fitted variable u of lobe exponent n (the inverse of btfcl.models.lobes.exponent),
+    n clipped into the open range (0, EXPONENT_MAX)."""
+    from btfcl.models.lobes import EXPONENT_MAX
+
+    n = np.clip(np.asarray(n, dtype=np.float64), 1e-6, EXPONENT_MAX * (1 - 1e-6))
+    return np.log(n / (EXPONENT_MAX - n))

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from btfcl.compute.lm import EXPONENT_MAX
 from btfcl.core.errors import BtfclError
+from btfcl.models.lobes import EXPONENT_MAX
 
 IN_CI = os.environ.get("CI") == "true"
 LOBE_MODELS = ("laf", "slaf", "rf")

@@ -5,18 +5,20 @@ import numpy as np
 import pytest
 
 from btfcl.compute import lm_reference as ref
-from btfcl.compute.lm import (
-    CONVERGED,
-    ITERATION_CAP,
-    NONFINITE,
-    LevenbergMarquardt,
-    LmOptions,
-    exponent,
-    exponent_variable,
-)
+from btfcl.compute.device import get_device
+from btfcl.compute.lm import CONVERGED, ITERATION_CAP, NONFINITE, LmOptions
 from btfcl.core.errors import ShapeError
-from btfcl.models.lobes import light_geometry, pair_geometry
-from tests.conftest import random_directions
+from btfcl.models.lobe_fit import light_geometry, lobe_solver, pair_geometry
+from btfcl.models.lobe_reference import LafLuminance, RfLuminance, SlafLuminance
+from btfcl.models.lobes import exponent
+from tests.conftest import exponent_variable, random_directions
+
+REFERENCES = {"laf": LafLuminance, "slaf": SlafLuminance, "rf": RfLuminance}
+
+
+def solver(model: str, lobes: int, group: int, groups: int):
+    """The OpenCL solver of a lobe model's program (kernels/lm_<model>.cl)."""
+    return lobe_solver(f"lm_{model}", lobes, group, groups, get_device())
 
 
 def random_lobes(rng, count: int, lobes: int, peak: float, sharpest: float) -> np.ndarray:
@@ -45,7 +47,7 @@ def problem(rng, model: str, count: int, lobes: int, noise: float, sharpest: flo
     held = rng.uniform(0.05, 0.3, count)
     # the largest base is |C| for LAF's w = v * l, sqrt(3) |C| for RF's w = l
     theta = random_lobes(rng, count, lobes, 1 / np.sqrt(3) if model == "rf" else 1.0, sharpest)
-    evaluator = ref.LobeModel(model, geometry, held)
+    evaluator = REFERENCES[model](geometry, held)
     a, b, _ = evaluator.parts(theta)
     coefficients = rng.uniform(0.5, 1.5, (count, groups)) if model == "slaf" else \
         rng.uniform(0.05, 0.3, (count, 1))
@@ -66,9 +68,9 @@ def perturbed(rng, theta: np.ndarray, amount: float) -> np.ndarray:
 def test_recovers_known_parameters(rng, model):
     geometry, y, held, theta, group, groups = problem(rng, model, 48, 1, noise=0.0,
                                                       sharpest=12)
-    solver = LevenbergMarquardt(model, 1, group, groups)
+    lm = solver(model, 1, group, groups)
     start = perturbed(rng, theta, 0.1)
-    result = solver.solve(y, geometry, held.astype(np.float32), start,
+    result = lm.solve(y, geometry, held.astype(np.float32), start,
                           LmOptions(max_iterations=200))
     data_norm = (y.astype(np.float64) ** 2).sum(0)
     # one lobe from a 10% perturbation: back to the exact fit (float32 residuals) and its
@@ -87,9 +89,9 @@ def test_final_cost_matches_the_float64_reference(rng, model, lobes):
     # tolerances below float32 resolution: both run to their minimum, not to where a
     # tolerance happens to stop them on a flat valley floor
     options = LmOptions(max_iterations=300, ftol=1e-10, xtol=1e-10, gtol=1e-10)
-    result = LevenbergMarquardt(model, lobes, group, groups).solve(
+    result = solver(model, lobes, group, groups).solve(
         y, geometry, held.astype(np.float32), start, options)
-    expected = ref.solve(ref.LobeModel(model, geometry, held), y.T, start, group, options)
+    expected = ref.solve(REFERENCES[model](geometry, held), y.T, start, group, options)
     relative = (result.cost - expected.cost) / expected.cost
     # the same algorithm in float32: costs agree to ~1e-5; now and then float32 rounding
     # sends one problem along another path to another local minimum
@@ -102,9 +104,9 @@ def test_final_cost_matches_the_float64_reference(rng, model, lobes):
 
 def test_compaction_does_not_change_results(rng):
     geometry, y, held, theta, group, groups = problem(rng, "laf", 37, 2, noise=0.01)
-    solver = LevenbergMarquardt("laf", 2, group, groups)
+    lm = solver("laf", 2, group, groups)
     start = perturbed(rng, theta, 0.3)
-    results = [solver.solve(y, geometry, held.astype(np.float32), start,
+    results = [lm.solve(y, geometry, held.astype(np.float32), start,
                             LmOptions(max_iterations=60, steps_per_launch=steps))
                for steps in (1, 7, 60)]
     for other in results[1:]:
@@ -119,8 +121,8 @@ def test_statuses_and_no_nan_written(rng):
     start[3, 0] = np.nan                                    # a non-finite start
     y[:, 5] = 0.0                                           # nothing to fit, exactly
     start[5, :3] = 0.0
-    solver = LevenbergMarquardt("laf", 1, group, groups)
-    result = solver.solve(y, geometry, held.astype(np.float32), start,
+    lm = solver("laf", 1, group, groups)
+    result = lm.solve(y, geometry, held.astype(np.float32), start,
                           LmOptions(max_iterations=2))
     assert result.status[3] == NONFINITE
     np.testing.assert_array_equal(result.theta[3], start[3].astype(np.float32))
@@ -135,7 +137,7 @@ def test_statuses_and_no_nan_written(rng):
 
 def test_steps_keep_lobes_in_bounds(rng):
     geometry, y, held, theta, group, groups = problem(rng, "rf", 64, 2, noise=0.3)
-    result = LevenbergMarquardt("rf", 2, group, groups).solve(
+    result = solver("rf", 2, group, groups).solve(
         y * 50, geometry, held.astype(np.float32), theta, LmOptions(max_iterations=80))
     lobes = result.theta.reshape(64, 2, 4)
     assert np.abs(lobes[:, :, :3]).max() <= 10.0
@@ -144,8 +146,15 @@ def test_steps_keep_lobes_in_bounds(rng):
 
 def test_shapes_are_checked(rng):
     geometry, y, held, theta, group, groups = problem(rng, "laf", 8, 1, noise=0.0)
-    solver = LevenbergMarquardt("laf", 1, group, groups)
+    lm = solver("laf", 1, group, groups)
     with pytest.raises(ShapeError, match="theta must have shape"):
-        solver.solve(y, geometry, held.astype(np.float32), theta[:, :3])
+        lm.solve(y, geometry, held.astype(np.float32), theta[:, :3])
     with pytest.raises(ShapeError, match="y must have shape"):
-        solver.solve(y[:-1], geometry, held.astype(np.float32), theta)
+        lm.solve(y[:-1], geometry, held.astype(np.float32), theta)
+
+
+@pytest.mark.parametrize(("model", "linear"), [("laf", True), ("slaf", True), ("rf", False)])
+def test_the_program_tells_the_solver_its_parameters_and_linearity(model, linear):
+    lm = solver(model, 3, 81, 2)
+    assert (lm.parameters, lm.linear) == (12, linear)
+    assert lm.groups == (2 if linear else 0)

@@ -6,22 +6,17 @@ import pytest
 
 from btfcl import Btf
 from btfcl.compute.device import get_device
-from btfcl.compute.lm import exponent_variable
 from btfcl.core.directions import ubo2003
 from btfcl.core.errors import BtfclError
 from btfcl.core.metrics import evaluate
-from btfcl.models import laf, load_model, rf
-from btfcl.models.lobes import (
-    LobeKernels,
-    light_geometry,
-    lobe_sum,
-    nonnegative_pair,
-    view_lobes,
-)
+from btfcl.models import fit_model, get_spec, load_model
+from btfcl.models.lobe_fit import LobeKernels, light_geometry, nonnegative_pair
+from btfcl.models.lobes import lobe_sum, per_view_lobes
 from btfcl.output.model import write_model
 from btfcl.synth.render import synthesize
+from tests.conftest import exponent_variable
 
-FITTERS = {"laf": laf.fit, "slaf": laf.fit_slaf, "rf": rf.fit}
+LOBE_MODELS = ("laf", "slaf", "rf")
 
 
 @pytest.fixture(scope="module")
@@ -33,17 +28,20 @@ def material():
 def fitted(material, tmp_path_factory):
     folder = tmp_path_factory.mktemp("lobes")
     outputs = {}
-    for name, fit in FITTERS.items():
-        outputs[name] = fit(material, lobes=2, tile_shape=(3, 5))
+    for name in LOBE_MODELS:
+        outputs[name] = fit_model(name, material, lobes=2, tile_shape=(3, 5))
         write_model(outputs[name], folder / name)
-    return {name: (outputs[name], folder / name) for name in FITTERS}
+    return {name: (outputs[name], folder / name) for name in LOBE_MODELS}
 
 
 def test_paper_counts_at_the_paper_settings(fitted):
-    assert laf.laf_storage(2) == {"paper_values_per_texel": 14, "paper_bytes_per_texel": 22}
-    assert laf.slaf_storage(2, 81) == {"paper_values_per_texel": 257,
-                                       "paper_bytes_per_texel": 508}
-    assert rf.storage(2, 81) == {"paper_values_per_texel": 894, "paper_bytes_per_texel": 1785}
+    shape = (81, 81, 256, 256, 3)
+    assert get_spec("laf").storage({"lobes": 2}, shape) == {"paper_values_per_texel": 14,
+                                                            "paper_bytes_per_texel": 22}
+    assert get_spec("slaf").storage({"lobes": 2}, shape) == {"paper_values_per_texel": 257,
+                                                             "paper_bytes_per_texel": 508}
+    assert get_spec("rf").storage({"lobes": 2}, shape) == {"paper_values_per_texel": 894,
+                                                           "paper_bytes_per_texel": 1785}
     counts = {"laf": 14, "slaf": 257, "rf": 894}
     for name, (output, _) in fitted.items():
         assert output.manifest["storage"]["paper_values_per_texel"] == counts[name]
@@ -72,18 +70,18 @@ def test_fits_recover_an_exact_laf_material(rng):
                            axis=1)
     rho_d = rng.uniform(0.05, 0.4, (h * w, 3))
     rho_s = rng.uniform(0.2, 0.8, (h * w, 3))
-    lobes = view_lobes(theta, d.vectors)                                    # (V, n, 4)
+    lobes = per_view_lobes(theta, d.vectors)                                # (V, n, 4)
     lobes[..., 3] = 1000 / (1 + np.exp(-lobes[..., 3]))
     s = lobe_sum(lobes[:, :, None, :], d.vectors)                           # (L, V, n)
     data = d.vectors[:, 2, None, None, None] * (rho_d + rho_s * s[..., None])
     btf = Btf.from_array(data.transpose(1, 0, 2, 3).reshape(81, 81, h, w, 3), d, d)
-    for fit in FITTERS.values():
-        report = fit(btf, lobes=1, precision="float").manifest["fit"]
+    for name in LOBE_MODELS:
+        report = fit_model(name, btf, lobes=1, precision="float").manifest["fit"]
         assert report["eps_avg"] < 1e-3 * float(np.abs(data).mean())
 
 
 def test_results_do_not_depend_on_the_tile_shape(material, fitted):
-    other = laf.fit(material, lobes=2, tile_shape=(5, 2)).manifest["fit"]
+    other = fit_model("laf", material, lobes=2, tile_shape=(5, 2)).manifest["fit"]
     assert other["eps_avg"] == pytest.approx(fitted["laf"][0].manifest["fit"]["eps_avg"],
                                              rel=1e-6)
 
@@ -142,9 +140,9 @@ def test_nonnegative_pair_is_the_constrained_least_squares_solution(rng):
 
 
 def test_bad_parameters_are_refused(material):
-    with pytest.raises(BtfclError, match="lobes must be between 1 and 4"):
-        laf.fit(material, lobes=5)
-    with pytest.raises(BtfclError, match="starts must be at least 1"):
-        rf.fit(material, starts=0)
+    with pytest.raises(BtfclError, match="lobes: expected an integer from 1 to 4, got 5"):
+        fit_model("laf", material, lobes=5)
+    with pytest.raises(BtfclError, match="starts: expected an integer from 1"):
+        fit_model("rf", material, starts=0)
     with pytest.raises(BtfclError, match="precision must be"):
-        laf.fit_slaf(material, precision="double")
+        fit_model("slaf", material, precision="double")

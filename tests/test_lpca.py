@@ -9,7 +9,7 @@ from btfcl import Btf
 from btfcl.compute.gemm import Gemm
 from btfcl.core.errors import BtfclError
 from btfcl.core.metrics import evaluate
-from btfcl.models import load_model, lpca, lpca_reference
+from btfcl.models import fit_model, get_spec, load_model, lpca, lpca_reference
 from btfcl.output.model import write_model
 from tests.conftest import random_directions
 
@@ -61,7 +61,7 @@ def test_assignment_kernel_matches_float64(rng, n, dim, clusters, components):
 
 def test_fit_recovers_clusters_and_matches_the_float64_reference(rng):
     btf, label = clustered_btf(rng)
-    output = lpca.fit(btf, clusters=3, components=2, training_texels=0, seed=5,
+    output = fit_model("lpca", btf, clusters=3, components=2, training_texels=0, seed=5,
                       precision="float", tile_shape=(4, 4))
     fit = output.manifest["fit"]
     ids = output.textures["clusters"].arrays[0][0, :9, :10, 0]
@@ -80,7 +80,7 @@ def test_fit_recovers_clusters_and_matches_the_float64_reference(rng):
 
 def test_lloyd_never_raises_the_error(rng):
     btf, _ = clustered_btf(rng, clusters=6, components=3, height=12, width=12, noise=0.2)
-    history = lpca.fit(btf, clusters=4, components=2, training_texels=0, iterations=15,
+    history = fit_model("lpca", btf, clusters=4, components=2, training_texels=0, iterations=15,
                        tolerance=0.0).manifest["fit"]["objective"]
     assert len(history) >= 2          # stops early only at an exact fixed point
     assert all(b <= a * (1 + 1e-5) for a, b in itertools.pairwise(history))
@@ -88,17 +88,17 @@ def test_lloyd_never_raises_the_error(rng):
 
 def test_decoded_output_matches_the_fit_and_is_repeatable(rng, tmp_path):
     btf, _ = clustered_btf(rng, clusters=4, noise=0.05)
-    output = lpca.fit(btf, clusters=4, components=2, training_texels=60, seed=3)
+    output = fit_model("lpca", btf, clusters=4, components=2, training_texels=60, seed=3)
     write_model(output, tmp_path / "m")
     model = load_model(tmp_path / "m")
     report = evaluate(model.btf(), btf, ciede2000=False)
     assert report.eps_avg == pytest.approx(output.manifest["fit"]["eps_avg"], rel=1e-5)
-    again = lpca.fit(btf, clusters=4, components=2, training_texels=60, seed=3)
+    again = fit_model("lpca", btf, clusters=4, components=2, training_texels=60, seed=3)
     np.testing.assert_array_equal(again.textures["clusters"].arrays[0],
                                   output.textures["clusters"].arrays[0])
     np.testing.assert_array_equal(again.textures["bases"].arrays[0],
                                   output.textures["bases"].arrays[0])
-    tiled = lpca.fit(btf, clusters=4, components=2, training_texels=60, seed=3,
+    tiled = fit_model("lpca", btf, clusters=4, components=2, training_texels=60, seed=3,
                      tile_shape=(2, 3))
     np.testing.assert_array_equal(tiled.textures["clusters"].arrays[0],
                                   output.textures["clusters"].arrays[0])
@@ -110,7 +110,7 @@ def test_more_clusters_than_distinct_texels(rng):
     distinct = rng.uniform(0, 1, (3, 3, 3, 3))
     data = np.stack([distinct[i % 3] for i in range(12)], axis=2).reshape(3, 3, 3, 4, 3)
     btf = Btf.from_array(data, random_directions(rng, 3), random_directions(rng, 3))
-    output = lpca.fit(btf, clusters=6, components=1, training_texels=0, iterations=5)
+    output = fit_model("lpca", btf, clusters=6, components=1, training_texels=0, iterations=5)
     fit = output.manifest["fit"]
     assert fit["reseeded_clusters"] >= 1
     assert fit["eps_max"] < 1e-5
@@ -120,7 +120,8 @@ def test_more_clusters_than_distinct_texels(rng):
 
 
 def test_paper_storage_counts():
-    counts = lpca.storage(32, 8, 81, 81, 256, 256)
+    counts = get_spec("lpca").storage({"clusters": 32, "components": 8},
+                                      (81, 81, 256, 256, 3))
     assert round(counts["paper_values_per_texel"], 1) == 85.9
     assert round(counts["paper_bytes_per_texel"], 1) == 170.8
 
@@ -128,11 +129,11 @@ def test_paper_storage_counts():
 def test_bad_parameters(rng):
     btf, _ = clustered_btf(rng)
     with pytest.raises(BtfclError, match="need at least as many training texels"):
-        lpca.fit(btf, clusters=20, components=2, training_texels=10)
+        fit_model("lpca", btf, clusters=20, components=2, training_texels=10)
     with pytest.raises(BtfclError, match="exceed the 36 values per texel"):
-        lpca.fit(btf, clusters=2, components=40)
-    with pytest.raises(BtfclError, match="at least 1 cluster"):
-        lpca.fit(btf, clusters=0)
+        fit_model("lpca", btf, clusters=2, components=40)
+    with pytest.raises(BtfclError, match="clusters: expected an integer from 1"):
+        fit_model("lpca", btf, clusters=0)
 
 
 def test_principal_axes_match_the_svd(rng):
@@ -174,4 +175,4 @@ def test_non_finite_input_stops_the_fit(rng):
     data[0, 1, 2, 3, 1] = np.inf
     bad = Btf.from_array(data, btf.views, btf.lights)
     with pytest.raises(NonFiniteError, match=r"texel \(row 2, col 3\), view 0, light 1"):
-        lpca.fit(bad, clusters=2, components=1)
+        fit_model("lpca", bad, clusters=2, components=1)

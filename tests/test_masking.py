@@ -14,7 +14,7 @@ from btfcl.cli import main
 from btfcl.core.masking import count_masked, mean_fill
 from btfcl.core.metrics import NonFiniteError, evaluate
 from btfcl.io import save_btf
-from btfcl.models import FITTERS, pca
+from btfcl.models import fit_model, specs
 from btfcl.models.masked import fit_masked
 from btfcl.synth.render import synthesize
 
@@ -53,7 +53,7 @@ def test_masked_evaluation_matches_a_float64_reference(rng):
 def test_unmasked_fit_names_the_total_and_the_first_place(rng):
     btf, valid = with_holes(rng, random_btf(rng, lights=9), 0.05)
     with pytest.raises(NonFiniteError) as raised:
-        pca.fit(btf, 2, tile_shape=(2, 9))
+        fit_model("pca", btf, components=2, tile_shape=(2, 9))
     message = str(raised.value)
     assert f"in all {(~valid).sum()} (view, light, texel) samples of" in message
     assert f"{(~valid).any((0, 1)).sum()} texels" in message and "--mask-nonfinite" in message
@@ -74,10 +74,10 @@ def test_mean_fill_uses_the_view_then_the_texel():
     assert np.all(fill[:, :, 0, 1] == 0)
 
 
-@pytest.mark.parametrize("model", list(FITTERS))
+@pytest.mark.parametrize("model", list(specs()))
 def test_masked_fits_of_every_model(rng, model):
     btf, valid = with_holes(rng, synthesize("leather", 6, seed=int(rng.integers(100))), 0.03)
-    output = fit_masked(FITTERS[model], btf, **SMALL[model])
+    output = fit_masked(model, btf, **SMALL[model])
     for texture in output.textures.values():
         assert all(np.all(np.isfinite(a)) for a in texture.arrays)
     fit = output.manifest["fit"]
@@ -91,19 +91,19 @@ def test_masked_pca_approaches_the_fit_without_the_holes(rng):
     (measured on the finite samples), and each EM pass improves it."""
     clean = synthesize("stone", 12, seed=int(rng.integers(100)))
     holey, _ = with_holes(rng, clean, 0.05)
-    baseline = pca.fit(clean, 4).manifest["fit"]["eps_avg"]
-    one = fit_masked(pca.fit, holey, passes=1, components=4).manifest["fit"]
-    three = fit_masked(pca.fit, holey, passes=3, components=4).manifest["fit"]
+    baseline = fit_model("pca", clean, components=4).manifest["fit"]["eps_avg"]
+    one = fit_masked("pca", holey, passes=1, components=4).manifest["fit"]
+    three = fit_masked("pca", holey, passes=3, components=4).manifest["fit"]
     assert three["rmse"] <= one["rmse"] * (1 + 1e-6)
     assert three["eps_avg"] < 1.1 * baseline
 
 
 def test_clean_data_is_fitted_once(rng):
     btf = random_btf(rng, lights=9)
-    output = fit_masked(pca.fit, btf, components=2)
+    output = fit_masked("pca", btf, components=2)
     assert output.manifest["fit"]["masked"] == {"samples": 0, "texels": 0, "passes": 0}
     assert output.manifest["fit"]["eps_avg"] == pytest.approx(
-        pca.fit(btf, 2).manifest["fit"]["eps_avg"], rel=1e-6)
+        fit_model("pca", btf, components=2).manifest["fit"]["eps_avg"], rel=1e-6)
 
 
 def test_cli_refuses_then_masks(rng, tmp_path):

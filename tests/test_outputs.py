@@ -1,7 +1,8 @@
 """Outputs are atomic and never replace what btfcl did not write."""
 
 import json
-import os
+import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -15,6 +16,16 @@ from btfcl import Btf, DirectionSet
 from btfcl.core.atomic import OutputError, atomic_output
 from btfcl.core.errors import BtfclError, FormatError
 from btfcl.io import describe_format, open_btf, save_btf
+from btfcl.output import textures as textures_module
+from btfcl.output.model import (
+    ModelOutput,
+    TextureSet,
+    read_manifest,
+    read_map,
+    read_textures,
+    write_model,
+)
+from btfcl.output.textures import SlotLayout
 from tests.conftest import random_btf
 
 
@@ -110,9 +121,105 @@ def test_exr_folders_report_their_format(rng, tmp_path):
     assert spec["written_by"] == "btfcl"
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root may write into read-only folders")
 def test_unwritable_folders_are_reported(rng, tmp_path):
-    locked = tmp_path / "locked"
-    locked.mkdir(mode=0o500)
-    with pytest.raises(OutputError, match="is not writable"):
-        save_btf(random_btf(rng), locked / "x.npz")
+    """No process, root included, can create entries in /proc or under a regular file, so
+    these fail for every user; the error names the target and nothing is left behind."""
+    (tmp_path / "blocker").write_text("a file")
+    cases = {Path("/proc/btfcl-test/x.npz"): r"(cannot create the folder|is not writable)",
+             Path("/proc/btfcl-test.npz"): r"(No such file|is not writable)",
+             tmp_path / "blocker" / "sub" / "x.npz": r": .*blocker is not a folder"}
+    for target, reason in cases.items():
+        with pytest.raises(OutputError, match=rf"^cannot write {re.escape(str(target))}.*{reason}"):
+            save_btf(random_btf(rng), target)
+    assert not [p for p in Path("/proc").iterdir() if "btfcl" in p.name]
+    assert [p.name for p in tmp_path.iterdir()] == ["blocker"]
+
+
+def tiny_model() -> ModelOutput:
+    """A model output of one texture (two 2 x 3 slots) and one map, written by hand."""
+    layout = SlotLayout.plan(2, 2, 3, 1)
+    manifest = {"model": "test", "parameters": {}, "height": 2, "width": 3, "views": {},
+                "lights": {}}
+    return ModelOutput(manifest, {"t": TextureSet(layout, "half", layout.allocate("half"))},
+                       {"m": np.zeros((2, 3), np.uint8)})
+
+
+@pytest.mark.parametrize(("name", "extra"), [
+    ("model", "notes.txt"), ("model", "old/"), ("s.zarr", "notes.txt"),
+    ("s.zarr", "data/notes.txt"), ("s.zarr", "data/c/0/notes"), ("s.zarr", "data/c/9"),
+    ("s.zarr", "data/c/0/0/0/0/0.bak"), ("e", "notes.txt"), ("e", "old/"),
+])
+def test_btfcl_folders_holding_other_files_are_not_replaced(rng, tmp_path, name, extra):
+    def write():
+        if name == "model":
+            write_model(tiny_model(), target)
+        else:
+            save_btf(random_btf(rng), target)
+
+    target = tmp_path / name
+    write()
+    write()                                   # btfcl's own output alone is replaced
+    stray = target / extra.rstrip("/")
+    if extra.endswith("/"):
+        stray.mkdir()
+    else:
+        stray.parent.mkdir(parents=True, exist_ok=True)
+        stray.write_text("mine")
+    message = (rf"{re.escape(str(target))} holds '{extra.rstrip('/')}', which btfcl did not "
+               "write: the folder is not only btfcl's output")
+    with pytest.raises(OutputError, match=message):
+        write()
+    assert stray.exists() and (stray.is_dir() or stray.read_text() == "mine")
+    assert [p.name for p in tmp_path.iterdir()] == [name]
+
+
+def test_model_folders_with_an_unreadable_manifest_are_not_replaced(tmp_path):
+    target = tmp_path / "model"
+    write_model(tiny_model(), target)
+    manifest = json.loads((target / "manifest.json").read_text())
+    manifest["textures"]["t"]["files"] = "t_0_000.exr"        # not a list of lists
+    (target / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(OutputError, match="exists and is not a btfcl output"):
+        write_model(tiny_model(), target)
+    assert (target / "t_0_000.exr").is_file()
+
+
+def set_manifest(folder: Path, change) -> dict:
+    """Apply ``change`` to the folder's manifest.json and return it as read back."""
+    manifest = json.loads((folder / "manifest.json").read_text())
+    change(manifest)
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+    return read_manifest(folder)
+
+
+def test_manifest_file_names_must_stay_inside_the_folder(tmp_path, monkeypatch):
+    folder = tmp_path / "model"
+    write_model(tiny_model(), folder)
+    listed = read_manifest(folder)["textures"]["t"]["files"][0]
+    # valid files outside the folder, which an unchecked name would read without complaint
+    shutil.copy(folder / listed[0], tmp_path / "x.exr")
+    shutil.copy(folder / "m.npy", tmp_path / "x.npy")
+    (folder / "link.exr").symlink_to(tmp_path / "x.exr")
+    (folder / "link.npy").symlink_to(tmp_path / "x.npy")
+    opened = []
+    real_file = textures_module.OpenEXR.File
+    monkeypatch.setattr(textures_module.OpenEXR, "File",
+                        lambda path, *args, **kwargs: opened.append(path)
+                        or real_file(path, *args, **kwargs))
+    where = re.escape(str(folder / "manifest.json"))
+    for bad in ("../x", str(tmp_path / "x"), "sub/../../x", "..", "link"):
+        exr, npy = (bad if bad == ".." else f"{bad}.{suffix}" for suffix in ("exr", "npy"))
+
+        def change(manifest, exr=exr, npy=npy):
+            manifest["textures"]["t"]["files"] = [[listed[0], exr]]
+            manifest["maps"]["m"] = npy
+
+        manifest = set_manifest(folder, change)
+        with pytest.raises(FormatError, match=rf"^{where}: file name {re.escape(repr(exr))} "):
+            read_textures(folder, manifest)
+        assert opened == []                   # refused before any layer was opened
+        with pytest.raises(FormatError, match=rf"^{where}: file name {re.escape(repr(npy))} "):
+            read_map(folder, manifest, "m")
+    manifest = set_manifest(folder, lambda m: m["textures"]["t"].update(files=[[listed[0], 3]]))
+    with pytest.raises(FormatError, match=rf"^{where}: file name 3 is not a string"):
+        read_textures(folder, manifest)

@@ -6,7 +6,7 @@ import pytest
 from btfcl import Btf
 from btfcl.core.directions import DirectionSet
 from btfcl.core.errors import BtfclError
-from btfcl.models import load_model, pca, pca_reference
+from btfcl.models import fit_model, get_spec, load_model, pca, pca_reference
 from btfcl.output.model import write_model
 from btfcl.output.textures import SlotLayout
 from tests.conftest import random_directions
@@ -35,7 +35,7 @@ def reference_eps(btf: Btf, components: int) -> np.ndarray:
 @pytest.mark.parametrize("components", [1, 3, 5])
 def test_fit_reaches_the_svd_optimum(rng, components):
     btf = low_rank_btf(rng)
-    output = pca.fit(btf, components, precision="float", tile_shape=(3, 4))
+    output = fit_model("pca", btf, components=components, precision="float", tile_shape=(3, 4))
     eps = output.manifest["fit"]["as_float"]["eps_avg"]
     optimum = reference_eps(btf, components).mean()
     # components carrying signal (rank 3) match the float64 optimum to 1e-4; components in
@@ -48,7 +48,7 @@ def test_fit_reaches_the_svd_optimum(rng, components):
 
 def test_decoded_output_equals_the_reference_model(rng, tmp_path):
     btf = low_rank_btf(rng, rank=2)
-    write_model(pca.fit(btf, 2, precision="float"), tmp_path / "pca")
+    write_model(fit_model("pca", btf, components=2, precision="float"), tmp_path / "pca")
     model = load_model(tmp_path / "pca")
     data = btf.to_array().astype(np.float64)
     expected = pca_reference.reconstruct(*pca_reference.fit(data, 2), data.shape)
@@ -60,8 +60,8 @@ def test_decoded_output_equals_the_reference_model(rng, tmp_path):
 
 def test_results_do_not_depend_on_the_tile_size(rng):
     btf = low_rank_btf(rng, height=13, width=6)
-    a = pca.fit(btf, 3, precision="float", tile_shape=(1, 1))
-    b = pca.fit(btf, 3, precision="float", tile_shape=(13, 6))
+    a = fit_model("pca", btf, components=3, precision="float", tile_shape=(1, 1))
+    b = fit_model("pca", btf, components=3, precision="float", tile_shape=(13, 6))
     # the Gram matrices' float32 partial sums are grouped by tile: 1e-4 relative
     for key in ("eps_avg", "eps_max", "rmse"):
         assert a.manifest["fit"][key] == pytest.approx(b.manifest["fit"][key], rel=1e-4)
@@ -72,12 +72,12 @@ def test_results_do_not_depend_on_the_tile_size(rng):
 
 def test_half_precision_is_chosen_when_it_costs_under_one_percent(rng, tmp_path):
     btf = low_rank_btf(rng, noise=1e-2)
-    auto = pca.fit(btf, 2)
+    auto = fit_model("pca", btf, components=2)
     assert auto.manifest["fit"]["precision"] == "half"
     assert auto.manifest["fit"]["as_half"]["eps_avg"] <= \
         1.01 * auto.manifest["fit"]["as_float"]["eps_avg"]
     # an almost exact model: half rounding would dominate the error, so float is kept
-    exact = pca.fit(low_rank_btf(rng, rank=2, noise=0.0), 2)
+    exact = fit_model("pca", low_rank_btf(rng, rank=2, noise=0.0), components=2)
     assert exact.manifest["fit"]["precision"] == "float"
     write_model(auto, tmp_path / "half")
     from btfcl.core.metrics import evaluate
@@ -97,7 +97,7 @@ def inside_a_triangle(rng, triangulation) -> np.ndarray:
 
 def test_render_interpolates_between_measured_directions(rng, tmp_path):
     btf = low_rank_btf(rng)
-    write_model(pca.fit(btf, 3), tmp_path / "m")
+    write_model(fit_model("pca", btf, components=3), tmp_path / "m")
     model = load_model(tmp_path / "m")
     measured = model.measured(slice(0, 7), slice(0, 11))
     v, li = 2, 4
@@ -120,7 +120,8 @@ def test_render_interpolates_between_measured_directions(rng, tmp_path):
 
 
 def test_paper_storage_counts_and_layout():
-    assert pca.storage(16, 81)["paper_values_per_texel"] == 3888
+    counts = get_spec("pca").storage({"components": 16}, (81, 81, 256, 256, 3))
+    assert counts["paper_values_per_texel"] == 3888
     layout = SlotLayout.plan(81 * 17, 256, 256, 3)
     assert layout.arrays == 1 and layout.layers <= 256
     assert layout.layer_shape[0] <= 1024 and layout.layer_shape[1] <= 1024
@@ -148,13 +149,13 @@ def test_slots_round_trip_across_arrays(monkeypatch, rng):
 
 def test_bad_parameters(rng):
     btf = low_rank_btf(rng)
-    with pytest.raises(BtfclError, match="between 1 and the 9 lights"):
-        pca.fit(btf, 10)
+    with pytest.raises(BtfclError, match="10 PCA components, but the data has 9 measured lights"):
+        fit_model("pca", btf, components=10)
     with pytest.raises(BtfclError, match="precision must be"):
-        pca.fit(btf, 2, precision="double")
+        fit_model("pca", btf, components=2, precision="double")
     one = Btf.from_array(np.ones((1, 3, 2, 2, 3)), DirectionSet([0], [0]),
                          DirectionSet([0, 30, 30], [0, 0, 90]))
-    output = pca.fit(one, 1)
+    output = fit_model("pca", one, components=1)
     assert output.manifest["fit"]["eps_max"] < 1e-6
 
 
@@ -189,8 +190,8 @@ def test_half_export_of_values_beyond_the_half_range_is_refused(rng):
     btf = low_rank_btf(rng)
     big = Btf.from_array(btf.to_array() * 1e5, btf.views, btf.lights)
     with pytest.raises(BtfclError, match="exceed the half-float range"):
-        pca.fit(big, 2, precision="half")
-    assert pca.fit(big, 2).manifest["fit"]["precision"] == "float"
+        fit_model("pca", big, components=2, precision="half")
+    assert fit_model("pca", big, components=2).manifest["fit"]["precision"] == "float"
 
 
 def test_non_finite_input_is_reported_with_its_place(rng):
@@ -200,4 +201,4 @@ def test_non_finite_input_is_reported_with_its_place(rng):
     data[1, 2, 3, 4, 0] = np.nan
     btf = Btf.from_array(data, random_directions(rng, 5), random_directions(rng, 9))
     with pytest.raises(NonFiniteError, match=r"input has 1 NaN .* texel \(row 3, col 4\)"):
-        pca.fit(btf, 2)
+        fit_model("pca", btf, components=2)

@@ -31,3 +31,23 @@ def test_corrupt_files_raise_format_errors(rng):
     for cut in range(40, len(blob) - 1, 7):
         with pytest.raises(FormatError):
             decode_hdr(blob[:cut])
+
+
+def test_a_huge_declared_size_is_refused_before_allocating():
+    blob = b"#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n-Y 999999999 +X 999999999\n" + bytes(64)
+    with pytest.raises(FormatError, match=r"bad.hdr: declares 999999999 x 999999999 pixels, "
+                                          r"which take at least \d+ bytes, but only 64"):
+        decode_hdr(blob, "bad.hdr")
+    flat = encode_hdr(np.ones((3, 5, 3)))         # width 5: flat scanlines of 4 bytes a pixel
+    with pytest.raises(FormatError, match="declares 5 x 3 pixels, which take at least 60"):
+        decode_hdr(flat[:-1])
+
+
+@pytest.mark.parametrize("shape", [(4, 8), (3, 127), (2, 128), (2, 1000)])
+def test_the_smallest_run_length_files_still_decode(shape):
+    """A constant image is all runs: exactly the fewest bytes the size check allows."""
+    image = np.full((*shape, 3), 0.5)
+    blob = encode_hdr(image)
+    np.testing.assert_array_equal(decode_hdr(blob), image.astype(np.float32))
+    with pytest.raises(FormatError, match="declares"):
+        decode_hdr(blob[:-1])

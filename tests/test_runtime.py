@@ -7,8 +7,8 @@ from gl_support import check_compiles, context, render_tolerance
 from btfcl import Btf
 from btfcl.core.directions import ubo2003, ubo2014
 from btfcl.core.errors import BtfclError
-from btfcl.glsl.host import TARGETS, fragment_source
-from btfcl.models import laf, load_model, lpca, pca, rf
+from btfcl.glsl.source import TARGETS, fragment_source
+from btfcl.models import fit_model, load_model
 from btfcl.output.model import read_manifest, write_model
 from btfcl.synth.render import synthesize
 
@@ -23,20 +23,20 @@ def outputs(tmp_path_factory):
     square = synthesize("leather", 12, ubo2003(), seed=4)
     wide = synthesize("stone", 7, ubo2014(), seed=1)
     wide = Btf.from_array(wide.to_array()[:, :, :, :5], wide.views, wide.lights)
-    write_model(pca.fit(square, 6), folder / "pca")
-    write_model(lpca.fit(square, clusters=5, components=3, training_texels=0, iterations=8),
-                folder / "lpca")
-    write_model(pca.fit(wide, 5), folder / "pca_ubo2014")
-    write_model(lpca.fit(wide, clusters=3, components=6, training_texels=0, iterations=5),
+    write_model(fit_model("pca", square, components=6), folder / "pca")
+    write_model(fit_model("lpca", square, clusters=5, components=3, training_texels=0,
+                          iterations=8), folder / "lpca")
+    write_model(fit_model("pca", wide, components=5), folder / "pca_ubo2014")
+    write_model(fit_model("lpca", wide, clusters=3, components=6, training_texels=0, iterations=5),
                 folder / "lpca_ubo2014")
-    for name, fit in (("laf", laf.fit), ("slaf", laf.fit_slaf), ("rf", rf.fit)):
-        write_model(fit(square, lobes=2, starts=1, iterations=20), folder / name)
-    write_model(rf.fit(wide, lobes=1, starts=1, iterations=10), folder / "rf_ubo2014")
+    for name in ("laf", "slaf", "rf"):
+        write_model(fit_model(name, square, lobes=2, starts=1, iterations=20), folder / name)
+    write_model(fit_model("rf", wide, lobes=1, starts=1, iterations=10), folder / "rf_ubo2014")
     saved = textures.MAX_SIZE, textures.MAX_LAYERS
     # 81 x 7 slots of 12 x 12 texels, 16 per 48 x 48 layer, 12 layers an array: 3 arrays
     textures.MAX_SIZE, textures.MAX_LAYERS = 48, 12
     try:
-        write_model(pca.fit(square, 6), folder / "pca_arrays")
+        write_model(fit_model("pca", square, components=6), folder / "pca_arrays")
     finally:
         textures.MAX_SIZE, textures.MAX_LAYERS = saved
     return {"pca": folder / "pca", "lpca": folder / "lpca", "data": square,

@@ -12,13 +12,14 @@ from gl_support import check_compiles, context, render_tolerance
 from btfcl.cli import main
 from btfcl.core.atomic import OutputError
 from btfcl.core.metrics import evaluate
-from btfcl.glsl.host import TARGETS, fragment_source, load_scene
+from btfcl.glsl.source import TARGETS, fragment_source
 from btfcl.io import save_btf
 from btfcl.models import load_model
 from btfcl.output.model import read_manifest
 from btfcl.scene import build as build_module
 from btfcl.scene.build import SceneBuild
 from btfcl.scene.manifest import SceneError, read_scene
+from btfcl.scene.output import load_scene
 from btfcl.synth.render import synthesize
 
 SCENE = """\
@@ -210,7 +211,8 @@ def test_a_failed_build_leaves_the_previous_output(built, tmp_path, monkeypatch)
 @pytest.mark.parametrize(("old", "new", "message"), [
     ("resolution = 4", "resolution = 16", "resolution 16 x 16 exceeds the source's 8 x 8"),
     ("components = 2 }\nviews = { cone = 30 }", "components = 4 }\nlights = { fixed = "
-     "[[10, 0]] }", "4 PCA components, but the scene keeps 3 measured lights"),
+     "[[10, 0]] }", "with the directions the scene keeps: 4 PCA components, but the data "
+     "has 3 measured lights"),
 ])
 def test_planning_errors_name_the_material(built, tmp_path, old, new, message):
     folder, _, _ = built
@@ -279,3 +281,24 @@ def test_the_command_line_prints_plan_steps_and_skips(built, tmp_path):
     assert not (tmp_path / "x").exists()
     summary = json.loads((copy / "scene.json").read_text())
     assert summary["format"] == "btfcl-scene"
+
+
+def test_outputs_are_copies_that_edits_cannot_spread_to_the_cache(tmp_path):
+    scene = write_scene(tmp_path, SCENE.replace('uses = ["tiles", "cloth", "chosen"]',
+                                                'uses = ["cloth"]'))
+    output = tmp_path / "out"
+    entry = quiet_build(scene, output).run()["materials"]["cloth"]
+    material, cached = output / entry["path"], output / ".cache" / "fits" / entry["key"]
+    names = sorted(p.name for p in cached.iterdir())
+    assert sorted(p.name for p in material.iterdir()) == names
+    assert not any((material / n).samefile(cached / n) for n in names)
+    before = {n: (cached / n).read_bytes() for n in names}
+    texture = material / next(n for n in names if n.endswith(".exr"))
+    with open(texture, "r+b") as stream:              # an edit in place, as tools do
+        stream.write(b"\0" * 64)
+    assert {n: (cached / n).read_bytes() for n in names} == before
+    shutil.rmtree(material)
+    again = quiet_build(scene, output).run()
+    assert fit_steps(again) == {"cloth": "cached"}
+    assert {n: (material / n).read_bytes() for n in names} == before
+    load_model(material)

@@ -9,7 +9,7 @@ from btfcl.core.colorspace import luminance
 from btfcl.core.directions import angles_to_vectors, ubo2003, ubo2014
 from btfcl.core.errors import BtfclError, ShapeError
 from btfcl.glsl.library import scene_library, segments
-from btfcl.models import pca
+from btfcl.models import fit_model
 from btfcl.scene import auto
 from btfcl.scene.directions import cone_samples, restricted, used_indices
 from btfcl.scene.manifest import Directions
@@ -137,8 +137,8 @@ def test_predicted_bytes_equal_a_fit_at_the_scene_size():
     picked = sample.to_array().reshape(81, 81, 16, 3)
     for texel in range(16):                       # every sampled texel is one of the source's
         assert np.any(np.all(values == picked[:, :, texel:texel + 1], axis=(0, 1, 3)))
-    trial_output = pca.fit(sample, 4, precision="float")
-    full_output = pca.fit(big, 4, precision="float")
+    trial_output = fit_model("pca", sample, components=4, precision="float")
+    full_output = fit_model("pca", big, components=4, precision="float")
     assert auto.bytes_at(trial_output.textures, 12, 12) == sum(
         t.nbytes for t in full_output.textures.values())
 
@@ -153,7 +153,7 @@ def test_the_library_keeps_only_what_the_models_reach():
     laf = scene_library({"laf"})
     assert "btf_laf(" in laf and "btf_slaf(" not in laf and "btf_rf(" not in laf
     assert "btf_direction_weights" not in laf and "btf_parabolic" not in laf
-    both = scene_library({"laf", "pca"}, pca_arrays=2)
+    both = scene_library({"laf", "pca"}, {"BTF_PCA_ARRAYS": 2})
     assert "#define BTF_PCA_ARRAYS 2" in both and "btf_direction_weights(" in both
     assert "btf_lpca(" not in both and both.count("ivec2 btf_texel(") == 1
     code = [line for line in both.splitlines() if not line.lstrip().startswith("//")]

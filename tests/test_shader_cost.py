@@ -12,7 +12,7 @@ from conftest import random_btf
 
 from btfcl.core.errors import BtfclError
 from btfcl.glsl.shader_cost import count_operations, shader_cost
-from btfcl.models import laf, lpca, pca
+from btfcl.models import fit_model
 from btfcl.output.model import read_manifest, write_model
 
 IN_CI = os.environ.get("CI") == "true"
@@ -31,9 +31,10 @@ def manifests(tmp_path_factory):
     """Manifests of LAF with 1 to 3 lobes, PCA with 4 and 8 components, LPCA with 4."""
     folder = tmp_path_factory.mktemp("costs")
     btf = random_btf(np.random.default_rng(7), views=5, lights=9, height=4, width=4)
-    fits = {f"laf{k}": laf.fit(btf, lobes=k, starts=1, iterations=3) for k in (1, 2, 3)}
-    fits.update({f"pca{k}": pca.fit(btf, k) for k in (4, 8)})
-    fits["lpca4"] = lpca.fit(btf, clusters=2, components=4, training_texels=0, iterations=2)
+    fits = {f"laf{k}": fit_model("laf", btf, lobes=k, starts=1, iterations=3) for k in (1, 2, 3)}
+    fits.update({f"pca{k}": fit_model("pca", btf, components=k) for k in (4, 8)})
+    fits["lpca4"] = fit_model("lpca", btf, clusters=2, components=4, training_texels=0,
+                              iterations=2)
     for name, output in fits.items():
         write_model(output, folder / name)
     return {name: read_manifest(folder / name) for name in fits}

@@ -13,13 +13,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from btfcl import Btf
-from btfcl.compute.lm import EXPONENT_MAX, RUNNING, STATUS_NAMES
+from btfcl.compute.lm import RUNNING, STATUS_NAMES
 from btfcl.core.directions import DirectionSet
 from btfcl.core.metrics import evaluate
-from btfcl.models import FITTERS, load_model, pca_reference
+from btfcl.models import fit_model, load_model, pca_reference, specs
+from btfcl.models.lobes import EXPONENT_MAX
 from btfcl.output.model import ModelOutput, read_map, write_model
 
-MODELS = list(FITTERS)
+MODELS = list(specs())
 SMALL = {"laf": {"lobes": 2, "starts": 2, "iterations": 15},
          "slaf": {"lobes": 1, "starts": 1, "iterations": 10},
          "rf": {"lobes": 1, "starts": 1, "iterations": 10},
@@ -33,7 +34,7 @@ RMSE_SLACK = 1e-3          # relative: fits no worse than predicting zero, up to
 def fit_and_check(model: str, btf: Btf, **options) -> tuple[ModelOutput, np.ndarray]:
     """Fit, write, read back; check finiteness, the reported eps, the zero-model bound and
     the LM histogram. Returns the fit and its decoded values (V, L, H, W, 3)."""
-    output = FITTERS[model](btf, **{**SMALL[model], **options})
+    output = fit_model(model, btf, **{**SMALL[model], **options})
     for name, texture in output.textures.items():
         for array in texture.arrays:
             assert np.all(np.isfinite(array)), f"{model}: non-finite values in {name}"
@@ -190,7 +191,7 @@ def test_pca_on_hdr_data_matches_the_float64_reference(btf, components):
     """float32 PCA against a float64 SVD of the same data: eps within 1% (or the float32
     floor) at every magnitude."""
     data = btf.to_array().astype(np.float64)
-    eps = FITTERS["pca"](btf, components=components, precision="float").manifest["fit"]
+    eps = fit_model("pca", btf, components=components, precision="float").manifest["fit"]
     reference = pca_reference.fit(data, components)
     optimum = np.linalg.norm(pca_reference.reconstruct(*reference, data.shape) - data,
                              axis=-1).mean()

@@ -11,6 +11,7 @@ from pathlib import Path
 import click
 
 from btfcl.core.errors import BtfclError
+from btfcl.synth.materials import material_names
 
 
 def _progress(ctx: click.Context) -> bool:
@@ -81,7 +82,7 @@ def devices(as_json: bool) -> None:
 
 
 @main.command()
-@click.argument("name", type=click.Choice(["fabric", "stone", "metal", "leather"]))
+@click.argument("name", type=click.Choice(material_names()))
 @click.option("-o", "--output", "output", required=True, type=click.Path(path_type=Path),
               help="Output: .npz, .zarr (chunked store) or a folder name (EXR images).")
 @click.option("--size", default=64, show_default=True, type=click.IntRange(1, 4096),
@@ -177,35 +178,69 @@ def show(ctx: click.Context, path: Path, output: Path, view: str, light: str, sh
                f"x{used:.3g} -> {output}")
 
 
-LPCA_ONLY = ("clusters", "training_texels", "tolerance", "seed")
-LOBE_ONLY = ("lobes", "starts")
-LOBE_MODELS = ("laf", "slaf", "rf")
+def _either(names: list[str]) -> str:
+    """``a``, ``a or b``, ``a, b or c``."""
+    return names[0] if len(names) == 1 else f"{', '.join(names[:-1])} or {names[-1]}"
 
 
-@main.command()
+def model_options() -> list[click.Option]:
+    """One option per model option name of the registered models (``--lobes``, ...): its
+    type and range the loosest over the models that take it, its help naming each model's
+    meaning and default; a model checks its own range when it fits."""
+    from btfcl.models import specs
+
+    taking: dict[str, list] = {}
+    for spec in specs().values():
+        for option in spec.options:
+            taking.setdefault(option.name, []).append((spec.name, option))
+    options = []
+    for name, owners in taking.items():
+        first = owners[0][1]
+        low = min(o.low for _, o in owners)
+        high = max(o.high for _, o in owners)
+        bounds = {"min": low, "max": None if high == float("inf") else high}
+        kind = click.IntRange(**bounds) if first.kind is int else click.FloatRange(**bounds)
+        meanings: dict[tuple, list[str]] = {}       # models that agree share a clause
+        for model, o in owners:
+            meanings.setdefault((o.help, o.default), []).append(model)
+        help_text = "; ".join(f"{', '.join(models)}: {meaning} (default {default:g})"
+                              for (meaning, default), models in meanings.items())
+        options.append(click.Option([first.flag, name], type=kind, default=None,
+                                    help=help_text + "."))
+    return options
+
+
+class _ModelChoice(click.Choice):
+    """The registered models' names, read when the command line is parsed."""
+
+    def __init__(self):
+        super().__init__([])
+
+    @property
+    def choices(self) -> list[str]:
+        from btfcl.models import specs
+
+        return list(specs())
+
+    @choices.setter
+    def choices(self, value) -> None:
+        pass
+
+
+class _FitCommand(click.Command):
+    """``btfcl fit``, with an option for every registered model's options."""
+
+    def get_params(self, ctx: click.Context) -> list[click.Parameter]:
+        params = super().get_params(ctx)
+        return params[:-1] + model_options() + params[-1:]     # --help stays last
+
+
+@main.command(cls=_FitCommand)
 @click.argument("source", type=click.Path(exists=True, path_type=Path))
-@click.option("--model", "model_name", required=True,
-              type=click.Choice(["laf", "slaf", "rf", "pca", "lpca"]), help="Model to fit.")
+@click.option("--model", "model_name", required=True, type=_ModelChoice(),
+              help="Model to fit (laf, slaf, rf: lobe models; pca, lpca: linear models).")
 @click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
               help="Output folder (textures as EXR and manifest.json).")
-@click.option("--components", type=click.IntRange(min=1), default=None,
-              help="Components: per view for pca (default 16), per cluster for lpca (8).")
-@click.option("--clusters", type=click.IntRange(min=1), default=None,
-              help="lpca: number of clusters (default 32).")
-@click.option("--training-texels", type=click.IntRange(min=0), default=None,
-              help="lpca: texels to train on (default 8192; 0: all).")
-@click.option("--iterations", type=click.IntRange(min=1), default=None,
-              help="Most iterations: Lloyd for lpca (default 30), Levenberg-Marquardt per "
-                   "problem for laf, slaf, rf (default 50).")
-@click.option("--lobes", type=click.IntRange(1, 4), default=None,
-              help="laf, slaf, rf: Lafortune lobes (default 2).")
-@click.option("--starts", type=click.IntRange(min=1), default=None,
-              help="laf, slaf, rf: starting lobe sets per texel, the best kept (default 3).")
-@click.option("--tolerance", type=click.FloatRange(min=0), default=None,
-              help="lpca: stop when the error changes by less than this, relative "
-                   "(default 1e-4).")
-@click.option("--seed", type=click.IntRange(min=0), default=None,
-              help="lpca: seed of the training subset and the seeding (default 0).")
 @click.option("--precision", type=click.Choice(["auto", "half", "float"]), default="auto",
               show_default=True,
               help="Texture precision; auto: half floats unless they add over 1% to eps.")
@@ -220,20 +255,15 @@ def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precisi
     """Fit MODEL to the BTF at SOURCE and write its textures and manifest."""
     from btfcl.cli.summary import format_lm
     from btfcl.compute.device import get_device
-    from btfcl.models import FITTERS, open_btf_or_model
+    from btfcl.models import fit_model, get_spec, open_btf_or_model, specs
     from btfcl.output.model import write_model
 
     given = {k: v for k, v in parameters.items() if v is not None}
-    misplaced = [k for k in given if k in LPCA_ONLY and model_name != "lpca"]
-    if misplaced:
-        raise click.UsageError(f"--{misplaced[0].replace('_', '-')} applies to --model lpca")
-    misplaced = [k for k in given if k in LOBE_ONLY and model_name not in LOBE_MODELS]
-    if misplaced:
-        raise click.UsageError(f"--{misplaced[0]} applies to --model laf, slaf or rf")
-    if "components" in given and model_name in LOBE_MODELS:
-        raise click.UsageError("--components applies to --model pca or lpca")
-    if "iterations" in given and model_name == "pca":
-        raise click.UsageError("--iterations applies to --model lpca, laf, slaf or rf")
+    for name in given:
+        if name not in get_spec(model_name).option_names:
+            takers = [m for m, spec in specs().items() if name in spec.option_names]
+            raise click.UsageError(f"--{name.replace('_', '-')} applies to --model "
+                                   f"{_either(takers)}")
     device = get_device(ctx.obj["device"])
     btf = open_btf_or_model(source, progress=_progress(ctx))
     log = None if ctx.obj["quiet"] or as_json else (lambda line: click.echo(line, err=True))
@@ -243,9 +273,9 @@ def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precisi
     if mask_nonfinite:
         from btfcl.models.masked import fit_masked
 
-        result = fit_masked(FITTERS[model_name], btf, log=log, **options)
+        result = fit_masked(model_name, btf, log=log, **options)
     else:
-        result = FITTERS[model_name](btf, log=log, **options)
+        result = fit_model(model_name, btf, log=log, **options)
     write_model(result, output)
     manifest = result.manifest
     fit_report, storage = manifest["fit"], manifest["storage"]

@@ -1,16 +1,18 @@
 """Batched Levenberg-Marquardt on OpenCL (``kernels/lm.h``): thousands to millions of
 independent small non-linear least-squares problems, one per vector lane.
 
-A model is an OpenCL program ``kernels/lm_<model>.cl`` that defines the model's value and
-analytic Jacobian and includes the solver; the solver is the same for every model. Linear
-coefficients (one per group of consecutive samples) are projected out, so the iteration
-searches only the non-linear parameters. Problems that finish are compacted away between
-launches, so they stop costing work. :mod:`btfcl.compute.lm_reference` is the float64 NumPy
-reference of the same algorithm.
+A model is an OpenCL program (``kernels/lm_laf.cl``, say) that defines the model's value and
+analytic Jacobian and includes the solver; the solver is the same for every model and knows
+none of them: the program tells it its parameter count and whether it has linear
+coefficients (``lm_describe``). Linear coefficients (one per group of consecutive samples)
+are projected out, so the iteration searches only the non-linear parameters. Problems that
+finish are compacted away between launches, so they stop costing work.
+:mod:`btfcl.compute.lm_reference` is the float64 NumPy reference of the same algorithm.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,9 +23,6 @@ from btfcl.core.errors import ShapeError
 
 RUNNING, CONVERGED, ITERATION_CAP, SINGULAR, NONFINITE = range(5)
 STATUS_NAMES = ("running", "converged", "iteration cap", "singular", "non-finite")
-EXPONENT_MAX = 1000.0      # lobe exponents lie in (0, EXPONENT_MAX)
-C_MAX = 10.0               # steps keep |C_j| <= C_MAX (on luminance normalised to max 1)
-MODELS = ("laf", "slaf", "rf")
 COMPACT_BELOW = 0.75       # compact when fewer than this fraction of columns still run
 
 
@@ -65,18 +64,6 @@ class LmResult:
                 "iterations": {int(k): int(c) for k, c in zip(steps, counts, strict=True)}}
 
 
-def exponent(u: np.ndarray) -> np.ndarray:
-    """Lobe exponent n from its fitted variable u (kernels/btfcl_lobes.h)."""
-    with np.errstate(over="ignore"):
-        return EXPONENT_MAX / (1.0 + np.exp(-np.asarray(u, dtype=np.float64)))
-
-
-def exponent_variable(n: np.ndarray) -> np.ndarray:
-    """The variable u of exponent n, n clipped into the open range (0, EXPONENT_MAX)."""
-    n = np.clip(np.asarray(n, dtype=np.float64), 1e-6, EXPONENT_MAX * (1 - 1e-6))
-    return np.log(n / (EXPONENT_MAX - n))
-
-
 # per-problem state planes of the solver: name -> planes (a function of P and G)
 def _planes(parameters: int, groups: int) -> dict[str, int]:
     return {"theta": parameters, "linear": groups, "trial": groups, "cost": 1, "lambda": 1, "nu": 1,
@@ -85,54 +72,59 @@ def _planes(parameters: int, groups: int) -> dict[str, int]:
 
 
 class LevenbergMarquardt:
-    """The solver for one model, lobe count and sample grouping on one device.
+    """The solver for one model program, build options and sample grouping on one device.
 
     Parameters
     ----------
-    model : "laf", "slaf" or "rf"
-        The program ``kernels/lm_<model>.cl``.
-    lobes : int
-        Lobes per problem (4 parameters each).
-    group : int
-        Samples per linear coefficient (all samples for one coefficient); samples must be a
-        multiple of it.
+    program : str
+        The model's program ``kernels/<program>.cl`` (it includes ``lm.h``).
+    defines : mapping
+        The model's build options (``LOBES``, say).
+    group, groups : int
+        Samples per linear coefficient and coefficients per problem (S = group * groups
+        samples); a model without linear coefficients ignores the grouping.
     """
 
-    def __init__(self, model: str, lobes: int, group: int, groups: int,
+    def __init__(self, program: str, defines: Mapping[str, object], group: int, groups: int,
                  device: Device | None = None, vector_width: int | None = None):
-        if model not in MODELS:
-            raise ValueError(f"unknown lobe model {model!r}")
         self.device = device or get_device()
         self.vw = vector_width or (16 if self.device.is_cpu else 1)   # 16: twice 8 faster here
-        self.parameters = 4 * lobes
-        self.linear = model != "rf"
-        self.groups = groups if self.linear else 0
         self.samples = group * groups
-        program = self.device.program(f"lm_{model}", {
-            "VW": self.vw, "LOBES": lobes, "EXPONENT_MAX": EXPONENT_MAX, "C_MAX": C_MAX,
-            "GROUP": group, "GROUPS": groups})
-        self._start = cl.Kernel(program, "lm_start")
-        self._iterate = cl.Kernel(program, "lm_iterate")
+        built = self.device.program(program, {**defines, "VW": self.vw, "GROUP": group,
+                                              "GROUPS": groups})
+        self._start = cl.Kernel(built, "lm_start")
+        self._iterate = cl.Kernel(built, "lm_iterate")
+        self.parameters, linear = self._describe(built)
+        self.linear = bool(linear)
+        self.groups = groups if self.linear else 0
 
-    def _check(self, y: np.ndarray, geometry: np.ndarray, constant: np.ndarray,
+    def _describe(self, built: cl.Program) -> tuple[int, int]:
+        """(parameters, linear) as the program states them."""
+        out = np.zeros(2, np.int32)
+        buffer = cl.Buffer(self.device.context, cl.mem_flags.WRITE_ONLY, size=out.nbytes)
+        cl.Kernel(built, "lm_describe")(self.device.queue, (1,), None, buffer)
+        cl.enqueue_copy(self.device.queue, out, buffer)
+        return int(out[0]), int(out[1])
+
+    def _check(self, y: np.ndarray, geometry: np.ndarray, held: np.ndarray,
                theta: np.ndarray) -> None:
         s, n = y.shape
         expected = {"y": ((self.samples, n), y.shape), "geometry": ((s, 4), geometry.shape),
-                    "constant": ((n,), constant.shape),
+                    "held": ((n,), held.shape),
                     "theta": ((n, self.parameters), theta.shape)}
         for name, (want, got) in expected.items():
             if tuple(want) != tuple(got):
                 raise ShapeError(f"LM {name} must have shape {want}, got {got}")
 
-    def solve(self, y: np.ndarray, geometry: np.ndarray, constant: np.ndarray,
+    def solve(self, y: np.ndarray, geometry: np.ndarray, held: np.ndarray,
               theta: np.ndarray, options: LmOptions | None = None,
               linear: np.ndarray | None = None) -> LmResult:
-        """Fit N problems: data ``y`` (S, N), shared ``geometry`` (S, 4), per-problem
-        ``constant`` (N,), starting parameters ``theta`` (N, P) and optionally a guess of
+        """Fit N problems: data ``y`` (S, N), shared ``geometry`` (S, 4), the per-problem
+        input ``held`` (N,), starting parameters ``theta`` (N, P) and optionally a guess of
         the linear coefficients (N, G)."""
         options = options or LmOptions()
         y = np.asarray(y, dtype=np.float32)
-        self._check(y, geometry, constant, theta)
+        self._check(y, geometry, held, theta)
         n = y.shape[1]
         planes = _planes(self.parameters, max(self.groups, 1))
         state = {name: np.zeros((k, n), np.float32) for name, k in planes.items()}
@@ -144,7 +136,7 @@ class LevenbergMarquardt:
         columns = np.arange(n)                           # the problem in each column
         result = {name: np.empty_like(array) for name, array in state.items()}
         data = _Columns(self, y, np.asarray(geometry, np.float32),
-                        np.asarray(constant, np.float32), state, columns)
+                        np.asarray(held, np.float32), state, columns)
         data.start(options, passes=1 if linear is not None else 2)
         while True:
             data.iterate(options)
@@ -169,9 +161,9 @@ class _Columns:
     """The solver state of a set of problems on the device, padded to the vector width."""
 
     def __init__(self, solver: LevenbergMarquardt, y: np.ndarray, geometry: np.ndarray,
-                 constant: np.ndarray, state: dict[str, np.ndarray], columns: np.ndarray):
+                 held: np.ndarray, state: dict[str, np.ndarray], columns: np.ndarray):
         self.solver, self.columns = solver, columns
-        self.y, self.geometry, self.constant = y, geometry, constant
+        self.y, self.geometry, self.held = y, geometry, held
         device, vw = solver.device, solver.vw
         n = len(columns)
         self.width = max(vw, -(-n // vw) * vw)
@@ -187,7 +179,7 @@ class _Columns:
         self.buffers = {name: cl.Buffer(device.context, mf.READ_WRITE | mf.COPY_HOST_PTR,
                                         hostbuf=array) for name, array in self.host.items()}
         blocks = padded(y[:, columns]).reshape(len(y), -1, vw).transpose(1, 0, 2)
-        inputs = {"y": blocks, "constant": padded(constant[None, columns]),
+        inputs = {"y": blocks, "held": padded(held[None, columns]),
                   "geometry": geometry}
         self.inputs = {name: cl.Buffer(device.context, mf.READ_ONLY | mf.COPY_HOST_PTR,
                                        hostbuf=np.ascontiguousarray(array))
@@ -195,7 +187,7 @@ class _Columns:
 
     def _common(self) -> list:
         i = self.inputs
-        return [i["y"], i["geometry"], i["constant"], np.int32(self.solver.samples),
+        return [i["y"], i["geometry"], i["held"], np.int32(self.solver.samples),
                 np.int32(self.width)]
 
     def _state(self, names: tuple[str, ...]) -> list:
@@ -236,5 +228,5 @@ class _Columns:
         """The state of the columns in ``keep`` only (after :meth:`store`)."""
         n = len(self.columns)
         state = {name: array[:, :n][:, keep] for name, array in self.host.items()}
-        return _Columns(self.solver, self.y, self.geometry, self.constant, state,
+        return _Columns(self.solver, self.y, self.geometry, self.held, state,
                         self.columns[keep])

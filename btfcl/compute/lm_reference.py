@@ -1,93 +1,46 @@
 """float64 NumPy reference of the batched Levenberg-Marquardt solver (``btfcl.compute.lm``,
-``kernels/lm.h``) and of its three lobe models: the same steps, damping and stopping rules,
-vectorised over problems instead of vector lanes. Readable documentation, and the tests'
-yardstick for the OpenCL solver."""
+``kernels/lm.h``): the same steps, damping and stopping rules, vectorised over problems
+instead of vector lanes. Readable documentation, and the tests' yardstick for the OpenCL
+solver. A model is any object with the :class:`LmModel` interface; the lobe models' are in
+:mod:`btfcl.models.lobe_reference`."""
 
 from __future__ import annotations
+
+from typing import Protocol
 
 import numpy as np
 
 from btfcl.compute.lm import (
-    C_MAX,
     CONVERGED,
-    EXPONENT_MAX,
     ITERATION_CAP,
     NONFINITE,
     RUNNING,
     SINGULAR,
     LmOptions,
     LmResult,
-    exponent,
 )
 
 LAMBDA_START, LAMBDA_MIN, LAMBDA_MAX = 1e-3, 1e-9, 1e9
 
 
-def valid(theta: np.ndarray) -> np.ndarray:
-    """Problems whose lobes (N, 4K) all have |C_j| <= C_MAX."""
-    c = np.abs(theta.reshape(len(theta), -1, 4)[:, :, :3])
-    return (c <= C_MAX).all(axis=(1, 2))
+class LmModel(Protocol):
+    """f = c_g A + B per sample (as a ``kernels/lm_<model>.cl`` program defines it), for N
+    problems of S samples."""
 
-
-def lobes(theta: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Sum of the lobes (N, S) of parameters theta (N, 4K) over sample weights w (S, 3), and
-    its derivatives (N, S, 4K) by theta (kernels/btfcl_lobes.h)."""
-    n_problems, count = theta.shape[0], theta.shape[1] // 4
-    total = np.zeros((n_problems, len(w)))
-    grad = np.zeros((n_problems, len(w), 4 * count))
-    for k in range(count):
-        c, u = theta[:, 4 * k:4 * k + 3], theta[:, 4 * k + 3]
-        n = exponent(u)[:, None]
-        base = c @ w.T                                          # (N, S)
-        positive = base > 0
-        clamped = np.where(positive, base, 1.0)
-        lobe = np.where(positive, clamped ** n, 0.0)
-        total += lobe
-        along = np.where(positive, n * lobe / clamped, 0.0)
-        grad[:, :, 4 * k:4 * k + 3] = along[:, :, None] * w[None]
-        slope = n * (1 - n / EXPONENT_MAX)
-        grad[:, :, 4 * k + 3] = np.where(positive, lobe * np.log(clamped), 0.0) * slope
-    return total, grad
-
-
-class LobeModel:
-    """f = c_g A + B per sample for one of the lobe models, as in kernels/lm_<name>.cl.
-
-    ``geometry`` (S, 4) holds the lobe weights w and lz; ``held`` (N,) the held diffuse
-    luminance (SLAF, RF)."""
-
-    def __init__(self, name: str, geometry: np.ndarray, held: np.ndarray):
-        self.name = name
-        self.w = np.asarray(geometry[:, :3], np.float64)
-        self.lz = np.asarray(geometry[:, 3], np.float64)
-        self.held = np.asarray(held, np.float64)[:, None]
-
-    def subset(self, problems: np.ndarray) -> LobeModel:
-        """The model of the problems ``problems`` only."""
-        other = LobeModel.__new__(LobeModel)
-        other.name, other.w, other.lz = self.name, self.w, self.lz
-        other.held = self.held[problems]
-        return other
-
-    @property
-    def linear(self) -> bool:
-        return self.name != "rf"
+    linear: bool          # with the linear coefficients c_g (else c = 0)
 
     def parts(self, theta: np.ndarray, c: np.ndarray | None = None):
-        """A, B (N, S) and, with per-sample coefficients c (N, S), G = d(cA + B)/dtheta."""
-        s, ds = lobes(theta, self.w)
-        lz = self.lz[None]
-        if self.name == "laf":
-            a, b, factor = np.broadcast_to(lz, s.shape), lz * s, lz
-        elif self.name == "slaf":
-            a, b = lz * (self.held + s), np.zeros_like(s)
-            factor = lz * (c if c is not None else 0.0)
-        else:
-            a, b, factor = np.zeros_like(s), lz * (self.held + s), lz
-        return a, b, (factor[:, :, None] * ds if c is not None else None)
+        """A, B (N, S) at parameters theta (N, P) and, with per-sample coefficients c (N, S),
+        G = d(cA + B)/dtheta (N, S, P)."""
+
+    def subset(self, problems: np.ndarray) -> LmModel:
+        """The model of the problems ``problems`` only."""
+
+    def valid(self, theta: np.ndarray) -> np.ndarray:
+        """Problems (N,) whose parameters a step may reach."""
 
 
-def _optimal_coefficients(model: LobeModel, theta: np.ndarray, y: np.ndarray,
+def _optimal_coefficients(model: LmModel, theta: np.ndarray, y: np.ndarray,
                           group: int) -> np.ndarray:
     """The coefficients c_g >= 0 (N, G) minimising the cost at theta."""
     a, b, _ = model.parts(theta)
@@ -99,7 +52,7 @@ def _optimal_coefficients(model: LobeModel, theta: np.ndarray, y: np.ndarray,
     return np.maximum(c, 0.0)
 
 
-def _evaluate(model: LobeModel, theta: np.ndarray, y: np.ndarray, group: int,
+def _evaluate(model: LmModel, theta: np.ndarray, y: np.ndarray, group: int,
               jacobian: bool):
     """(cost (N,), coefficients (N, G)) and with ``jacobian`` also (J^T J (N, P, P), q (N, P))
     with the variable-projection Jacobian."""
@@ -139,7 +92,7 @@ def _damped_step(jtj: np.ndarray, q: np.ndarray, scale: np.ndarray,
     return delta
 
 
-def solve(model: LobeModel, y: np.ndarray, theta: np.ndarray, group: int,
+def solve(model: LmModel, y: np.ndarray, theta: np.ndarray, group: int,
           options: LmOptions | None = None) -> LmResult:
     """Fit every problem: data y (N, S) (problems along rows here), start theta (N, P)."""
     options = options or LmOptions()
@@ -167,7 +120,7 @@ def solve(model: LobeModel, y: np.ndarray, theta: np.ndarray, group: int,
         with np.errstate(all="ignore"):
             trial_cost, _ = _evaluate(model.subset(idx), candidate, y[idx], group,
                                       jacobian=False)
-        kept = (trial_cost < cost[idx]) & valid(candidate)
+        kept = (trial_cost < cost[idx]) & model.valid(candidate)
         iterations[idx] += 1
         done = kept & ((cost[idx] - trial_cost <= options.ftol * cost[idx])
                        | (moved <= options.xtol * (size + options.xtol)))

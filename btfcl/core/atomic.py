@@ -5,16 +5,22 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from functools import partial
 from pathlib import Path
 
 from btfcl.core.errors import BtfclError
 
-# Files btfcl writes into the folders it creates (EXR folders and zarr stores).
-_OWN_FOLDER_FILES = ("directions.json", "zarr.json")
+# A test of one entry of a folder: its path parts relative to the folder, and whether it is
+# a folder; True when btfcl writes such an entry there.
+Accepts = Callable[[tuple[str, ...], bool], bool]
+
+_STORE_DIMS = 5                         # btfcl.io.store's array "data" is (V, L, H, W, 3)
+_CHUNK_INDEX = re.compile(r"[0-9]+")
 
 
 class OutputError(BtfclError):
@@ -28,30 +34,112 @@ def _remove(path: Path) -> None:
         path.unlink(missing_ok=True)
 
 
-def is_own_folder(path: Path) -> bool:
-    """True for a folder btfcl wrote: a store, a model output, or an EXR folder."""
-    manifest = path / "manifest.json"
-    if manifest.is_file():
-        try:
-            return json.loads(manifest.read_text()).get("format") == "btfcl-model"
-        except (OSError, ValueError, AttributeError):
-            return False
-    zarr_json = path / "zarr.json"
-    if zarr_json.is_file():
-        try:
-            attributes = json.loads(zarr_json.read_text()).get("attributes", {})
-        except (OSError, ValueError, AttributeError):
-            return False
-        return attributes.get("format") == "btfcl-store"
-    index = path / "directions.json"
-    if not index.is_file():
-        return False
+def _read_json(file: Path) -> dict | None:
+    """The JSON object in ``file``; None when it is missing, unreadable or not an object."""
     try:
-        written_by = json.loads(index.read_text()).get("written_by")
-    except (OSError, ValueError, AttributeError):
+        value = json.loads(file.read_text())
+    except (OSError, ValueError):
+        return None
+    return value if isinstance(value, dict) else None
+
+
+def _model_files(manifest: dict) -> set[str] | None:
+    """The manifest and the files it lists (each texture's ``files``, a list of lists of
+    names, and the ``maps``); None when the lists are not in the form btfcl writes."""
+    textures, maps = manifest.get("textures", {}), manifest.get("maps", {})
+    if not isinstance(textures, dict) or not isinstance(maps, dict):
+        return None
+    names = ["manifest.json", *maps.values()]
+    for entry in textures.values():
+        files = entry.get("files") if isinstance(entry, dict) else None
+        if not isinstance(files, list) or not all(isinstance(f, list) for f in files):
+            return None
+        names += [name for array in files for name in array]
+    return set(names) if all(isinstance(name, str) for name in names) else None
+
+
+def _is_listed(names: set[str], parts: tuple[str, ...], is_dir: bool) -> bool:
+    """A model output holds only the files its manifest names, and no folders."""
+    return not is_dir and len(parts) == 1 and parts[0] in names
+
+
+def _is_store_entry(parts: tuple[str, ...], is_dir: bool) -> bool:
+    """What btfcl.io.store writes: a zarr v3 group (``zarr.json``) with the array ``data``
+    (``data/zarr.json``) and its chunks ``data/c/I/J/K/L/M``, with the folders on the way."""
+    if parts in (("zarr.json",), ("data", "zarr.json")):
+        return not is_dir
+    if parts in (("data",), ("data", "c")):
+        return is_dir
+    indices = parts[2:]
+    if parts[:2] != ("data", "c") or not all(_CHUNK_INDEX.fullmatch(i) for i in indices):
         return False
-    others = [p for p in path.iterdir() if p.name != "directions.json"]
-    return written_by == "btfcl" and all(p.suffix == ".exr" and p.is_file() for p in others)
+    return len(indices) < _STORE_DIMS if is_dir else len(indices) == _STORE_DIMS
+
+
+def _is_exr_folder_entry(parts: tuple[str, ...], is_dir: bool) -> bool:
+    """An EXR folder holds ``directions.json`` and ``.exr`` images, and no folders."""
+    return not is_dir and len(parts) == 1 and (
+        parts[0] == "directions.json" or Path(parts[0]).suffix == ".exr")
+
+
+def _own_entries(path: Path) -> Accepts | None:
+    """What btfcl writes into ``path``, judged by its marker: a model output's manifest, a
+    store's ``zarr.json`` or an EXR folder's ``directions.json``; None without a marker."""
+    manifest = _read_json(path / "manifest.json")
+    if manifest is not None and manifest.get("format") == "btfcl-model":
+        names = _model_files(manifest)
+        return None if names is None else partial(_is_listed, names)
+    attributes = (_read_json(path / "zarr.json") or {}).get("attributes")
+    if isinstance(attributes, dict) and attributes.get("format") == "btfcl-store":
+        return _is_store_entry
+    index = _read_json(path / "directions.json")
+    if index is not None and index.get("written_by") == "btfcl":
+        return _is_exr_folder_entry
+    return None
+
+
+def _raise(error: OSError) -> None:
+    raise error
+
+
+def _foreign_entry(path: Path, accepts: Accepts) -> str | None:
+    """The first entry under ``path`` (relative, '/'-separated) that btfcl does not write
+    there: refused by ``accepts``, a link, not a plain file or folder, or unreadable."""
+    try:
+        for folder, dirs, files in os.walk(path, onerror=_raise):
+            for name in sorted(dirs) + sorted(files):
+                entry = Path(folder, name)
+                parts = entry.relative_to(path).parts
+                is_dir = name in dirs
+                if entry.is_symlink() or not (is_dir or entry.is_file()) \
+                        or not accepts(parts, is_dir):
+                    return "/".join(parts)
+    except OSError as error:
+        return os.path.relpath(error.filename or path, path)
+    return None
+
+
+def is_own_folder(path: Path) -> bool:
+    """True for a folder btfcl wrote (a store, a model output, or an EXR folder) that holds
+    nothing but the files btfcl writes there."""
+    accepts = _own_entries(path)
+    return accepts is not None and _foreign_entry(path, accepts) is None
+
+
+def _check_folder(target: Path) -> None:
+    """Refuse to replace a folder that is not btfcl's output, or not only btfcl's output."""
+    accepts = _own_entries(target)
+    if accepts is None:
+        raise OutputError(
+            f"{target} exists and is not a btfcl output; remove it or choose another name"
+        )
+    foreign = _foreign_entry(target, accepts)
+    if foreign is not None:
+        raise OutputError(
+            f"{target} holds {foreign!r}, which btfcl did not write: the folder is not only "
+            "btfcl's output, and replacing it would delete that; move it out or choose "
+            "another name"
+        )
 
 
 def _check_target(target: Path, directory: bool) -> None:
@@ -60,18 +148,45 @@ def _check_target(target: Path, directory: bool) -> None:
     if target.is_dir() and not target.is_symlink():
         if not directory:
             raise OutputError(f"{target} is an existing folder; choose a file name")
-        if not is_own_folder(target):
-            raise OutputError(
-                f"{target} exists and is not a btfcl output; remove it or choose another name"
-            )
+        _check_folder(target)
     elif target.exists() and directory:
         raise OutputError(f"{target} is an existing file; a folder is written there")
-    parent = target.parent
-    if parent.exists() and not parent.is_dir():
-        raise OutputError(f"cannot write {target}: {parent} is not a folder")
-    existing = next((p for p in (parent, *parent.parents) if p.exists()), Path("/"))
+    existing = next((p for p in (target.parent, *target.parent.parents) if p.exists()),
+                    Path("/"))
+    if not existing.is_dir():
+        raise OutputError(f"cannot write {target}: {existing} is not a folder")
     if not os.access(existing, os.W_OK | os.X_OK):
         raise OutputError(f"cannot write {target}: {existing} is not writable")
+
+
+def _write_error(target: Path, error: OSError) -> OutputError:
+    return OutputError(f"cannot write {target} ({error.strerror or error})")
+
+
+def _make_parent(target: Path) -> None:
+    """Create the folders above ``target``; OutputError naming the one that cannot be made
+    (root passes the access check, so this is where e.g. /proc refuses it)."""
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise OutputError(f"cannot write {target}: cannot create the folder "
+                          f"{error.filename or target.parent} ({error.strerror or error})"
+                          ) from None
+
+
+def _replace(temporary: Path, target: Path) -> None:
+    """Move ``temporary`` to ``target``; a folder there is kept until the move succeeded."""
+    if target.is_dir() and not target.is_symlink():
+        backup = target.with_name(f".{target.name}.old-{uuid.uuid4().hex[:8]}")
+        target.rename(backup)
+        try:
+            temporary.rename(target)
+        except OSError:
+            backup.rename(target)
+            raise
+        _remove(backup)
+    else:
+        os.replace(temporary, target)
 
 
 @contextmanager
@@ -81,27 +196,25 @@ def atomic_output(target: str | os.PathLike, directory: bool = False) -> Iterato
 
     On normal exit the temporary replaces ``target``; on an exception (or an interrupt) it
     is deleted and ``target`` is untouched. An existing ``target`` is replaced only by the same
-    kind of thing, and a folder only when btfcl wrote it (:func:`is_own_folder`). The temporary
-    name keeps ``target``'s suffix, so writers that dispatch on it still work.
+    kind of thing, and a folder only when btfcl wrote it and it holds nothing else
+    (:func:`is_own_folder`). The temporary name keeps ``target``'s suffix, so writers that
+    dispatch on it still work. Operating-system errors become OutputError naming ``target``.
     """
     target = Path(target)
     _check_target(target, directory)
-    target.parent.mkdir(parents=True, exist_ok=True)
+    _make_parent(target)
     temporary = target.with_name(f".{target.stem}.partial-{uuid.uuid4().hex[:8]}{target.suffix}")
     try:
         try:
             yield temporary
         except OSError as error:
-            raise OutputError(f"cannot write {target} ({error.strerror or error})") from None
+            raise _write_error(target, error) from None
         if not temporary.exists():
             raise OutputError(f"nothing was written for {target}")
-        if target.is_dir() and not target.is_symlink():
-            backup = target.with_name(f".{target.name}.old-{uuid.uuid4().hex[:8]}")
-            target.rename(backup)
-            temporary.rename(target)
-            _remove(backup)
-        else:
-            os.replace(temporary, target)
+        try:
+            _replace(temporary, target)
+        except OSError as error:
+            raise _write_error(target, error) from None
     except BaseException:
         _remove(temporary)
         raise

@@ -277,7 +277,7 @@ def lookup_weights(lookup: np.ndarray, corners: np.ndarray, vertices: np.ndarray
     Returns
     -------
     Direction indices (M, 3) and weights (M, 3), non-negative and summing to 1; a degenerate
-    triangle (a set of one direction) gives (1, 0, 0), as in ``btf_common.glsl``.
+    triangle (a set of one direction) gives (1, 0, 0), as in ``btf_directions.glsl``.
     """
     points = parabolic(np.asarray(vectors, dtype=np.float64).reshape(-1, 3))
     r = lookup.shape[0]

@@ -113,6 +113,14 @@ def check_finite(tile: np.ndarray, rows: slice, cols: slice, what: str,
         )
 
 
+def error_sums(difference: np.ndarray, pair_axes) -> tuple[np.ndarray, float]:
+    """The parts of the paper's eps for candidate - reference ``difference`` (RGB last): the
+    sums of the RGB error norm over ``pair_axes`` (the (view, light) pairs), per texel, and
+    the sum of all squared differences."""
+    squared = np.square(difference).sum(axis=-1)
+    return np.sqrt(squared).sum(axis=pair_axes), float(squared.sum(dtype=np.float64))
+
+
 def _stride(btf: Btf, cap: int) -> int:
     per_texel = btf.shape[0] * btf.shape[1]
     return max(1, math.ceil(per_texel * btf.height * btf.width / cap))
@@ -190,11 +198,10 @@ def evaluate(candidate: Btf, reference: Btf, tile_shape: tuple[int, int] | None 
             check_finite(ref, rows, cols, "the reference",
                          "; --mask-nonfinite leaves such samples out")
             valid = np.ones(ref.shape[:-1], dtype=bool)
-        diff = cand - ref
         counts = valid.sum(axis=(0, 1))
-        eps_map[rows, cols] = np.linalg.norm(diff, axis=-1).sum(axis=(0, 1)) / np.maximum(
-            counts, 1)
-        squared += float(np.sum(diff * diff))
+        eps_sum, squared_sum = error_sums(cand - ref, (0, 1))
+        eps_map[rows, cols] = eps_sum / np.maximum(counts, 1)
+        squared += squared_sum
         compared += int(counts.sum())
         if valid.any():
             peak = max(peak, float(ref[valid].max()))

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from btfcl.core.errors import BtfclError
-from btfcl.glsl.host import defines, model_call, samplers, snippets
+from btfcl.glsl.source import defines, model_call, samplers, scalars, snippets
 
 TEX_OPCODES = re.compile(r"^OpImage(Sparse)?(Sample\w*|Fetch|Gather|DrefGather|Read)$")
 ALU_OPCODES = re.compile(
@@ -57,13 +57,11 @@ class ShaderCost:
         return dict(self.__dict__)
 
 
-def _sizes(manifest: dict) -> dict[str, str]:
-    parameters = manifest["parameters"]
-    return {"btf_size": f"ivec2({int(manifest['width'])}, {int(manifest['height'])})",
-            "btf_components": str(int(parameters.get("components", 0))),
-            "btf_lobe_count": str(int(parameters.get("lobes", 0))),
-            "btf_views": str(len(manifest["views"]["theta_deg"])),
-            "btf_lights": str(len(manifest["lights"]["theta_deg"]))}
+def _constant(scalar, manifest: dict) -> str:
+    """A size argument as a GLSL constant declaration, its value from the manifest."""
+    value = scalar.value(manifest)
+    literal = f"ivec2({value[0]}, {value[1]})" if isinstance(value, tuple) else str(value)
+    return f"const {scalar.glsl_type} btf_{scalar.name} = {literal};"
 
 
 def counting_source(manifest: dict, lights: int) -> str:
@@ -72,12 +70,9 @@ def counting_source(manifest: dict, lights: int) -> str:
     code = snippets(manifest["model"]).replace("for (", "[[unroll]] for (")
     lines = ["#version 450", "#extension GL_EXT_control_flow_attributes : require",
              defines(manifest), code]
-    for binding, s in enumerate(samplers(manifest)):
-        suffix = f"[{s.count}]" if s.count else ""
-        lines.append(f"layout(set = 0, binding = {binding}) uniform {s.glsl_type} "
-                     f"{s.uniform}{suffix};")
-    lines += [f"const {'ivec2' if name == 'btf_size' else 'int'} {name} = {value};"
-              for name, value in _sizes(manifest).items()]
+    lines += [s.declaration(f"layout(set = 0, binding = {binding}) ")
+              for binding, s in enumerate(samplers(manifest))]
+    lines += [_constant(s, manifest) for s in scalars(manifest)]
     lines.append("layout(location = 0) in vec3 btf_view;")
     lines += [f"layout(location = {1 + i}) in vec3 btf_light{i};" for i in range(lights)]
     lines += ["layout(location = 0) out vec4 btf_color;", "void main() {",

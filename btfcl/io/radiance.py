@@ -60,6 +60,15 @@ def _decode_rle_scanline(data: memoryview, pos: int, width: int, name: str) -> t
     return line.T, pos
 
 
+def _min_scanline_bytes(width: int) -> int:
+    """The fewest bytes a scanline of ``width`` pixels can take: its 4-byte marker and, per
+    channel, runs of at most 127 values in 2 bytes each when run-length encoded; 4 bytes a
+    pixel when flat (the only form of widths outside 8..32767)."""
+    if 8 <= width < 32768:
+        return 4 + 4 * 2 * -(-width // 127)
+    return 4 * width
+
+
 def decode_hdr(blob: bytes, name: str = "<hdr>") -> np.ndarray:
     """Decode a Radiance ``.hdr`` file's bytes to a float32 array of shape (H, W, 3)."""
     if not (blob.startswith(b"#?RADIANCE") or blob.startswith(b"#?RGBE")):
@@ -86,6 +95,11 @@ def decode_hdr(blob: bytes, name: str = "<hdr>") -> np.ndarray:
         raise FormatError(f"{name}: empty image ({width} x {height})")
     data = memoryview(blob)
     pos = size_end + 1
+    needed = height * _min_scanline_bytes(width)
+    if len(data) - pos < needed:
+        raise FormatError(f"{name}: declares {width} x {height} pixels, which take at least "
+                          f"{needed} bytes, but only {len(data) - pos} bytes of pixel data "
+                          "follow the header (a truncated or corrupt file)")
     rgbe = np.empty((height, width, 4), dtype=np.uint8)
     for row in range(height):
         marker = bytes(data[pos:pos + 4])

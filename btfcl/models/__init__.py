@@ -1,32 +1,28 @@
-"""The BTF models btfcl fits, by name, and loading a fitted model back for decoding."""
+"""The BTF models btfcl fits: fitting one (:func:`fit_model`), reading a fitted model back
+for decoding (:func:`load_model`), and each model's spec (:func:`get_spec`, :func:`specs`)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from btfcl.core.errors import BtfclError
-from btfcl.models import laf, lpca, pca, rf
-from btfcl.models.base import FittedModel
+from btfcl.core.btf import Btf
+from btfcl.models.decoder import FittedModel
+from btfcl.models.driver import fit_model
+from btfcl.models.registry import get_spec, specs
 from btfcl.output.model import read_manifest, read_textures
 
-DECODERS: dict[str, type[FittedModel]] = {
-    "laf": laf.LafModel, "slaf": laf.SlafModel, "rf": rf.RfModel,
-    "pca": pca.PcaModel, "lpca": lpca.LpcaModel}
-FITTERS = {"laf": laf.fit, "slaf": laf.fit_slaf, "rf": rf.fit, "pca": pca.fit, "lpca": lpca.fit}
+__all__ = ["fit_model", "get_spec", "load_model", "open_btf_or_model", "specs"]
 
 
 def load_model(path: str | Path) -> FittedModel:
     """Read a fitted model's output folder into its reference decoder."""
     path = Path(path)
     manifest = read_manifest(path)
-    decoder = DECODERS.get(manifest["model"])
-    if decoder is None:
-        raise BtfclError(f"{path}: model {manifest['model']!r} is not one btfcl decodes "
-                         f"({', '.join(DECODERS)})")
-    return decoder(path, manifest, read_textures(path, manifest))
+    spec = get_spec(manifest["model"])
+    return spec.decoder(path, manifest, read_textures(path, manifest))
 
 
-def open_btf_or_model(path: str | Path, progress: bool = False):
+def open_btf_or_model(path: str | Path, progress: bool = False) -> Btf:
     """The BTF at ``path``: data in any format :func:`btfcl.io.open_btf` reads, or a fitted
     model's output folder decoded at its measured directions."""
     from btfcl.io import describe_format, open_btf

@@ -26,44 +26,69 @@ mu_k(v, l) for c = 0 and b_kc(v, l) for c >= 1).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 
 import numpy as np
 import pyopencl as cl
 from tqdm import tqdm
 
-from btfcl.compute.device import Device
 from btfcl.compute.gemm import Gemm, Operand
-from btfcl.core.btf import Btf
+from btfcl.core.btf import Tile
 from btfcl.core.errors import BtfclError
-from btfcl.models.base import (
-    FIT_TILE_BYTES,
-    HALF_MAX,
-    ErrorAccumulator,
-    FittedModel,
-    Timer,
-    check_precision,
-    model_output,
-    timed_tiles,
-)
-from btfcl.output.model import ModelOutput, TextureSet
+from btfcl.core.metrics import error_sums
+from btfcl.core.precision import DTYPES, as_stored
+from btfcl.models.decoder import FittedModel
+from btfcl.models.fitter import FitRun, ModelFitter, TileErrors
+from btfcl.models.spec import LIGHTS, SIZE, VIEWS, GlslSide, ModelSpec, Option, Texture, parameter
+from btfcl.output.model import TextureSet
 from btfcl.output.textures import SlotLayout, TableLayout
 
-NAME = "lpca"
 INITIAL_SUBSPACE_ITERATIONS = 8
 KMEANS_ITERATIONS = 30        # at most; k-means stops earlier when no texel changes cluster
 KMEANS_RESTARTS = 4           # k-means runs from different seedings; the best one is kept
 EXACT_PCA_TEXELS = 1024       # initial PCA exactly (n x n eigenproblem) up to this many texels
+OPTIONS = (
+    Option("clusters", int, 32, "clusters", low=1),
+    Option("components", int, 8, "Eigen-BRDFs per cluster", low=1),
+    Option("training_texels", int, 8192, "texels the Lloyd iterations train on (0: all)",
+           low=0),
+    Option("iterations", int, 30, "most Lloyd iterations", low=1),
+    Option("tolerance", float, 1e-4,
+           "stop when the mean squared error changes by less than this, relative", low=0),
+    Option("seed", int, 0, "seed of the training subset and the seeding", low=0),
+)
 
 
-def storage(clusters: int, components: int, views: int, lights: int, height: int,
-            width: int) -> dict:
+def storage(parameters: dict, shape: tuple[int, ...]) -> dict:
     """Values and bytes per texel by the paper's rule (Table 2): per texel the cluster index
     (1 byte) and C weights (2 bytes each); the clusters' Eigen-BRDFs (2 bytes per value)
     spread over the texels; the cluster means are not counted."""
+    views, lights, height, width, _ = shape
+    clusters, components = parameters["clusters"], parameters["components"]
     tables = clusters * components * views * lights * 3 / (height * width)
     return {"paper_values_per_texel": 1 + components + tables,
             "paper_bytes_per_texel": 1 + 2 * components + 2 * tables}
+
+
+def training_count(options: dict, texels: int) -> int:
+    """Texels the Lloyd iterations train on: ``training_texels``, 0 or more than there are
+    meaning all."""
+    wanted = options["training_texels"]
+    return texels if wanted <= 0 else min(wanted, texels)
+
+
+def check(options: dict, shape: tuple[int, ...]) -> None:
+    """BtfclError for more components than values per texel, or fewer training texels than
+    clusters."""
+    views, lights, height, width, _ = shape
+    dim, texels = views * lights * 3, height * width
+    if options["components"] > dim:
+        raise BtfclError(f"LPCA components ({options['components']}) exceed the {dim} values "
+                         "per texel")
+    training = training_count(options, texels)
+    if training < options["clusters"]:
+        raise BtfclError(f"{options['clusters']} clusters need at least as many training "
+                         f"texels; the material has {texels} and {training} are used for "
+                         "training")
 
 
 def texel_vectors(tile: np.ndarray) -> np.ndarray:
@@ -267,136 +292,132 @@ def update(x: np.ndarray, assignment: np.ndarray, errors: np.ndarray, means: np.
     return reseeded
 
 
-def fit(btf: Btf, clusters: int = 32, components: int = 8, training_texels: int = 8192,
-        iterations: int = 30, tolerance: float = 1e-4, seed: int = 0, precision: str = "auto",
-        tile_shape: tuple[int, int] | None = None, device: Device | None = None,
-        progress: bool = False, log: Callable[[str], None] | None = None) -> ModelOutput:
-    """Fit local PCA with ``clusters`` clusters of ``components`` Eigen-BRDFs.
+class LpcaFitter(ModelFitter):
+    """Local PCA for the fit driver: the training set and the Lloyd iterations in
+    :meth:`prepare`, then each tile's assignment, projection and errors."""
 
-    Parameters
-    ----------
-    training_texels : int
-        Texels the Lloyd iterations run on (a random subset chosen by ``seed``); 0 or more
-        than the material has means all of them.
-    iterations, tolerance : int, float
-        Iteration cap, and the relative change of the mean squared error that ends the fit.
-    precision : {"auto", "half", "float"}
-        Texture precision; "auto" takes half floats unless they raise eps by more than 1%.
-    """
-    check_precision(precision)
-    nv, nl, height, width, _ = btf.shape
-    texels, dim = height * width, nv * nl * 3
-    if clusters < 1 or components < 1 or iterations < 1:
-        raise BtfclError("LPCA needs at least 1 cluster, 1 component and 1 iteration")
-    if components > dim:
-        raise BtfclError(f"LPCA components ({components}) exceed the {dim} values per texel")
-    training = texels if training_texels <= 0 else min(training_texels, texels)
-    if training < clusters:
-        raise BtfclError(f"{clusters} clusters need at least as many training texels; the "
-                         f"material has {texels} and {training} are used for training")
-    rng = np.random.default_rng(seed)
-    gemm = Gemm(device)
-    timer = Timer()
-    tile_shape = tile_shape or btf.default_tile_shape(FIT_TILE_BYTES)
-    chosen = np.sort(rng.choice(texels, training, replace=False))
-    x = np.empty((training, dim), dtype=np.float32)
-    r, c = np.divmod(chosen, width)
-    for tile in timed_tiles(btf, tile_shape, timer, "LPCA training set", progress):
-        rows, cols = tile.rows, tile.cols
-        inside = (r >= rows.start) & (r < rows.stop) & (c >= cols.start) & (c < cols.stop)
-        local = (r[inside] - rows.start) * (cols.stop - cols.start) + c[inside] - cols.start
-        x[inside] = texel_vectors(tile.data)[local]
-    with timer.phase("seeding"):
-        centre = x.mean(axis=0, dtype=np.float64).astype(np.float32)
-        x -= centre
-        means, bases = initial_clusters(x, clusters, components, rng)
-    history, reseeds, status = [], 0, "iteration cap"
-    training_rows = gemm.upload(x)
-    bar = tqdm(range(iterations), desc="LPCA Lloyd", unit="it", disable=not progress,
-               leave=False)
-    for _ in bar:
-        with timer.phase("assignment"):
-            assignment, errors, _ = Assigner(gemm, means, bases)(training_rows)
-        objective = float(errors.mean(dtype=np.float64))
-        history.append(objective)
-        bar.set_postfix(mse=f"{objective:.5g}")
-        if log:
-            log(f"LPCA iteration {len(history)}: mean squared error {objective:.6g}")
-        if len(history) > 1 and abs(history[-2] - objective) <= tolerance * history[-2]:
-            status = "converged"
-            break
-        with timer.phase("update"):
-            reseeds += update(x, assignment, errors, means, bases)
-    del training_rows, x
-    assign = Assigner(gemm, means, bases)
-    layouts = {"clusters": SlotLayout.plan(1, height, width, 1),
-               "weights": SlotLayout.plan(math.ceil(components / 4), height, width, 4)}
-    ids = layouts["clusters"].allocate("uint")
-    weights = layouts["weights"].allocate("float")
-    absolute_means = means + centre
-    means_half = absolute_means.astype(np.float16).astype(np.float32)
-    bases_half = bases.astype(np.float16).astype(np.float32)
-    accumulated = ErrorAccumulator(height, width)
-    for tile in timed_tiles(btf, tile_shape, timer, "LPCA projection", progress):
+    main_pass = "LPCA projection"
+
+    def __init__(self, run: FitRun, options: dict):
+        super().__init__(run, options)
+        _, _, height, width, _ = run.btf.shape
+        self.training = training_count(options, height * width)
+        self.clusters, self.components = options["clusters"], options["components"]
+        self.gemm = Gemm(run.device)
+        self.layouts = {"clusters": SlotLayout.plan(1, height, width, 1),
+                        "weights": SlotLayout.plan(math.ceil(self.components / 4), height,
+                                                   width, 4)}
+        self.ids = self.layouts["clusters"].allocate("uint")
+        self.weights = self.layouts["weights"].allocate("float")
+
+    def _training_set(self, rng: np.random.Generator) -> np.ndarray:
+        """The training texels' apparent BRDFs (n, D), a random subset of the tiles."""
+        btf = self.run.btf
+        nv, nl, _, width, _ = btf.shape
+        chosen = np.sort(rng.choice(btf.height * width, self.training, replace=False))
+        x = np.empty((self.training, nv * nl * 3), dtype=np.float32)
+        r, c = np.divmod(chosen, width)
+        for tile in self.run.tiles("LPCA training set"):
+            rows, cols = tile.rows, tile.cols
+            inside = (r >= rows.start) & (r < rows.stop) & (c >= cols.start) & (c < cols.stop)
+            local = (r[inside] - rows.start) * (cols.stop - cols.start) + c[inside] - cols.start
+            x[inside] = texel_vectors(tile.data)[local]
+        return x
+
+    def prepare(self) -> None:
+        rng = np.random.default_rng(self.options["seed"])
+        timer = self.run.timer
+        x = self._training_set(rng)
+        with timer.phase("seeding"):
+            self.centre = x.mean(axis=0, dtype=np.float64).astype(np.float32)
+            x -= self.centre
+            means, bases = initial_clusters(x, self.clusters, self.components, rng)
+        self.history, self.reseeds, self.status = [], 0, "iteration cap"
+        training_rows = self.gemm.upload(x)
+        bar = tqdm(range(self.options["iterations"]), desc="LPCA Lloyd", unit="it",
+                   disable=not self.run.progress, leave=False)
+        for _ in bar:
+            with timer.phase("assignment"):
+                assignment, errors, _ = Assigner(self.gemm, means, bases)(training_rows)
+            objective = float(errors.mean(dtype=np.float64))
+            self.history.append(objective)
+            bar.set_postfix(mse=f"{objective:.5g}")
+            self.run.log(f"LPCA iteration {len(self.history)}: mean squared error "
+                         f"{objective:.6g}")
+            if (len(self.history) > 1 and abs(self.history[-2] - objective)
+                    <= self.options["tolerance"] * self.history[-2]):
+                self.status = "converged"
+                break
+            with timer.phase("update"):
+                self.reseeds += update(x, assignment, errors, means, bases)
+        self.assign = Assigner(self.gemm, means, bases)
+        self.means, self.bases = means + self.centre, bases
+        # the model as each precision stores it, for the errors
+        self.stored = {kind: (as_stored(self.means, kind, np.float32),
+                              as_stored(bases, kind, np.float32)) for kind in ("float", "half")}
+
+    def fit_tile(self, tile: Tile) -> TileErrors:
+        nv, nl = self.run.btf.shape[:2]
         rows, cols = tile.rows, tile.cols
         h, w = tile.data.shape[2:4]
         data = texel_vectors(tile.data)
-        with timer.phase("projection"):
-            cluster, _, coefficients = assign(data - centre)
-        with timer.phase("error"):
-            coefficients_half = coefficients.astype(np.float16).astype(np.float32)
-            for kind, mu, basis, coeff in (("float", absolute_means, bases, coefficients),
-                                           ("half", means_half, bases_half,
-                                            coefficients_half)):
-                residual = reconstruct(cluster, coeff, mu, basis)
-                residual -= data
-                squared = np.square(residual).reshape(h * w, nv * nl, 3).sum(axis=2)
-                accumulated.add(kind, rows, cols,
-                                np.sqrt(squared).sum(axis=1).reshape(h, w),
-                                squared.sum(dtype=np.float64), nv * nl)
-        layouts["clusters"].put(ids, 0, rows, cols, cluster.reshape(h, w, 1))
-        padded = np.zeros((h * w, layouts["weights"].count * 4), np.float32)
-        padded[:, :components] = coefficients
-        for q in range(layouts["weights"].count):
-            layouts["weights"].put(weights, q, rows, cols,
-                                   padded[:, 4 * q:4 * q + 4].reshape(h, w, 4))
-    largest = max(float(np.abs(absolute_means).max()), float(np.abs(bases).max()),
-                  max(float(np.abs(a).max()) for a in weights))
-    chosen_precision = accumulated.choose_precision(precision, largest < HALF_MAX)
-    dtype = np.float16 if chosen_precision == "half" else np.float32
-    table_values = np.concatenate([absolute_means[:, None, :],
-                                   bases.transpose(0, 2, 1)], axis=1)    # (K, C+1, D)
-    table = TableLayout.plan(clusters * (components + 1) * nv * nl, 3)
-    textures = {
-        "clusters": TextureSet(layouts["clusters"], "uint", ids, "cluster id of each texel"),
-        "weights": TextureSet(layouts["weights"], chosen_precision,
-                              [a.astype(dtype) for a in weights],
-                              "slot q: weights w_{4q..4q+3} of each texel"),
-        "bases": TextureSet(table, chosen_precision,
-                            [table.pack(table_values.reshape(-1, 3), chosen_precision)],
-                            "entry ((k*(C+1)+c)*V+v)*L+l: mu_k(v,l) (c=0), b_kc(v,l) (c>=1)"),
-    }
-    report = accumulated.report(chosen_precision)
-    if log:
-        log(f"LPCA({clusters}x{components}): eps avg {report['eps_avg']:.5g} "
-            f"({chosen_precision} textures, {len(history)} iterations, {status})")
-    parameters = {"clusters": clusters, "components": components,
-                  "training_texels": training, "iterations": iterations,
-                  "tolerance": tolerance, "seed": seed}
-    sizes = np.bincount(layouts["clusters"].get(ids, 0, slice(0, height),
-                                                slice(0, width)).ravel(), minlength=clusters)
-    fit_summary = {**report, "seconds": timer.rounded(), "status": status,
-                   "iterations_run": len(history), "objective": history,
-                   "reseeded_clusters": reseeds, "cluster_sizes": sizes.tolist(),
-                   "tile_shape": list(tile_shape)}
-    return model_output(btf, NAME, parameters, textures,
-                        storage(clusters, components, nv, nl, height, width), fit_summary)
+        with self.run.timer.phase("projection"):
+            cluster, _, coefficients = self.assign(data - self.centre)
+        errors = {}
+        with self.run.timer.phase("error"):
+            for kind, (means, bases) in self.stored.items():
+                difference = reconstruct(cluster, as_stored(coefficients, kind, np.float32),
+                                         means, bases)
+                difference -= data
+                eps, squared = error_sums(difference.reshape(h * w, nv * nl, 3), 1)
+                errors[kind] = (eps.reshape(h, w), squared)
+        self.layouts["clusters"].put(self.ids, 0, rows, cols, cluster.reshape(h, w, 1))
+        padded = np.zeros((h * w, self.layouts["weights"].count * 4), np.float32)
+        padded[:, :self.components] = coefficients
+        for q in range(self.layouts["weights"].count):
+            self.layouts["weights"].put(self.weights, q, rows, cols,
+                                        padded[:, 4 * q:4 * q + 4].reshape(h, w, 4))
+        return errors
+
+    def largest(self) -> float:
+        return max(float(np.abs(self.means).max()), float(np.abs(self.bases).max()),
+                   max(float(np.abs(a).max()) for a in self.weights))
+
+    def textures(self, precision: str) -> dict[str, TextureSet]:
+        nv, nl = self.run.btf.shape[:2]
+        values = np.concatenate([self.means[:, None, :],
+                                 self.bases.transpose(0, 2, 1)], axis=1)    # (K, C+1, D)
+        table = TableLayout.plan(self.clusters * (self.components + 1) * nv * nl, 3)
+        return {
+            "clusters": TextureSet(self.layouts["clusters"], "uint", self.ids,
+                                   "cluster id of each texel"),
+            "weights": TextureSet(self.layouts["weights"], precision,
+                                  [a.astype(DTYPES[precision]) for a in self.weights],
+                                  "slot q: weights w_{4q..4q+3} of each texel"),
+            "bases": TextureSet(table, precision,
+                                [table.pack(values.reshape(-1, 3), precision)],
+                                "entry ((k*(C+1)+c)*V+v)*L+l: mu_k(v,l) (c=0), b_kc(v,l) "
+                                "(c>=1)"),
+        }
+
+    def parameters(self) -> dict:
+        return {**self.options, "training_texels": self.training}
+
+    def summary(self) -> dict:
+        height, width = self.run.btf.height, self.run.btf.width
+        ids = self.layouts["clusters"].get(self.ids, 0, slice(0, height), slice(0, width))
+        return {"status": self.status, "iterations_run": len(self.history),
+                "objective": self.history, "reseeded_clusters": self.reseeds,
+                "cluster_sizes": np.bincount(ids.ravel(), minlength=self.clusters).tolist()}
+
+    def note(self) -> str:
+        return f", {len(self.history)} iterations, {self.status}"
 
 
 class LpcaModel(FittedModel):
     """Reference decoder of a local-PCA output."""
 
-    name = NAME
+    name = "lpca"
 
     def __init__(self, *args):
         super().__init__(*args)
@@ -422,3 +443,20 @@ class LpcaModel(FittedModel):
             out[:, texels] = table[0][:, None] + np.einsum(
                 "nc,cpk->pnk", w[texels].astype(np.float64), table[1:])
         return out
+
+
+def label(options: dict) -> str:
+    return f"lpca {options['clusters']}x{options['components']}"
+
+
+SPEC = ModelSpec(
+    name="lpca", title="local PCA", fitter=LpcaFitter, decoder=LpcaModel, options=OPTIONS,
+    storage=storage, label=label, check=check,
+    glsl=GlslSide(function="btf_lpca",
+                  snippets=("btf_texture.glsl", "btf_directions.glsl", "btf_lpca.glsl"),
+                  textures=(Texture("clusters", "usampler2D"), Texture("weights"),
+                            Texture("bases")),
+                  directions=("views", "lights"),
+                  scalars=(SIZE, parameter("components", "components"), VIEWS, LIGHTS)),
+    trials=({"clusters": 8, "components": 4}, {"clusters": 16, "components": 4},
+            {"clusters": 32, "components": 8}), trial_texels=4096)

@@ -13,15 +13,15 @@ from btfcl.core.btf import Btf
 from btfcl.core.errors import BtfclError
 from btfcl.core.masking import ModelFill, count_masked, filled, mean_fill
 from btfcl.core.metrics import evaluate
-from btfcl.models import load_model
-from btfcl.output.model import write_model
+from btfcl.models import fit_model, load_model
+from btfcl.output.model import ModelOutput, write_model
 
 DEFAULT_PASSES = 2
 
 
-def fit_masked(fitter: Callable, btf: Btf, passes: int = DEFAULT_PASSES,
-               log: Callable[[str], None] | None = None, **options):
-    """``fitter(btf, **options)`` on ``btf`` with its non-finite samples masked (module
+def fit_masked(model: str, btf: Btf, passes: int = DEFAULT_PASSES,
+               log: Callable[[str], None] | None = None, **options) -> ModelOutput:
+    """``fit_model(model, btf, **options)`` with the BTF's non-finite samples masked (module
     docstring); the output's manifest reports eps over the finite samples and, under
     ``fit.masked``, the masked counts and passes."""
     if passes < 1:
@@ -33,12 +33,12 @@ def fit_masked(fitter: Callable, btf: Btf, passes: int = DEFAULT_PASSES,
     fill: Callable[..., np.ndarray] = mean_fill
     with tempfile.TemporaryDirectory() as scratch:
         for index in range(passes if count.samples else 1):
-            output = fitter(filled(btf, fill), log=log, **options)
+            output = fit_model(model, filled(btf, fill), log=log, **options)
             folder = Path(scratch) / str(index)
             write_model(output, folder)
-            model = load_model(folder)
-            fill = ModelFill(model)
-        report = evaluate(model.btf(), btf, tile_shape=options.get("tile_shape"),
+            decoded = load_model(folder)
+            fill = ModelFill(decoded)
+        report = evaluate(decoded.btf(), btf, tile_shape=options.get("tile_shape"),
                           ciede2000=False, masked=True)
     output.manifest["fit"].update(
         eps_avg=report.eps_avg, eps_min=report.eps_min, eps_max=report.eps_max,

@@ -18,39 +18,35 @@ Textures: ``eigen`` slots (RGB), slot ``v * (C + 1)`` the mean image of view v a
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 
 import numpy as np
 import pyopencl as cl
 
-from btfcl.compute.device import Device
 from btfcl.compute.gemm import Gemm
-from btfcl.core.btf import Btf
+from btfcl.core.btf import Tile
 from btfcl.core.errors import BtfclError
-from btfcl.models.base import (
-    FIT_TILE_BYTES,
-    HALF_MAX,
-    ErrorAccumulator,
-    FittedModel,
-    Timer,
-    check_precision,
-    model_output,
-    planar_images,
-    planar_tile,
-    timed_tiles,
-)
-from btfcl.output.model import ModelOutput, TextureSet
+from btfcl.core.precision import DTYPES, KINDS
+from btfcl.models.decoder import FittedModel
+from btfcl.models.fitter import FitRun, ModelFitter, TileErrors, planar_images, planar_tile
+from btfcl.models.spec import LIGHTS, SIZE, GlslSide, ModelSpec, Option, Texture, parameter
+from btfcl.output.model import TextureSet
 from btfcl.output.textures import SlotLayout, TableLayout
 
-NAME = "pca"
 GRAM_SPLIT = 512     # fastest measured here for 81 x 81 Gram matrices (2x split 2048)
 
 
-def storage(components: int, views: int) -> dict:
+def storage(parameters: dict, shape: tuple[int, ...]) -> dict:
     """Values and bytes per texel by the paper's rule (Table 2): the Eigen-Textures only,
     one byte each; the mean images and the weight table alpha(v, l) are not counted."""
-    values = views * components * 3
+    values = shape[0] * parameters["components"] * 3
     return {"paper_values_per_texel": values, "paper_bytes_per_texel": values}
+
+
+def check(options: dict, shape: tuple[int, ...]) -> None:
+    """BtfclError for more components than the data has lights."""
+    if options["components"] > shape[1]:
+        raise BtfclError(f"{options['components']} PCA components, but the data has "
+                         f"{shape[1]} measured lights; use at most that many")
 
 
 def _layouts(components: int, views: int, lights: int, height: int,
@@ -107,78 +103,75 @@ def leading_eigenvectors(gram: np.ndarray, components: int) -> tuple[np.ndarray,
     return np.maximum(values, 0.0), vectors * np.where(largest < 0, -1.0, 1.0)
 
 
-def fit(btf: Btf, components: int = 16, precision: str = "auto",
-        tile_shape: tuple[int, int] | None = None, device: Device | None = None,
-        progress: bool = False, log: Callable[[str], None] | None = None) -> ModelOutput:
-    """Fit per-view PCA with ``components`` Eigen-Textures per view.
+class PcaFitter(ModelFitter):
+    """Per-view PCA for the fit driver: the Gram pass and the eigenproblems in
+    :meth:`prepare`, the projection and its errors per tile."""
 
-    Parameters
-    ----------
-    precision : {"auto", "half", "float"}
-        Texture precision; "auto" takes half floats unless they raise eps by more than 1%.
-    tile_shape : (rows, cols), optional
-        Texel tile; the result does not depend on it beyond float32 rounding.
-    """
-    check_precision(precision)
-    nv, nl, height, width, _ = btf.shape
-    if not 1 <= components <= nl:
-        raise BtfclError(f"PCA components must be between 1 and the {nl} lights, "
-                         f"got {components}")
-    slots, table = _layouts(components, nv, nl, height, width)
-    gemm = Gemm(device)
-    timer = Timer()
-    tile_shape = tile_shape or btf.default_tile_shape(FIT_TILE_BYTES)
-    eigen = slots.allocate("float")
-    gram = np.zeros((nv, nl, nl))
-    stride = components + 1
+    main_pass = "PCA 2/2 projection"
 
-    for tile in timed_tiles(btf, tile_shape, timer, "PCA 1/2 Gram", progress):
+    def __init__(self, run: FitRun, options: dict):
+        super().__init__(run, options)
+        nv, nl, height, width, _ = run.btf.shape
+        self.components = options["components"]
+        self.slots, self.table = _layouts(self.components, nv, nl, height, width)
+        self.gemm = Gemm(run.device)
+        self.eigen = self.slots.allocate("float")
+        self.stride = self.components + 1
+
+    def prepare(self) -> None:
+        nv, nl = self.run.btf.shape[:2]
+        gram = np.zeros((nv, nl, nl))
+        timer = self.run.timer
+        for tile in self.run.tiles("PCA 1/2 Gram"):
+            h, w = tile.data.shape[2:4]
+            with timer.phase("gram"):
+                x = tile.data.reshape(nv, nl, -1)       # column order does not matter here
+                mean = x.mean(axis=1, dtype=np.float64).astype(np.float32)
+                gram += self.gemm.nt(x, split=GRAM_SPLIT, offsets=mean)
+            for v in range(nv):
+                self.slots.put(self.eigen, v * self.stride, tile.rows, tile.cols,
+                               mean[v].reshape(h, w, 3))
+        with timer.phase("eigen"):
+            self.eigenvalues, self.basis = leading_eigenvectors(gram, self.components)
+        self.project = _Projection(self.gemm, self.components, self.basis)
+
+    def fit_tile(self, tile: Tile) -> TileErrors:
+        nv = self.run.btf.shape[0]
         h, w = tile.data.shape[2:4]
-        with timer.phase("gram"):
-            x = tile.data.reshape(nv, nl, -1)       # column order does not matter here
-            mean = x.mean(axis=1, dtype=np.float64).astype(np.float32)
-            gram += gemm.nt(x, split=GRAM_SPLIT, offsets=mean)
-        for v in range(nv):
-            slots.put(eigen, v * stride, tile.rows, tile.cols, mean[v].reshape(h, w, 3))
-    with timer.phase("eigen"):
-        eigenvalues, basis = leading_eigenvectors(gram, components)   # (V, L, C)
-    project = _Projection(gemm, components, basis)
-    errors = ErrorAccumulator(height, width)
-    for tile in timed_tiles(btf, tile_shape, timer, "PCA 2/2 projection", progress):
-        h, w = tile.data.shape[2:4]
-        with timer.phase("projection"):
-            textures, residuals = project(planar_tile(tile.data, gemm.vw))
-        for kind, (eps, squared) in residuals.items():
-            errors.add(kind, tile.rows, tile.cols, eps[: h * w].reshape(h, w),
-                       squared[: h * w].sum(), nv * nl)
+        with self.run.timer.phase("projection"):
+            textures, residuals = self.project(planar_tile(tile.data, self.gemm.vw))
         images = planar_images(textures, h, w)
         for v in range(nv):
-            for c in range(components):
-                slots.put(eigen, v * stride + 1 + c, tile.rows, tile.cols, images[v, c])
-    largest = max(float(np.abs(a).max()) for a in eigen)
-    chosen = errors.choose_precision(precision, largest < HALF_MAX)
-    weights = np.zeros((nv, nl, table.entries // (nv * nl) * 4))
-    weights[:, :, :components] = basis
-    textures = {
-        "eigen": TextureSet(slots, chosen, [a.astype(np.float16 if chosen == "half"
-                                                      else np.float32) for a in eigen],
-                            "slot v*(C+1): mean image of view v; v*(C+1)+c: Eigen-Texture c"),
-        "weights": TextureSet(table, "float", [table.pack(weights.reshape(-1, 4), "float")],
-                              "entry (v*L+l)*ceil(C/4)+q: alpha_{4q..4q+3}(v, l)"),
-    }
-    report = errors.report(chosen)
-    if log:
-        log(f"PCA({components}): eps avg {report['eps_avg']:.5g} ({chosen} textures)")
-    fit_summary = {**report, "seconds": timer.rounded(), "eigenvalues": eigenvalues.tolist(),
-                   "tile_shape": list(tile_shape)}
-    return model_output(btf, NAME, {"components": components}, textures,
-                        storage(components, nv), fit_summary)
+            for c in range(self.components):
+                self.slots.put(self.eigen, v * self.stride + 1 + c, tile.rows, tile.cols,
+                               images[v, c])
+        return {kind: (residuals[kind][0][: h * w].reshape(h, w),
+                       float(residuals[kind][1][: h * w].sum())) for kind in KINDS}
+
+    def largest(self) -> float:
+        return max(float(np.abs(a).max()) for a in self.eigen)
+
+    def textures(self, precision: str) -> dict[str, TextureSet]:
+        nv, nl = self.run.btf.shape[:2]
+        table = self.table
+        weights = np.zeros((nv, nl, table.entries // (nv * nl) * 4))
+        weights[:, :, :self.components] = self.basis
+        return {
+            "eigen": TextureSet(self.slots, precision,
+                                [a.astype(DTYPES[precision]) for a in self.eigen],
+                                "slot v*(C+1): mean image of view v; v*(C+1)+c: Eigen-Texture c"),
+            "weights": TextureSet(table, "float", [table.pack(weights.reshape(-1, 4), "float")],
+                                  "entry (v*L+l)*ceil(C/4)+q: alpha_{4q..4q+3}(v, l)"),
+        }
+
+    def summary(self) -> dict:
+        return {"eigenvalues": self.eigenvalues.tolist()}
 
 
 class PcaModel(FittedModel):
     """Reference decoder of a per-view PCA output."""
 
-    name = NAME
+    name = "pca"
 
     def __init__(self, *args):
         super().__init__(*args)
@@ -202,3 +195,16 @@ class PcaModel(FittedModel):
             alpha = self._weights[v, lights[pick]]                          # (p, C)
             out[pick] = images[0] + np.einsum("pc,chwk->phwk", alpha, images[1:])
         return out
+
+
+SPEC = ModelSpec(
+    name="pca", title="per-view PCA", fitter=PcaFitter, decoder=PcaModel,
+    options=(Option("components", int, 16, "Eigen-Textures per view", low=1),),
+    storage=storage, label=lambda options: f"pca {options['components']}", check=check,
+    glsl=GlslSide(function="btf_pca",
+                  snippets=("btf_texture.glsl", "btf_directions.glsl", "btf_pca.glsl"),
+                  textures=(Texture("eigen", arrays_macro="BTF_PCA_ARRAYS"),
+                            Texture("weights")),
+                  directions=("views", "lights"),
+                  scalars=(SIZE, parameter("components", "components"), LIGHTS)),
+    trials=tuple({"components": c} for c in (2, 4, 8, 16)), trial_texels=4096)

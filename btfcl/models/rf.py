@@ -14,53 +14,60 @@ float: slot v K + k holds (a, b, c, n) of lobe k in view v).
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 
-from btfcl.compute.device import Device
-from btfcl.compute.lm import LevenbergMarquardt
-from btfcl.core.btf import Btf
-from btfcl.models.base import Timer, check_precision
-from btfcl.models.laf import LOBE_TILE_BYTES, LafFitter, _fitter
-from btfcl.models.lobes import (
-    KINDS,
-    LUMINANCE,
-    LobeDecoder,
+from btfcl.core.colorspace import LUMINANCE_WEIGHTS
+from btfcl.core.precision import KINDS
+from btfcl.models.laf import LafSolver
+from btfcl.models.lobe_fit import (
+    LobeFitter,
     TextureSpec,
     TileFit,
     colour_candidates,
-    exponent_form,
-    fit_lobe_model,
+    lobe_solver,
     luminance,
-    view_lobes,
 )
-from btfcl.output.model import ModelOutput
+from btfcl.models.lobes import (
+    LOBE_OPTIONS,
+    LOBE_SCALARS,
+    LobeDecoder,
+    exponent_form,
+    lobe_label,
+    per_view_lobes,
+)
+from btfcl.models.spec import GlslSide, ModelSpec, Texture
 
 
-def storage(lobes: int, views: int) -> dict:
+def storage(parameters: dict, shape: tuple[int, ...]) -> dict:
     """Paper's rule (Table 2): RGB rho_d (1 byte each), per view RGB rho_v and per lobe
     (a, b, c, n) (2 bytes each)."""
+    lobes, views = parameters["lobes"], shape[0]
     return {"paper_values_per_texel": 3 + views * (3 + 4 * lobes),
             "paper_bytes_per_texel": 3 + views * (6 + 8 * lobes)}
 
 
-class RfFitter:
+class RfFitter(LobeFitter):
     """RF on planar tiles, started from LAF."""
 
-    def __init__(self, laf: LafFitter, device: Device):
-        self.laf = laf
-        nl = len(laf.btf.lights)
-        self.solver = LevenbergMarquardt("rf", laf.lobes, nl, 1, device)
+    def __init__(self, run, options: dict):
+        nv = len(run.btf.views)
+        super().__init__(run, options, {
+            "albedo": TextureSpec(nv + 1, 3, True,
+                                  "slot 0: rho_d; slot 1 + v: rho_v (linear RGB)"),
+            "lobes": TextureSpec(nv * options["lobes"], 4, False,
+                                 "slot v*K + k: lobe k of view v (a, b, c, n)")})
+        self.laf = LafSolver.for_options(run.btf, options, run.device)
+        self.solver = lobe_solver("lm_rf", options["lobes"], len(run.btf.lights), 1,
+                                  run.device)
 
-    def __call__(self, planar: np.ndarray, texels: int) -> TileFit:
+    def fit_planar(self, planar: np.ndarray, texels: int) -> TileFit:
         laf = self.laf(planar)
         nv, nl, _, n = planar.shape
         k = self.laf.lobes
         rho_d = laf.rho["float"][..., 0]                                        # (n, 3)
         y = (luminance(planar) / laf.scale).transpose(1, 0, 2).reshape(nl, nv * n)  # (L, V n)
-        start = view_lobes(laf.theta, self.laf.views).reshape(nv * n, 4 * k)
-        held = np.tile((rho_d @ LUMINANCE / laf.scale).astype(np.float32), nv)
+        start = per_view_lobes(laf.theta, self.laf.views).reshape(nv * n, 4 * k)
+        held = np.tile((rho_d @ LUMINANCE_WEIGHTS / laf.scale).astype(np.float32), nv)
         result = self.solver.solve(y, self.laf.lights, held, start, self.laf.options)
         lobes = exponent_form(result.theta.reshape(nv, n, 4 * k)).transpose(0, 2, 1)
         moments = self.laf.kernels.moments(planar, lobes, self.laf.lights)     # (V, 9, n)
@@ -68,7 +75,7 @@ class RfFitter:
         excess = moments[:, 6:9] - rho_d.T[None] * q1
         rho_v = np.maximum(np.divide(excess, q2, out=np.zeros_like(excess), where=q2 > 0), 0)
         candidates = colour_candidates({"rho_d": rho_d, "rho_v": rho_v})
-        laf_lobes = self.laf.per_view_lobes(laf.theta)                          # (V, 4K, n)
+        laf_lobes = self.laf.lobes_per_view(laf.theta)                          # (V, 4K, n)
         fit = TileFit({}, {}, {}, [result.select(np.arange(nv * n) % n < texels)],
                       result.status.reshape(nv, n).max(0))
         for kind in KINDS:
@@ -89,33 +96,22 @@ class RfFitter:
         return fit
 
 
-def fit(btf: Btf, lobes: int = 2, starts: int = 3, iterations: int = 50,
-        precision: str = "auto", tile_shape: tuple[int, int] | None = None,
-        device: Device | None = None, progress: bool = False,
-        log: Callable[[str], None] | None = None) -> ModelOutput:
-    """Fit RF from the LAF solution (parameters as for :func:`btfcl.models.laf.fit`)."""
-    check_precision(precision)
-    fitter = _fitter(btf, lobes, starts, iterations, device)
-    rf = RfFitter(fitter, fitter.solver.device)
-    timer = Timer()
-    tile_shape = tile_shape or btf.default_tile_shape(LOBE_TILE_BYTES)
-    nv = len(btf.views)
-    specs = {"albedo": TextureSpec(nv + 1, 3, True,
-                                   "slot 0: rho_d; slot 1 + v: rho_v (linear RGB)"),
-             "lobes": TextureSpec(nv * lobes, 4, False,
-                                  "slot v*K + k: lobe k of view v (a, b, c, n)")}
-    parameters = {"lobes": lobes, "starts": starts, "iterations": iterations}
-    return fit_lobe_model(btf, "rf", parameters, specs, rf, storage(lobes, nv), precision,
-                          tile_shape, timer, progress, log, {"tile_shape": list(tile_shape)})
-
-
 class RfModel(LobeDecoder):
     """Reference decoder of an RF output, blended over the measured views."""
 
     name = "rf"
 
     def view_terms(self, rows: slice, cols: slice, v: int) -> tuple:
-        lobes = np.stack([self.slot("lobes", v * self.lobes + k, rows, cols)
-                          for k in range(self.lobes)], -2)
         return (self.slot("albedo", 0, rows, cols), self.slot("albedo", 1 + v, rows, cols),
-                lobes)
+                self.lobe_slots(v * self.lobes, rows, cols))
+
+
+SPEC = ModelSpec(
+    name="rf", title="reflectance fields", fitter=RfFitter, decoder=RfModel,
+    options=LOBE_OPTIONS, storage=storage, label=lobe_label("rf"),
+    glsl=GlslSide(function="btf_rf",
+                  snippets=("btf_texture.glsl", "btf_directions.glsl", "btf_laf.glsl",
+                            "btf_rf.glsl"),
+                  textures=(Texture("albedo"), Texture("lobes")), directions=("views",),
+                  scalars=LOBE_SCALARS),
+    trials=({"lobes": 2},), trial_texels=256)

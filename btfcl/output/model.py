@@ -25,6 +25,7 @@ from btfcl.output.textures import (
     SlotLayout,
     TableLayout,
     layout_from_dict,
+    listed_file,
     read_layers,
     write_layers,
 )
@@ -62,8 +63,15 @@ class ModelOutput:
     maps: dict[str, np.ndarray] = field(default_factory=dict)
 
 
+def direction_texture_names(name: str) -> tuple[str, str]:
+    """The names of the lookup and the triangle texture of direction set ``name`` (views or
+    lights)."""
+    return f"lookup_{name}", f"triangles_{name}"
+
+
 def direction_textures(name: str, directions: DirectionSet) -> dict[str, TextureSet]:
     """The lookup and triangle textures of a direction set (``name``: views or lights)."""
+    lookup_name, triangles_name = direction_texture_names(name)
     tri = directions.triangulation
     lut = tri.lookup.astype(np.uint32)
     r = lut.shape[0]
@@ -75,10 +83,10 @@ def direction_textures(name: str, directions: DirectionSet) -> dict[str, Texture
     entries[:, 2, :3] = tri.triangles
     table = TableLayout.plan(3 * len(tri.triangles), 4)
     return {
-        f"lookup_{name}": TextureSet(
+        lookup_name: TextureSet(
             lookup_layout, "uint", [lut[None, :, :, None]],
             "triangle id of each cell of the parabolic disc [-1, 1]^2; row = y, column = x"),
-        f"triangles_{name}": TextureSet(
+        triangles_name: TextureSet(
             table, "float", [table.pack(entries.reshape(-1, 4), "float")],
             "entry 3t: (ax, ay, bx, by); 3t+1: (cx, cy, 0, 0); 3t+2: direction indices"),
     }
@@ -140,13 +148,14 @@ def read_map(path: str | Path, manifest: dict, name: str) -> np.ndarray:
     if entry is None:
         raise FormatError(f"{path / MANIFEST}: no map {name!r} (maps: "
                           f"{', '.join(manifest.get('maps', {})) or 'none'})")
+    file = listed_file(path, entry, path / MANIFEST)
     try:
-        values = np.load(path / entry, allow_pickle=False)
+        values = np.load(file, allow_pickle=False)
     except (OSError, ValueError, EOFError) as error:
-        raise FormatError(f"{path / entry}: not a readable map ({error})") from None
+        raise FormatError(f"{file}: not a readable map ({error})") from None
     expected = (int(manifest["height"]), int(manifest["width"]))
     if values.shape != expected:
-        raise FormatError(f"{path / entry}: shape {values.shape}, expected {expected}")
+        raise FormatError(f"{file}: shape {values.shape}, expected {expected}")
     return values
 
 
@@ -165,7 +174,7 @@ def read_textures(path: str | Path, manifest: dict) -> dict[str, TextureSet]:
             raise FormatError(f"{where}: unknown precision {precision!r}")
         if len(files) != layout.arrays:
             raise FormatError(f"{where}: {len(files)} arrays listed, layout has {layout.arrays}")
-        arrays = [read_layers(path, array_files, layout.channels, precision)
+        arrays = [read_layers(path, array_files, layout.channels, precision, path / MANIFEST)
                   for array_files in files]
         for a, array in enumerate(arrays):
             if array.shape != layout.array_shape(a):

@@ -10,7 +10,7 @@ Two layouts cover every model:
   texture array: entry ``e`` is texel ``(e % width, (e // width) % rows)`` of layer
   ``e // (width * rows)``.
 
-The GLSL helpers in ``runtime_glsl/btf_common.glsl`` compute the same addresses from the
+The GLSL helpers in ``runtime_glsl/btf_texture.glsl`` compute the same addresses from the
 textures' sizes, so a layout needs no parameters beyond the material's size. Each layer is
 stored as one EXR image, rows top to bottom as in the arrays.
 """
@@ -18,6 +18,7 @@ stored as one EXR image, rows top to bottom as in the arrays.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -28,7 +29,7 @@ from btfcl.core.errors import BtfclError, FormatError
 
 MAX_SIZE = 1024        # GL_MAX_TEXTURE_SIZE guaranteed by OpenGL 3.3 and OpenGL ES 3.0
 MAX_LAYERS = 256       # GL_MAX_ARRAY_TEXTURE_LAYERS guaranteed by both
-MAX_ARRAYS = 4         # texture arrays one slot set may span (see btf_common.glsl)
+MAX_ARRAYS = 4         # texture arrays one slot set may span (see btf_pca.glsl)
 CHANNELS = "RGBA"
 PRECISIONS = {"half": np.float16, "float": np.float32, "uint": np.uint32}
 
@@ -197,11 +198,35 @@ def write_layers(folder: Path, name: str, layers: np.ndarray, precision: str) ->
     return files
 
 
-def read_layers(folder: Path, files: list[str], channels: int, precision: str) -> np.ndarray:
-    """Read EXR layers written by :func:`write_layers`: shape (layers, rows, cols, channels)."""
+def listed_file(folder: Path, name: object, listed_in: Path) -> Path:
+    """``folder / name`` for a file name read from ``listed_in`` (a manifest); FormatError
+    unless ``name`` is a plain file name that stays inside ``folder``."""
+    if not isinstance(name, str):
+        raise FormatError(f"{listed_in}: file name {name!r} is not a string")
+    separators = {"/", "\\", os.sep, os.altsep} - {None}
+    if name in ("", ".", "..") or "\0" in name or any(s in name for s in separators) \
+            or Path(name).is_absolute():
+        raise FormatError(f"{listed_in}: file name {name!r} is not a plain file name in "
+                          f"{folder} (it is empty, absolute, '..' or holds a path separator)")
+    path = folder / name
+    try:
+        inside = path.resolve().is_relative_to(folder.resolve())
+    except (OSError, RuntimeError):      # RuntimeError: a symlink loop
+        inside = False
+    if not inside:
+        raise FormatError(f"{listed_in}: file name {name!r} resolves outside {folder}")
+    return path
+
+
+def read_layers(folder: Path, files: list[str], channels: int, precision: str,
+                listed_in: Path | None = None) -> np.ndarray:
+    """Read EXR layers written by :func:`write_layers`: shape (layers, rows, cols, channels).
+
+    The names ``files`` (listed in ``listed_in``, the folder's manifest) are checked with
+    :func:`listed_file` before any is opened."""
+    paths = [listed_file(folder, file, listed_in or folder) for file in files]
     layers = []
-    for file in files:
-        path = folder / file
+    for path in paths:
         try:
             with OpenEXR.File(str(path), separate_channels=True) as exr:
                 pixels = {k: v.pixels for k, v in exr.channels().items()}

@@ -10,7 +10,6 @@ by giving up accuracy where it costs the least.
 
 from __future__ import annotations
 
-import inspect
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -19,39 +18,32 @@ import numpy as np
 
 from btfcl.core.btf import Btf
 from btfcl.core.errors import BtfclError
+from btfcl.core.precision import DTYPES
+from btfcl.models import get_spec, specs
 from btfcl.output.model import TextureSet
-from btfcl.output.textures import PRECISIONS, SlotLayout
-from btfcl.scene.manifest import MODEL_OPTIONS
-
-# (model, options) tried for "auto", from the cheapest to render to the most expensive family
-CANDIDATES: tuple[tuple[str, dict], ...] = (
-    ("laf", {"lobes": 1}), ("laf", {"lobes": 2}), ("slaf", {"lobes": 2}),
-    ("rf", {"lobes": 2}),
-    ("pca", {"components": 2}), ("pca", {"components": 4}), ("pca", {"components": 8}),
-    ("pca", {"components": 16}),
-    ("lpca", {"clusters": 8, "components": 4}), ("lpca", {"clusters": 16, "components": 4}),
-    ("lpca", {"clusters": 32, "components": 8}),
-)
-# texels a trial fits: lobe models fit texels independently, so a few hundred estimate the
-# mean well; PCA and LPCA share bases over texels, so they get more to avoid over-fitting
-TRIAL_TEXELS = {"laf": 256, "slaf": 256, "rf": 256, "pca": 4096, "lpca": 4096}
+from btfcl.output.textures import SlotLayout
 
 
-def fitter_defaults(model: str) -> dict:
-    """The options of ``model`` a scene may set, at the values its fitter defaults to."""
-    from btfcl.models import FITTERS
+@dataclass(frozen=True)
+class Candidate:
+    """A model setting ``auto`` tries, fitted to ``texels`` texels of the material."""
 
-    parameters = inspect.signature(FITTERS[model]).parameters
-    return {name: parameters[name].default for name in sorted(MODEL_OPTIONS[model])}
+    model: str
+    options: dict
+    texels: int
+
+    @property
+    def label(self) -> str:
+        return get_spec(self.model).label(self.options)
 
 
-def label(model: str, options: dict) -> str:
-    """A short name of a model setting, e.g. ``lpca 16x4`` or ``laf 2 lobes``."""
-    if model == "lpca":
-        return f"lpca {options['clusters']}x{options['components']}"
-    if model == "pca":
-        return f"pca {options['components']}"
-    return f"{model} {options['lobes']} lobe{'s' * (options['lobes'] > 1)}"
+def candidates() -> list[Candidate]:
+    """Every model's trial settings (its spec's ``trials``), in registry order: from the
+    cheapest to render to the most expensive family. Lobe models fit texels independently,
+    so a few hundred texels estimate their mean error well; PCA and LPCA share bases over
+    texels and get more, to avoid over-fitting."""
+    return [Candidate(name, dict(options), spec.trial_texels)
+            for name, spec in specs().items() for options in spec.trials]
 
 
 def texel_sample(btf: Btf, count: int, seed: int = 0) -> Btf:
@@ -84,7 +76,7 @@ def bytes_at(textures: dict[str, TextureSet], height: int, width: int) -> int:
         layout = texture.layout
         if isinstance(layout, SlotLayout) and not name.startswith("lookup_"):
             planned = SlotLayout.plan(layout.count, height, width, layout.channels)
-            itemsize = np.dtype(PRECISIONS[texture.precision]).itemsize
+            itemsize = np.dtype(DTYPES[texture.precision]).itemsize
             total += sum(math.prod(planned.array_shape(a)) for a in range(planned.arrays)) \
                 * itemsize
         else:
@@ -105,7 +97,7 @@ class Trial:
 
     @property
     def label(self) -> str:
-        return label(self.model, self.options)
+        return get_spec(self.model).label(self.options)
 
     def to_dict(self) -> dict:
         return {"model": self.model, "options": self.options, "eps_avg": self.eps_avg,
@@ -174,15 +166,16 @@ def run_trials(btf: Btf, height: int, width: int, fit: Callable[..., tuple[dict,
     returns the trials and, per left-out candidate's label, why."""
     samples: dict[int, Btf] = {}
     trials, left_out = [], {}
-    for model, options in CANDIDATES:
-        count = TRIAL_TEXELS[model]
-        if count not in samples:
-            samples[count] = texel_sample(btf, count, seed)
+    for candidate in candidates():
+        if candidate.texels not in samples:
+            samples[candidate.texels] = texel_sample(btf, candidate.texels, seed)
         try:
-            manifest, textures = fit(samples[count], model, options)
+            manifest, textures = fit(samples[candidate.texels], candidate.model,
+                                     candidate.options)
         except BtfclError as error:
-            left_out[label(model, options)] = str(error)
+            left_out[candidate.label] = str(error)
             continue
-        trials.append(Trial(model, dict(options), float(manifest["fit"]["eps_avg"]),
-                            bytes_at(textures, height, width), count_operations(manifest)))
+        trials.append(Trial(candidate.model, dict(candidate.options),
+                            float(manifest["fit"]["eps_avg"]), bytes_at(textures, height, width),
+                            count_operations(manifest)))
     return trials, left_out

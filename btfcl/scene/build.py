@@ -30,26 +30,29 @@ from btfcl.core.atomic import OutputError, atomic_output
 from btfcl.core.btf import Btf
 from btfcl.core.directions import DirectionSet, named
 from btfcl.core.errors import BtfclError
-from btfcl.glsl.host import DIRECTION_TEXTURES, SAMPLED_DIRECTIONS
-from btfcl.glsl.library import scene_library
+from btfcl.glsl.library import sampler_arrays, scene_library
+from btfcl.models import fit_model, get_spec, open_btf_or_model
 from btfcl.output.model import (
     ModelOutput,
+    direction_texture_names,
     read_manifest,
     read_textures,
     storage_summary,
     write_model,
 )
 from btfcl.scene import auto
-from btfcl.scene.cache import Cache, digest_of, link_tree, software_digest
+from btfcl.scene.cache import Cache, copy_tree, digest_of, software_digest
 from btfcl.scene.directions import restricted, used_indices
 from btfcl.scene.manifest import MATERIAL_NAME, Material, Scene, SceneError, Synthetic
+from btfcl.scene.output import (
+    CACHE_DIR,
+    LIBRARY_FILE,
+    SCENE_FILE,
+    SCENE_FORMAT,
+    SCHEMA_VERSION,
+    read_scene_summary,
+)
 from btfcl.scene.sources import scene_btf
-
-SCENE_FORMAT = "btfcl-scene"
-SCHEMA_VERSION = 1
-SCENE_FILE = "scene.json"
-LIBRARY_FILE = "scene.glsl"
-CACHE_DIR = ".cache"
 
 
 @dataclass
@@ -80,7 +83,7 @@ class MaterialPlan:
     @property
     def trials_key(self) -> str:
         return digest_of({"data": self.data_digest, "scene": self.scene_part,
-                          "candidates": auto.CANDIDATES, "texels": auto.TRIAL_TEXELS,
+                          "candidates": [c.__dict__ for c in auto.candidates()],
                           "software": software_digest()})
 
     @property
@@ -95,6 +98,11 @@ class MaterialPlan:
         h, w = self.resolution
         full = self.source_size[0] * self.source_size[1] * len(self.views) * len(self.lights)
         return h * w * len(self.view_indices) * len(self.light_indices), full
+
+    @property
+    def fitted_shape(self) -> tuple[int, int, int, int, int]:
+        """(V, L, H, W, 3) of the data the scene fits."""
+        return (len(self.view_indices), len(self.light_indices), *self.resolution, 3)
 
 
 @dataclass
@@ -161,8 +169,6 @@ class SceneBuild:
                 raise self._error(material, f"source: {error}") from None
             note = f"synthetic {spec.name} {spec.size}^2, rendered only if a fit needs it"
         else:
-            from btfcl.models import open_btf_or_model
-
             try:
                 btf = open_btf_or_model(material.source)
             except BtfclError as error:
@@ -176,16 +182,17 @@ class SceneBuild:
         if resolution[0] > size[0] or resolution[1] > size[1]:
             raise self._error(material, f"resolution {resolution[0]} x {resolution[1]} exceeds "
                               f"the source's {size[0]} x {size[1]} texels")
-        components = material.options.get("components", 0)
-        if material.model == "pca" and components > len(light_indices):
-            raise self._error(material, f"{components} PCA components, but the scene keeps "
-                              f"{len(light_indices)} measured lights; use at most that many")
         plan = MaterialPlan(material, views, lights, size, digest, view_indices, light_indices,
                             resolution)
         if material.model != "auto":
             plan.model = material.model
-            plan.options = {**auto.fitter_defaults(material.model), **material.options}
+            plan.options = get_spec(material.model).check_options(material.options)
             plan.reason = "given"
+            try:
+                get_spec(plan.model).check(plan.options, plan.fitted_shape)
+            except BtfclError as error:
+                raise self._error(material, f"with the directions the scene keeps: "
+                                  f"{error}") from None
         self._timed(material.name, "plan", note, start)
         return plan
 
@@ -217,10 +224,10 @@ class SceneBuild:
             m = p.material
             used, full = p.samples
             if m.model == "auto":
-                model = (f"auto ({len(auto.CANDIDATES)} candidates, "
+                model = (f"auto ({len(auto.candidates())} candidates, "
                          f"{'trials cached' if self._cached(p) else 'trials'})")
             else:
-                model = (f"{auto.label(p.model, p.options)} "
+                model = (f"{get_spec(p.model).label(p.options)} "
                          f"({'cached' if self._cached(p) else 'fit'})")
             lines.append(
                 f"  {m.name}: {p.source_size[0]}x{p.source_size[1]} -> "
@@ -250,11 +257,9 @@ class SceneBuild:
                          plan.resolution, plan.material.colour == "luminance")
 
     def _fit(self, btf: Btf, model: str, options: dict, quiet: bool = False) -> ModelOutput:
-        from btfcl.models import FITTERS
-
-        return runtime_only(FITTERS[model](btf, device=self.device,
-                                           log=None if quiet else self.log,
-                                           progress=self.progress and not quiet, **options))
+        return runtime_only(fit_model(model, btf, device=self.device,
+                                      log=None if quiet else self.log,
+                                      progress=self.progress and not quiet, **options))
 
     def _shader_operations(self, manifest: dict) -> int:
         from btfcl.glsl.shader_cost import shader_cost
@@ -285,14 +290,14 @@ class SceneBuild:
             plan.left_out = stored["left_out"]
             self.steps.append(Step(plan.material.name, "trials", 0.0, "cached"))
             return
-        self.log(f"{plan.material.name}: trial fits of {len(auto.CANDIDATES)} candidates")
+        self.log(f"{plan.material.name}: trial fits of {len(auto.candidates())} candidates")
         btf = self._loaded(plan)
         start = time.perf_counter()
         path.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=path.parent) as scratch:
 
             def fit(sample: Btf, model: str, options: dict):
-                folder = Path(scratch) / auto.label(model, options).replace(" ", "-")
+                folder = Path(scratch) / get_spec(model).label(options).replace(" ", "-")
                 write_model(self._fit(sample, model, options, quiet=True), folder)
                 manifest = read_manifest(folder)
                 return manifest, read_textures(folder, manifest)
@@ -331,7 +336,7 @@ class SceneBuild:
             if plan.material.name in choices:
                 chosen = choices[plan.material.name]
                 plan.model = chosen.model
-                plan.options = {**auto.fitter_defaults(chosen.model), **chosen.options}
+                plan.options = get_spec(chosen.model).check_options(chosen.options)
 
     def run(self) -> dict:
         """Build the scene; returns the summary also written to ``scene.json``."""
@@ -343,21 +348,21 @@ class SceneBuild:
             if self.cache.has("fits", plan.fit_key):
                 self.steps.append(Step(name, "fit", 0.0, "cached"))
                 continue
-            self.log(f"{name}: fitting {auto.label(plan.model, plan.options)}")
+            self.log(f"{name}: fitting {get_spec(plan.model).label(plan.options)}")
             data = self._loaded(plan)
             fit_start = time.perf_counter()
             write_model(self._fit(data, plan.model, plan.options),
                         self.cache.path("fits", plan.fit_key))
             self._data.pop(name, None)
             self._timed(name, "fit", "", fit_start)
-        previous = _previous_scene(self.output)
+        previous = (read_scene_summary(self.output) or {}).get("materials", {})
         entries = {}
         for plan in self.plans:
             name = plan.material.name
             target = self.output / "materials" / name
             if previous.get(name, {}).get("key") != plan.fit_key or not target.is_dir():
                 export_start = time.perf_counter()
-                link_tree(self.cache.path("fits", plan.fit_key), target)
+                copy_tree(self.cache.path("fits", plan.fit_key), target)
                 self._timed(name, "export", "", export_start)
             entries[name] = self._entry(plan, read_manifest(target))
         for name in previous:
@@ -367,13 +372,13 @@ class SceneBuild:
         for line in warnings:
             self.log(f"warning: {line}")
         models = {e["model"] for e in entries.values()}
-        arrays = max([len(read_manifest(self.output / e["path"])["textures"]["eigen"]["files"])
-                      for e in entries.values() if e["model"] == "pca"], default=1)
+        arrays = sampler_arrays([read_manifest(self.output / e["path"])
+                                 for e in entries.values()])
         library = scene_library(models, arrays, self.scene.name)
         with atomic_output(self.output / LIBRARY_FILE) as temporary:
             temporary.write_text(library)
         summary = {"format": SCENE_FORMAT, "schema_version": SCHEMA_VERSION,
-                   "name": self.scene.name, "library": LIBRARY_FILE, "pca_arrays": arrays,
+                   "name": self.scene.name, "library": LIBRARY_FILE, "sampler_arrays": arrays,
                    "materials": entries, "unused": list(self.scene.unused),
                    "warnings": warnings,
                    "seconds": round(time.perf_counter() - self.start, 3),
@@ -403,7 +408,7 @@ class SceneBuild:
         used, full = plan.samples
         return {"path": f"materials/{plan.material.name}", "key": plan.fit_key,
                 "model": plan.model, "parameters": manifest["parameters"],
-                "function": f"btf_{plan.model}", "reason": plan.reason,
+                "function": get_spec(plan.model).glsl.function, "reason": plan.reason,
                 "resolution": list(plan.resolution), "source_size": list(plan.source_size),
                 "views": [len(plan.view_indices), len(plan.views)],
                 "lights": [len(plan.light_indices), len(plan.lights)],
@@ -417,21 +422,15 @@ class SceneBuild:
 def runtime_only(output: ModelOutput) -> ModelOutput:
     """A fit's output without the direction textures its runtime never looks up (LAF's
     both, SLAF's and RF's light lookup), storage recounted."""
-    sampled = SAMPLED_DIRECTIONS[output.manifest["model"]]
+    sampled = get_spec(output.manifest["model"]).glsl.directions
+    unused = {name for directions in ("views", "lights") if directions not in sampled
+              for name in direction_texture_names(directions)}
     textures = {name: texture for name, texture in output.textures.items()
-                if name not in DIRECTION_TEXTURES or name in sampled}
+                if name not in unused}
     manifest = dict(output.manifest)
     texels = int(manifest["height"]) * int(manifest["width"])
     manifest["storage"] = {**manifest["storage"], **storage_summary(textures, texels)}
     return ModelOutput(manifest, textures, output.maps)
-
-
-def _previous_scene(output: Path) -> dict:
-    """The materials of an earlier build in ``output`` (empty when there is none)."""
-    try:
-        return json.loads((output / SCENE_FILE).read_text())["materials"]
-    except (OSError, ValueError, KeyError, TypeError):
-        return {}
 
 
 def _check_output(output: Path) -> None:
@@ -439,10 +438,6 @@ def _check_output(output: Path) -> None:
     if output.exists() and not output.is_dir():
         raise OutputError(f"{output} is a file; a scene is written into a folder")
     if output.is_dir() and any(p.name != CACHE_DIR for p in output.iterdir()):
-        try:
-            written = json.loads((output / SCENE_FILE).read_text()).get("format")
-        except (OSError, ValueError, AttributeError):
-            written = None
-        if written != SCENE_FORMAT:
+        if read_scene_summary(output) is None:
             raise OutputError(f"{output} exists and is not a btfcl scene build; remove it or "
                               "choose another folder")

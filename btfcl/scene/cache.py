@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
 from functools import cache
 from pathlib import Path
@@ -94,13 +93,10 @@ class Cache:
         return self.path(kind, key, suffix).exists()
 
 
-def link_tree(source: Path, target: Path) -> None:
-    """Copy the folder ``source`` to ``target`` (replacing it) with hard links where the file
-    system allows, so a cached result costs no second copy."""
+def copy_tree(source: Path, target: Path) -> None:
+    """Copy the files of the folder ``source`` to ``target`` (replacing it). Outputs are
+    independent copies, not links: editing an output file never changes the cache entry."""
     with atomic_output(target, directory=True) as temporary:
         temporary.mkdir()
         for file in source.iterdir():
-            try:
-                os.link(file, temporary / file.name)
-            except OSError:
-                shutil.copy2(file, temporary / file.name)
+            shutil.copy2(file, temporary / file.name)

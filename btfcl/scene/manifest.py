@@ -12,25 +12,15 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from btfcl.core.errors import BtfclError
+from btfcl.models import get_spec, specs
+from btfcl.synth.materials import material_names
 
 try:
     import tomllib
 except ModuleNotFoundError:          # Python 3.10
     import tomli as tomllib
 
-MODELS = ("laf", "slaf", "rf", "pca", "lpca")
-SYNTHETIC = ("fabric", "stone", "metal", "leather")
 COLOURS = ("rgb", "luminance")
-# model options a material may set, per model (the options of `btfcl fit`)
-MODEL_OPTIONS = {
-    "laf": {"lobes", "starts", "iterations"}, "slaf": {"lobes", "starts", "iterations"},
-    "rf": {"lobes", "starts", "iterations"}, "pca": {"components"},
-    "lpca": {"components", "clusters", "training_texels", "iterations", "tolerance", "seed"},
-}
-# the ranges `btfcl fit` accepts
-OPTION_RANGES = {"lobes": (1, 4), "starts": (1, math.inf), "iterations": (1, math.inf),
-                 "components": (1, math.inf), "clusters": (1, math.inf),
-                 "training_texels": (0, math.inf), "seed": (0, math.inf)}
 MATERIAL_NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
 
@@ -68,7 +58,7 @@ class Material:
 
     name: str
     source: Path | Synthetic
-    model: str                                     # one of MODELS or "auto"
+    model: str                                     # a registered model's name, or "auto"
     options: dict = field(default_factory=dict)    # fixed model: `btfcl fit` options
     resolution: tuple[int, int] | None = None      # (height, width) used; None: the source's
     colour: str = "rgb"
@@ -174,9 +164,9 @@ def _source(value, base: Path) -> Path | Synthetic:
     unknown = set(value) - {"synth", "size", "seed", "directions"}
     if unknown:
         raise ValueError(f"unknown key {sorted(unknown)[0]!r} of a synthetic source")
-    if value["synth"] not in SYNTHETIC:
+    if value["synth"] not in material_names():
         raise ValueError(f"unknown synthetic material {value['synth']!r}; choose "
-                         f"{', '.join(SYNTHETIC)}")
+                         f"{', '.join(material_names())}")
     if value.get("directions", "ubo2003") not in ("ubo2003", "ubo2014"):
         raise ValueError(f"unknown direction set {value['directions']!r}; choose ubo2003 "
                          "or ubo2014")
@@ -205,20 +195,11 @@ def _options(value, model: str) -> dict:
             raise ValueError("model \"auto\" chooses its own options; give eps_target or "
                              "budget_mib instead")
         return {}
-    unknown = set(value) - MODEL_OPTIONS[model]
-    if unknown:
-        raise ValueError(f"{sorted(unknown)[0]!r} is not an option of {model}; it takes "
-                         f"{', '.join(sorted(MODEL_OPTIONS[model]))}")
-    for key, option in value.items():
-        if key == "tolerance":
-            if (not isinstance(option, (int, float)) or isinstance(option, bool)
-                    or not math.isfinite(option) or option < 0):
-                raise ValueError(f"tolerance: expected a finite number >= 0, got {option!r}")
-            continue
-        low, high = OPTION_RANGES[key]
-        if isinstance(option, bool) or not isinstance(option, int) or not low <= option <= high:
-            raise ValueError(f"{key}: expected an integer from {low} to "
-                             f"{'any' if high == math.inf else high}, got {option!r}")
+    spec = get_spec(model)
+    try:
+        spec.check_options(value)
+    except BtfclError as error:
+        raise ValueError(str(error)) from None
     return dict(value)
 
 
@@ -240,7 +221,7 @@ def _material(entry, index: int, base: Path, where: _Locator) -> Material:
     parsers = {
         "name": _name,
         "source": lambda v: _source(v, base),
-        "model": lambda v: _choice(v, (*MODELS, "auto")),
+        "model": lambda v: _choice(v, (*specs(), "auto")),
         "resolution": _resolution,
         "colour": lambda v: _choice(v, COLOURS),
         "views": _directions,

@@ -3,7 +3,7 @@ every step, and what the build skipped."""
 
 from __future__ import annotations
 
-from btfcl.scene.auto import label
+from btfcl.models import get_spec
 
 
 def _steps(summary: dict, material: str) -> str:
@@ -51,7 +51,7 @@ def format_summary(summary: dict) -> str:
     for name, m in summary["materials"].items():
         h, w = m["resolution"]
         lines.append(
-            f"| {name} | {label(m['model'], m['parameters'])} | {m['reason']} | {h}x{w} | "
+            f"| {name} | {get_spec(m['model']).label(m['parameters'])} | {m['reason']} | {h}x{w} | "
             f"{m['views'][0]}/{m['views'][1]} | {m['lights'][0]}/{m['lights'][1]} | "
             f"{m['eps_avg']:.4f} / {m['eps_min']:.4f} / {m['eps_max']:.4f} | "
             f"{m['stored_bytes'] / 2**20:.2f} |")

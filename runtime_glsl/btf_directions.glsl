@@ -1,40 +1,12 @@
-// btfcl runtime: shared helpers. Every function takes its textures and sizes as arguments.
+// btfcl runtime: directions and their lookup. Needs btf_texture.glsl.
 //
 // Conventions (btfcl DESIGN.md): directions are unit vectors in the texel's local frame
-// (z = surface normal, x along u, y along v, pointing away from the surface). Texel (col,
-// row) of an H x W material covers uv = ((col + 0.5) / W, 1 - (row + 0.5) / H) at its
-// centre; uv repeats.
-#ifndef BTF_COMMON_GLSL
-#define BTF_COMMON_GLSL
-
-// Texel (col, row) holding uv for a material of `size` = (W, H) texels, with wrapping.
-ivec2 btf_texel(vec2 uv, ivec2 size) {
-    vec2 f = fract(uv);
-    ivec2 texel = ivec2(floor(vec2(f.x, 1.0 - f.y) * vec2(size)));
-    return clamp(texel, ivec2(0), size - 1);   // f.y == 0 maps to the last row
-}
-
-// Entry `entry` of a table texture (btfcl textures.py, "tables"): entries fill each layer
-// row by row.
-vec4 btf_table_fetch(sampler2DArray table, int entry) {
-    ivec3 size = textureSize(table, 0);
-    int per_layer = size.x * size.y;
-    int layer = entry / per_layer;
-    int rest = entry - layer * per_layer;
-    return texelFetch(table, ivec3(rest % size.x, rest / size.x, layer), 0);
-}
-
-// Where texel `texel` of slot `slot` lies (btfcl textures.py, "slots"): .xy the texel of
-// the layer, .z the layer within its array, .w the array. `extent` is the size of array 0
-// (textureSize), `size` the material's (W, H).
-ivec4 btf_slot_address(ivec3 extent, ivec2 size, int slot, ivec2 texel) {
-    ivec2 tiles = extent.xy / size;
-    int per_layer = tiles.x * tiles.y;
-    int layer = slot / per_layer;
-    int tile = slot - layer * per_layer;
-    ivec2 origin = ivec2(tile % tiles.x, tile / tiles.x) * size;
-    return ivec4(origin + texel, layer % extent.z, layer / extent.z);
-}
+// (z = surface normal, x along u, y along v, pointing away from the surface). A direction
+// between measured ones is blended from the three measured directions of its triangle on
+// the parabolic disc, found through a lookup texture (triangle id per cell) with analytic
+// barycentric weights, exactly as btfcl's reference decoder does.
+#ifndef BTF_DIRECTIONS_GLSL
+#define BTF_DIRECTIONS_GLSL
 
 // Parabolic projection of a unit direction onto the unit disc: (x, y) / (1 + z). Directions
 // below the horizon map onto the horizon circle; straight down maps to (1, 0).
@@ -42,6 +14,12 @@ vec2 btf_parabolic(vec3 d) {
     if (d.z >= 0.0) return d.xy / (1.0 + d.z);
     float r = length(d.xy);
     return r > 0.0 ? d.xy / r : vec2(1.0, 0.0);
+}
+
+// The unit direction at point p of the parabolic disc (the inverse of btf_parabolic).
+vec3 btf_unparabolic(vec2 p) {
+    float r2 = dot(p, p);
+    return vec3(2.0 * p, 1.0 - r2) / (1.0 + r2);
 }
 
 // Barycentric weights of p in triangle (a, b, c); (1, 0, 0) for a degenerate triangle
@@ -106,17 +84,6 @@ void btf_direction_weights(usampler2D lut, sampler2DArray triangles, vec3 dir,
     btf_direction_triangle(lut, triangles, dir, ids, weights, a, b, c);
 }
 
-// The unit direction at point p of the parabolic disc (the inverse of btf_parabolic).
-vec3 btf_unparabolic(vec2 p) {
-    float r2 = dot(p, p);
-    return vec3(2.0 * p, 1.0 - r2) / (1.0 + r2);
-}
-
-// Slot `slot` of a slot texture held in one array, at `texel`; `size` the material's (W, H).
-vec4 btf_slot_fetch(sampler2DArray slots, ivec2 size, int slot, ivec2 texel) {
-    return texelFetch(slots, btf_slot_address(textureSize(slots, 0), size, slot, texel).xyz, 0);
-}
-
 // Both direction lookups of a (view, light) query: the measured views vi and lights li to
 // blend, with weights vw and lw; the model's value is sum_ab vw[a] lw[b] M(vi[a], li[b]).
 void btf_pair_weights(usampler2D view_lut, sampler2DArray view_triangles,
@@ -127,4 +94,4 @@ void btf_pair_weights(usampler2D view_lut, sampler2DArray view_triangles,
     btf_direction_weights(light_lut, light_triangles, light, li, lw);
 }
 
-#endif  // BTF_COMMON_GLSL
+#endif  // BTF_DIRECTIONS_GLSL

@@ -1,0 +1,60 @@
+"""Storage precisions of fitted textures: their NumPy types, half-float rounding and the rule
+that chooses between half and float."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from btfcl.core.errors import BtfclError
+
+# texture precision -> element type (uint: integer textures such as cluster ids)
+DTYPES: dict[str, type[np.generic]] = {"half": np.float16, "float": np.float32,
+                                       "uint": np.uint32}
+CHOOSABLE = ("auto", "half", "float")   # what a fit's ``precision`` may ask for
+KINDS = ("half", "float")               # the precisions a fit compares for "auto"
+HALF_MAX = 65504.0                      # the largest half float
+HALF_TOLERANCE = 0.01                   # "auto" takes half when eps grows by at most 1%
+
+
+def check_precision(precision: str) -> None:
+    """BtfclError unless ``precision`` is one a fit accepts."""
+    if precision not in CHOOSABLE:
+        raise BtfclError(f"precision must be auto, half or float, got {precision!r}")
+
+
+def stored(values: np.ndarray, precision: str) -> np.ndarray:
+    """``values`` as stored in a texture of ``precision``; half floats saturate at
+    +-HALF_MAX instead of overflowing to infinity."""
+    if precision == "half":
+        values = np.clip(values, -HALF_MAX, HALF_MAX)
+    return np.asarray(values).astype(DTYPES[precision])
+
+
+def as_stored(values: np.ndarray, precision: str,
+              dtype: type[np.floating] = np.float64) -> np.ndarray:
+    """``values`` rounded to ``precision`` (half or float) and back to ``dtype``: what a
+    decoder reads from the texture."""
+    return stored(values, precision).astype(dtype)
+
+
+def choose_precision(requested: str, eps: dict[str, float], fits_half: bool) -> str:
+    """``requested`` ("half" / "float"), or for "auto" half when its mean eps is at most
+    HALF_TOLERANCE above float's and every value fits a half float. ``eps`` holds the mean
+    eps of the model stored in each of KINDS.
+
+    BtfclError when half is requested for values beyond the half-float range.
+    """
+    check_precision(requested)
+    if requested == "half" and not fits_half:
+        raise BtfclError(f"the model's values exceed the half-float range (|x| > "
+                         f"{HALF_MAX:g}); use --precision float or auto")
+    if requested != "auto":
+        return requested
+    within = eps["half"] <= (1 + HALF_TOLERANCE) * eps["float"] + 1e-12
+    return "half" if fits_half and within else "float"
+
+
+def gl_dtype(precision: str) -> str:
+    """The moderngl data type of a texture of ``precision`` ("f2", "f4", "u4")."""
+    dtype = np.dtype(DTYPES[precision])
+    return f"{dtype.kind}{dtype.itemsize}"

@@ -1,0 +1,115 @@
+"""The reference decoders' shared part: a fitted model read back from its output folder,
+evaluated at measured direction pairs or, blended with the lookup procedure, at any
+directions."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from pathlib import Path
+
+import numpy as np
+
+from btfcl.core.btf import Btf
+from btfcl.core.directions import DirectionSet
+from btfcl.core.interpolation import lookup_weights
+from btfcl.output.model import TextureSet, direction_texture_names
+
+
+class FittedModel(ABC):
+    """A model read back from its output folder: the NumPy reference decoder.
+
+    Values come back in float64, decoded from the exported (quantized) textures.
+    """
+
+    name: str
+
+    def __init__(self, path: Path, manifest: dict, textures: dict[str, TextureSet]):
+        self.path = path
+        self.manifest = manifest
+        self.textures = textures
+        self.views = DirectionSet.from_dict(manifest["views"])
+        self.lights = DirectionSet.from_dict(manifest["lights"])
+        self._lookups: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self.height = int(manifest["height"])
+        self.width = int(manifest["width"])
+        self.parameters = manifest["parameters"]
+
+    def lookup(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(lookup (R, R), corners (T, 3, 2), vertices (T, 3)) of the ``views`` or ``lights``:
+        from the output's lookup textures, or for an output that leaves them out (its
+        runtime never looks them up) from the stored triangulation."""
+        if name not in self._lookups:
+            if direction_texture_names(name)[0] in self.textures:
+                self._lookups[name] = _stored_lookup(self.textures, name)
+            else:
+                tri = getattr(self, name).triangulation
+                self._lookups[name] = (tri.lookup, tri.points[tri.triangles], tri.triangles)
+        return self._lookups[name]
+
+    @abstractmethod
+    def decode(self, rows: slice, cols: slice, views: np.ndarray,
+               lights: np.ndarray) -> np.ndarray:
+        """Values at measured index pairs (views[p], lights[p]): shape (P, h, w, 3)."""
+
+    def measured(self, rows: slice, cols: slice) -> np.ndarray:
+        """Values at every measured (view, light) pair: shape (V, L, h, w, 3)."""
+        nv, nl = len(self.views), len(self.lights)
+        v, li = np.meshgrid(np.arange(nv), np.arange(nl), indexing="ij")
+        out = self.decode(rows, cols, v.ravel(), li.ravel())
+        return out.reshape(nv, nl, *out.shape[1:])
+
+    def render(self, view, light, rows: slice | None = None,
+               cols: slice | None = None) -> np.ndarray:
+        """BTF(x, v, l) for any unit view and light direction: shape (h, w, 3).
+
+        Blends the model's outputs at the 3 x 3 neighbouring measured pairs with weights
+        w_v w_l from the lookup procedure on the output's stored lookup textures, exactly as
+        the GLSL runtime does (:func:`btfcl.core.interpolation.lookup_weights`); a light at or
+        below the horizon gives 0.
+        """
+        rows = rows or slice(0, self.height)
+        cols = cols or slice(0, self.width)
+        view = np.asarray(view, dtype=np.float64)
+        light = np.asarray(light, dtype=np.float64)
+        shape = (rows.stop - rows.start, cols.stop - cols.start, 3)
+        if light[2] <= 0:
+            return np.zeros(shape)
+        view_ids, view_w = lookup_weights(*self.lookup("views"), view[None])
+        light_ids, light_w = lookup_weights(*self.lookup("lights"), light[None])
+        v, li = np.meshgrid(view_ids[0], light_ids[0], indexing="ij")
+        weights = (view_w[0][:, None] * light_w[0][None, :]).ravel()
+        values = self.decode(rows, cols, v.ravel(), li.ravel())
+        return np.einsum("p,p...->...", weights, values)
+
+    def btf(self) -> Btf:
+        """The model at its measured directions, as a lazily decoded BTF."""
+        return Btf(ModelSource(self), self.views, self.lights,
+                   value_scale=float(self.manifest.get("value_scale", 1.0)),
+                   provenance={"format": "model", "model": self.name, "path": str(self.path)})
+
+
+def _stored_lookup(textures: dict[str, TextureSet],
+                   name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(lookup (R, R), corners (T, 3, 2), vertices (T, 3)) from an output's textures."""
+    lookup_name, triangles_name = direction_texture_names(name)
+    lookup = textures[lookup_name].arrays[0][0, :, :, 0]
+    table = textures[triangles_name]
+    entries = table.layout.unpack(table.arrays[0]).astype(np.float64).reshape(-1, 3, 4)
+    corners = np.stack([entries[:, 0, :2], entries[:, 0, 2:], entries[:, 1, :2]], axis=1)
+    vertices = np.rint(entries[:, 2, :3]).astype(np.int64)
+    return lookup, corners, vertices
+
+
+class ModelSource:
+    """Texel source decoding a fitted model at its measured directions."""
+
+    def __init__(self, model: FittedModel):
+        self.model = model
+
+    @property
+    def shape(self) -> tuple[int, int, int, int, int]:
+        m = self.model
+        return len(m.views), len(m.lights), m.height, m.width, 3
+
+    def read(self, rows: slice, cols: slice) -> np.ndarray:
+        return self.model.measured(rows, cols).astype(np.float32)

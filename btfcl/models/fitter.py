@@ -1,0 +1,150 @@
+"""What a model supplies to the fit driver (:mod:`btfcl.models.driver`): a
+:class:`ModelFitter`, which sees the fit through its :class:`FitRun`."""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from functools import cached_property
+
+import numpy as np
+from tqdm import tqdm
+
+from btfcl.compute.device import Device, get_device
+from btfcl.core.btf import Btf, Tile
+from btfcl.core.masking import count_masked
+from btfcl.core.metrics import NonFiniteError, check_finite
+from btfcl.output.model import TextureSet
+
+FIT_TILE_BYTES = 64 * 2**20     # float32 bytes of input per fitting tile, by default
+
+# per precision kind: the per-texel sums over (view, light) pairs of the RGB error norm
+# (h, w), and the sum of squared errors over the tile
+TileErrors = dict[str, tuple[np.ndarray, float]]
+
+
+class Timer:
+    """Seconds spent per named phase."""
+
+    def __init__(self):
+        self.seconds: dict[str, float] = {}
+
+    @contextmanager
+    def phase(self, name: str):
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
+
+    def rounded(self) -> dict[str, float]:
+        """Seconds per phase, to the millisecond."""
+        return {k: round(v, 3) for k, v in self.seconds.items()}
+
+
+class FitRun:
+    """What one fit shares with its fitter: the data, the tile shape, the OpenCL device
+    (opened when first used), the phase timer, progress bars and the log."""
+
+    def __init__(self, btf: Btf, tile_shape: tuple[int, int], device: Device | None,
+                 progress: bool, log: Callable[[str], None] | None):
+        self.btf, self.tile_shape = btf, tile_shape
+        self._device = device
+        self.timer = Timer()
+        self.progress = progress
+        self.log = log or (lambda line: None)
+
+    @cached_property
+    def device(self) -> Device:
+        return self._device or get_device()
+
+    def tiles(self, description: str) -> Iterator[Tile]:
+        """The BTF's tiles, read ahead in a background thread; time spent waiting for data
+        counts as the "read" phase. NaN or infinite input stops the fit with an error naming
+        where."""
+        btf = self.btf
+        tiles = btf.tiles(self.tile_shape, prefetch=True)
+        with tqdm(total=len(btf.tile_grid(self.tile_shape)), desc=description, unit="tile",
+                  disable=not self.progress, leave=False) as bar:
+            while True:
+                with self.timer.phase("read"):
+                    tile = next(tiles, None)
+                if tile is None:
+                    return
+                try:
+                    check_finite(tile.data, tile.rows, tile.cols, "the input")
+                except NonFiniteError as error:
+                    count = count_masked(btf, self.tile_shape)
+                    raise NonFiniteError(
+                        f"{error}; in all {count.samples} (view, light, texel) samples of "
+                        f"{count.texels} texels are not finite; fit with --mask-nonfinite "
+                        "(btfcl.models.masked.fit_masked) to leave them out") from None
+                yield tile
+                bar.update()
+
+
+class ModelFitter(ABC):
+    """The part of a fit that is the model's own. The driver makes one per fit with the
+    checked options, calls :meth:`prepare` (passes over the data before the main one), then
+    :meth:`fit_tile` on every tile, then :meth:`textures` in the chosen precision.
+
+    Attributes a model may override: ``tile_bytes`` (float32 input bytes per tile by
+    default), ``main_pass`` (the progress bar of the main pass, default the model's name)
+    and ``precision_of`` (what the chosen precision applies to, for the log).
+    """
+
+    tile_bytes: int = FIT_TILE_BYTES
+    main_pass: str = ""
+    precision_of: str = "textures"
+
+    def __init__(self, run: FitRun, options: dict):
+        self.run, self.options = run, options
+
+    def prepare(self) -> None:  # noqa: B027 (a hook: most models need no preparation)
+        """Work before the main pass (fitting a shared basis, say); none by default."""
+
+    @abstractmethod
+    def fit_tile(self, tile: Tile) -> TileErrors:
+        """Fit one tile, keep its texture values, and return its errors per precision kind
+        (half, float)."""
+
+    @abstractmethod
+    def textures(self, precision: str) -> dict[str, TextureSet]:
+        """The model's textures, those whose precision is chosen in ``precision``."""
+
+    @abstractmethod
+    def largest(self) -> float:
+        """The largest magnitude among the values whose precision is chosen."""
+
+    def parameters(self) -> dict:
+        """The manifest's ``parameters``: the options, unless the model records others."""
+        return dict(self.options)
+
+    def summary(self) -> dict:
+        """Model-specific fields of the manifest's ``fit`` summary."""
+        return {}
+
+    def maps(self) -> dict[str, np.ndarray]:
+        """Per-texel maps (H, W) written beside the textures (``NAME.npy``)."""
+        return {}
+
+    def note(self) -> str:
+        """A clause appended to the fit's log line."""
+        return ""
+
+
+def planar_tile(tile: np.ndarray, width: int) -> np.ndarray:
+    """Planar copy (V, L, 3, n) of a tile (V, L, h, w, 3), the layout the kernels vectorise
+    over texels in; n is the texel count rounded up to ``width``, with zero padding."""
+    nv, nl, h, w, _ = tile.shape
+    n = -(-(h * w) // width) * width
+    planar = np.zeros((nv, nl, 3, n), dtype=np.float32)
+    planar[..., : h * w] = tile.reshape(nv, nl, h * w, 3).transpose(0, 1, 3, 2)
+    return planar
+
+
+def planar_images(planar: np.ndarray, h: int, w: int) -> np.ndarray:
+    """Planar (..., 3, n) -> images (..., h, w, 3), dropping the padding texels."""
+    return np.moveaxis(planar[..., : h * w], -2, -1).reshape(*planar.shape[:-2], h, w, 3)

@@ -1,0 +1,272 @@
+"""What the lobe models' fitters (LAF, SLAF, RF) share: luminance and sample geometry,
+starting lobes, the RGB albedos' closed-form solutions, the OpenCL moments and error kernels
+(``kernels/lobes.cl``), and :class:`LobeFitter`, which keeps the textures and solver
+statistics of a lobe fit for the driver."""
+
+from __future__ import annotations
+
+from abc import abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+import pyopencl as cl
+
+from btfcl.compute.device import Device
+from btfcl.compute.lm import LevenbergMarquardt, LmOptions, LmResult
+from btfcl.core.btf import Tile
+from btfcl.core.colorspace import LUMINANCE_WEIGHTS
+from btfcl.core.directions import DirectionSet
+from btfcl.core.errors import BtfclError
+from btfcl.core.precision import DTYPES, KINDS, as_stored
+from btfcl.models.fitter import FIT_TILE_BYTES, FitRun, ModelFitter, TileErrors, planar_tile
+from btfcl.models.lobes import EXPONENT_MAX, lobe_defines
+from btfcl.output.model import TextureSet
+from btfcl.output.textures import SlotLayout
+
+# starting lobes (direction of C, exponent): specular, retro-reflective, broad forward
+# scattering, near-diffuse; start j gives lobe k the seed (j + k) mod 4
+SEEDS = (((-1.0, -1.0, 1.0), 30.0), ((1.0, 1.0, 1.0), 8.0), ((-1.0, -1.0, 1.0), 4.0),
+         ((0.0, 0.0, 1.0), 1.5))
+PLANAR_WIDTH = 16      # texels of a planar tile are padded to a multiple of this
+
+
+def lobe_solver(program: str, lobes: int, group: int, groups: int,
+                device: Device) -> LevenbergMarquardt:
+    """The LM solver of a lobe model's program (``lm_laf``, ``lm_slaf``, ``lm_rf``)."""
+    return LevenbergMarquardt(program, lobe_defines(lobes), group, groups, device)
+
+
+def luminance(planar: np.ndarray) -> np.ndarray:
+    """Y of a planar tile (V, L, 3, n): shape (V, L, n), float32."""
+    return np.einsum("vlcn,c->vln", planar, LUMINANCE_WEIGHTS.astype(np.float32))
+
+
+def pair_geometry(views: DirectionSet, lights: DirectionSet) -> np.ndarray:
+    """(vx lx, vy ly, vz lz, lz) for every (view, light) pair, views outer: (V L, 4)."""
+    v, li = views.vectors, lights.vectors
+    w = (v[:, None, :] * li[None, :, :]).reshape(-1, 3)
+    lz = np.broadcast_to(li[None, :, 2], (len(v), len(li))).reshape(-1, 1)
+    return np.concatenate([w, lz], axis=1).astype(np.float32)
+
+
+def light_geometry(lights: DirectionSet) -> np.ndarray:
+    """(lx, ly, lz, lz) for every light: (L, 4)."""
+    li = lights.vectors
+    return np.concatenate([li, li[:, 2:]], axis=1).astype(np.float32)
+
+
+def normalisation(y: np.ndarray, geometry: np.ndarray) -> np.ndarray:
+    """Per problem the largest Y / lz of luminance y (S, n) (1 where it is not positive): the
+    lobes are fitted to y divided by it, and the albedos, solved afterwards on the data
+    itself, carry the amplitude."""
+    largest = (y / geometry[:, 3:4]).max(0)
+    return np.where(largest > 0, largest, 1.0).astype(np.float32)
+
+
+def starting_lobes(y: np.ndarray, geometry: np.ndarray, lobes: int, start: int) -> np.ndarray:
+    """Start ``start`` for luminance data y (S, n): theta (n, 4 K), lobe k from seed
+    (start + k) mod 4, each with amplitude peak / K at its peak, where peak is the range of
+    Y / lz above its median."""
+    ratio = y / geometry[:, 3:4]
+    peak = ratio.max(0) - np.median(ratio, axis=0)
+    peak = np.maximum(peak, 1e-6 * np.maximum(np.abs(ratio).max(0), 1e-12))
+    theta = np.empty((y.shape[1], 4 * lobes))
+    for k in range(lobes):
+        direction, n = SEEDS[(start + k) % len(SEEDS)]
+        size = (peak / lobes) ** (1.0 / n)
+        theta[:, 4 * k:4 * k + 3] = size[:, None] * np.array(direction)
+        theta[:, 4 * k + 3] = np.log(n / (EXPONENT_MAX - n))
+    return theta
+
+
+def best_of(results: list[LmResult]) -> LmResult:
+    """Per problem the result with the lowest cost."""
+    costs = np.stack([np.where(np.isfinite(r.cost), r.cost, np.inf) for r in results])
+    best = costs.argmin(0)
+    pick = np.arange(len(best))
+
+    def choose(name: str) -> np.ndarray:
+        return np.stack([getattr(r, name) for r in results])[best, pick]
+
+    return LmResult(choose("theta"), choose("linear"), choose("cost"), choose("iterations"),
+                    choose("status"))
+
+
+def nonnegative_pair(q: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """argmin over x >= 0 of x^T Q x - 2 m^T x for 2 x 2 systems, Q given as q (..., 3) =
+    (Q00, Q01, Q11) and m (..., 2): shape (..., 2). The unconstrained solution if it is
+    feasible, else the better of the two one-variable solutions (0 where Q is 0)."""
+    q00, q01, q11 = np.moveaxis(q, -1, 0)
+    m0, m1 = np.moveaxis(m, -1, 0)
+
+    def ratio(a, b):
+        return np.divide(a, b, out=np.zeros(np.broadcast(a, b).shape), where=b > 0)
+
+    det = q00 * q11 - q01 * q01
+    full = np.stack([ratio(q11 * m0 - q01 * m1, det), ratio(q00 * m1 - q01 * m0, det)], -1)
+    only_d = np.stack([np.maximum(ratio(m0, q00), 0), np.zeros_like(m0)], -1)
+    only_s = np.stack([np.zeros_like(m1), np.maximum(ratio(m1, q11), 0)], -1)
+
+    def objective(x):
+        return (q00 * x[..., 0] ** 2 + 2 * q01 * x[..., 0] * x[..., 1] + q11 * x[..., 1] ** 2
+                - 2 * (m0 * x[..., 0] + m1 * x[..., 1]))
+
+    one = np.where((objective(only_d) <= objective(only_s))[..., None], only_d, only_s)
+    feasible = (full >= 0).all(-1) & (det > 1e-12 * np.maximum(q00 * q11, 1e-300))
+    return np.where(feasible[..., None], full, one)
+
+
+def colour_candidates(values: dict[str, np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
+    """The colour parameters as a decoder reads them back from each precision,
+    {kind: {name: array}}; half saturates at the half-float range, so its error stays
+    finite (a fit whose values exceed it is exported as float)."""
+    return {kind: {k: as_stored(v, kind) for k, v in values.items()} for kind in KINDS}
+
+
+class LobeKernels:
+    """``lobe_moments`` and ``lobe_error`` (kernels/lobes.cl) for one lobe count."""
+
+    def __init__(self, device: Device, lobes: int):
+        self.device, self.lobes = device, lobes
+        self.vw = 8 if device.is_cpu else 1
+        program = device.program("lobes", {"VW": self.vw, **lobe_defines(lobes)})
+        self._moments = cl.Kernel(program, "lobe_moments")
+        self._error = cl.Kernel(program, "lobe_error")
+
+    def _input(self, array: np.ndarray) -> cl.Buffer:
+        mf = cl.mem_flags
+        return cl.Buffer(self.device.context, mf.READ_ONLY | mf.COPY_HOST_PTR,
+                         hostbuf=np.ascontiguousarray(array, dtype=np.float32))
+
+    def _run(self, kernel, planar: np.ndarray, lobes: np.ndarray, lights: np.ndarray,
+             extra: list, planes: int) -> np.ndarray:
+        device = self.device
+        nv, nl, _, n = planar.shape
+        out = np.empty((planes, nv, n) if kernel is self._error else (nv, planes, n), np.float32)
+        buffer = cl.Buffer(device.context, cl.mem_flags.WRITE_ONLY, size=out.nbytes)
+        local = (1, 1) if device.is_cpu else None
+        kernel(device.queue, (n // self.vw, nv), local, self._input(planar), self._input(lobes),
+               *extra, self._input(lights), np.int32(nl), np.int32(n), buffer)
+        cl.enqueue_copy(device.queue, out, buffer)
+        return out.astype(np.float64)
+
+    def moments(self, planar: np.ndarray, lobes: np.ndarray, lights: np.ndarray) -> np.ndarray:
+        """Per view the light sums (V, 9, n) for planar data (V, L, 3, n) and per-view lobes
+        (V, 4K, n) in exponent form; lights (L, 4) from :func:`light_geometry`."""
+        return self._run(self._moments, planar, lobes, lights, [], 9)
+
+    def errors(self, planar: np.ndarray, lobes: np.ndarray, diffuse: np.ndarray,
+               albedo: np.ndarray, lights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per view and texel the sums over lights of the RGB error norm and its square,
+        (V, n) each, for the model lz (D + A S) with D, A (V, 3, n)."""
+        out = self._run(self._error, planar, lobes, lights,
+                        [self._input(diffuse), self._input(albedo)], 2)
+        return out[0], out[1]
+
+
+@dataclass
+class TileFit:
+    """One planar tile's fit: per precision kind the per-texel eps sums over (v, l) pairs
+    (n,), squared-error sums (n,) and texture slots {texture: (slots, n, channels)}; the
+    final LM results of its problems, and per texel the status of its problem (n,) (RF: the
+    worst over its views; statuses are ordered by severity)."""
+
+    eps: dict[str, np.ndarray]
+    squares: dict[str, np.ndarray]
+    slots: dict[str, dict[str, np.ndarray]]
+    lm: list[LmResult]
+    status: np.ndarray
+
+
+@dataclass(frozen=True)
+class TextureSpec:
+    """A lobe model texture: slots, channels, whether its precision is chosen (colour) or
+    always float (lobe parameters), and what it holds."""
+
+    count: int
+    channels: int
+    colour: bool
+    content: str
+
+
+def merge_histograms(total: dict, result: LmResult) -> None:
+    """Add a result's status and iteration histograms to ``total``."""
+    for key, counts in result.histograms().items():
+        bucket = total.setdefault(key, {})
+        for value, count in counts.items():
+            bucket[value] = bucket.get(value, 0) + count
+
+
+class LobeFitter(ModelFitter):
+    """The driver's side of a lobe model: a subclass fits planar tiles
+    (:meth:`fit_planar`); this class keeps the colour textures as each precision would
+    store them (the half and float fits may keep different solutions per texel), the lobe
+    parameters as float, the LM histograms and the per-texel status map (``lm_status``)."""
+
+    tile_bytes = 4 * FIT_TILE_BYTES
+    precision_of = "colours"
+
+    def __init__(self, run: FitRun, options: dict, specs: dict[str, TextureSpec]):
+        super().__init__(run, options)
+        _, _, height, width, _ = run.btf.shape
+        self.specs = specs
+        self.layouts = {k: SlotLayout.plan(s.count, height, width, s.channels)
+                        for k, s in specs.items()}
+        for texture, layout in self.layouts.items():
+            if layout.arrays > 1:
+                raise BtfclError(f"the {texture} texture needs {layout.arrays} texture arrays; "
+                                 "the lobe runtime reads one; fit a lower resolution")
+        self.arrays = {kind: {k: layout.allocate("float") for k, layout in self.layouts.items()}
+                       for kind in KINDS}
+        self.status = np.zeros((height, width), np.uint8)
+        self.histograms: dict = {}
+        self._largest = 0.0
+
+    @abstractmethod
+    def fit_planar(self, planar: np.ndarray, texels: int) -> TileFit:
+        """Fit a planar tile (V, L, 3, n) whose first ``texels`` columns are texels."""
+
+    def fit_tile(self, tile: Tile) -> TileErrors:
+        h, w = tile.data.shape[2:4]
+        with self.run.timer.phase("fit"):
+            result = self.fit_planar(planar_tile(tile.data, PLANAR_WIDTH), h * w)
+        for r in result.lm:
+            merge_histograms(self.histograms, r)
+        self.status[tile.rows, tile.cols] = result.status[: h * w].reshape(h, w)
+        for kind in KINDS:
+            for texture, values in result.slots[kind].items():
+                for slot in range(values.shape[0]):
+                    self.layouts[texture].put(self.arrays[kind][texture], slot, tile.rows,
+                                              tile.cols, values[slot, : h * w].reshape(h, w, -1))
+        self._largest = max([self._largest] + [
+            float(np.abs(result.slots["float"][k]).max(initial=0))
+            for k, s in self.specs.items() if s.colour])
+        return {kind: (result.eps[kind][: h * w].reshape(h, w),
+                       float(result.squares[kind][: h * w].sum())) for kind in KINDS}
+
+    def largest(self) -> float:
+        return self._largest
+
+    def textures(self, precision: str) -> dict[str, TextureSet]:
+        textures = {}
+        for texture, spec in self.specs.items():
+            kind = precision if spec.colour else "float"
+            textures[texture] = TextureSet(
+                self.layouts[texture], kind,
+                [a.astype(DTYPES[kind]) for a in self.arrays[precision][texture]], spec.content)
+        return textures
+
+    def summary(self) -> dict:
+        return {"lm": self.histograms}
+
+    def maps(self) -> dict[str, np.ndarray]:
+        return {"lm_status": self.status}
+
+    def note(self) -> str:
+        status = ", ".join(f"{k} {v}" for k, v in self.histograms.get("status", {}).items())
+        return f"; LM problems: {status}"
+
+
+def lm_options(options: dict) -> LmOptions:
+    """The solver's stopping rules for a lobe model's options."""
+    return LmOptions(max_iterations=options["iterations"])

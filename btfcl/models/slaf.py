@@ -1,0 +1,120 @@
+"""Scaled Lafortune lobes (SLAF, Daubert et al. 2001), per texel x:
+
+    SLAF(x, v, l) = T_v lz (rho_d + rho_s sum_k s_k(v, l)),
+
+LAF (:mod:`btfcl.models.laf`) with an RGB view scale T_v per measured view (mean luminance 1
+over views), blended over the three measured views around a query view. Started from the
+LAF solution, the lobes are refitted on luminance by Levenberg-Marquardt (program
+``kernels/lm_slaf.cl``) with the view scales projected out and the diffuse luminance held;
+the RGB albedos and scales then follow by non-negative linear least squares. A texel whose
+eps would exceed its LAF eps keeps the LAF solution (T = 1), so SLAF never fits worse than
+LAF.
+
+Textures: LAF's ``albedo`` and ``lobes``, and ``scale`` (V RGB slots: T_v).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from btfcl.core.colorspace import LUMINANCE_WEIGHTS
+from btfcl.core.precision import KINDS
+from btfcl.models.laf import LafModel, LafSolver, lobe_textures
+from btfcl.models.laf import storage as laf_storage
+from btfcl.models.lobe_fit import (
+    LobeFitter,
+    TextureSpec,
+    TileFit,
+    colour_candidates,
+    lobe_solver,
+    luminance,
+    nonnegative_pair,
+)
+from btfcl.models.lobes import LOBE_OPTIONS, LOBE_SCALARS, LobeDecoder, exponent_form, lobe_label
+from btfcl.models.spec import GlslSide, ModelSpec, Texture
+
+
+def storage(parameters: dict, shape: tuple[int, ...]) -> dict:
+    """LAF plus the RGB scale T_v per measured view (2 bytes each)."""
+    laf = laf_storage(parameters, shape)
+    return {"paper_values_per_texel": laf["paper_values_per_texel"] + 3 * shape[0],
+            "paper_bytes_per_texel": laf["paper_bytes_per_texel"] + 6 * shape[0]}
+
+
+class SlafFitter(LobeFitter):
+    """SLAF on planar tiles, started from LAF."""
+
+    def __init__(self, run, options: dict):
+        views = len(run.btf.views)
+        super().__init__(run, options, {
+            **lobe_textures(options["lobes"]),
+            "scale": TextureSpec(views, 3, True, "slot v: T_v (linear RGB)")})
+        self.laf = LafSolver.for_options(run.btf, options, run.device)
+        self.solver = lobe_solver("lm_slaf", options["lobes"], len(run.btf.lights), views,
+                                  run.device)
+
+    def fit_planar(self, planar: np.ndarray, texels: int) -> TileFit:
+        laf = self.laf(planar)
+        nv, nl, _, n = planar.shape
+        y = luminance(planar).reshape(nv * nl, n) / laf.scale
+        result = self.solver.solve(y, self.laf.geometry, laf.diffuse.astype(np.float32),
+                                   laf.theta, self.laf.options, linear=np.ones((n, nv)))
+        lobes = self.laf.lobes_per_view(result.theta)
+        moments = self.laf.kernels.moments(planar, lobes, self.laf.lights)     # (V, 9, n)
+        q = moments[:, :3].transpose(2, 0, 1)                                   # (n, V, 3)
+        m = np.stack([moments[:, 3:6], moments[:, 6:9]], -1).transpose(2, 0, 1, 3)
+        t = result.linear.astype(np.float64)                                    # (n, V)
+        rho = nonnegative_pair((t[..., None] ** 2 * q).sum(1)[:, None, :],
+                               (t[..., None, None] * m).sum(1))                # (n, 3, 2)
+        d, s = rho[None, :, :, 0], rho[None, :, :, 1]                          # (1, n, 3)
+        q = q.transpose(1, 0, 2)[..., None]                                     # (V, n, 3, 1)
+        denominator = d**2 * q[..., 0, :] + 2 * d * s * q[..., 1, :] + s**2 * q[..., 2, :]
+        numerator = d * m.transpose(1, 0, 2, 3)[..., 0] + s * m.transpose(1, 0, 2, 3)[..., 1]
+        scale = np.maximum(np.divide(numerator, denominator, out=np.zeros_like(numerator),
+                                     where=denominator > 0), 0)                 # (V, n, 3)
+        mean = (scale @ LUMINANCE_WEIGHTS).mean(0)                                      # (n,)
+        norm = np.where(mean > 0, mean, 1.0)
+        scale /= norm[None, :, None]
+        rho *= norm[:, None, None]
+        candidates = colour_candidates({"rho": rho, "scale": scale})
+        fit = TileFit({}, {}, {}, [result.select(slice(0, texels))], result.status)
+        slaf_lobes = exponent_form(result.theta).reshape(n, -1, 4).transpose(1, 0, 2)
+        for kind in KINDS:
+            r, sc = candidates[kind]["rho"], candidates[kind]["scale"]
+            diffuse = (sc * r[None, :, :, 0]).transpose(0, 2, 1)
+            albedo = (sc * r[None, :, :, 1]).transpose(0, 2, 1)
+            eps, squares = self.laf.kernels.errors(planar, lobes, diffuse, albedo,
+                                                   self.laf.lights)
+            laf_eps, laf_squares = laf.view_errors[kind]
+            use_laf = laf_eps.sum(0) < eps.sum(0)
+            fit.eps[kind] = np.where(use_laf, laf_eps.sum(0), eps.sum(0))
+            fit.squares[kind] = np.where(use_laf, laf_squares.sum(0), squares.sum(0))
+            fit.slots[kind] = {
+                "albedo": np.where(use_laf[:, None, None], laf.rho[kind], r).transpose(2, 0, 1),
+                "lobes": np.where(use_laf[None, :, None], laf.lobe_slots(), slaf_lobes),
+                "scale": np.where(use_laf[None, :, None], 1.0, sc)}
+        return fit
+
+
+class SlafModel(LafModel):
+    """Reference decoder of a SLAF output, blended over the measured views."""
+
+    name = "slaf"
+
+    def view_terms(self, rows: slice, cols: slice, v: int) -> tuple:
+        diffuse, albedo, lobes = self.terms(rows, cols, self.views.vectors[v])
+        scale = self.slot("scale", v, rows, cols)
+        return scale * diffuse, scale * albedo, lobes
+
+    render = LobeDecoder.render
+
+
+SPEC = ModelSpec(
+    name="slaf", title="scaled Lafortune lobes", fitter=SlafFitter, decoder=SlafModel,
+    options=LOBE_OPTIONS, storage=storage, label=lobe_label("slaf"),
+    glsl=GlslSide(function="btf_slaf",
+                  snippets=("btf_texture.glsl", "btf_directions.glsl", "btf_laf.glsl",
+                            "btf_slaf.glsl"),
+                  textures=(Texture("albedo"), Texture("lobes"), Texture("scale")),
+                  directions=("views",), scalars=LOBE_SCALARS),
+    trials=({"lobes": 2},), trial_texels=256)
