@@ -2,7 +2,8 @@
 (the full run, whose results are committed) or ``make bench QUICK=1`` (small sizes, under 10
 minutes). All timings come from one run on one machine, so ratios within it are
 meaningful. ``--only SECTION ...`` re-runs some sections and replaces just those in an
-existing page."""
+existing page. The figures ``docs/models.md`` and ``docs/stability.md`` quote are then
+rewritten from the page (``benchmarks/quotes.py``)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-from benchmarks import foundation, linear, lobes, scene, stability, sweep
+from benchmarks import foundation, linear, lobes, quotes, scene, stability, sweep
 from benchmarks.common import machine_lines, peak_rss_gib
 
 SECTIONS = {"foundation": foundation, "linear": linear, "lobes": lobes, "sweep": sweep,
@@ -72,6 +73,9 @@ def main() -> None:
             "processes).", ""])
     args.output.write_text(text)
     print(text)
+    if all((args.output.parent / page).exists() for page in quotes.PAGES):
+        for warning in quotes.refresh(args.output.parent, args.output.name):
+            print(warning, file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -121,7 +121,7 @@ def _by_setting(points: list[Point]) -> dict[tuple[str, str], list[Point]]:
 
 def _sweep_table(points: list[Point], materials: list[str], size: int) -> list[str]:
     lines = [f"## Run time against error: every model over its quality knob ({size}² texels)",
-             "", f"Means over {', '.join(materials)} (UBO2003 sampling). Each fit is `btfcl fit "
+             "", f"Material: {_over(materials)} (UBO2003 sampling). Each fit is `btfcl fit "
              "--json` in its own process (wall and CPU seconds, peak resident memory), its "
              "error `btfcl eval` against the data (eps, RMSE, PSNR, mean CIEDE2000), its "
              "render cost the shader's operations per fragment for one light "
@@ -201,7 +201,12 @@ def _pareto(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.array(front)
 
 
-def _plots(points: list[Point], pages: Path, stem: str) -> list[str]:
+def _over(materials: list[str]) -> str:
+    """What a point's eps stands for: one material, or the mean over several."""
+    return materials[0] if len(materials) == 1 else f"mean over {', '.join(materials)}"
+
+
+def _plots(points: list[Point], materials: list[str], pages: Path, stem: str) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -229,7 +234,7 @@ def _plots(points: list[Point], pages: Path, stem: str) -> list[str]:
         axis.set_yscale("log")
         axis.set_xlabel(label)
         axis.grid(True, which="both", linewidth=0.3)
-    axes[0].set_ylabel("eps (mean over materials)")
+    axes[0].set_ylabel(f"eps ({_over(materials)})")
     axes[0].legend(fontsize=8)
     figure.tight_layout()
     (pages / "images").mkdir(parents=True, exist_ok=True)
@@ -237,7 +242,7 @@ def _plots(points: list[Point], pages: Path, stem: str) -> list[str]:
     figure.savefig(path, dpi=110)
     plt.close(figure)
     return ["Pareto fronts: eps against fit time, stored bytes per texel and frame time, one "
-            "point per model setting (means over the materials); the grey line joins the "
+            f"point per model setting (eps of {_over(materials)}); the grey line joins the "
             "settings no other setting beats on both axes.", "",
             f"![eps against fit time, bytes per texel and frame time](images/{path.name})",
             ""]
@@ -288,6 +293,6 @@ def section(quick: bool, pages: Path) -> list[str]:
     size = 32 if quick else 64
     points = sweep(swept, paper_only, size, quick)
     in_sweep = [p for p in points if p.material in swept]
-    return [*_sweep_table(in_sweep, swept, size), *_plots(in_sweep, pages, "pareto"),
+    return [*_sweep_table(in_sweep, swept, size), *_plots(in_sweep, swept, pages, "pareto"),
             *_paper_tables(points, swept + paper_only, size),
             *_size_sweep([16, 32] if quick else [32, 64, 128], [16] if quick else [32, 64])]

@@ -2,18 +2,9 @@
 //   Y(v, l) ~ lz (c + sum_k s_k(v, l)),
 // with the diffuse luminance c the linear coefficient (one group: all samples) and the lobes
 // on w = (vx lx, vy ly, vz lz). geometry[s] = (vx lx, vy ly, vz lz, lz).
-#include "btfcl_lobes.h"
+#include "lm_lobes.h"
 
-#define MODEL_PARAMETERS (4 * LOBES)
-// parameters a step may reach
-#define model_valid lobes_valid
 #define MODEL_LINEAR 1
-
-typedef struct { vecf exponent[LOBES], slope[LOBES]; } model_aux;
-
-inline void model_prepare(const vecf *theta, vecf held, model_aux *aux) {
-    lobe_exponents(theta, aux->exponent, aux->slope);
-}
 
 inline void model_value(const vecf *theta, const model_aux *aux, float4 geometry,
                         vecf *a, vecf *b) {

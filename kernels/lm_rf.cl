@@ -1,21 +1,11 @@
 // RF in luminance for Levenberg-Marquardt (lm.h): per texel and measured view, over the
 // lights l,
 //   Y(l) ~ lz (d + sum_k (a_k lx + b_k ly + c_k lz)^n_k),
-// with the diffuse luminance d held (the problem's constant, from LAF) and no linear
+// with the diffuse luminance d held (the problem's held input, from LAF) and no linear
 // coefficient. geometry[s] = (lx, ly, lz, lz).
-#include "btfcl_lobes.h"
+#include "lm_lobes.h"
 
-#define MODEL_PARAMETERS (4 * LOBES)
-// parameters a step may reach
-#define model_valid lobes_valid
 #define MODEL_LINEAR 0
-
-typedef struct { vecf exponent[LOBES], slope[LOBES], diffuse; } model_aux;
-
-inline void model_prepare(const vecf *theta, vecf held, model_aux *aux) {
-    lobe_exponents(theta, aux->exponent, aux->slope);
-    aux->diffuse = held;
-}
 
 inline void model_value(const vecf *theta, const model_aux *aux, float4 geometry,
                         vecf *a, vecf *b) {

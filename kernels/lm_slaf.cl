@@ -1,21 +1,11 @@
 // SLAF in luminance for Levenberg-Marquardt (lm.h): per texel, over the samples (v, l),
 //   Y(v, l) ~ T_v lz (d + sum_k s_k(v, l)),
 // with the view scales T_v the linear coefficients (one group per view: GROUP = lights), the
-// diffuse luminance d held (the problem's constant, from LAF) and the lobes on
+// diffuse luminance d held (the problem's held input, from LAF) and the lobes on
 // w = (vx lx, vy ly, vz lz). geometry[s] = (vx lx, vy ly, vz lz, lz).
-#include "btfcl_lobes.h"
+#include "lm_lobes.h"
 
-#define MODEL_PARAMETERS (4 * LOBES)
-// parameters a step may reach
-#define model_valid lobes_valid
 #define MODEL_LINEAR 1
-
-typedef struct { vecf exponent[LOBES], slope[LOBES], diffuse; } model_aux;
-
-inline void model_prepare(const vecf *theta, vecf held, model_aux *aux) {
-    lobe_exponents(theta, aux->exponent, aux->slope);
-    aux->diffuse = held;
-}
 
 inline void model_value(const vecf *theta, const model_aux *aux, float4 geometry,
                         vecf *a, vecf *b) {

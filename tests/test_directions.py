@@ -42,7 +42,7 @@ def test_vectors_are_unit_and_round_trip(rng):
     t2, p2 = vectors_to_angles(v)
     np.testing.assert_allclose(t2, theta, atol=1e-9)
     np.testing.assert_allclose(p2, phi, atol=1e-7)
-    d = DirectionSet.from_vectors(v * rng.uniform(0.5, 3.0, (200, 1)))
+    d = DirectionSet(*vectors_to_angles(v * rng.uniform(0.5, 3.0, (200, 1))))
     np.testing.assert_allclose(d.vectors, v, atol=1e-9)
 
 
@@ -66,13 +66,6 @@ def test_local_frame_convention():
 def test_bad_angles_are_rejected(theta, phi, message):
     with pytest.raises(DirectionError, match=message):
         DirectionSet(theta, phi, "lights")
-
-
-def test_vectors_below_the_surface_are_rejected():
-    with pytest.raises(DirectionError, match="vector 1 .* not above the surface"):
-        DirectionSet.from_vectors([[0, 0, 1], [1, 0, -0.1]])
-    with pytest.raises(DirectionError, match="shape"):
-        DirectionSet.from_vectors([[0, 0, 1, 0]])
 
 
 def test_find_and_unknown_direction():

@@ -127,6 +127,7 @@ def test_unwritable_folders_are_reported(rng, tmp_path):
     (tmp_path / "blocker").write_text("a file")
     cases = {Path("/proc/btfcl-test/x.npz"): r"(cannot create the folder|is not writable)",
              Path("/proc/btfcl-test.npz"): r"(No such file|is not writable)",
+             Path("/proc/btfcl-test.zarr"): r"(No such file|is not writable)",
              tmp_path / "blocker" / "sub" / "x.npz": r": .*blocker is not a folder"}
     for target, reason in cases.items():
         with pytest.raises(OutputError, match=rf"^cannot write {re.escape(str(target))}.*{reason}"):

@@ -5,12 +5,10 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import shutil
 import uuid
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from functools import partial
 from pathlib import Path
 
 from btfcl.core.errors import BtfclError
@@ -18,9 +16,10 @@ from btfcl.core.errors import BtfclError
 # A test of one entry of a folder: its path parts relative to the folder, and whether it is
 # a folder; True when btfcl writes such an entry there.
 Accepts = Callable[[tuple[str, ...], bool], bool]
-
-_STORE_DIMS = 5                         # btfcl.io.store's array "data" is (V, L, H, W, 3)
-_CHUNK_INDEX = re.compile(r"[0-9]+")
+# Recognises a folder of one kind btfcl writes by its marker file: the test of the entries
+# that kind holds, or None for a folder of another kind.
+FolderKind = Callable[[Path], Accepts | None]
+_FOLDER_KINDS: list[FolderKind] = []
 
 
 class OutputError(BtfclError):
@@ -34,7 +33,7 @@ def _remove(path: Path) -> None:
         path.unlink(missing_ok=True)
 
 
-def _read_json(file: Path) -> dict | None:
+def read_json_object(file: Path) -> dict | None:
     """The JSON object in ``file``; None when it is missing, unreadable or not an object."""
     try:
         value = json.loads(file.read_text())
@@ -43,59 +42,19 @@ def _read_json(file: Path) -> dict | None:
     return value if isinstance(value, dict) else None
 
 
-def _model_files(manifest: dict) -> set[str] | None:
-    """The manifest and the files it lists (each texture's ``files``, a list of lists of
-    names, and the ``maps``); None when the lists are not in the form btfcl writes."""
-    textures, maps = manifest.get("textures", {}), manifest.get("maps", {})
-    if not isinstance(textures, dict) or not isinstance(maps, dict):
-        return None
-    names = ["manifest.json", *maps.values()]
-    for entry in textures.values():
-        files = entry.get("files") if isinstance(entry, dict) else None
-        if not isinstance(files, list) or not all(isinstance(f, list) for f in files):
-            return None
-        names += [name for array in files for name in array]
-    return set(names) if all(isinstance(name, str) for name in names) else None
-
-
-def _is_listed(names: set[str], parts: tuple[str, ...], is_dir: bool) -> bool:
-    """A model output holds only the files its manifest names, and no folders."""
-    return not is_dir and len(parts) == 1 and parts[0] in names
-
-
-def _is_store_entry(parts: tuple[str, ...], is_dir: bool) -> bool:
-    """What btfcl.io.store writes: a zarr v3 group (``zarr.json``) with the array ``data``
-    (``data/zarr.json``) and its chunks ``data/c/I/J/K/L/M``, with the folders on the way."""
-    if parts in (("zarr.json",), ("data", "zarr.json")):
-        return not is_dir
-    if parts in (("data",), ("data", "c")):
-        return is_dir
-    indices = parts[2:]
-    if parts[:2] != ("data", "c") or not all(_CHUNK_INDEX.fullmatch(i) for i in indices):
-        return False
-    return len(indices) < _STORE_DIMS if is_dir else len(indices) == _STORE_DIMS
-
-
-def _is_exr_folder_entry(parts: tuple[str, ...], is_dir: bool) -> bool:
-    """An EXR folder holds ``directions.json`` and ``.exr`` images, and no folders."""
-    return not is_dir and len(parts) == 1 and (
-        parts[0] == "directions.json" or Path(parts[0]).suffix == ".exr")
+def register_folder_kind(recognise: FolderKind) -> FolderKind:
+    """Declare a kind of folder btfcl writes (a model output, a store, an EXR folder), so that
+    :func:`atomic_output` may replace such a folder when it holds nothing else; its writer's
+    module registers it (usable as a decorator)."""
+    _FOLDER_KINDS.append(recognise)
+    return recognise
 
 
 def _own_entries(path: Path) -> Accepts | None:
-    """What btfcl writes into ``path``, judged by its marker: a model output's manifest, a
-    store's ``zarr.json`` or an EXR folder's ``directions.json``; None without a marker."""
-    manifest = _read_json(path / "manifest.json")
-    if manifest is not None and manifest.get("format") == "btfcl-model":
-        names = _model_files(manifest)
-        return None if names is None else partial(_is_listed, names)
-    attributes = (_read_json(path / "zarr.json") or {}).get("attributes")
-    if isinstance(attributes, dict) and attributes.get("format") == "btfcl-store":
-        return _is_store_entry
-    index = _read_json(path / "directions.json")
-    if index is not None and index.get("written_by") == "btfcl":
-        return _is_exr_folder_entry
-    return None
+    """The test of what btfcl writes into ``path``, from the first registered kind that
+    recognises it; None when none does."""
+    return next((accepts for recognise in _FOLDER_KINDS
+                 if (accepts := recognise(path)) is not None), None)
 
 
 def _raise(error: OSError) -> None:

@@ -88,22 +88,6 @@ class DirectionSet:
         if triangulation is not None:
             self.__dict__["triangulation"] = triangulation
 
-    @classmethod
-    def from_vectors(cls, vectors, name: str = "custom") -> DirectionSet:
-        """Directions from an array of shape (N, 3); each is normalised, z must be positive."""
-        v = np.asarray(vectors, dtype=np.float64)
-        if v.ndim != 2 or v.shape[1] != 3:
-            raise DirectionError(f"{name}: expected vectors of shape (N, 3), got {v.shape}")
-        norms = np.linalg.norm(v, axis=1)
-        if not np.all(np.isfinite(norms)) or np.any(norms == 0):
-            raise DirectionError(f"{name}: vectors must be finite and non-zero")
-        below = v[:, 2] / norms <= 0
-        if below.any():
-            i = int(np.argmax(below))
-            raise DirectionError(f"{name}: vector {i} = {v[i].tolist()} is not above the surface")
-        theta, phi = vectors_to_angles(v)
-        return cls(theta, phi, name)
-
     def __len__(self) -> int:
         return int(self.theta_deg.size)
 

@@ -42,6 +42,22 @@ def parabolic(vectors: np.ndarray) -> np.ndarray:
     return np.where(z >= 0, xy / (1.0 + np.maximum(z, 0.0)), horizon)
 
 
+def _grid(points: np.ndarray, resolution: int) -> np.ndarray:
+    """Points (..., 2) of [-1, 1]^2 in the units of an R x R grid over it."""
+    return (points + 1.0) * 0.5 * resolution
+
+
+def lookup_cells(points: np.ndarray, resolution: int) -> np.ndarray:
+    """(column, row) of the cell of an R x R grid over [-1, 1]^2 holding each of points
+    (M, 2), clamped to the grid: shape (M, 2) (``btf_direction_triangle`` in GLSL)."""
+    return np.clip(np.floor(_grid(points, resolution)).astype(np.int64), 0, resolution - 1)
+
+
+def cell_centres(cells: np.ndarray, resolution: int) -> np.ndarray:
+    """The points on the disc at the centres of cells (..., 2) given as (column, row)."""
+    return (cells + 0.5) / resolution * 2.0 - 1.0
+
+
 def _barycentric(points: np.ndarray, corners: np.ndarray) -> np.ndarray:
     """Barycentric weights (..., 3) of points (..., 2) in triangles (..., 3, 2), broadcast."""
     a, b, c = corners[..., 0, :], corners[..., 1, :], corners[..., 2, :]
@@ -163,27 +179,27 @@ class Triangulation:
             return np.zeros((r, r), dtype=np.int64)
         lookup = np.full((r, r), -1, dtype=np.int64)
         corners = self.points[self.triangles]
-        low = np.clip(np.floor((corners.min(axis=1) + 1.0) * 0.5 * r).astype(int), 0, r - 1)
-        high = np.clip(np.ceil((corners.max(axis=1) + 1.0) * 0.5 * r).astype(int), 0, r - 1)
+        # the cells each triangle's bounding box touches, tested at their centres
+        low = lookup_cells(corners.min(axis=1), r)
+        high = np.clip(np.ceil(_grid(corners.max(axis=1), r)).astype(np.int64), 0, r - 1)
         for t in range(len(corners)):
             cols = np.arange(low[t, 0], high[t, 0] + 1)
             rows = np.arange(low[t, 1], high[t, 1] + 1)
-            gx, gy = np.meshgrid((cols + 0.5) / r * 2.0 - 1.0, (rows + 0.5) / r * 2.0 - 1.0)
-            w = _barycentric(np.stack([gx, gy], axis=-1), corners[t])
+            grid = np.stack(np.meshgrid(cols, rows), axis=-1)
+            w = _barycentric(cell_centres(grid, r), corners[t])
             inside = w.min(axis=-1) >= -_INSIDE_TOLERANCE
             block = lookup[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
             block[inside] = t
         outside = np.argwhere(lookup < 0)
         if len(outside):
-            centres = (outside[:, ::-1] + 0.5) / r * 2.0 - 1.0
+            centres = cell_centres(outside[:, ::-1], r)
             lookup[outside[:, 0], outside[:, 1]] = self._nearest_on_hull(centres)[0]
         lookup.setflags(write=False)
         return lookup
 
     def _cells(self, points: np.ndarray) -> np.ndarray:
         """Lookup-texture triangle of points (M, 2) on the disc (nearest-cell sampling)."""
-        r = LOOKUP_RESOLUTION
-        cells = np.clip(np.floor((points + 1.0) * 0.5 * r).astype(np.int64), 0, r - 1)
+        cells = lookup_cells(points, LOOKUP_RESOLUTION)
         return self.lookup[cells[:, 1], cells[:, 0]]
 
     def _contains(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -280,8 +296,7 @@ def lookup_weights(lookup: np.ndarray, corners: np.ndarray, vertices: np.ndarray
     triangle (a set of one direction) gives (1, 0, 0), as in ``btf_directions.glsl``.
     """
     points = parabolic(np.asarray(vectors, dtype=np.float64).reshape(-1, 3))
-    r = lookup.shape[0]
-    cells = np.clip(np.floor((points + 1.0) * 0.5 * r).astype(np.int64), 0, r - 1)
+    cells = lookup_cells(points, lookup.shape[0])
     ids = lookup[cells[:, 1], cells[:, 0]].astype(np.int64)
     chosen = np.asarray(corners, dtype=np.float64)[ids]
     e1, e2 = chosen[:, 1] - chosen[:, 0], chosen[:, 2] - chosen[:, 0]

@@ -33,6 +33,13 @@ def standalone_context():
         ) from None
 
 
+def _set_directions(program, view, light) -> None:
+    """The view and light uniforms, where the program uses them (a model may ignore one)."""
+    for name, value in (("btf_view", view), ("btf_light", light)):
+        if name in program:
+            program[name].value = tuple(float(x) for x in value)
+
+
 class RuntimeModel:
     """A fitted model's textures on a moderngl context, with a program that evaluates it."""
 
@@ -102,8 +109,7 @@ class RuntimeModel:
     def render(self, view, light) -> np.ndarray:
         """The model for unit directions ``view`` and ``light`` at every texel: float32
         (H, W, 3), rows top to bottom like the material."""
-        self.program["btf_view"].value = tuple(float(x) for x in view)
-        self.program["btf_light"].value = tuple(float(x) for x in light)
+        _set_directions(self.program, view, light)
         self._bind(self.program)
         self._framebuffer.use()
         self._quad.render(mode=self.ctx.TRIANGLE_STRIP)
@@ -121,8 +127,7 @@ class RuntimeModel:
         target = self.ctx.texture(frame, 4, dtype="f4")
         framebuffer = self.ctx.framebuffer(color_attachments=[target])
         try:
-            program["btf_view"].value = tuple(float(x) for x in view)
-            program["btf_light"].value = tuple(float(x) for x in light)
+            _set_directions(program, view, light)
             self._bind(program)
             framebuffer.use()
             quad.render(mode=self.ctx.TRIANGLE_STRIP)

@@ -17,7 +17,7 @@ from pathlib import Path, PurePosixPath
 import numpy as np
 from tqdm import tqdm
 
-from btfcl.core.atomic import atomic_output
+from btfcl.core.atomic import Accepts, atomic_output, read_json_object, register_folder_kind
 from btfcl.core.btf import Btf
 from btfcl.core.directions import DirectionSet, identify
 from btfcl.core.errors import DAMAGED_FILE_ERRORS, FormatError
@@ -267,6 +267,17 @@ def image_name(view: tuple[float, float], light: tuple[float, float], index: int
         tv, pv, tl, pl = (round(float(a)) for a in (*view, *light))
         return f"{index:05d} tl{tl:03d} pl{pl:03d} tv{tv:03d} pv{pv:03d}.exr"
     return f"{index:05d}.exr"
+
+
+@register_folder_kind
+def _exr_folder(path: Path) -> Accepts | None:
+    """An EXR folder btfcl wrote holds its ``directions.json`` and ``.exr`` images, and no
+    folders."""
+    index = read_json_object(path / DIRECTIONS_FILE)
+    if index is None or index.get("written_by") != "btfcl":
+        return None
+    return lambda parts, is_dir: not is_dir and len(parts) == 1 and (
+        parts[0] == DIRECTIONS_FILE or Path(parts[0]).suffix == ".exr")
 
 
 def write_exr_folder(btf: Btf, path: str | Path, half: bool = False,

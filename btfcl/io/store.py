@@ -9,13 +9,14 @@ group attributes hold the direction sets (with their triangulations), ``value_sc
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
 import zarr
 from zarr.codecs import BloscCodec
 
-from btfcl.core.atomic import atomic_output
+from btfcl.core.atomic import Accepts, atomic_output, read_json_object, register_folder_kind
 from btfcl.core.btf import ArraySource, Btf
 from btfcl.core.directions import DirectionSet
 from btfcl.core.errors import BtfclError, FormatError
@@ -23,7 +24,29 @@ from btfcl.core.errors import BtfclError, FormatError
 STORE_FORMAT = "btfcl-store"
 STORE_VERSION = 1
 DEFAULT_CHUNK = (32, 32)
+DIMENSIONS = 5       # of the array "data": (V, L, H, W, 3)
 CODEC = BloscCodec(cname="lz4", clevel=5, shuffle="shuffle")
+
+
+@register_folder_kind
+def _store_folder(path: Path) -> Accepts | None:
+    """What a store holds: the group's ``zarr.json``, the array ``data`` (``data/zarr.json``)
+    and its chunks ``data/c/I/J/K/L/M``, with the folders on the way."""
+    attributes = (read_json_object(path / "zarr.json") or {}).get("attributes")
+    if not isinstance(attributes, dict) or attributes.get("format") != STORE_FORMAT:
+        return None
+
+    def accepts(parts: tuple[str, ...], is_dir: bool) -> bool:
+        if parts in (("zarr.json",), ("data", "zarr.json")):
+            return not is_dir
+        if parts in (("data",), ("data", "c")):
+            return is_dir
+        indices = parts[2:]
+        if parts[:2] != ("data", "c") or not all(i.isdigit() for i in indices):
+            return False
+        return len(indices) < DIMENSIONS if is_dir else len(indices) == DIMENSIONS
+
+    return accepts
 
 
 def is_store(path: Path) -> bool:
@@ -110,11 +133,16 @@ class StoreWriter:
 
     def __enter__(self) -> StoreWriter:
         temporary = self._atomic.__enter__()
-        group = zarr.open_group(str(temporary), mode="w")
-        group.attrs.update(self._attrs)
-        self.data = group.create_array("data", shape=self.shape, chunks=self._chunk,
-                                       dtype=self._dtype, fill_value=np.nan,
-                                       compressors=CODEC)
+        try:
+            group = zarr.open_group(str(temporary), mode="w")
+            group.attrs.update(self._attrs)
+            self.data = group.create_array("data", shape=self.shape, chunks=self._chunk,
+                                           dtype=self._dtype, fill_value=np.nan,
+                                           compressors=CODEC)
+        except BaseException:
+            # the atomic write removes the temporary and reports the failure as its own
+            if not self._atomic.__exit__(*sys.exc_info()):
+                raise
         return self
 
     def __exit__(self, *exc) -> None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from btfcl.core.btf import Btf
+from btfcl.io import describe_format, open_btf
 from btfcl.models.decoder import FittedModel
 from btfcl.models.driver import fit_model
 from btfcl.models.registry import get_spec, specs
@@ -25,8 +26,6 @@ def load_model(path: str | Path) -> FittedModel:
 def open_btf_or_model(path: str | Path, progress: bool = False) -> Btf:
     """The BTF at ``path``: data in any format :func:`btfcl.io.open_btf` reads, or a fitted
     model's output folder decoded at its measured directions."""
-    from btfcl.io import describe_format, open_btf
-
     if describe_format(path) == "model":
         return load_model(path).btf()
     return open_btf(path, progress=progress)

@@ -23,7 +23,6 @@ import numpy as np
 from btfcl.compute.device import Device
 from btfcl.compute.lm import LmOptions, LmResult
 from btfcl.core.btf import Btf
-from btfcl.core.errors import BtfclError
 from btfcl.core.precision import KINDS
 from btfcl.models.lobe_fit import (
     LobeFitter,
@@ -41,15 +40,7 @@ from btfcl.models.lobe_fit import (
     pair_geometry,
     starting_lobes,
 )
-from btfcl.models.lobes import (
-    LOBE_OPTIONS,
-    LOBE_SCALARS,
-    LobeDecoder,
-    exponent_form,
-    lobe_label,
-    per_view_lobes,
-)
-from btfcl.models.spec import GlslSide, ModelSpec, Texture
+from btfcl.models.lobes import LobeDecoder, exponent_form, lobe_spec, per_view_lobes
 
 START_ITERATIONS = 8        # LM iterations of each start before the best one continues
 START_SAMPLES = 1 / 3       # about this fraction of the samples ranks the starts
@@ -93,8 +84,6 @@ class LafSolver:
 
     def __init__(self, btf: Btf, lobes: int, starts: int, options: LmOptions,
                  device: Device):
-        if starts < 1:
-            raise BtfclError(f"starts must be at least 1, got {starts}")
         self.btf, self.lobes, self.starts, self.options = btf, lobes, starts, options
         nv, nl = len(btf.views), len(btf.lights)
         self.views = btf.views.vectors
@@ -198,10 +187,6 @@ class LafModel(LobeDecoder):
         return self._values(terms, light[None])[0]
 
 
-SPEC = ModelSpec(
-    name="laf", title="Lafortune lobes", fitter=LafFitter, decoder=LafModel,
-    options=LOBE_OPTIONS, storage=storage, label=lobe_label("laf"),
-    glsl=GlslSide(function="btf_laf", snippets=("btf_texture.glsl", "btf_laf.glsl"),
-                  textures=(Texture("albedo"), Texture("lobes")), directions=(),
-                  scalars=LOBE_SCALARS),
-    trials=({"lobes": 1}, {"lobes": 2}), trial_texels=256)
+SPEC = lobe_spec("laf", "Lafortune lobes", LafFitter, LafModel, storage,
+                 snippets=("btf_texture.glsl", "btf_laf.glsl"), textures=("albedo", "lobes"),
+                 directions=(), trials=({"lobes": 1}, {"lobes": 2}))

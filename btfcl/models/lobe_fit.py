@@ -222,6 +222,10 @@ class LobeFitter(ModelFitter):
         self.histograms: dict = {}
         self._largest = 0.0
 
+    def lm_solver(self, program: str, group: int, groups: int) -> LevenbergMarquardt:
+        """The LM solver of the lobe program ``program`` for this fit's lobes and device."""
+        return lobe_solver(program, self.options["lobes"], group, groups, self.run.device)
+
     @abstractmethod
     def fit_planar(self, planar: np.ndarray, texels: int) -> TileFit:
         """Fit a planar tile (V, L, 3, n) whose first ``texels`` columns are texels."""

@@ -18,10 +18,9 @@ from abc import abstractmethod
 
 import numpy as np
 
-from btfcl.core.errors import BtfclError
 from btfcl.core.interpolation import lookup_weights
 from btfcl.models.decoder import FittedModel
-from btfcl.models.spec import SIZE, Option, parameter
+from btfcl.models.spec import SIZE, GlslSide, ModelSpec, Option, Texture, parameter
 
 EXPONENT_MAX = 1000.0      # lobe exponents lie in (0, EXPONENT_MAX)
 C_MAX = 10.0               # steps keep |C_j| <= C_MAX (on luminance normalised to max 1)
@@ -35,17 +34,27 @@ LOBE_OPTIONS = (
 LOBE_SCALARS = (SIZE, parameter("lobe_count", "lobes"))
 
 
-def lobe_label(model: str):
-    """``label`` of a lobe model's spec: e.g. ``laf 2 lobes``."""
+def lobe_spec(name: str, title: str, fitter: type, decoder: type, storage, snippets: tuple,
+              textures: tuple[str, ...], directions: tuple[str, ...],
+              trials: tuple[dict, ...]) -> ModelSpec:
+    """The spec of a lobe model: the lobe options, a label such as ``laf 2 lobes``, and a
+    GLSL function ``btf_<name>`` taking ``textures``, the ``directions`` looked up, the
+    material's size and the lobe count."""
     def label(options: dict) -> str:
-        return f"{model} {options['lobes']} lobe{'s' * (options['lobes'] > 1)}"
-    return label
+        return f"{name} {options['lobes']} lobe{'s' * (options['lobes'] > 1)}"
+
+    return ModelSpec(
+        name=name, title=title, fitter=fitter, decoder=decoder, options=LOBE_OPTIONS,
+        storage=storage, label=label,
+        glsl=GlslSide(function=f"btf_{name}", snippets=snippets,
+                      textures=tuple(Texture(t) for t in textures), directions=directions,
+                      scalars=LOBE_SCALARS),
+        trials=trials, trial_texels=256)
 
 
 def lobe_defines(lobes: int) -> dict:
-    """The build options of the lobe kernels (``btfcl_lobes.h``) for ``lobes`` lobes."""
-    if not 1 <= lobes <= MAX_LOBES:
-        raise BtfclError(f"lobes must be between 1 and {MAX_LOBES}, got {lobes}")
+    """The build options of the lobe kernels (``btfcl_lobes.h``) for ``lobes`` lobes (the
+    ``lobes`` option's range, 1 to MAX_LOBES, is checked with the model's options)."""
     return {"LOBES": lobes, "EXPONENT_MAX": EXPONENT_MAX, "C_MAX": C_MAX}
 
 

@@ -19,23 +19,8 @@ import numpy as np
 from btfcl.core.colorspace import LUMINANCE_WEIGHTS
 from btfcl.core.precision import KINDS
 from btfcl.models.laf import LafSolver
-from btfcl.models.lobe_fit import (
-    LobeFitter,
-    TextureSpec,
-    TileFit,
-    colour_candidates,
-    lobe_solver,
-    luminance,
-)
-from btfcl.models.lobes import (
-    LOBE_OPTIONS,
-    LOBE_SCALARS,
-    LobeDecoder,
-    exponent_form,
-    lobe_label,
-    per_view_lobes,
-)
-from btfcl.models.spec import GlslSide, ModelSpec, Texture
+from btfcl.models.lobe_fit import LobeFitter, TextureSpec, TileFit, colour_candidates, luminance
+from btfcl.models.lobes import LobeDecoder, exponent_form, lobe_spec, per_view_lobes
 
 
 def storage(parameters: dict, shape: tuple[int, ...]) -> dict:
@@ -57,8 +42,7 @@ class RfFitter(LobeFitter):
             "lobes": TextureSpec(nv * options["lobes"], 4, False,
                                  "slot v*K + k: lobe k of view v (a, b, c, n)")})
         self.laf = LafSolver.for_options(run.btf, options, run.device)
-        self.solver = lobe_solver("lm_rf", options["lobes"], len(run.btf.lights), 1,
-                                  run.device)
+        self.solver = self.lm_solver("lm_rf", len(run.btf.lights), 1)
 
     def fit_planar(self, planar: np.ndarray, texels: int) -> TileFit:
         laf = self.laf(planar)
@@ -106,12 +90,7 @@ class RfModel(LobeDecoder):
                 self.lobe_slots(v * self.lobes, rows, cols))
 
 
-SPEC = ModelSpec(
-    name="rf", title="reflectance fields", fitter=RfFitter, decoder=RfModel,
-    options=LOBE_OPTIONS, storage=storage, label=lobe_label("rf"),
-    glsl=GlslSide(function="btf_rf",
-                  snippets=("btf_texture.glsl", "btf_directions.glsl", "btf_laf.glsl",
-                            "btf_rf.glsl"),
-                  textures=(Texture("albedo"), Texture("lobes")), directions=("views",),
-                  scalars=LOBE_SCALARS),
-    trials=({"lobes": 2},), trial_texels=256)
+SPEC = lobe_spec("rf", "reflectance fields", RfFitter, RfModel, storage,
+                 snippets=("btf_texture.glsl", "btf_directions.glsl", "btf_laf.glsl",
+                           "btf_rf.glsl"),
+                 textures=("albedo", "lobes"), directions=("views",), trials=({"lobes": 2},))

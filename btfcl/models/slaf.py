@@ -26,12 +26,10 @@ from btfcl.models.lobe_fit import (
     TextureSpec,
     TileFit,
     colour_candidates,
-    lobe_solver,
     luminance,
     nonnegative_pair,
 )
-from btfcl.models.lobes import LOBE_OPTIONS, LOBE_SCALARS, LobeDecoder, exponent_form, lobe_label
-from btfcl.models.spec import GlslSide, ModelSpec, Texture
+from btfcl.models.lobes import LobeDecoder, exponent_form, lobe_spec
 
 
 def storage(parameters: dict, shape: tuple[int, ...]) -> dict:
@@ -50,8 +48,7 @@ class SlafFitter(LobeFitter):
             **lobe_textures(options["lobes"]),
             "scale": TextureSpec(views, 3, True, "slot v: T_v (linear RGB)")})
         self.laf = LafSolver.for_options(run.btf, options, run.device)
-        self.solver = lobe_solver("lm_slaf", options["lobes"], len(run.btf.lights), views,
-                                  run.device)
+        self.solver = self.lm_solver("lm_slaf", len(run.btf.lights), views)
 
     def fit_planar(self, planar: np.ndarray, texels: int) -> TileFit:
         laf = self.laf(planar)
@@ -109,12 +106,8 @@ class SlafModel(LafModel):
     render = LobeDecoder.render
 
 
-SPEC = ModelSpec(
-    name="slaf", title="scaled Lafortune lobes", fitter=SlafFitter, decoder=SlafModel,
-    options=LOBE_OPTIONS, storage=storage, label=lobe_label("slaf"),
-    glsl=GlslSide(function="btf_slaf",
-                  snippets=("btf_texture.glsl", "btf_directions.glsl", "btf_laf.glsl",
-                            "btf_slaf.glsl"),
-                  textures=(Texture("albedo"), Texture("lobes"), Texture("scale")),
-                  directions=("views",), scalars=LOBE_SCALARS),
-    trials=({"lobes": 2},), trial_texels=256)
+SPEC = lobe_spec("slaf", "scaled Lafortune lobes", SlafFitter, SlafModel, storage,
+                 snippets=("btf_texture.glsl", "btf_directions.glsl", "btf_laf.glsl",
+                           "btf_slaf.glsl"),
+                 textures=("albedo", "lobes", "scale"), directions=("views",),
+                 trials=({"lobes": 2},))

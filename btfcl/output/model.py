@@ -17,11 +17,11 @@ from pathlib import Path
 import numpy as np
 
 from btfcl import __version__
-from btfcl.core.atomic import atomic_output
+from btfcl.core.atomic import Accepts, atomic_output, read_json_object, register_folder_kind
 from btfcl.core.directions import DirectionSet
 from btfcl.core.errors import FormatError
+from btfcl.core.precision import DTYPES
 from btfcl.output.textures import (
-    PRECISIONS,
     SlotLayout,
     TableLayout,
     layout_from_dict,
@@ -99,6 +99,33 @@ def storage_summary(textures: dict[str, TextureSet], texels: int) -> dict:
             "textures": {name: t.nbytes for name, t in textures.items()}}
 
 
+def _listed_files(manifest: dict) -> set[str] | None:
+    """The manifest and the files it lists (each texture's ``files``, a list of lists of
+    names, and the ``maps``); None when the lists are not in the form btfcl writes."""
+    textures, maps = manifest.get("textures", {}), manifest.get("maps", {})
+    if not isinstance(textures, dict) or not isinstance(maps, dict):
+        return None
+    names = [MANIFEST, *maps.values()]
+    for entry in textures.values():
+        files = entry.get("files") if isinstance(entry, dict) else None
+        if not isinstance(files, list) or not all(isinstance(f, list) for f in files):
+            return None
+        names += [name for array in files for name in array]
+    return set(names) if all(isinstance(name, str) for name in names) else None
+
+
+@register_folder_kind
+def _model_folder(path: Path) -> Accepts | None:
+    """A model output holds its manifest and the files it lists, and no folders."""
+    manifest = read_json_object(path / MANIFEST)
+    if manifest is None or manifest.get("format") != SCHEMA:
+        return None
+    names = _listed_files(manifest)
+    if names is None:
+        return None
+    return lambda parts, is_dir: not is_dir and len(parts) == 1 and parts[0] in names
+
+
 def write_model(output: ModelOutput, path: str | Path) -> None:
     """Write the textures as EXR layers and the manifest, atomically."""
     manifest = dict(output.manifest)
@@ -170,7 +197,7 @@ def read_textures(path: str | Path, manifest: dict) -> dict[str, TextureSet]:
             precision, files = entry["precision"], entry["files"]
         except (KeyError, TypeError) as error:
             raise FormatError(f"{where} lacks {error}") from None
-        if precision not in PRECISIONS:
+        if precision not in DTYPES:
             raise FormatError(f"{where}: unknown precision {precision!r}")
         if len(files) != layout.arrays:
             raise FormatError(f"{where}: {len(files)} arrays listed, layout has {layout.arrays}")

@@ -26,12 +26,12 @@ import numpy as np
 import OpenEXR
 
 from btfcl.core.errors import BtfclError, FormatError
+from btfcl.core.precision import DTYPES
 
 MAX_SIZE = 1024        # GL_MAX_TEXTURE_SIZE guaranteed by OpenGL 3.3 and OpenGL ES 3.0
 MAX_LAYERS = 256       # GL_MAX_ARRAY_TEXTURE_LAYERS guaranteed by both
 MAX_ARRAYS = 4         # texture arrays one slot set may span (see btf_pca.glsl)
 CHANNELS = "RGBA"
-PRECISIONS = {"half": np.float16, "float": np.float32, "uint": np.uint32}
 
 
 class LayoutError(BtfclError):
@@ -103,7 +103,7 @@ class SlotLayout:
 
     def allocate(self, precision: str) -> list[np.ndarray]:
         """Zeroed arrays of shape (layers, rows, cols, channels), one per texture array."""
-        dtype = PRECISIONS[precision]
+        dtype = DTYPES[precision]
         return [np.zeros(self.array_shape(a), dtype) for a in range(self.arrays)]
 
     def put(self, arrays: list[np.ndarray], slot: int, rows: slice, cols: slice,
@@ -157,7 +157,7 @@ class TableLayout:
         """Values (entries, channels) as an array of shape (layers, rows, width, channels)."""
         values = np.asarray(values).reshape(self.entries, self.channels)
         flat = np.zeros((self.layers * self.rows * self.width, self.channels),
-                        PRECISIONS[precision])
+                        DTYPES[precision])
         flat[: self.entries] = values
         return flat.reshape(self.layers, self.rows, self.width, self.channels)
 
@@ -189,7 +189,7 @@ def write_layers(folder: Path, name: str, layers: np.ndarray, precision: str) ->
     channels = layers.shape[-1]
     for index, layer in enumerate(layers):
         file = f"{name}_{index:03d}.exr"
-        pixels = {CHANNELS[c]: np.ascontiguousarray(layer[..., c], PRECISIONS[precision])
+        pixels = {CHANNELS[c]: np.ascontiguousarray(layer[..., c], DTYPES[precision])
                   for c in range(channels)}
         # uncompressed: model textures are noise-like, ZIP saved 20% at 16x the write time
         header = {"compression": OpenEXR.NO_COMPRESSION, "type": OpenEXR.scanlineimage}
@@ -239,4 +239,4 @@ def read_layers(folder: Path, files: list[str], channels: int, precision: str,
     shapes = {layer.shape for layer in layers}
     if len(shapes) != 1:
         raise FormatError(f"{folder}: texture layers {files} differ in size: {sorted(shapes)}")
-    return np.stack(layers).astype(PRECISIONS[precision], copy=False)
+    return np.stack(layers).astype(DTYPES[precision], copy=False)

@@ -26,11 +26,13 @@ from pathlib import Path
 
 import numpy as np
 
+from btfcl.compute.device import get_device
 from btfcl.core.atomic import OutputError, atomic_output
 from btfcl.core.btf import Btf
 from btfcl.core.directions import DirectionSet, named
 from btfcl.core.errors import BtfclError
 from btfcl.glsl.library import sampler_arrays, scene_library
+from btfcl.glsl.shader_cost import shader_cost
 from btfcl.models import fit_model, get_spec, open_btf_or_model
 from btfcl.output.model import (
     ModelOutput,
@@ -53,6 +55,7 @@ from btfcl.scene.output import (
     read_scene_summary,
 )
 from btfcl.scene.sources import scene_btf
+from btfcl.synth.render import check_size, synthesize
 
 
 @dataclass
@@ -141,8 +144,6 @@ class SceneBuild:
 
     @cached_property
     def device(self):
-        from btfcl.compute.device import get_device
-
         return get_device(self.device_spec)
 
     # -- planning --------------------------------------------------------------------------
@@ -161,8 +162,6 @@ class SceneBuild:
             views = lights = named(spec.directions)
             size = (spec.size, spec.size)
             digest = digest_of({"synthetic": spec.__dict__, "software": software_digest()})
-            from btfcl.synth.render import check_size
-
             try:
                 check_size(spec.size)
             except BtfclError as error:
@@ -243,14 +242,10 @@ class SceneBuild:
         start = time.perf_counter()
         spec = plan.material.source
         if isinstance(spec, Synthetic):
-            from btfcl.synth.render import synthesize
-
             btf = synthesize(spec.name, spec.size, plan.views, plan.lights, spec.seed,
                              self.device)
             self._timed(plan.material.name, "render", f"synthetic {spec.name}", start)
         else:
-            from btfcl.models import open_btf_or_model
-
             btf = open_btf_or_model(spec)
         return scene_btf(btf, restricted(plan.views, plan.view_indices), plan.view_indices,
                          restricted(plan.lights, plan.light_indices), plan.light_indices,
@@ -262,8 +257,6 @@ class SceneBuild:
                                       progress=self.progress and not quiet, **options))
 
     def _shader_operations(self, manifest: dict) -> int:
-        from btfcl.glsl.shader_cost import shader_cost
-
         key = f"{manifest['model']} {json.dumps(manifest['parameters'], sort_keys=True)}"
         if key not in self._operations:
             try:

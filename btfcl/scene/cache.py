@@ -18,6 +18,7 @@ from pathlib import Path
 
 from btfcl import __version__
 from btfcl.core.atomic import atomic_output
+from btfcl.core.resources import glsl_dir, kernel_dir
 
 _CHUNK = 8 * 2**20
 
@@ -31,8 +32,6 @@ def digest_of(value) -> str:
 @cache
 def software_digest() -> str:
     """btfcl's version and the digest of every source file, kernel and shader it runs."""
-    from btfcl.core.resources import glsl_dir, kernel_dir
-
     package = Path(__file__).resolve().parents[1]
     files = sorted(package.rglob("*.py")) + sorted(kernel_dir().glob("*")) \
         + sorted(glsl_dir().glob("*.glsl"))

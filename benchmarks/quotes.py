@@ -1,0 +1,173 @@
+"""The figures other pages quote from ``docs/benchmarks.md``, derived from its tables: each
+quote is a sentence between ``<!-- quote NAME -->`` and ``<!-- /quote -->`` in
+``docs/models.md`` or ``docs/stability.md``, rewritten from the page by ``make bench`` (and
+by ``python -m benchmarks.quotes`` on its own), so prose never restates a number by hand.
+A table a quote needs and the page lacks leaves that quote as it was, with a warning."""
+
+from __future__ import annotations
+
+import re
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+Table = list[dict[str, str]]
+QUOTE = re.compile(r"<!-- quote (?P<name>[\w-]+) -->.*?<!-- /quote -->", re.DOTALL)
+
+
+def _distinct(header: list[str]) -> list[str]:
+    """Column names with repeats numbered: "speed-up", "speed-up 2"."""
+    seen: dict[str, int] = {}
+    names = []
+    for name in header:
+        seen[name] = seen.get(name, 0) + 1
+        names.append(name if seen[name] == 1 else f"{name} {seen[name]}")
+    return names
+
+
+def tables(page: str) -> dict[str, Table]:
+    """The first table after each ``## heading`` of a markdown page, as rows of column ->
+    cell, by heading (a repeated column name gets its count: "speed-up 2")."""
+    found: dict[str, Table] = {}
+    for part in re.split(r"^## ", page, flags=re.MULTILINE)[1:]:
+        heading, _, body = part.partition("\n")
+        rows = [line for line in body.splitlines() if line.startswith("|")]
+        if len(rows) < 3:
+            continue
+        cells = [[c.strip() for c in row.strip("|").split("|")] for row in rows]
+        header = _distinct(cells[0])
+        found[heading.strip()] = [dict(zip(header, row, strict=False)) for row in cells[2:]
+                                  if not row[0].startswith("↳")]
+    return found
+
+
+def table(found: dict[str, Table], heading: str) -> Table:
+    """The table under the heading that starts with ``heading``; KeyError when none does."""
+    for name, rows in found.items():
+        if name.startswith(heading):
+            return rows
+    raise KeyError(heading)
+
+
+def row(rows: Table, column: str, value: str) -> dict[str, str]:
+    return next(r for r in rows if r[column] == value)
+
+
+def number(cell: str) -> float:
+    """The leading number of a cell ("1.58", "81.2%", "0.1086 / ...")."""
+    return float(re.match(r"[-+0-9.e]+", cell.strip()).group(0))
+
+
+def _fits(found: dict[str, Table]) -> str:
+    lobes = table(found, "LAF, SLAF and RF at the paper's settings")
+    linear = table(found, "PCA and LPCA at the paper's settings")
+    laf, slaf, rf = (row(lobes, "model", m) for m in ("LAF", "SLAF", "RF"))
+    pca, lpca = row(linear, "model", "PCA 16"), row(linear, "model", "LPCA 32 x 8")
+    return (f"LAF (2 lobes, 3 starts) fits in {number(laf['fit s']):.0f} s, SLAF in "
+            f"{number(slaf['fit s']):.0f} s and RF in {number(rf['fit s']):.0f} s (each "
+            "including the LAF fit it starts from; the paper, on 2003 hardware: \"several "
+            f"hours\"), peaking at {number(laf['peak GiB']):.1f}, "
+            f"{number(slaf['peak GiB']):.1f} and {number(rf['peak GiB']):.1f} GiB of memory; "
+            f"PCA 16 in {number(pca['fit s']):.0f} s and LPCA 32 x 8 in "
+            f"{number(lpca['fit s']):.0f} s (\"a few minutes\" and \"one to two hours\").")
+
+
+def _optimum(found: dict[str, Table]) -> str:
+    pca = table(found, "PCA against the optimum")
+    lpca = table(found, "LPCA against a float64 Lloyd")
+    worst = max(number(r["ratio"]) for r in pca)
+    lloyd = [number(r["btfcl / Lloyd"]) for r in lpca]
+    return (f"PCA's eps is within {100 * (worst - 1):.1f}% of the float64 SVD optimum on all "
+            f"{len(pca)} synthetic materials; LPCA's training error over the float64 "
+            f"reference of the same algorithm from the same seeding is {min(lloyd):.4f} to "
+            f"{max(lloyd):.4f}.")
+
+
+def _growth(found: dict[str, Table]) -> str:
+    growth = table(found, "Growth with the data")
+    lobes = table(found, "LAF, SLAF and RF at the paper's settings")
+    linear = table(found, "PCA and LPCA at the paper's settings")
+
+    def fit(sampling: str, texels: str, model: str) -> dict[str, str]:
+        return next(r for r in growth if (r["sampling"], r["texels"], r["model"])
+                    == (sampling, texels, model))
+
+    laf_256, pca_256 = row(lobes, "model", "LAF"), row(linear, "model", "PCA 16")
+    laf_ratio = number(laf_256["fit s"]) / number(fit("ubo2003", "128²", "LAF")["fit s"])
+    pca_ratio = number(pca_256["fit s"]) / number(fit("ubo2003", "128²", "PCA")["fit s"])
+    wide = {m: number(fit("ubo2014", "64²", m)["fit s"])
+            / number(fit("ubo2003", "64²", m)["fit s"]) for m in ("LAF", "PCA")}
+    peaks = [number(fit("ubo2003", size, "LAF")["peak GiB"]) for size in ("32²", "128²")]
+    return (f"from 128² to 256² texels LAF takes {laf_ratio:.1f} times as long and PCA "
+            f"{pca_ratio:.1f} times, for 4 times the texels. Peak memory is bounded by the "
+            f"tile size, not the material (LAF: {peaks[0]:.1f} GiB at 32², {peaks[1]:.1f} GiB "
+            f"at 128², {number(laf_256['peak GiB']):.1f} GiB at 256²). UBO2014's 151 x 151 "
+            "directions "
+            "(3.5 times UBO2003's samples) make a 64² LAF fit "
+            f"{wide['LAF']:.1f} times and a PCA fit {wide['PCA']:.1f} times as long.")
+
+
+def _scipy(found: dict[str, Table]) -> str:
+    rows = table(found, "Levenberg-Marquardt against scipy")
+    speed = [number(r["speed-up"]) for r in rows]                 # the fit pipeline's
+    converged = [number(r["speed-up 2"]) for r in rows]          # every start's
+    shares = {r["material"]: number(r["all starts share"]) for r in rows}
+    low, high = min(shares, key=shares.get), max(shares, key=shares.get)
+    return (f"btfcl's fit pipeline is {min(speed):.0f} to {max(speed):.0f} times faster per "
+            f"texel, and with every start run to convergence (scipy's protocol) "
+            f"{min(converged):.0f} to {max(converged):.0f} times. The two solvers reach the "
+            f"same or a lower cost than scipy's (within 1e-3) on {shares[low]:.0f}% to "
+            f"{shares[high]:.0f}% of the texels depending on the material ({low} lowest, "
+            f"{high} highest).")
+
+
+def _scales(found: dict[str, Table]) -> str:
+    rows = table(found, "Values over ten decades")
+    pca = [number(r["PCA / float64 SVD"]) for r in rows]
+    laf = max(abs(number(r["LAF / unscaled"]) - 1) for r in rows)
+    scales = [number(r["scale"]) for r in rows]
+    return (f"stone 32² texels multiplied by {min(scales):g} to {max(scales):g}): PCA's eps "
+            f"divided by the scale is {min(pca):.4f} to {max(pca):.4f} times the float64 SVD's "
+            f"at every scale; LAF's eps divided by the scale stays within {100 * laf:.2f}% of "
+            "the unscaled fit.")
+
+
+def _lobe_rounding(found: dict[str, Table]) -> str:
+    rows = table(found, "float32 lobe evaluation against float64")
+    medians = ", ".join(f"{r['median relative error']} at n = {r['exponent n']}"
+                        for r in rows)
+    largest = max(rows, key=lambda r: number(r["largest"]))
+    return (f"the median relative error of the kernel's lobe sums is {medians} (largest "
+            f"{largest['largest']}, at n = {largest['exponent n']}), following n 2^-24.")
+
+
+QUOTES: dict[str, Callable[[dict[str, Table]], str]] = {
+    "fits": _fits, "optimum": _optimum, "growth": _growth, "scipy": _scipy,
+    "scales": _scales, "lobe-rounding": _lobe_rounding}
+PAGES = ("models.md", "stability.md")
+
+
+def refresh(docs: Path, page: str = "benchmarks.md") -> list[str]:
+    """Rewrite the quotes of the pages in ``docs`` from ``docs/page``; returns warnings for
+    quotes whose tables the page lacks."""
+    found = tables((docs / page).read_text())
+    warnings = []
+
+    def quoted(match: re.Match) -> str:
+        name = match.group("name")
+        try:
+            text = QUOTES[name](found)
+        except (KeyError, StopIteration, ValueError, AttributeError) as error:
+            warnings.append(f"quote {name}: {page} lacks what it needs ({error!r}); kept")
+            return match.group(0)
+        return f"<!-- quote {name} -->{text}<!-- /quote -->"
+
+    for name in PAGES:
+        path = docs / name
+        path.write_text(QUOTE.sub(quoted, path.read_text()))
+    return warnings
+
+
+if __name__ == "__main__":
+    for line in refresh(Path(sys.argv[1]) if len(sys.argv) > 1 else Path("docs")):
+        print(line, file=sys.stderr)
