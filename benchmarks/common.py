@@ -14,6 +14,13 @@ from pathlib import Path
 from typing import NamedTuple
 
 from btfcl.compute.device import get_device
+from btfcl.models import get_spec
+
+
+def fit_flags(model: str, options: dict) -> list[str]:
+    """The ``btfcl fit`` flags that give ``model`` the ``options`` (flags from its spec)."""
+    flags = {option.name: option.flag for option in get_spec(model).options}
+    return [f"{flags[name]}={value}" for name, value in options.items()]
 
 
 def timed(function, *args, **kwargs):

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import run_measured, timed
+from benchmarks.common import fit_flags, run_measured, timed
 from btfcl.models import fit_model, lpca, lpca_reference, pca_reference
 from btfcl.synth.render import synthesize
 
@@ -27,11 +27,11 @@ def _fit_table(size: int) -> list[str]:
     with tempfile.TemporaryDirectory() as scratch:
         store = str(Path(scratch) / "stone.zarr")
         _, synth_s, _, _ = run_measured(["synth", "stone", "-o", store, "--size", str(size)])
-        for model, options in (("pca", ["--components", "16"]),
-                               ("lpca", ["--clusters", "32", "--components", "8"])):
+        for model, options in (("pca", {"components": 16}),
+                               ("lpca", {"clusters": 32, "components": 8})):
             output = str(Path(scratch) / model)
             text, seconds, _, peak = run_measured(["fit", store, "--model", model, "-o", output,
-                                                "--json", *options])
+                                                "--json", *fit_flags(model, options)])
             summary = json.loads(text)
             lines.append(
                 f"| {model.upper()} {'16' if model == 'pca' else '32 x 8'} | {seconds:.1f} | "

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
-from benchmarks.common import run_measured, timed
+from benchmarks.common import fit_flags, run_measured, timed
 from btfcl.cli.summary import format_lm
 from btfcl.compute.device import get_device
 from btfcl.compute.lm import LmOptions
@@ -40,7 +40,7 @@ def _fit_table(size: int) -> list[str]:
         for model in ("laf", "slaf", "rf"):
             output = str(Path(scratch) / model)
             text, seconds, _, peak = run_measured(["fit", store, "--model", model, "-o", output,
-                                                "--lobes", "2", "--json"])
+                                                *fit_flags(model, {"lobes": 2}), "--json"])
             summary = json.loads(text)
             lines.append(
                 f"| {model.upper()} | {seconds:.1f} | {GOALS[model]} | {peak:.2f} | "

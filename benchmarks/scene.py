@@ -8,7 +8,7 @@ import json
 import tempfile
 from pathlib import Path
 
-from benchmarks.common import run_measured
+from benchmarks.common import fit_flags, run_measured
 from btfcl.core.metrics import evaluate
 from btfcl.models import load_model
 from btfcl.scene.build import SceneBuild
@@ -46,8 +46,7 @@ def _everything(manifest: Path, chosen: dict, scratch: Path) -> tuple[float, int
         entry = chosen.get(material.name)
         model = entry["model"] if entry else material.model
         options = entry["parameters"] if entry else material.options
-        flags = [f"--{k.replace('_', '-')}={v}" for k, v in options.items()
-                 if k in ("lobes", "components", "clusters")]
+        flags = fit_flags(model, options)
         output = scratch / f"{material.name}-full"
         fit = run_measured(["fit", str(store), "--model", model, "-o", str(output), "--json",
                             *flags])

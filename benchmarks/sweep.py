@@ -12,13 +12,14 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import run_measured
+from benchmarks.common import fit_flags, run_measured
 from btfcl.glsl.host import RuntimeModel, standalone_context
 from btfcl.glsl.shader_cost import shader_cost
+from btfcl.models import specs
 from btfcl.output.model import read_manifest
 
 FRAME = (512, 512)
-MODELS = ("laf", "slaf", "rf", "pca", "lpca")
+MODELS = tuple(specs())              # the built-in five, cheapest to render first
 # the paper's settings (Tables 1 to 3): 2 lobes, 16 PCA components, LPCA 32 clusters x 8
 PAPER_SETTINGS = {"laf": "2 lobes", "slaf": "2 lobes", "rf": "2 lobes", "pca": "16",
                   "lpca": "32 x 8"}
@@ -29,17 +30,16 @@ VIEW = np.array([0.3, 0.2, 0.93])
 LIGHT = np.array([-0.4, 0.1, 0.9])
 
 
-def _settings(quick: bool) -> dict[str, list[tuple[str, list[str]]]]:
-    """Per model the (label, ``btfcl fit`` options) of each sweep point."""
+def _settings(quick: bool) -> dict[str, list[tuple[str, dict]]]:
+    """Per model the (label, options) of each sweep point."""
     lobes = (2,) if quick else (1, 2, 3)
     components = (4, 16) if quick else (4, 8, 16, 32)
     grid = ([(8, 4), (32, 8)] if quick
             else [(c, k) for c in (8, 16, 32, 64) for k in (4, 8, 16)])
-    by_lobes = [(f"{k} lobe{'s' * (k > 1)}", ["--lobes", str(k)]) for k in lobes]
+    by_lobes = [(f"{k} lobe{'s' * (k > 1)}", {"lobes": k}) for k in lobes]
     return {"laf": by_lobes, "slaf": by_lobes, "rf": by_lobes,
-            "pca": [(str(k), ["--components", str(k)]) for k in components],
-            "lpca": [(f"{c} x {k}", ["--clusters", str(c), "--components", str(k)])
-                     for c, k in grid]}
+            "pca": [(str(k), {"components": k}) for k in components],
+            "lpca": [(f"{c} x {k}", {"clusters": c, "components": k}) for c, k in grid]}
 
 
 @dataclass
@@ -67,10 +67,10 @@ class Point:
     cost: dict
 
 
-def _measure(store: str, material: str, model: str, setting: str, options: list[str],
+def _measure(store: str, material: str, model: str, setting: str, options: dict,
              output: Path, ctx, texels: int) -> Point:
     fit = run_measured(["fit", store, "--model", model, "-o", str(output), "--json",
-                        *options])
+                        *fit_flags(model, options)])
     summary = json.loads(fit.stdout)
     errors = json.loads(run_measured(["eval", str(output), store, "--json"]).stdout)
     cost = shader_cost(read_manifest(output))
@@ -255,8 +255,8 @@ def _size_sweep(sizes: list[int], wide_sizes: list[int]) -> list[str]:
              "for LAF and PCA, UBO2014 sampling (151 x 151). The 256² fits are in the tables "
              "above.", "",
              "| sampling | texels | model | fit s | peak GiB |", "|---|---|---|---|---|"]
-    options = {"laf": ["--lobes", "2"], "pca": ["--components", "16"],
-               "lpca": ["--clusters", "32", "--components", "8"]}
+    options = {"laf": {"lobes": 2}, "pca": {"components": 16},
+               "lpca": {"clusters": 32, "components": 8}}
     growth: dict[str, list[tuple[int, float]]] = {m: [] for m in options}
     with tempfile.TemporaryDirectory() as scratch:
         for directions, chosen in (("ubo2003", sizes), ("ubo2014", wide_sizes)):
@@ -269,7 +269,7 @@ def _size_sweep(sizes: list[int], wide_sizes: list[int]) -> list[str]:
                         continue
                     fit = run_measured(["fit", store, "--model", model, "-o",
                                         str(Path(scratch) / f"{model}-{directions}-{size}"),
-                                        *extra])
+                                        *fit_flags(model, extra)])
                     lines.append(f"| {directions} | {size}² | {model.upper()} | "
                                  f"{fit.seconds:.1f} | {fit.peak_gib:.2f} |")
                     if directions == "ubo2003":

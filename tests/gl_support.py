@@ -24,6 +24,15 @@ def glslang() -> str:
     return found
 
 
+def shader_tools() -> None:
+    """Skips (fails in CI) unless the shader-cost tools are installed."""
+    missing = [t for t in ("glslangValidator", "spirv-opt", "spirv-dis") if not shutil.which(t)]
+    if missing:
+        if IN_CI:
+            pytest.fail(f"{', '.join(missing)} missing in CI (.ci/run installs glslang-tools)")
+        pytest.skip(f"{', '.join(missing)} not installed (Debian: glslang-tools spirv-tools)")
+
+
 def check_compiles(source: str, target: str, folder: Path) -> None:
     """Assert that a fragment shader compiles for ``target`` (SPIR-V for vk450)."""
     validator = glslang()

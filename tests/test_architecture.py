@@ -54,6 +54,14 @@ def test_every_module_belongs_to_a_layer():
     assert {layer(m) for m in import_graph()} <= set(LAYERS)
 
 
+def test_imports_are_absolute():
+    """Relative imports would escape the graph above."""
+    relative = [f"{path.relative_to(PACKAGE.parent)}:{node.lineno}"
+                for path in PACKAGE.rglob("*.py") for node in ast.walk(ast.parse(path.read_text()))
+                if isinstance(node, ast.ImportFrom) and node.level > 0]
+    assert relative == []
+
+
 def test_imports_point_down_the_layers():
     upward = [f"{module} ({layer(module)}) imports {target} ({layer(target)})"
               for module, targets in import_graph().items() for target in targets

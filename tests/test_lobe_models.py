@@ -139,6 +139,16 @@ def test_nonnegative_pair_is_the_constrained_least_squares_solution(rng):
         assert np.linalg.norm(a[i] @ x[i] - b[i]) <= best[i][0] + 1e-9
 
 
+def test_the_status_map_is_a_map_whatever_is_logged(material):
+    """Each texel's LM status (uint8, H x W), also when the fit writes log lines."""
+    lines = []
+    output = fit_model("laf", material, lobes=1, starts=1, iterations=5, log=lines.append)
+    status = output.maps["lm_status"]
+    assert status.dtype == np.uint8 and status.shape == (material.height, material.width)
+    assert set(np.unique(status)) <= {1, 2, 3, 4} and len(lines) == 1
+    assert lines[0].startswith("laf 1 lobe: eps avg ") and "LM problems: " in lines[0]
+
+
 def test_bad_parameters_are_refused(material):
     with pytest.raises(BtfclError, match="lobes: expected an integer from 1 to 4, got 5"):
         fit_model("laf", material, lobes=5)

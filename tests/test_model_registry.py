@@ -10,12 +10,13 @@ import re
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from gl_support import check_compiles, context
+from gl_support import check_compiles, context, shader_tools
 
 from btfcl.cli import main
 from btfcl.core.btf import Tile
 from btfcl.core.metrics import error_sums
 from btfcl.core.precision import DTYPES, KINDS, as_stored
+from btfcl.glsl.shader_cost import shader_cost
 from btfcl.glsl.source import TARGETS, fragment_source
 from btfcl.io import save_btf
 from btfcl.models import fit_model, load_model, registry
@@ -178,6 +179,9 @@ def test_the_glsl_host_compiles_and_renders_it(toy, material, tmp_path):
     manifest = read_manifest(tmp_path / "toy")
     for target in TARGETS:
         check_compiles(fragment_source(manifest, target), target, tmp_path)
+    shader_tools()
+    cost = shader_cost(manifest)                 # one colour fetch a fragment, light or not
+    assert cost.tex(1) == 1 and cost.tex(2) <= 2 and cost.alu(1) > 0
     runtime = RuntimeModel(context(), tmp_path / "toy")
     view, light = np.array([0.3, -0.2, 0.93]), np.array([-0.5, 0.1, 0.86])
     got = runtime.render(view / np.linalg.norm(view), light / np.linalg.norm(light))

@@ -224,3 +224,13 @@ def test_manifest_file_names_must_stay_inside_the_folder(tmp_path, monkeypatch):
     manifest = set_manifest(folder, lambda m: m["textures"]["t"].update(files=[[listed[0], 3]]))
     with pytest.raises(FormatError, match=rf"^{where}: file name 3 is not a string"):
         read_textures(folder, manifest)
+
+
+@pytest.mark.parametrize("name", ["h.npz", "h.zarr", "h"])
+def test_half_storage_refuses_values_beyond_the_half_range(rng, tmp_path, name):
+    btf = random_btf(rng)
+    data = btf.to_array()
+    data[0, 0, 0, 0, 0] = 1e5                     # a half float holds at most 65504
+    with pytest.raises(BtfclError, match=r"values up to 100000 exceed the half-float range"):
+        save_btf(Btf.from_array(data, btf.views, btf.lights), tmp_path / name, half=True)
+    assert list(tmp_path.iterdir()) == []

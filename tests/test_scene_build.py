@@ -19,7 +19,7 @@ from btfcl.output.model import read_manifest
 from btfcl.scene import build as build_module
 from btfcl.scene.build import SceneBuild
 from btfcl.scene.manifest import SceneError, read_scene
-from btfcl.scene.output import load_scene
+from btfcl.scene.runtime import load_scene
 from btfcl.synth.render import synthesize
 
 SCENE = """\

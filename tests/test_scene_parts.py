@@ -158,3 +158,12 @@ def test_the_library_keeps_only_what_the_models_reach():
     assert "btf_lpca(" not in both and both.count("ivec2 btf_texel(") == 1
     code = [line for line in both.splitlines() if not line.lstrip().startswith("//")]
     assert not any(line.startswith(("uniform", "layout", "in ", "out ")) for line in code)
+
+
+def test_snippet_lists_merge_in_an_order_every_model_keeps(tmp_path):
+    from btfcl.glsl.library import _include_order
+
+    t, d, a, b = (tmp_path / name for name in ("t", "d", "a", "b"))
+    assert _include_order([[t, a], [t, d, a, b]]) == [t, d, a, b]
+    with pytest.raises(BtfclError, match="contradicting"):
+        _include_order([[t, a, d], [t, d, a]])

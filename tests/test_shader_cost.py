@@ -3,27 +3,17 @@ structure of the GLSL runtime."""
 
 import itertools
 import math
-import os
 import shutil
 
 import numpy as np
 import pytest
 from conftest import random_btf
+from gl_support import shader_tools
 
 from btfcl.core.errors import BtfclError
 from btfcl.glsl.shader_cost import count_operations, shader_cost
 from btfcl.models import fit_model
 from btfcl.output.model import read_manifest, write_model
-
-IN_CI = os.environ.get("CI") == "true"
-
-
-def _tools():
-    missing = [t for t in ("glslangValidator", "spirv-opt", "spirv-dis") if not shutil.which(t)]
-    if missing:
-        if IN_CI:
-            pytest.fail(f"{', '.join(missing)} missing in CI (.ci/run installs glslang-tools)")
-        pytest.skip(f"{', '.join(missing)} not installed (Debian: glslang-tools spirv-tools)")
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +46,7 @@ def test_count_operations_sorts_opcodes():
 
 
 def test_lafortune_cost_is_linear_in_lobes(manifests):
-    _tools()
+    shader_tools()
     costs = [shader_cost(manifests[f"laf{k}"]) for k in (1, 2, 3)]
     for k, cost in zip((1, 2, 3), costs, strict=True):
         # albedo slots rho_d, rho_s and one slot per lobe, fetched for every light
@@ -67,7 +57,7 @@ def test_lafortune_cost_is_linear_in_lobes(manifests):
 
 @pytest.mark.parametrize("components", [4, 8])
 def test_pca_fetches_follow_the_runtime(manifests, components):
-    _tools()
+    shader_tools()
     cost = shader_cost(manifests[f"pca{components}"])
     quads = math.ceil(components / 4)
     # 2 directions x (lookup cell + 3 triangle entries); per view vertex: the mean, 3 light
@@ -77,7 +67,7 @@ def test_pca_fetches_follow_the_runtime(manifests, components):
 
 
 def test_lpca_fetches_follow_the_runtime(manifests):
-    _tools()
+    shader_tools()
     cost = shader_cost(manifests["lpca4"])
     # direction lookups, the cluster index, one weight slot, 9 (view, light) bases per
     # component and for the mean

@@ -11,6 +11,7 @@ from pathlib import Path
 import click
 
 from btfcl.core.errors import BtfclError
+from btfcl.core.precision import CHOOSABLE
 from btfcl.synth.materials import material_names
 
 
@@ -199,7 +200,8 @@ def model_options() -> list[click.Option]:
         low = min(o.low for _, o in owners)
         high = max(o.high for _, o in owners)
         bounds = {"min": low, "max": None if high == float("inf") else high}
-        kind = click.IntRange(**bounds) if first.kind is int else click.FloatRange(**bounds)
+        integers = all(o.kind is int for _, o in owners)     # a float for any: a float
+        kind = click.IntRange(**bounds) if integers else click.FloatRange(**bounds)
         meanings: dict[tuple, list[str]] = {}       # models that agree share a clause
         for model, o in owners:
             meanings.setdefault((o.help, o.default), []).append(model)
@@ -228,20 +230,26 @@ class _ModelChoice(click.Choice):
 
 
 class _FitCommand(click.Command):
-    """``btfcl fit``, with an option for every registered model's options."""
+    """``btfcl fit``, with an option for every registered model's options and the models
+    named in ``--model``'s help."""
 
     def get_params(self, ctx: click.Context) -> list[click.Parameter]:
+        from btfcl.models import specs
+
         params = super().get_params(ctx)
+        model = next(p for p in params if p.name == "model_name")
+        model.help = "Model to fit: " + ", ".join(f"{name} ({spec.title})"
+                                                  for name, spec in specs().items()) + "."
         return params[:-1] + model_options() + params[-1:]     # --help stays last
 
 
 @main.command(cls=_FitCommand)
 @click.argument("source", type=click.Path(exists=True, path_type=Path))
 @click.option("--model", "model_name", required=True, type=_ModelChoice(),
-              help="Model to fit (laf, slaf, rf: lobe models; pca, lpca: linear models).")
+              help="Model to fit.")
 @click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
               help="Output folder (textures as EXR and manifest.json).")
-@click.option("--precision", type=click.Choice(["auto", "half", "float"]), default="auto",
+@click.option("--precision", type=click.Choice(CHOOSABLE), default="auto",
               show_default=True,
               help="Texture precision; auto: half floats unless they add over 1% to eps.")
 @click.option("--tile", default=None, metavar="ROWSxCOLS", help="Texel tile size.")
@@ -390,6 +398,3 @@ def build(ctx: click.Context, manifest: Path, output: Path, cache_dir: Path | No
     summary = builder.run()
     click.echo(json.dumps(summary, indent=2) if as_json else format_summary(summary))
 
-
-if __name__ == "__main__":
-    main()

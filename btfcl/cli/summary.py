@@ -103,7 +103,7 @@ def format_model(manifest: dict) -> str:
         lines.append(f"fit eps     avg {fit['eps_avg']:.5g}, min {fit['eps_min']:.5g}, max "
                      f"{fit['eps_max']:.5g} (RMSE {fit['rmse']:.4g}, {fit['precision']} "
                      "textures)")
-        if "status" in fit:
+        if "iterations_run" in fit:
             lines.append(f"iterations  {fit['iterations_run']} ({fit['status']})")
         if "lm" in fit:
             lines.append(format_lm(fit["lm"]))

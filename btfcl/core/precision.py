@@ -30,6 +30,19 @@ def stored(values: np.ndarray, precision: str) -> np.ndarray:
     return np.asarray(values).astype(DTYPES[precision])
 
 
+def data_values(values: np.ndarray, half: bool, where: str) -> np.ndarray:
+    """BTF data as a file stores it: float32, or with ``half`` float16; BtfclError naming
+    ``where`` when a finite value exceeds the half-float range (it would become infinite;
+    NaN and infinite values pass as they are)."""
+    values = np.asarray(values)
+    if half:
+        finite = np.abs(values[np.isfinite(values)])
+        if finite.size and finite.max() > HALF_MAX:
+            raise BtfclError(f"{where}: values up to {finite.max():.6g} exceed the half-float "
+                             f"range ({HALF_MAX:g}); store float32 (without --half)")
+    return values.astype(np.float16 if half else np.float32, copy=False)
+
+
 def as_stored(values: np.ndarray, precision: str,
               dtype: type[np.floating] = np.float64) -> np.ndarray:
     """``values`` rounded to ``precision`` (half or float) and back to ``dtype``: what a
@@ -53,8 +66,3 @@ def choose_precision(requested: str, eps: dict[str, float], fits_half: bool) -> 
     within = eps["half"] <= (1 + HALF_TOLERANCE) * eps["float"] + 1e-12
     return "half" if fits_half and within else "float"
 
-
-def gl_dtype(precision: str) -> str:
-    """The moderngl data type of a texture of ``precision`` ("f2", "f4", "u4")."""
-    dtype = np.dtype(DTYPES[precision])
-    return f"{dtype.kind}{dtype.itemsize}"

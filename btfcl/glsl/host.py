@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from btfcl.core.errors import BtfclError
-from btfcl.core.precision import gl_dtype
+from btfcl.core.precision import DTYPES
 from btfcl.glsl.source import fragment_source, samplers, scalar_values
 from btfcl.output.model import read_manifest, read_textures
 
@@ -31,6 +31,12 @@ def standalone_context():
             f"no headless OpenGL 3.3 context ({error}); install Mesa's EGL "
             "(Debian: libegl1 libgl1-mesa-dri)"
         ) from None
+
+
+def _gl_dtype(precision: str) -> str:
+    """moderngl's data type of a texture of ``precision`` ("f2", "f4", "u4")."""
+    dtype = np.dtype(DTYPES[precision])
+    return f"{dtype.kind}{dtype.itemsize}"
 
 
 def _set_directions(program, view, light) -> None:
@@ -59,8 +65,8 @@ class RuntimeModel:
             uploaded = []
             for array in texture.arrays:
                 layers, rows, cols, channels = array.shape
-                dtype = gl_dtype(texture.precision)
-                if sampler.glsl_type == "usampler2D":
+                dtype = _gl_dtype(texture.precision)
+                if not sampler.glsl_type.endswith("Array"):        # a plain 2D texture
                     gl_texture = ctx.texture((cols, rows), channels, array[0].tobytes(),
                                              dtype=dtype)
                 else:

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from itertools import pairwise
+from pathlib import Path
 
 from btfcl.core.errors import BtfclError
 from btfcl.glsl.source import texture_arrays
@@ -66,6 +68,26 @@ def reachable(entries: set[str], functions: dict[str, str]) -> set[str]:
     return seen
 
 
+def _include_order(lists: list[list[Path]]) -> list[Path]:
+    """One include order of the snippet files of several models that keeps every model's
+    order (each file after those its model lists before it), first appearance breaking
+    ties; BtfclError when the models' orders contradict each other."""
+    files = list(dict.fromkeys(path for paths in lists for path in paths))
+    before = {path: set() for path in files}
+    for paths in lists:
+        for earlier, later in pairwise(paths):
+            before[later].add(earlier)
+    order: list[Path] = []
+    while len(order) < len(files):
+        ready = [p for p in files if p not in order and before[p] <= set(order)]
+        if not ready:
+            raise BtfclError("runtime_glsl: the models' snippet lists order "
+                             f"{', '.join(p.name for p in files if p not in order)} in "
+                             "contradicting ways")
+        order.append(ready[0])
+    return order
+
+
 def sampler_arrays(manifests: list[dict]) -> dict[str, int]:
     """Per sampler-array macro of the materials' models (``BTF_PCA_ARRAYS``, say) the most
     texture arrays any material needs."""
@@ -83,7 +105,7 @@ def scene_library(models: set[str], arrays: dict[str, int] | None = None,
     """The GLSL include for a scene whose materials use ``models``; ``arrays``: per
     sampler-array macro the most texture arrays a material needs (1 where not given)."""
     sides = [get_spec(model).glsl for model in sorted(models)]
-    files = list(dict.fromkeys(path for side in sides for path in side.snippet_paths()))
+    files = _include_order([side.snippet_paths() for side in sides])
     parsed = {path: segments(path.read_text()) for path in files}
     # each function's code without comments, where calls are looked for
     functions = {s.name: "\n".join(line.split("//")[0] for line in s.lines

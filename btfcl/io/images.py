@@ -12,6 +12,7 @@ from PIL import Image, UnidentifiedImageError
 
 from btfcl.core.colorspace import SRGB8_TO_LINEAR, srgb_to_linear
 from btfcl.core.errors import FormatError
+from btfcl.core.precision import data_values
 from btfcl.io.radiance import decode_hdr
 
 LDR_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
@@ -61,7 +62,7 @@ def read_exr(path: str | Path, name: str | None = None) -> np.ndarray:
 
 def write_exr(path: str | Path, rgb: np.ndarray, half: bool = False) -> None:
     """Write an (H, W, 3) array as an RGB OpenEXR file (ZIP compression)."""
-    rgb = np.ascontiguousarray(rgb, dtype=np.float16 if half else np.float32)
+    rgb = np.ascontiguousarray(data_values(rgb, half, str(path)))
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
     channels = {c: np.ascontiguousarray(rgb[..., i]) for i, c in enumerate("RGB")}
     OpenEXR.File(header, channels).write(str(path))

@@ -16,6 +16,7 @@ from btfcl.core.atomic import atomic_output
 from btfcl.core.btf import Btf
 from btfcl.core.directions import DirectionSet, identify
 from btfcl.core.errors import DAMAGED_FILE_ERRORS, DirectionError, FormatError
+from btfcl.core.precision import data_values
 
 
 def _directions(archive, key: str, path: Path) -> DirectionSet:
@@ -77,7 +78,7 @@ def write_npz(btf: Btf, path: str | Path, half: bool = False) -> None:
     with atomic_output(path) as temporary, open(temporary, "wb") as handle:
         np.savez(
             handle,
-            data=btf.to_array().astype(np.float16 if half else np.float32, copy=False),
+            data=data_values(btf.to_array(), half, str(path)),
             views=np.stack([btf.views.theta_deg, btf.views.phi_deg], axis=1),
             lights=np.stack([btf.lights.theta_deg, btf.lights.phi_deg], axis=1),
             value_scale=np.float64(btf.value_scale),

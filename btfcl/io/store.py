@@ -20,6 +20,7 @@ from btfcl.core.atomic import Accepts, atomic_output, read_json_object, register
 from btfcl.core.btf import ArraySource, Btf
 from btfcl.core.directions import DirectionSet
 from btfcl.core.errors import BtfclError, FormatError
+from btfcl.core.precision import data_values
 
 STORE_FORMAT = "btfcl-store"
 STORE_VERSION = 1
@@ -150,11 +151,13 @@ class StoreWriter:
 
     def write_view(self, view: int, slab: np.ndarray) -> None:
         """Store all lights of one view: ``slab`` of shape (L, H, W, 3)."""
-        self.data[view] = slab
+        self.data[view] = data_values(slab, self._dtype == "float16", f"{self.path} view {view}")
 
     def write_tile(self, rows: slice, cols: slice, tile: np.ndarray) -> None:
         """Store all samples of a texel rectangle: ``tile`` of shape (V, L, h, w, 3)."""
-        self.data[:, :, rows, cols, :] = tile
+        where = f"{self.path} texels rows {rows.start}..{rows.stop - 1}, cols {cols.start}.."
+        self.data[:, :, rows, cols, :] = data_values(tile, self._dtype == "float16",
+                                                     f"{where}{cols.stop - 1}")
 
     @property
     def tile_shape(self) -> tuple[int, int]:

@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from btfcl.core.btf import Btf
+from btfcl.core.errors import BtfclError, FormatError
 from btfcl.io import describe_format, open_btf
 from btfcl.models.decoder import FittedModel
 from btfcl.models.driver import fit_model
@@ -19,7 +20,10 @@ def load_model(path: str | Path) -> FittedModel:
     """Read a fitted model's output folder into its reference decoder."""
     path = Path(path)
     manifest = read_manifest(path)
-    spec = get_spec(manifest["model"])
+    try:
+        spec = get_spec(manifest["model"])
+    except BtfclError as error:
+        raise FormatError(f"{path}: {error}") from None
     return spec.decoder(path, manifest, read_textures(path, manifest))
 
 

@@ -21,8 +21,6 @@ class FittedModel(ABC):
     Values come back in float64, decoded from the exported (quantized) textures.
     """
 
-    name: str
-
     def __init__(self, path: Path, manifest: dict, textures: dict[str, TextureSet]):
         self.path = path
         self.manifest = manifest
@@ -85,7 +83,8 @@ class FittedModel(ABC):
         """The model at its measured directions, as a lazily decoded BTF."""
         return Btf(ModelSource(self), self.views, self.lights,
                    value_scale=float(self.manifest.get("value_scale", 1.0)),
-                   provenance={"format": "model", "model": self.name, "path": str(self.path)})
+                   provenance={"format": "model", "model": self.manifest["model"],
+                               "path": str(self.path)})
 
 
 def _stored_lookup(textures: dict[str, TextureSet],

@@ -71,7 +71,8 @@ def fit_model(model: str, btf: Btf, precision: str = "auto",
               tile_shape: tuple[int, int] | None = None, device: Device | None = None,
               progress: bool = False, log: Callable[[str], None] | None = None,
               **options) -> ModelOutput:
-    """Fit ``model`` (a registered name: laf, slaf, rf, pca, lpca) to ``btf``.
+    """Fit ``model`` (a registered model's name, :func:`btfcl.models.registry.specs`) to
+    ``btf``.
 
     Parameters
     ----------
@@ -90,8 +91,8 @@ def fit_model(model: str, btf: Btf, precision: str = "auto",
     options = spec.check_options(options)
     check_precision(precision)
     spec.check(options, btf.shape)
-    run = FitRun(btf, tile_shape or btf.default_tile_shape(spec.fitter.tile_bytes), device,
-                 progress, log)
+    run = FitRun(spec.name, btf, tile_shape or btf.default_tile_shape(spec.fitter.tile_bytes),
+                 device, progress, log)
     fitter = spec.fitter(run, options)
     fitter.prepare()
     nv, nl, height, width, _ = btf.shape

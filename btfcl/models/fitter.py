@@ -45,12 +45,12 @@ class Timer:
 
 
 class FitRun:
-    """What one fit shares with its fitter: the data, the tile shape, the OpenCL device
-    (opened when first used), the phase timer, progress bars and the log."""
+    """What one fit shares with its fitter: the model's name, the data, the tile shape, the
+    OpenCL device (opened when first used), the phase timer, progress bars and the log."""
 
-    def __init__(self, btf: Btf, tile_shape: tuple[int, int], device: Device | None,
-                 progress: bool, log: Callable[[str], None] | None):
-        self.btf, self.tile_shape = btf, tile_shape
+    def __init__(self, model: str, btf: Btf, tile_shape: tuple[int, int],
+                 device: Device | None, progress: bool, log: Callable[[str], None] | None):
+        self.model, self.btf, self.tile_shape = model, btf, tile_shape
         self._device = device
         self.timer = Timer()
         self.progress = progress

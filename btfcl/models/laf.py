@@ -137,6 +137,7 @@ class LafSolver:
             albedo = np.broadcast_to(r[..., 1].T, (nv, 3, n))
             errors[kind] = self.kernels.errors(planar, lobes, diffuse, albedo, self.lights)
         return LafSolution(result.theta, result.linear[:, 0], scale, rounded, result, errors)
+
     @classmethod
     def for_options(cls, btf: Btf, options: dict, device: Device) -> LafSolver:
         """The solver of a lobe model's checked options (lobes, starts, iterations)."""
@@ -160,20 +161,20 @@ class LafFitter(LobeFitter):
             lm=[laf.lm.select(slice(0, texels))], status=laf.lm.status)
 
 
+def laf_terms(model: LobeDecoder, rows: slice, cols: slice, view: np.ndarray) -> tuple:
+    """LAF's (D, A, lobes on l) at the unit ``view`` from a LAF or SLAF output's ``albedo``
+    and ``lobes`` textures."""
+    lobes = model.lobe_slots(0, rows, cols)                              # (h, w, K, 4)
+    on_light = per_view_lobes(lobes.reshape(*lobes.shape[:2], -1), view)
+    return (model.slot("albedo", 0, rows, cols), model.slot("albedo", 1, rows, cols),
+            on_light.reshape(lobes.shape))
+
+
 class LafModel(LobeDecoder):
     """Reference decoder of a LAF output; analytic in both directions."""
 
-    name = "laf"
-
-    def terms(self, rows: slice, cols: slice, view: np.ndarray) -> tuple:
-        """(D, A, lobes on l) at the unit ``view``."""
-        lobes = self.lobe_slots(0, rows, cols)                          # (h, w, K, 4)
-        on_light = per_view_lobes(lobes.reshape(*lobes.shape[:2], -1), view)
-        return (self.slot("albedo", 0, rows, cols), self.slot("albedo", 1, rows, cols),
-                on_light.reshape(lobes.shape))
-
     def view_terms(self, rows: slice, cols: slice, v: int) -> tuple:
-        return self.terms(rows, cols, self.views.vectors[v])
+        return laf_terms(self, rows, cols, self.views.vectors[v])
 
     def render(self, view, light, rows: slice | None = None,
                cols: slice | None = None) -> np.ndarray:
@@ -183,7 +184,7 @@ class LafModel(LobeDecoder):
         light = np.asarray(light, dtype=np.float64)
         if light[2] <= 0:
             return np.zeros((rows.stop - rows.start, cols.stop - cols.start, 3))
-        terms = self.terms(rows, cols, np.asarray(view, np.float64))
+        terms = laf_terms(self, rows, cols, np.asarray(view, np.float64))
         return self._values(terms, light[None])[0]
 
 

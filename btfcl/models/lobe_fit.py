@@ -17,7 +17,7 @@ from btfcl.core.btf import Tile
 from btfcl.core.colorspace import LUMINANCE_WEIGHTS
 from btfcl.core.directions import DirectionSet
 from btfcl.core.errors import BtfclError
-from btfcl.core.precision import DTYPES, KINDS, as_stored
+from btfcl.core.precision import KINDS, as_stored, stored
 from btfcl.models.fitter import FIT_TILE_BYTES, FitRun, ModelFitter, TileErrors, planar_tile
 from btfcl.models.lobes import EXPONENT_MAX, lobe_defines
 from btfcl.output.model import TextureSet
@@ -37,7 +37,8 @@ def lobe_solver(program: str, lobes: int, group: int, groups: int,
 
 
 def luminance(planar: np.ndarray) -> np.ndarray:
-    """Y of a planar tile (V, L, 3, n): shape (V, L, n), float32."""
+    """Y of a planar tile (V, L, 3, n), RGB on axis 2 (``btfcl.core.colorspace.luminance``
+    takes RGB last): shape (V, L, n), float32."""
     return np.einsum("vlcn,c->vln", planar, LUMINANCE_WEIGHTS.astype(np.float32))
 
 
@@ -214,8 +215,9 @@ class LobeFitter(ModelFitter):
                         for k, s in specs.items()}
         for texture, layout in self.layouts.items():
             if layout.arrays > 1:
-                raise BtfclError(f"the {texture} texture needs {layout.arrays} texture arrays; "
-                                 "the lobe runtime reads one; fit a lower resolution")
+                raise BtfclError(f"{run.model}: the {texture} texture needs {layout.arrays} "
+                                 "texture arrays; the lobe runtime reads one; fit a lower "
+                                 "resolution")
         self.arrays = {kind: {k: layout.allocate("float") for k, layout in self.layouts.items()}
                        for kind in KINDS}
         self.status = np.zeros((height, width), np.uint8)
@@ -257,7 +259,7 @@ class LobeFitter(ModelFitter):
             kind = precision if spec.colour else "float"
             textures[texture] = TextureSet(
                 self.layouts[texture], kind,
-                [a.astype(DTYPES[kind]) for a in self.arrays[precision][texture]], spec.content)
+                [stored(a, kind) for a in self.arrays[precision][texture]], spec.content)
         return textures
 
     def summary(self) -> dict:

@@ -35,7 +35,7 @@ from btfcl.compute.gemm import Gemm, Operand
 from btfcl.core.btf import Tile
 from btfcl.core.errors import BtfclError
 from btfcl.core.metrics import error_sums
-from btfcl.core.precision import DTYPES, as_stored
+from btfcl.core.precision import KINDS, as_stored, stored
 from btfcl.models.decoder import FittedModel
 from btfcl.models.fitter import FitRun, ModelFitter, TileErrors
 from btfcl.models.spec import LIGHTS, SIZE, VIEWS, GlslSide, ModelSpec, Option, Texture, parameter
@@ -354,7 +354,7 @@ class LpcaFitter(ModelFitter):
         self.means, self.bases = means + self.centre, bases
         # the model as each precision stores it, for the errors
         self.stored = {kind: (as_stored(self.means, kind, np.float32),
-                              as_stored(bases, kind, np.float32)) for kind in ("float", "half")}
+                              as_stored(bases, kind, np.float32)) for kind in KINDS}
 
     def fit_tile(self, tile: Tile) -> TileErrors:
         nv, nl = self.run.btf.shape[:2]
@@ -392,7 +392,7 @@ class LpcaFitter(ModelFitter):
             "clusters": TextureSet(self.layouts["clusters"], "uint", self.ids,
                                    "cluster id of each texel"),
             "weights": TextureSet(self.layouts["weights"], precision,
-                                  [a.astype(DTYPES[precision]) for a in self.weights],
+                                  [stored(a, precision) for a in self.weights],
                                   "slot q: weights w_{4q..4q+3} of each texel"),
             "bases": TextureSet(table, precision,
                                 [table.pack(values.reshape(-1, 3), precision)],
@@ -416,8 +416,6 @@ class LpcaFitter(ModelFitter):
 
 class LpcaModel(FittedModel):
     """Reference decoder of a local-PCA output."""
-
-    name = "lpca"
 
     def __init__(self, *args):
         super().__init__(*args)

@@ -25,7 +25,7 @@ import pyopencl as cl
 from btfcl.compute.gemm import Gemm
 from btfcl.core.btf import Tile
 from btfcl.core.errors import BtfclError
-from btfcl.core.precision import DTYPES, KINDS
+from btfcl.core.precision import KINDS, stored
 from btfcl.models.decoder import FittedModel
 from btfcl.models.fitter import FitRun, ModelFitter, TileErrors, planar_images, planar_tile
 from btfcl.models.spec import LIGHTS, SIZE, GlslSide, ModelSpec, Option, Texture, parameter
@@ -158,7 +158,7 @@ class PcaFitter(ModelFitter):
         weights[:, :, :self.components] = self.basis
         return {
             "eigen": TextureSet(self.slots, precision,
-                                [a.astype(DTYPES[precision]) for a in self.eigen],
+                                [stored(a, precision) for a in self.eigen],
                                 "slot v*(C+1): mean image of view v; v*(C+1)+c: Eigen-Texture c"),
             "weights": TextureSet(table, "float", [table.pack(weights.reshape(-1, 4), "float")],
                                   "entry (v*L+l)*ceil(C/4)+q: alpha_{4q..4q+3}(v, l)"),
@@ -170,8 +170,6 @@ class PcaFitter(ModelFitter):
 
 class PcaModel(FittedModel):
     """Reference decoder of a per-view PCA output."""
-
-    name = "pca"
 
     def __init__(self, *args):
         super().__init__(*args)

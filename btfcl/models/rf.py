@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from btfcl.core.colorspace import LUMINANCE_WEIGHTS
+from btfcl.core.colorspace import luminance as luminance_of
 from btfcl.core.precision import KINDS
 from btfcl.models.laf import LafSolver
 from btfcl.models.lobe_fit import LobeFitter, TextureSpec, TileFit, colour_candidates, luminance
@@ -51,7 +51,7 @@ class RfFitter(LobeFitter):
         rho_d = laf.rho["float"][..., 0]                                        # (n, 3)
         y = (luminance(planar) / laf.scale).transpose(1, 0, 2).reshape(nl, nv * n)  # (L, V n)
         start = per_view_lobes(laf.theta, self.laf.views).reshape(nv * n, 4 * k)
-        held = np.tile((rho_d @ LUMINANCE_WEIGHTS / laf.scale).astype(np.float32), nv)
+        held = np.tile((luminance_of(rho_d) / laf.scale).astype(np.float32), nv)
         result = self.solver.solve(y, self.laf.lights, held, start, self.laf.options)
         lobes = exponent_form(result.theta.reshape(nv, n, 4 * k)).transpose(0, 2, 1)
         moments = self.laf.kernels.moments(planar, lobes, self.laf.lights)     # (V, 9, n)
@@ -82,8 +82,6 @@ class RfFitter(LobeFitter):
 
 class RfModel(LobeDecoder):
     """Reference decoder of an RF output, blended over the measured views."""
-
-    name = "rf"
 
     def view_terms(self, rows: slice, cols: slice, v: int) -> tuple:
         return (self.slot("albedo", 0, rows, cols), self.slot("albedo", 1 + v, rows, cols),

@@ -17,9 +17,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from btfcl.core.colorspace import LUMINANCE_WEIGHTS
+from btfcl.core.colorspace import luminance as luminance_of
 from btfcl.core.precision import KINDS
-from btfcl.models.laf import LafModel, LafSolver, lobe_textures
+from btfcl.models.laf import LafSolver, laf_terms, lobe_textures
 from btfcl.models.laf import storage as laf_storage
 from btfcl.models.lobe_fit import (
     LobeFitter,
@@ -69,7 +69,7 @@ class SlafFitter(LobeFitter):
         numerator = d * m.transpose(1, 0, 2, 3)[..., 0] + s * m.transpose(1, 0, 2, 3)[..., 1]
         scale = np.maximum(np.divide(numerator, denominator, out=np.zeros_like(numerator),
                                      where=denominator > 0), 0)                 # (V, n, 3)
-        mean = (scale @ LUMINANCE_WEIGHTS).mean(0)                                      # (n,)
+        mean = luminance_of(scale).mean(0)                                      # (n,)
         norm = np.where(mean > 0, mean, 1.0)
         scale /= norm[None, :, None]
         rho *= norm[:, None, None]
@@ -93,17 +93,13 @@ class SlafFitter(LobeFitter):
         return fit
 
 
-class SlafModel(LafModel):
+class SlafModel(LobeDecoder):
     """Reference decoder of a SLAF output, blended over the measured views."""
 
-    name = "slaf"
-
     def view_terms(self, rows: slice, cols: slice, v: int) -> tuple:
-        diffuse, albedo, lobes = self.terms(rows, cols, self.views.vectors[v])
+        diffuse, albedo, lobes = laf_terms(self, rows, cols, self.views.vectors[v])
         scale = self.slot("scale", v, rows, cols)
         return scale * diffuse, scale * albedo, lobes
-
-    render = LobeDecoder.render
 
 
 SPEC = lobe_spec("slaf", "scaled Lafortune lobes", SlafFitter, SlafModel, storage,

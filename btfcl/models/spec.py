@@ -141,13 +141,6 @@ class ModelSpec:
     def __post_init__(self) -> None:
         object.__setattr__(self, "option_names", frozenset(o.name for o in self.options))
 
-    def option(self, name: str) -> Option:
-        return next(o for o in self.options if o.name == name)
-
-    def defaults(self) -> dict:
-        """Every option at its default, in the spec's order."""
-        return {o.name: o.default for o in self.options}
-
     def check_options(self, given: dict) -> dict:
         """The options with defaults filled in; OptionError for an unknown option or a value
         of the wrong type or out of range."""

@@ -20,7 +20,7 @@ from btfcl.core.btf import Btf
 from btfcl.core.errors import BtfclError
 from btfcl.core.precision import DTYPES
 from btfcl.models import get_spec, specs
-from btfcl.output.model import TextureSet
+from btfcl.output.model import TextureSet, direction_texture_names
 from btfcl.output.textures import SlotLayout
 
 
@@ -71,10 +71,11 @@ def texel_sample(btf: Btf, count: int, seed: int = 0) -> Btf:
 def bytes_at(textures: dict[str, TextureSet], height: int, width: int) -> int:
     """Bytes the textures of a trial would take for a material of height x width texels:
     per-texel images are laid out again at that size, tables are as they are."""
+    lookups = {direction_texture_names(name)[0] for name in ("views", "lights")}
     total = 0
     for name, texture in textures.items():
         layout = texture.layout
-        if isinstance(layout, SlotLayout) and not name.startswith("lookup_"):
+        if isinstance(layout, SlotLayout) and name not in lookups:
             planned = SlotLayout.plan(layout.count, height, width, layout.channels)
             itemsize = np.dtype(DTYPES[texture.precision]).itemsize
             total += sum(math.prod(planned.array_shape(a)) for a in range(planned.arrays)) \

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from btfcl.compute.device import get_device
-from btfcl.core.atomic import OutputError, atomic_output
+from btfcl.core.atomic import OutputError, atomic_output, is_own_folder
 from btfcl.core.btf import Btf
 from btfcl.core.directions import DirectionSet, named
 from btfcl.core.errors import BtfclError
@@ -43,7 +43,7 @@ from btfcl.output.model import (
     write_model,
 )
 from btfcl.scene import auto
-from btfcl.scene.cache import Cache, copy_tree, digest_of, software_digest
+from btfcl.scene.cache import Cache, copy_tree, digest_of, model_digest, software_digest
 from btfcl.scene.directions import restricted, used_indices
 from btfcl.scene.manifest import MATERIAL_NAME, Material, Scene, SceneError, Synthetic
 from btfcl.scene.output import (
@@ -87,13 +87,14 @@ class MaterialPlan:
     def trials_key(self) -> str:
         return digest_of({"data": self.data_digest, "scene": self.scene_part,
                           "candidates": [c.__dict__ for c in auto.candidates()],
-                          "software": software_digest()})
+                          "software": software_digest(),
+                          "models": {c.model: model_digest(c.model) for c in auto.candidates()}})
 
     @property
     def fit_key(self) -> str:
         return digest_of({"data": self.data_digest, "scene": self.scene_part,
                           "model": self.model, "options": self.options,
-                          "software": software_digest()})
+                          "software": software_digest(), "model_files": model_digest(self.model)})
 
     @property
     def samples(self) -> tuple[int, int]:
@@ -358,10 +359,7 @@ class SceneBuild:
                 copy_tree(self.cache.path("fits", plan.fit_key), target)
                 self._timed(name, "export", "", export_start)
             entries[name] = self._entry(plan, read_manifest(target))
-        for name in previous:
-            if name not in entries and MATERIAL_NAME.match(name):
-                shutil.rmtree(self.output / "materials" / name, ignore_errors=True)
-        warnings = self._over_budget(entries)
+        warnings = self._remove_dropped(previous, entries) + self._over_budget(entries)
         for line in warnings:
             self.log(f"warning: {line}")
         models = {e["model"] for e in entries.values()}
@@ -379,6 +377,21 @@ class SceneBuild:
         with atomic_output(self.output / SCENE_FILE) as temporary:
             temporary.write_text(json.dumps(summary, indent=1))
         return summary
+
+    def _remove_dropped(self, previous: dict, entries: dict) -> list[str]:
+        """Remove the output folders of materials an earlier build had and this one has not;
+        one that holds files btfcl did not write is left in place, with a warning."""
+        kept = []
+        for name in previous:
+            folder = self.output / "materials" / name
+            if name in entries or not MATERIAL_NAME.match(name) or not folder.exists():
+                continue
+            if is_own_folder(folder):
+                shutil.rmtree(folder, ignore_errors=True)
+            else:
+                kept.append(f"{folder} is no longer in the scene but holds files btfcl did not "
+                            "write; left in place")
+        return kept
 
     def _over_budget(self, entries: dict) -> list[str]:
         """Budgets the fitted textures exceed (auto predicts bytes from its trial fits, whose

@@ -1,6 +1,6 @@
 """The folder ``btfcl build`` writes (docs/scenes.md): ``scene.json`` (materials, their
 parameters and the build's summary, schema ``btfcl-scene``), ``scene.glsl`` and
-``materials/NAME/``; reading it back, and loading a built scene into moderngl."""
+``materials/NAME/``, and reading it back."""
 
 from __future__ import annotations
 
@@ -8,10 +8,11 @@ import json
 from pathlib import Path
 
 from btfcl.core.errors import BtfclError
-from btfcl.glsl.host import RuntimeModel
+from btfcl.output.textures import listed_file
 
 SCENE_FORMAT = "btfcl-scene"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2          # 2: "sampler_arrays" (each sampler-array macro) for "pca_arrays"
+READABLE_VERSIONS = (1, 2)  # what read_built_scene needs is the same in both
 SCENE_FILE = "scene.json"
 LIBRARY_FILE = "scene.glsl"
 CACHE_DIR = ".cache"
@@ -32,19 +33,25 @@ def read_built_scene(folder: str | Path) -> tuple[str, dict[str, Path]]:
     """The scene library's source and each material's output folder, of a complete build;
     BtfclError naming what is missing otherwise."""
     folder = Path(folder)
+    summary = folder / SCENE_FILE
     try:
-        scene = json.loads((folder / SCENE_FILE).read_text())
-        if scene.get("format") != SCENE_FORMAT or scene.get("schema_version") != SCHEMA_VERSION:
-            raise ValueError(f"{SCENE_FILE} is not {SCENE_FORMAT} schema {SCHEMA_VERSION}")
-        library = (folder / scene["library"]).read_text()
-        paths = {name: folder / entry["path"] for name, entry in scene["materials"].items()}
+        scene = json.loads(summary.read_text())
+        if (scene.get("format") != SCENE_FORMAT
+                or scene.get("schema_version") not in READABLE_VERSIONS):
+            raise ValueError(f"{SCENE_FILE} is not {SCENE_FORMAT} schema "
+                             f"{' or '.join(map(str, READABLE_VERSIONS))}")
+        library = listed_file(folder, scene["library"], summary).read_text()
+        paths = {name: _inside(folder, entry["path"], summary)
+                 for name, entry in scene["materials"].items()}
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as error:
         raise BtfclError(f"{folder}: not a complete scene build ({error})") from None
     return library, paths
 
 
-def load_scene(ctx, folder: str | Path) -> dict[str, RuntimeModel]:
-    """Every material of a scene built by ``btfcl build``, on a moderngl context, by name,
-    each with a program compiled from the scene's own ``scene.glsl``."""
-    library, paths = read_built_scene(folder)
-    return {name: RuntimeModel(ctx, path, library) for name, path in paths.items()}
+def _inside(folder: Path, relative: str, listed_in: Path) -> Path:
+    """``folder / relative`` for a material path (``materials/NAME``) read from
+    ``listed_in``; BtfclError when it leaves the folder."""
+    path = folder / relative
+    if Path(relative).is_absolute() or not path.resolve().is_relative_to(folder.resolve()):
+        raise BtfclError(f"{listed_in}: material path {relative!r} leaves {folder}")
+    return path

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from btfcl.core.btf import Btf
-from btfcl.core.colorspace import LUMINANCE_WEIGHTS
+from btfcl.core.colorspace import luminance
 from btfcl.core.directions import DirectionSet
 from btfcl.core.errors import ShapeError
 
@@ -51,7 +51,7 @@ class SceneSource:
         """Source texels (rows, cols) at the kept directions, (v, l, h, w, 3) float32."""
         part = self.btf.read(rows, cols)[self.views][:, self.lights]
         if self.luminance:
-            part = np.repeat(part @ LUMINANCE_WEIGHTS.astype(np.float32), 3).reshape(part.shape)
+            part = np.repeat(luminance(part), 3).reshape(part.shape)
         return part
 
     def read(self, rows: slice, cols: slice) -> np.ndarray:

@@ -1,0 +1,5 @@
+"""``python -m btfcl.cli``: the ``btfcl`` command."""
+
+from btfcl.cli import main
+
+main()
