@@ -45,14 +45,16 @@ class Measured(NamedTuple):
     peak_gib: float
 
 
-def run_measured(arguments: list[str]) -> Measured:
-    """Run ``btfcl ARGUMENTS`` in a child process (``benchmarks.child``) and measure that
-    child alone."""
+def run_measured(arguments: list[str], env: dict[str, str] | None = None) -> Measured:
+    """Run ``btfcl ARGUMENTS`` in a child process (``benchmarks.child``), with ``env`` added
+    to its environment, and measure that child alone (processes it starts, such as a local
+    cluster's workers, count in its wall time only)."""
     with tempfile.TemporaryDirectory() as scratch:
         report = Path(scratch) / "peak"
         start = time.perf_counter()
         child = subprocess.Popen([sys.executable, "-m", "benchmarks.child", str(report), "-q",
-                                  *arguments], stdout=subprocess.PIPE, text=True)
+                                  *arguments], stdout=subprocess.PIPE, text=True,
+                                 env={**os.environ, **(env or {})})
         output = child.stdout.read()
         _, status, usage = os.wait4(child.pid, 0)
         seconds = time.perf_counter() - start

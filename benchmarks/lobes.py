@@ -108,7 +108,7 @@ def _scipy_comparison(materials: list[str], size: int, sample: int) -> list[str]
     rng = np.random.default_rng(0)
     for name in materials:
         btf = synthesize(name, size)
-        fitter = LafSolver(btf, 2, starts, LmOptions(), device)
+        fitter = LafSolver(btf.views, btf.lights, 2, starts, LmOptions(), device)
         planar = planar_tile(btf.to_array(), 16)[..., : size * size]
         y = luminance(planar).reshape(len(btf.views) * len(btf.lights), -1)
         y = y / normalisation(y, fitter.geometry)

@@ -10,7 +10,8 @@ import btfcl
 
 PACKAGE = Path(btfcl.__file__).parent
 # lowest first; a module may import from its own layer and the layers before it
-LAYERS = ("core", "io", "output", "compute", "synth", "models", "glsl", "scene", "cli")
+LAYERS = ("core", "io", "output", "compute", "synth", "models", "cluster", "glsl", "scene",
+          "cli")
 
 
 def module_name(path: Path) -> str:

@@ -21,7 +21,7 @@ from btfcl.glsl.source import TARGETS, fragment_source
 from btfcl.io import save_btf
 from btfcl.models import fit_model, load_model, registry
 from btfcl.models.decoder import FittedModel
-from btfcl.models.fitter import ModelFitter, TileErrors
+from btfcl.models.fitter import ModelFitter, TilePart, TileWork
 from btfcl.models.spec import SIZE, GlslSide, ModelSpec, Option, Texture
 from btfcl.output.model import TextureSet, read_manifest, write_model
 from btfcl.output.textures import SlotLayout
@@ -44,19 +44,31 @@ vec3 btf_toy(sampler2DArray colour, ivec2 size, vec2 uv, vec3 view, vec3 light) 
 """
 
 
+class ToyWork(TileWork):
+    """A tile's colours: per texel the mean over (view, light) of the data, plus ``bias``."""
+
+    def __init__(self, bias: float):
+        self.bias = bias
+
+    def __call__(self, tile: Tile, device, timer) -> TilePart:
+        mean = tile.data.mean(axis=(0, 1), dtype=np.float64) + self.bias
+        return TilePart({kind: error_sums(as_stored(mean, kind)[None, None] - tile.data, (0, 1))
+                         for kind in KINDS}, mean)
+
+
 class ToyFitter(ModelFitter):
-    """Per texel the mean over (view, light) of the data, plus ``bias``."""
+    """The toy model for the fit driver: its work per tile, and one colour slot."""
 
     def __init__(self, run, options):
         super().__init__(run, options)
         self.layout = SlotLayout.plan(1, run.btf.height, run.btf.width, 3)
         self.colour = self.layout.allocate("float")
 
-    def fit_tile(self, tile: Tile) -> TileErrors:
-        mean = tile.data.mean(axis=(0, 1), dtype=np.float64) + self.options["bias"]
-        self.layout.put(self.colour, 0, tile.rows, tile.cols, mean)
-        return {kind: error_sums(as_stored(mean, kind)[None, None] - tile.data, (0, 1))
-                for kind in KINDS}
+    def tile_work(self) -> ToyWork:
+        return ToyWork(self.options["bias"])
+
+    def keep(self, rows, cols, mean) -> None:
+        self.layout.put(self.colour, 0, rows, cols, mean)
 
     def largest(self) -> float:
         return float(np.abs(self.colour[0]).max())

@@ -1,4 +1,4 @@
-"""The ``btfcl`` command line: devices, synth, info, show, fit, eval, convert, build."""
+"""The ``btfcl`` command line: devices, synth, info, show, fit, eval, convert, batch, build."""
 
 from __future__ import annotations
 
@@ -36,6 +36,20 @@ class _Group(click.Group):
         except OSError as error:
             where = f"{error.filename}: " if error.filename else ""
             raise click.ClickException(f"{where}{error.strerror or error}") from None
+
+
+class _Location(click.ParamType):
+    """An existing file or folder, or the URL of a chunked store (``s3://...``)."""
+
+    name = "PATH|URL"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, Path) or "://" in str(value):
+            return value
+        path = Path(value)
+        if not path.exists():
+            self.fail(f"{value!r} does not exist", param, ctx)
+        return path
 
 
 def _tile_shape(text: str | None) -> tuple[int, int] | None:
@@ -121,7 +135,7 @@ def synth(ctx: click.Context, name: str, output: Path, size: int, directions: st
 
 
 @main.command()
-@click.argument("path", type=click.Path(exists=True, path_type=Path))
+@click.argument("path", type=_Location())
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 @click.option("--no-stats", is_flag=True, help="Skip the pass over all values.")
 @click.pass_context
@@ -148,7 +162,7 @@ def info(ctx: click.Context, path: Path, as_json: bool, no_stats: bool) -> None:
 
 
 @main.command()
-@click.argument("path", type=click.Path(exists=True, path_type=Path))
+@click.argument("path", type=_Location())
 @click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
               help="Image to write: .png or .jpg (contact sheets also .pdf, .svg).")
 @click.option("--view", default="0", show_default=True,
@@ -244,7 +258,7 @@ class _FitCommand(click.Command):
 
 
 @main.command(cls=_FitCommand)
-@click.argument("source", type=click.Path(exists=True, path_type=Path))
+@click.argument("source", type=_Location())
 @click.option("--model", "model_name", required=True, type=_ModelChoice(),
               help="Model to fit.")
 @click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
@@ -256,10 +270,14 @@ class _FitCommand(click.Command):
 @click.option("--mask-nonfinite", is_flag=True,
               help="Mask NaN and infinite samples instead of refusing the data: they are "
                    "filled and refitted (EM) and left out of eps.")
+@click.option("--cluster", default=None, metavar="ADDRESS",
+              help="Fit the tiles on a Dask cluster: a scheduler's address, or local / "
+                   "local:N for N worker processes here (docs/cluster.md).")
 @click.option("--json", "as_json", is_flag=True, help="Print the fit summary as JSON.")
 @click.pass_context
 def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precision: str,
-        tile: str | None, mask_nonfinite: bool, as_json: bool, **parameters) -> None:
+        tile: str | None, mask_nonfinite: bool, cluster: str | None, as_json: bool,
+        **parameters) -> None:
     """Fit MODEL to the BTF at SOURCE and write its textures and manifest."""
     from btfcl.cli.summary import format_lm
     from btfcl.compute.device import get_device
@@ -278,13 +296,23 @@ def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precisi
     start = time.perf_counter()
     options = dict(precision=precision, tile_shape=_tile_shape(tile), device=device,
                    progress=_progress(ctx), **given)
-    if mask_nonfinite:
-        from btfcl.models.masked import fit_masked
+    if cluster and mask_nonfinite:
+        raise click.UsageError("--mask-nonfinite fits in one process; leave out --cluster")
+    if cluster:
+        from btfcl.cluster.connect import connect
+        from btfcl.cluster.fit import fit_on_cluster
 
-        result = fit_masked(model_name, btf, log=log, **options)
+        with connect(cluster, ctx.obj["device"], log=log or (lambda line: None)) as client:
+            result, _ = fit_on_cluster(model_name, btf, source, output, client, log=log,
+                                       **options)
     else:
-        result = fit_model(model_name, btf, log=log, **options)
-    write_model(result, output)
+        if mask_nonfinite:
+            from btfcl.models.masked import fit_masked
+
+            result = fit_masked(model_name, btf, log=log, **options)
+        else:
+            result = fit_model(model_name, btf, log=log, **options)
+        write_model(result, output)
     manifest = result.manifest
     fit_report, storage = manifest["fit"], manifest["storage"]
     summary = {"model": model_name, "parameters": manifest["parameters"],
@@ -314,8 +342,8 @@ def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precisi
 
 
 @main.command(name="eval")
-@click.argument("candidate", type=click.Path(exists=True, path_type=Path))
-@click.argument("reference", type=click.Path(exists=True, path_type=Path))
+@click.argument("candidate", type=_Location())
+@click.argument("reference", type=_Location())
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 @click.option("--error-map", type=click.Path(path_type=Path), default=None,
               help="Write the per-texel eps as .png (colour scale), .exr or .npy.")
@@ -337,7 +365,7 @@ def evaluate_command(ctx: click.Context, candidate: Path, reference: Path, as_js
                       ciede2000=not no_ciede2000, progress=_progress(ctx),
                       masked=mask_nonfinite)
     if error_map is not None:
-        save_error_map(report.eps_map, error_map, title=candidate.name)
+        save_error_map(report.eps_map, error_map, title=Path(str(candidate)).name)
     summary = {"candidate": str(candidate), "reference": str(reference), **report.to_dict(),
                "seconds": round(time.perf_counter() - start, 3)}
     if as_json:
@@ -350,7 +378,7 @@ def evaluate_command(ctx: click.Context, candidate: Path, reference: Path, as_js
 
 
 @main.command()
-@click.argument("source", type=click.Path(exists=True, path_type=Path))
+@click.argument("source", type=_Location())
 @click.argument("target", type=click.Path(path_type=Path))
 @click.option("--half", is_flag=True, help="Store half floats.")
 @click.pass_context
@@ -368,6 +396,38 @@ def convert(ctx: click.Context, source: Path, target: Path, half: bool) -> None:
 
 
 @main.command()
+@click.argument("jobs_file", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
+              help="Folder of the jobs' outputs (a job may name its own).")
+@click.option("--cluster", default=None, metavar="ADDRESS",
+              help="Fit on a Dask cluster: a scheduler's address, or local / local:N.")
+@click.option("--concurrent", type=click.IntRange(min=1), default=2, show_default=True,
+              help="With --cluster: jobs fitted side by side.")
+@click.option("--json", "as_json", is_flag=True, help="Print the results as JSON.")
+@click.pass_context
+def batch(ctx: click.Context, jobs_file: Path, output: Path, cluster: str | None,
+          concurrent: int, as_json: bool) -> None:
+    """Fit every job of JOBS_FILE (TOML, [[jobs]] with source, model, options): one after
+    another, or side by side on a cluster; a failed job does not stop the others."""
+    from btfcl.scene.batch import format_results, read_jobs, run_batch
+
+    jobs = read_jobs(jobs_file, output)
+    log = (lambda line: None) if ctx.obj["quiet"] or as_json else (
+        lambda line: click.echo(line, err=True))
+    if cluster:
+        from btfcl.cluster.connect import connect
+
+        with connect(cluster, ctx.obj["device"], log=log) as client:
+            results = run_batch(jobs, client, log=log, concurrent=concurrent)
+    else:
+        results = run_batch(jobs, device=ctx.obj["device"], log=log)
+    click.echo(json.dumps([r.to_dict() for r in results], indent=2) if as_json
+               else format_results(results))
+    if any(r.status == "failed" for r in results):
+        ctx.exit(1)
+
+
+@main.command()
 @click.argument("manifest", type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
               help="Output folder: scene.json, scene.glsl, materials/ (rebuilt in place).")
@@ -376,9 +436,12 @@ def convert(ctx: click.Context, source: Path, target: Path, half: bool) -> None:
 @click.option("--plan-only", is_flag=True, help="Print the plan and stop (nothing is fitted).")
 @click.option("--json", "as_json", is_flag=True,
               help="Print the build summary (scene.json's content), or the plan, as JSON.")
+@click.option("--cluster", default=None, metavar="ADDRESS",
+              help="Fit the materials' tiles on a Dask cluster (the cache must be on a file "
+                   "system the workers reach).")
 @click.pass_context
 def build(ctx: click.Context, manifest: Path, output: Path, cache_dir: Path | None,
-          plan_only: bool, as_json: bool) -> None:
+          plan_only: bool, as_json: bool, cluster: str | None) -> None:
     """Build the scene MANIFEST (TOML): fit only what the scene needs, write its textures,
     scene.json and the trimmed scene.glsl."""
     from btfcl.scene.build import SceneBuild
@@ -387,14 +450,24 @@ def build(ctx: click.Context, manifest: Path, output: Path, cache_dir: Path | No
 
     quiet = ctx.obj["quiet"] or as_json
     log = (lambda line: None) if quiet else (lambda line: click.echo(line, err=True))
-    builder = SceneBuild(read_scene(manifest), output, cache_dir, ctx.obj["device"], log,
-                         _progress(ctx))
-    if plan_only:
-        click.echo(json.dumps(builder.plan_summary(), indent=2) if as_json
-                   else "\n".join(builder.plan_lines()))
-        return
-    if not as_json:
-        click.echo("\n".join(builder.plan_lines()))
-    summary = builder.run()
+    scene = read_scene(manifest)
+    if plan_only or cluster is None:
+        builder = SceneBuild(scene, output, cache_dir, ctx.obj["device"], log, _progress(ctx))
+        if plan_only:
+            click.echo(json.dumps(builder.plan_summary(), indent=2) if as_json
+                       else "\n".join(builder.plan_lines()))
+            return
+        if not as_json:
+            click.echo("\n".join(builder.plan_lines()))
+        summary = builder.run()
+    else:
+        from btfcl.cluster.connect import connect
+
+        with connect(cluster, ctx.obj["device"], log=log) as client:
+            builder = SceneBuild(scene, output, cache_dir, ctx.obj["device"], log,
+                                 _progress(ctx), cluster=client)
+            if not as_json:
+                click.echo("\n".join(builder.plan_lines()))
+            summary = builder.run()
     click.echo(json.dumps(summary, indent=2) if as_json else format_summary(summary))
 

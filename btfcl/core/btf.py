@@ -170,15 +170,16 @@ class Btf:
             for c in range(0, self.width, tile_cols)
         ]
 
-    def tiles(self, tile_shape: tuple[int, int] | None = None,
-              prefetch: bool = False) -> Iterator[Tile]:
-        """Stream the BTF as texel tiles of at most ``tile_shape`` (rows, cols).
+    def tiles(self, tile_shape: tuple[int, int] | None = None, prefetch: bool = False,
+              grid: list[tuple[slice, slice]] | None = None) -> Iterator[Tile]:
+        """Stream the BTF as texel tiles of at most ``tile_shape`` (rows, cols), or the tiles
+        of ``grid`` (a part of a :meth:`tile_grid`).
 
         With ``prefetch``, the next tile is read in a background thread while the caller
         works on the current one (decoders and decompressors release the GIL); two tiles are
         then in memory at once.
         """
-        grid = self.tile_grid(tile_shape)
+        grid = self.tile_grid(tile_shape) if grid is None else grid
         if not prefetch:
             for rows, cols in grid:
                 yield Tile(rows.start, cols.start, self.read(rows, cols))

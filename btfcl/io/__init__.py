@@ -16,14 +16,16 @@ from btfcl.core.btf import Btf
 from btfcl.core.errors import FormatError
 from btfcl.io.imageset import ImageSet, read_image_set, write_exr_folder
 from btfcl.io.npz import read_npz, write_npz
-from btfcl.io.store import StoreWriter, is_store, read_store, write_store
+from btfcl.io.store import StoreWriter, is_store, is_url, read_store, write_store
 from btfcl.io.ubo_btf import read_ubo_btf
 
 __all__ = ["convert", "describe_format", "open_btf", "save_btf"]
 
 
 def describe_format(path: str | Path) -> str:
-    """The format name :func:`open_btf` would use for ``path``."""
+    """The format name :func:`open_btf` would use for ``path`` (a URL is a chunked store)."""
+    if is_url(path):
+        return "store"
     path = Path(path)
     if not path.exists():
         raise FormatError(f"{path}: no such file or folder")

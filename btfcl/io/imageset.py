@@ -231,18 +231,23 @@ class ImageSet:
             raise FormatError(f"{self.path}: {name} is {encoding} but the set is {self.encoding}")
         return image
 
+    def view(self, v: int, slab: np.ndarray | None = None) -> np.ndarray:
+        """The images of view ``v``, float32 of shape (L, H, W, 3) (into ``slab`` if given)."""
+        slab = np.empty(self.shape[1:], dtype=np.float32) if slab is None else slab
+        for li in range(self.shape[1]):
+            slab[li] = self._image(v, li)
+        if self._cosine is not None:
+            slab *= self._cosine[:, None, None, None]
+        return slab
+
     def view_slabs(self, progress: bool = False) -> Iterator[tuple[int, np.ndarray]]:
         """Yield (view index, float32 array of shape (L, H, W, 3)) for every view."""
         slab = np.empty(self.shape[1:], dtype=np.float32)
-        with tqdm(total=len(self._grid), desc=f"reading {self.path.name}", unit="img",
+        with tqdm(total=self.shape[0], desc=f"reading {self.path.name}", unit="view",
                   disable=not progress, leave=False) as bar:
             for v in range(self.shape[0]):
-                for li in range(self.shape[1]):
-                    slab[li] = self._image(v, li)
-                    bar.update()
-                if self._cosine is not None:
-                    slab *= self._cosine[:, None, None, None]
-                yield v, slab
+                yield v, self.view(v, slab)
+                bar.update()
 
 
 def read_image_set(path: str | Path, progress: bool = False) -> Btf:

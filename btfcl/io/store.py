@@ -58,7 +58,7 @@ def is_store(path: Path) -> bool:
 class StoreSource(ArraySource):
     """Tiles of a store's ``data`` array; damaged or missing chunks are format errors."""
 
-    def __init__(self, array, chunks: tuple[int, int], path: Path):
+    def __init__(self, array, chunks: tuple[int, int], path: Path | str):
         super().__init__(array, chunks)
         self.path = path
 
@@ -76,9 +76,16 @@ class StoreSource(ArraySource):
         return tile
 
 
+def is_url(location: str | Path) -> bool:
+    """Whether ``location`` is a URL (``s3://bucket/stone.zarr``, ``file:///...``) rather
+    than a path."""
+    return "://" in str(location)
+
+
 def read_store(path: str | Path) -> Btf:
-    """Open a chunked store lazily; tiles are read from disk when requested."""
-    path = Path(path)
+    """Open a chunked store lazily, at a path or at a URL fsspec reads (``s3://``,
+    ``gs://``, ``file://``, ...); tiles are read when requested."""
+    path = str(path) if is_url(path) else Path(path)
     try:
         group = zarr.open_group(str(path), mode="r")
         attrs = dict(group.attrs)
@@ -110,7 +117,9 @@ def read_store(path: str | Path) -> Btf:
 class StoreWriter:
     """Create a store and fill it by views or by texel tiles; it appears only on success.
 
-    Use as a context manager; :meth:`btf` gives the finished store after the block.
+    Use as a context manager; :meth:`btf` gives the finished store after the block. Inside
+    it, ``temporary`` is where the store is being written: other processes may fill distinct
+    chunks there (a view each, or chunk-aligned tiles) through :func:`open_for_writing`.
     """
 
     def __init__(self, path: str | Path, shape: tuple[int, int, int, int, int],
@@ -133,7 +142,7 @@ class StoreWriter:
         self.data = None
 
     def __enter__(self) -> StoreWriter:
-        temporary = self._atomic.__enter__()
+        temporary = self.temporary = self._atomic.__enter__()
         try:
             group = zarr.open_group(str(temporary), mode="w")
             group.attrs.update(self._attrs)
@@ -167,6 +176,12 @@ class StoreWriter:
     def btf(self) -> Btf:
         """The finished store, opened for reading."""
         return read_store(self.path)
+
+
+def open_for_writing(temporary: str | Path):
+    """The ``data`` array of a store a :class:`StoreWriter` is writing, for another process
+    to fill some of its chunks."""
+    return zarr.open_group(str(temporary), mode="r+")["data"]
 
 
 def write_store(btf: Btf, path: str | Path, chunk: tuple[int, int] = DEFAULT_CHUNK,

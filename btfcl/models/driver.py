@@ -12,33 +12,35 @@ import numpy as np
 from btfcl.compute.device import Device
 from btfcl.core.btf import Btf
 from btfcl.core.precision import HALF_MAX, KINDS, check_precision, choose_precision
-from btfcl.models.fitter import FitRun, TileErrors
+from btfcl.models.fitter import FitRun, TileErrors, TileExecutor
 from btfcl.models.registry import get_spec
 from btfcl.output.model import ModelOutput, TextureSet, direction_textures, storage_summary
 
 
 class ErrorAccumulator:
     """The paper's eps per texel and the RMSE of the model stored as half and as float,
-    accumulated tile by tile, so the fit can choose the precision."""
+    accumulated tile by tile in any order (sums are taken in grid order), so the fit can
+    choose the precision."""
 
     def __init__(self, height: int, width: int, pairs: int):
         self.pairs = pairs
         self.eps = {k: np.zeros((height, width)) for k in KINDS}
-        self.squared = dict.fromkeys(KINDS, 0.0)
+        self.squared: dict[str, dict[tuple[int, int], float]] = {k: {} for k in KINDS}
         self.values = dict.fromkeys(KINDS, 0)
 
     def add(self, rows: slice, cols: slice, errors: TileErrors) -> None:
         """Record the errors of texels (rows, cols)."""
         for kind, (eps_sum, squared_sum) in errors.items():
             self.eps[kind][rows, cols] = eps_sum / self.pairs
-            self.squared[kind] += float(squared_sum)
+            self.squared[kind][rows.start, cols.start] = float(squared_sum)
             self.values[kind] += eps_sum.size * self.pairs * 3
 
     def summary(self, kind: str) -> dict:
         eps = self.eps[kind]
+        squared = sum(value for _, value in sorted(self.squared[kind].items()))
         return {"eps_avg": float(eps.mean()), "eps_min": float(eps.min()),
                 "eps_max": float(eps.max()),
-                "rmse": float(np.sqrt(self.squared[kind] / max(self.values[kind], 1)))}
+                "rmse": float(np.sqrt(squared / max(self.values[kind], 1)))}
 
     def mean_eps(self) -> dict[str, float]:
         return {k: float(e.mean()) for k, e in self.eps.items()}
@@ -70,7 +72,7 @@ def model_output(btf: Btf, model: str, parameters: dict, textures: dict[str, Tex
 def fit_model(model: str, btf: Btf, precision: str = "auto",
               tile_shape: tuple[int, int] | None = None, device: Device | None = None,
               progress: bool = False, log: Callable[[str], None] | None = None,
-              **options) -> ModelOutput:
+              executor: TileExecutor | None = None, **options) -> ModelOutput:
     """Fit ``model`` (a registered model's name, :func:`btfcl.models.registry.specs`) to
     ``btf``.
 
@@ -83,6 +85,9 @@ def fit_model(model: str, btf: Btf, precision: str = "auto",
         Texel tile; the result does not depend on it beyond float32 rounding.
     device : Device, optional
         The OpenCL device (default: :func:`btfcl.compute.device.get_device`).
+    executor : TileExecutor, optional
+        Where the tiles run (default: in this process; :mod:`btfcl.cluster` runs them on a
+        Dask cluster).
     **options
         The model's options (``btfcl.models.registry.get_spec(model).options``); the rest
         take their defaults.
@@ -92,13 +97,15 @@ def fit_model(model: str, btf: Btf, precision: str = "auto",
     check_precision(precision)
     spec.check(options, btf.shape)
     run = FitRun(spec.name, btf, tile_shape or btf.default_tile_shape(spec.fitter.tile_bytes),
-                 device, progress, log)
+                 device, progress, log, executor)
     fitter = spec.fitter(run, options)
     fitter.prepare()
     nv, nl, height, width, _ = btf.shape
     errors = ErrorAccumulator(height, width, nv * nl)
-    for tile in run.tiles(fitter.main_pass or spec.name.upper()):
-        errors.add(tile.rows, tile.cols, fitter.fit_tile(tile))
+    main_pass = fitter.main_pass or spec.name.upper()
+    for rows, cols, part in run.map_tiles(fitter.tile_work(), main_pass):
+        fitter.keep(rows, cols, part.values)
+        errors.add(rows, cols, part.errors)
     chosen = choose_precision(precision, errors.mean_eps(), fitter.largest() < HALF_MAX)
     report = errors.report(chosen)
     parameters = fitter.parameters()

@@ -1,5 +1,7 @@
 """What a model supplies to the fit driver (:mod:`btfcl.models.driver`): a
-:class:`ModelFitter`, which sees the fit through its :class:`FitRun`."""
+:class:`ModelFitter`, which sees the fit through its :class:`FitRun` and does the work on
+each tile as :class:`TileWork`, so that the tiles can run in the fitting process or on the
+workers of a cluster."""
 
 from __future__ import annotations
 
@@ -7,6 +9,7 @@ import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
@@ -44,14 +47,98 @@ class Timer:
         return {k: round(v, 3) for k, v in self.seconds.items()}
 
 
+class TileWork(ABC):
+    """One pass's work on one texel tile, with everything it needs to run anywhere: the
+    fitting process runs it, and so can a worker of a cluster it is sent to (it pickles; the
+    OpenCL programs and solvers it builds stay in the process that built them, once per
+    device). Calling it gives a picklable result."""
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state.pop("_built", None)
+        return state
+
+    def built(self, device: Device):
+        """What :meth:`build` made for ``device``, built on first use in this process."""
+        cache = self.__dict__.setdefault("_built", {})
+        if id(device) not in cache:
+            cache[id(device)] = self.build(device)
+        return cache[id(device)]
+
+    def build(self, device: Device):
+        """The device-bound parts (kernels, solvers) the work needs; none by default."""
+        return None
+
+    @abstractmethod
+    def __call__(self, tile: Tile, device: Device, timer: Timer):
+        """The result for ``tile``, computed on ``device``; phases go to ``timer``."""
+
+
+@dataclass
+class TilePart:
+    """A tile's share of the main pass: its errors per precision kind (half, float) and the
+    model's values for its texels, which the fitter keeps (:meth:`ModelFitter.keep`)."""
+
+    errors: TileErrors
+    values: object
+
+
+def check_tile(tile: Tile, btf: Btf, tile_shape: tuple[int, int] | None) -> Tile:
+    """``tile``, or NonFiniteError naming where its first NaN or infinite value is and how
+    many the whole BTF has."""
+    try:
+        check_finite(tile.data, tile.rows, tile.cols, "the input")
+    except NonFiniteError as error:
+        count = count_masked(btf, tile_shape)
+        raise NonFiniteError(
+            f"{error}; in all {count.samples} (view, light, texel) samples of "
+            f"{count.texels} texels are not finite; fit with --mask-nonfinite "
+            "(btfcl.models.masked.fit_masked) to leave them out") from None
+    return tile
+
+
+class TileExecutor(ABC):
+    """Where the tiles of a pass run: in the fitting process (:class:`LocalTiles`) or on a
+    cluster's workers (:mod:`btfcl.cluster`)."""
+
+    @abstractmethod
+    def map(self, run: FitRun, work: TileWork, description: str,
+            grid: list[tuple[slice, slice]]) -> Iterator[tuple[slice, slice, object]]:
+        """(rows, cols, ``work``'s result) for every tile (rows, cols) of ``grid``, in any
+        order."""
+
+
+class LocalTiles(TileExecutor):
+    """The tiles in grid order in this process, read ahead in a background thread; time
+    spent waiting for data counts as the "read" phase."""
+
+    def map(self, run: FitRun, work: TileWork, description: str,
+            grid: list[tuple[slice, slice]]) -> Iterator[tuple[slice, slice, object]]:
+        btf = run.btf
+        tiles = btf.tiles(prefetch=True, grid=grid)
+        with tqdm(total=len(grid), desc=description, unit="tile",
+                  disable=not run.progress, leave=False) as bar:
+            while True:
+                with run.timer.phase("read"):
+                    tile = next(tiles, None)
+                if tile is None:
+                    return
+                check_tile(tile, btf, run.tile_shape)
+                yield tile.rows, tile.cols, work(tile, run.device, run.timer)
+                bar.update()
+
+
 class FitRun:
     """What one fit shares with its fitter: the model's name, the data, the tile shape, the
-    OpenCL device (opened when first used), the phase timer, progress bars and the log."""
+    OpenCL device (opened when first used), where the tiles run, the phase timer, progress
+    bars and the log."""
 
     def __init__(self, model: str, btf: Btf, tile_shape: tuple[int, int],
-                 device: Device | None, progress: bool, log: Callable[[str], None] | None):
+                 device: Device | None, progress: bool, log: Callable[[str], None] | None,
+                 executor: TileExecutor | None = None):
         self.model, self.btf, self.tile_shape = model, btf, tile_shape
         self._device = device
+        self.executor = executor or LocalTiles()
         self.timer = Timer()
         self.progress = progress
         self.log = log or (lambda line: None)
@@ -60,35 +147,19 @@ class FitRun:
     def device(self) -> Device:
         return self._device or get_device()
 
-    def tiles(self, description: str) -> Iterator[Tile]:
-        """The BTF's tiles, read ahead in a background thread; time spent waiting for data
-        counts as the "read" phase. NaN or infinite input stops the fit with an error naming
-        where."""
-        btf = self.btf
-        tiles = btf.tiles(self.tile_shape, prefetch=True)
-        with tqdm(total=len(btf.tile_grid(self.tile_shape)), desc=description, unit="tile",
-                  disable=not self.progress, leave=False) as bar:
-            while True:
-                with self.timer.phase("read"):
-                    tile = next(tiles, None)
-                if tile is None:
-                    return
-                try:
-                    check_finite(tile.data, tile.rows, tile.cols, "the input")
-                except NonFiniteError as error:
-                    count = count_masked(btf, self.tile_shape)
-                    raise NonFiniteError(
-                        f"{error}; in all {count.samples} (view, light, texel) samples of "
-                        f"{count.texels} texels are not finite; fit with --mask-nonfinite "
-                        "(btfcl.models.masked.fit_masked) to leave them out") from None
-                yield tile
-                bar.update()
+    def map_tiles(self, work: TileWork,
+                  description: str) -> Iterator[tuple[slice, slice, object]]:
+        """(rows, cols, result) of ``work`` on every tile, wherever the run's tiles run, in
+        any order."""
+        return self.executor.map(self, work, description,
+                                 self.btf.tile_grid(self.tile_shape))
 
 
 class ModelFitter(ABC):
     """The part of a fit that is the model's own. The driver makes one per fit with the
-    checked options, calls :meth:`prepare` (passes over the data before the main one), then
-    :meth:`fit_tile` on every tile, then :meth:`textures` in the chosen precision.
+    checked options, calls :meth:`prepare` (passes over the data before the main one, each
+    through ``run.map_tiles``), then runs :meth:`tile_work` on every tile and gives each
+    tile's values to :meth:`keep`, then asks for :meth:`textures` in the chosen precision.
 
     Attributes a model may override: ``tile_bytes`` (float32 input bytes per tile by
     default), ``main_pass`` (the progress bar of the main pass, default the model's name)
@@ -106,9 +177,12 @@ class ModelFitter(ABC):
         """Work before the main pass (fitting a shared basis, say); none by default."""
 
     @abstractmethod
-    def fit_tile(self, tile: Tile) -> TileErrors:
-        """Fit one tile, keep its texture values, and return its errors per precision kind
-        (half, float)."""
+    def tile_work(self) -> TileWork:
+        """The main pass's work: a tile's :class:`TilePart`."""
+
+    @abstractmethod
+    def keep(self, rows: slice, cols: slice, values) -> None:
+        """Store the values of the tile (rows, cols) (``TilePart.values``)."""
 
     @abstractmethod
     def textures(self, precision: str) -> dict[str, TextureSet]:

@@ -22,11 +22,12 @@ import numpy as np
 
 from btfcl.compute.device import Device
 from btfcl.compute.lm import LmOptions, LmResult
-from btfcl.core.btf import Btf
+from btfcl.core.directions import DirectionSet
 from btfcl.core.precision import KINDS
 from btfcl.models.lobe_fit import (
     LobeFitter,
     LobeKernels,
+    LobeWork,
     TextureSpec,
     TileFit,
     best_of,
@@ -82,13 +83,13 @@ class LafSolution:
 class LafSolver:
     """Fits LAF to planar tiles of one BTF; the building block of all three lobe models."""
 
-    def __init__(self, btf: Btf, lobes: int, starts: int, options: LmOptions,
-                 device: Device):
-        self.btf, self.lobes, self.starts, self.options = btf, lobes, starts, options
-        nv, nl = len(btf.views), len(btf.lights)
-        self.views = btf.views.vectors
-        self.geometry = pair_geometry(btf.views, btf.lights)
-        self.lights = light_geometry(btf.lights)
+    def __init__(self, views: DirectionSet, lights: DirectionSet, lobes: int, starts: int,
+                 options: LmOptions, device: Device):
+        self.lobes, self.starts, self.options = lobes, starts, options
+        nv, nl = len(views), len(lights)
+        self.views = views.vectors
+        self.geometry = pair_geometry(views, lights)
+        self.lights = light_geometry(lights)
         self.solver = lobe_solver("lm_laf", lobes, nv * nl, 1, device)
         self.kernels = LobeKernels(device, lobes)
         # every stride-th (view, light) pair, the stride coprime with the light count so that
@@ -139,26 +140,36 @@ class LafSolver:
         return LafSolution(result.theta, result.linear[:, 0], scale, rounded, result, errors)
 
     @classmethod
-    def for_options(cls, btf: Btf, options: dict, device: Device) -> LafSolver:
+    def for_options(cls, views: DirectionSet, lights: DirectionSet, options: dict,
+                    device: Device) -> LafSolver:
         """The solver of a lobe model's checked options (lobes, starts, iterations)."""
-        return cls(btf, options["lobes"], options["starts"], lm_options(options), device)
+        return cls(views, lights, options["lobes"], options["starts"], lm_options(options),
+                   device)
 
 
-class LafFitter(LobeFitter):
-    """LAF for the fit driver."""
+class LafWork(LobeWork):
+    """LAF's fit of one tile."""
 
-    def __init__(self, run, options: dict):
-        super().__init__(run, options, lobe_textures(options["lobes"]))
-        self.laf = LafSolver.for_options(run.btf, options, run.device)
+    def build(self, device: Device) -> LafSolver:
+        return LafSolver.for_options(self.views, self.lights, self.options, device)
 
-    def fit_planar(self, planar: np.ndarray, texels: int) -> TileFit:
-        laf = self.laf(planar)
+    def fit_planar(self, built: LafSolver, planar: np.ndarray, texels: int) -> TileFit:
+        laf = built(planar)
         lobes = laf.lobe_slots()
         return TileFit(
             eps={k: e.sum(0) for k, (e, _) in laf.view_errors.items()},
             squares={k: s.sum(0) for k, (_, s) in laf.view_errors.items()},
             slots={k: {"albedo": laf.rho[k].transpose(2, 0, 1), "lobes": lobes} for k in KINDS},
             lm=[laf.lm.select(slice(0, texels))], status=laf.lm.status)
+
+
+class LafFitter(LobeFitter):
+    """LAF for the fit driver."""
+
+    work = LafWork
+
+    def __init__(self, run, options: dict):
+        super().__init__(run, options, lobe_textures(options["lobes"]))
 
 
 def laf_terms(model: LobeDecoder, rows: slice, cols: slice, view: np.ndarray) -> tuple:

@@ -12,13 +12,20 @@ import numpy as np
 import pyopencl as cl
 
 from btfcl.compute.device import Device
-from btfcl.compute.lm import LevenbergMarquardt, LmOptions, LmResult
+from btfcl.compute.lm import STATUS_NAMES, LevenbergMarquardt, LmOptions, LmResult
 from btfcl.core.btf import Tile
 from btfcl.core.colorspace import LUMINANCE_WEIGHTS
 from btfcl.core.directions import DirectionSet
 from btfcl.core.errors import BtfclError
 from btfcl.core.precision import KINDS, as_stored, stored
-from btfcl.models.fitter import FIT_TILE_BYTES, FitRun, ModelFitter, TileErrors, planar_tile
+from btfcl.models.fitter import (
+    FIT_TILE_BYTES,
+    FitRun,
+    ModelFitter,
+    TilePart,
+    TileWork,
+    planar_tile,
+)
 from btfcl.models.lobes import EXPONENT_MAX, lobe_defines
 from btfcl.output.model import TextureSet
 from btfcl.output.textures import SlotLayout
@@ -190,22 +197,61 @@ class TextureSpec:
     content: str
 
 
-def merge_histograms(total: dict, result: LmResult) -> None:
-    """Add a result's status and iteration histograms to ``total``."""
-    for key, counts in result.histograms().items():
-        bucket = total.setdefault(key, {})
-        for value, count in counts.items():
-            bucket[value] = bucket.get(value, 0) + count
+def merge_histograms(total: dict, counts: dict) -> None:
+    """Add status and iteration histograms ({key: {value: count}}) to ``total``."""
+    for key, bucket in counts.items():
+        into = total.setdefault(key, {})
+        for value, count in bucket.items():
+            into[value] = into.get(value, 0) + count
+
+
+@dataclass
+class LobeValues:
+    """A tile's values of a lobe model: per precision kind its texture slots {texture:
+    (slots, h w, channels)}, the LM status map (h, w) and the LM histograms."""
+
+    slots: dict[str, dict[str, np.ndarray]]
+    status: np.ndarray
+    histograms: dict
+
+
+class LobeWork(TileWork):
+    """A lobe model's fit of one tile over the direction sets ``views`` and ``lights``: a
+    subclass builds its solvers for a device (:meth:`build`) and fits planar tiles with them
+    (:meth:`fit_planar`)."""
+
+    def __init__(self, views: DirectionSet, lights: DirectionSet, options: dict):
+        self.views, self.lights, self.options = views, lights, options
+
+    @abstractmethod
+    def fit_planar(self, built, planar: np.ndarray, texels: int) -> TileFit:
+        """Fit a planar tile (V, L, 3, n) whose first ``texels`` columns are texels, with
+        what :meth:`build` made."""
+
+    def __call__(self, tile: Tile, device: Device, timer) -> TilePart:
+        h, w = tile.data.shape[2:4]
+        n = h * w
+        with timer.phase("fit"):
+            fit = self.fit_planar(self.built(device), planar_tile(tile.data, PLANAR_WIDTH), n)
+        histograms: dict = {}
+        for result in fit.lm:
+            merge_histograms(histograms, result.histograms())
+        slots = {kind: {name: values[:, :n] for name, values in fit.slots[kind].items()}
+                 for kind in KINDS}
+        errors = {kind: (fit.eps[kind][:n].reshape(h, w), float(fit.squares[kind][:n].sum()))
+                  for kind in KINDS}
+        return TilePart(errors, LobeValues(slots, fit.status[:n].reshape(h, w), histograms))
 
 
 class LobeFitter(ModelFitter):
-    """The driver's side of a lobe model: a subclass fits planar tiles
-    (:meth:`fit_planar`); this class keeps the colour textures as each precision would
-    store them (the half and float fits may keep different solutions per texel), the lobe
-    parameters as float, the LM histograms and the per-texel status map (``lm_status``)."""
+    """The driver's side of a lobe model, whose tiles its ``work`` (a :class:`LobeWork`)
+    fits: the colour textures as each precision would store them (the half and float fits
+    may keep different solutions per texel), the lobe parameters as float, the LM
+    histograms and the per-texel status map (``lm_status``)."""
 
     tile_bytes = 4 * FIT_TILE_BYTES
     precision_of = "colours"
+    work: type[LobeWork]
 
     def __init__(self, run: FitRun, options: dict, specs: dict[str, TextureSpec]):
         super().__init__(run, options)
@@ -224,31 +270,21 @@ class LobeFitter(ModelFitter):
         self.histograms: dict = {}
         self._largest = 0.0
 
-    def lm_solver(self, program: str, group: int, groups: int) -> LevenbergMarquardt:
-        """The LM solver of the lobe program ``program`` for this fit's lobes and device."""
-        return lobe_solver(program, self.options["lobes"], group, groups, self.run.device)
+    def tile_work(self) -> LobeWork:
+        return self.work(self.run.btf.views, self.run.btf.lights, self.options)
 
-    @abstractmethod
-    def fit_planar(self, planar: np.ndarray, texels: int) -> TileFit:
-        """Fit a planar tile (V, L, 3, n) whose first ``texels`` columns are texels."""
-
-    def fit_tile(self, tile: Tile) -> TileErrors:
-        h, w = tile.data.shape[2:4]
-        with self.run.timer.phase("fit"):
-            result = self.fit_planar(planar_tile(tile.data, PLANAR_WIDTH), h * w)
-        for r in result.lm:
-            merge_histograms(self.histograms, r)
-        self.status[tile.rows, tile.cols] = result.status[: h * w].reshape(h, w)
+    def keep(self, rows: slice, cols: slice, values: LobeValues) -> None:
+        h, w = values.status.shape
+        merge_histograms(self.histograms, values.histograms)
+        self.status[rows, cols] = values.status
         for kind in KINDS:
-            for texture, values in result.slots[kind].items():
-                for slot in range(values.shape[0]):
-                    self.layouts[texture].put(self.arrays[kind][texture], slot, tile.rows,
-                                              tile.cols, values[slot, : h * w].reshape(h, w, -1))
+            for texture, slots in values.slots[kind].items():
+                for slot in range(slots.shape[0]):
+                    self.layouts[texture].put(self.arrays[kind][texture], slot, rows, cols,
+                                              slots[slot].reshape(h, w, -1))
         self._largest = max([self._largest] + [
-            float(np.abs(result.slots["float"][k]).max(initial=0))
+            float(np.abs(values.slots["float"][k]).max(initial=0))
             for k, s in self.specs.items() if s.colour])
-        return {kind: (result.eps[kind][: h * w].reshape(h, w),
-                       float(result.squares[kind][: h * w].sum())) for kind in KINDS}
 
     def largest(self) -> float:
         return self._largest
@@ -263,13 +299,17 @@ class LobeFitter(ModelFitter):
         return textures
 
     def summary(self) -> dict:
-        return {"lm": self.histograms}
+        """The LM histograms, statuses in STATUS_NAMES order and iteration counts ascending
+        (whatever order the tiles came in)."""
+        status = self.histograms.get("status", {})
+        return {"lm": {"status": {name: status[name] for name in STATUS_NAMES if name in status},
+                       "iterations": dict(sorted(self.histograms.get("iterations", {}).items()))}}
 
     def maps(self) -> dict[str, np.ndarray]:
         return {"lm_status": self.status}
 
     def note(self) -> str:
-        status = ", ".join(f"{k} {v}" for k, v in self.histograms.get("status", {}).items())
+        status = ", ".join(f"{k} {v}" for k, v in self.summary()["lm"]["status"].items())
         return f"; LM problems: {status}"
 
 

@@ -31,13 +31,14 @@ import numpy as np
 import pyopencl as cl
 from tqdm import tqdm
 
+from btfcl.compute.device import Device
 from btfcl.compute.gemm import Gemm, Operand
 from btfcl.core.btf import Tile
 from btfcl.core.errors import BtfclError
 from btfcl.core.metrics import error_sums
 from btfcl.core.precision import KINDS, as_stored, stored
 from btfcl.models.decoder import FittedModel
-from btfcl.models.fitter import FitRun, ModelFitter, TileErrors
+from btfcl.models.fitter import FitRun, ModelFitter, TilePart, TileWork, Timer
 from btfcl.models.spec import LIGHTS, SIZE, VIEWS, GlslSide, ModelSpec, Option, Texture, parameter
 from btfcl.output.model import TextureSet
 from btfcl.output.textures import SlotLayout, TableLayout
@@ -292,9 +293,58 @@ def update(x: np.ndarray, assignment: np.ndarray, errors: np.ndarray, means: np.
     return reseeded
 
 
+class TrainingWork(TileWork):
+    """The apparent BRDFs (n, D) of the training texels a tile holds, with their positions
+    in the training set (n,); the texels are (rows, cols) ``positions`` of the material."""
+
+    def __init__(self, rows: np.ndarray, cols: np.ndarray):
+        self.rows, self.cols = rows, cols
+
+    def __call__(self, tile: Tile, device: Device, timer: Timer) -> tuple:
+        rows, cols = tile.rows, tile.cols
+        r, c = self.rows, self.cols
+        inside = np.flatnonzero((r >= rows.start) & (r < rows.stop)
+                                & (c >= cols.start) & (c < cols.stop))
+        local = (r[inside] - rows.start) * (cols.stop - cols.start) + c[inside] - cols.start
+        return inside, texel_vectors(tile.data)[local]
+
+
+class AssignmentWork(TileWork):
+    """A tile's cluster ids (h, w) and weights (h w, C) for fixed clusters (``means``
+    relative to ``centre``, ``bases``), and its errors with the model as each precision
+    stores it."""
+
+    def __init__(self, centre: np.ndarray, means: np.ndarray, bases: np.ndarray):
+        self.centre, self.means, self.bases = centre, means, bases
+
+    def build(self, device: Device) -> tuple:
+        """The assigner, and the clusters as each precision stores them (absolute means)."""
+        absolute = self.means + self.centre
+        stored = {kind: (as_stored(absolute, kind, np.float32),
+                         as_stored(self.bases, kind, np.float32)) for kind in KINDS}
+        return Assigner(Gemm(device), self.means, self.bases), stored
+
+    def __call__(self, tile: Tile, device: Device, timer: Timer) -> TilePart:
+        nv, nl, h, w, _ = tile.data.shape
+        data = texel_vectors(tile.data)
+        assign, stored = self.built(device)
+        with timer.phase("projection"):
+            cluster, _, coefficients = assign(data - self.centre)
+        errors = {}
+        with timer.phase("error"):
+            for kind, (means, bases) in stored.items():
+                difference = reconstruct(cluster, as_stored(coefficients, kind, np.float32),
+                                         means, bases)
+                difference -= data
+                eps, squared = error_sums(difference.reshape(h * w, nv * nl, 3), 1)
+                errors[kind] = (eps.reshape(h, w), squared)
+        return TilePart(errors, (cluster.reshape(h, w), coefficients))
+
+
 class LpcaFitter(ModelFitter):
     """Local PCA for the fit driver: the training set and the Lloyd iterations in
-    :meth:`prepare`, then each tile's assignment, projection and errors."""
+    :meth:`prepare` (the iterations on this process's device), then each tile's
+    assignment, projection and errors."""
 
     main_pass = "LPCA projection"
 
@@ -303,7 +353,6 @@ class LpcaFitter(ModelFitter):
         _, _, height, width, _ = run.btf.shape
         self.training = training_count(options, height * width)
         self.clusters, self.components = options["clusters"], options["components"]
-        self.gemm = Gemm(run.device)
         self.layouts = {"clusters": SlotLayout.plan(1, height, width, 1),
                         "weights": SlotLayout.plan(math.ceil(self.components / 4), height,
                                                    width, 4)}
@@ -316,12 +365,9 @@ class LpcaFitter(ModelFitter):
         nv, nl, _, width, _ = btf.shape
         chosen = np.sort(rng.choice(btf.height * width, self.training, replace=False))
         x = np.empty((self.training, nv * nl * 3), dtype=np.float32)
-        r, c = np.divmod(chosen, width)
-        for tile in self.run.tiles("LPCA training set"):
-            rows, cols = tile.rows, tile.cols
-            inside = (r >= rows.start) & (r < rows.stop) & (c >= cols.start) & (c < cols.stop)
-            local = (r[inside] - rows.start) * (cols.stop - cols.start) + c[inside] - cols.start
-            x[inside] = texel_vectors(tile.data)[local]
+        work = TrainingWork(*np.divmod(chosen, width))
+        for _, _, (inside, rows) in self.run.map_tiles(work, "LPCA training set"):
+            x[inside] = rows
         return x
 
     def prepare(self) -> None:
@@ -329,16 +375,17 @@ class LpcaFitter(ModelFitter):
         timer = self.run.timer
         x = self._training_set(rng)
         with timer.phase("seeding"):
-            self.centre = x.mean(axis=0, dtype=np.float64).astype(np.float32)
-            x -= self.centre
+            centre = x.mean(axis=0, dtype=np.float64).astype(np.float32)
+            x -= centre
             means, bases = initial_clusters(x, self.clusters, self.components, rng)
         self.history, self.reseeds, self.status = [], 0, "iteration cap"
-        training_rows = self.gemm.upload(x)
+        gemm = Gemm(self.run.device)
+        training_rows = gemm.upload(x)
         bar = tqdm(range(self.options["iterations"]), desc="LPCA Lloyd", unit="it",
                    disable=not self.run.progress, leave=False)
         for _ in bar:
             with timer.phase("assignment"):
-                assignment, errors, _ = Assigner(self.gemm, means, bases)(training_rows)
+                assignment, errors, _ = Assigner(gemm, means, bases)(training_rows)
             objective = float(errors.mean(dtype=np.float64))
             self.history.append(objective)
             bar.set_postfix(mse=f"{objective:.5g}")
@@ -350,34 +397,21 @@ class LpcaFitter(ModelFitter):
                 break
             with timer.phase("update"):
                 self.reseeds += update(x, assignment, errors, means, bases)
-        self.assign = Assigner(self.gemm, means, bases)
-        self.means, self.bases = means + self.centre, bases
-        # the model as each precision stores it, for the errors
-        self.stored = {kind: (as_stored(self.means, kind, np.float32),
-                              as_stored(bases, kind, np.float32)) for kind in KINDS}
+        self.work = AssignmentWork(centre, means, bases)
+        self.means, self.bases = means + centre, bases
 
-    def fit_tile(self, tile: Tile) -> TileErrors:
-        nv, nl = self.run.btf.shape[:2]
-        rows, cols = tile.rows, tile.cols
-        h, w = tile.data.shape[2:4]
-        data = texel_vectors(tile.data)
-        with self.run.timer.phase("projection"):
-            cluster, _, coefficients = self.assign(data - self.centre)
-        errors = {}
-        with self.run.timer.phase("error"):
-            for kind, (means, bases) in self.stored.items():
-                difference = reconstruct(cluster, as_stored(coefficients, kind, np.float32),
-                                         means, bases)
-                difference -= data
-                eps, squared = error_sums(difference.reshape(h * w, nv * nl, 3), 1)
-                errors[kind] = (eps.reshape(h, w), squared)
+    def tile_work(self) -> AssignmentWork:
+        return self.work
+
+    def keep(self, rows: slice, cols: slice, values: tuple) -> None:
+        cluster, coefficients = values
+        h, w = cluster.shape
         self.layouts["clusters"].put(self.ids, 0, rows, cols, cluster.reshape(h, w, 1))
         padded = np.zeros((h * w, self.layouts["weights"].count * 4), np.float32)
         padded[:, :self.components] = coefficients
         for q in range(self.layouts["weights"].count):
             self.layouts["weights"].put(self.weights, q, rows, cols,
                                         padded[:, 4 * q:4 * q + 4].reshape(h, w, 4))
-        return errors
 
     def largest(self) -> float:
         return max(float(np.abs(self.means).max()), float(np.abs(self.bases).max()),

@@ -22,12 +22,21 @@ import math
 import numpy as np
 import pyopencl as cl
 
+from btfcl.compute.device import Device
 from btfcl.compute.gemm import Gemm
 from btfcl.core.btf import Tile
 from btfcl.core.errors import BtfclError
 from btfcl.core.precision import KINDS, stored
 from btfcl.models.decoder import FittedModel
-from btfcl.models.fitter import FitRun, ModelFitter, TileErrors, planar_images, planar_tile
+from btfcl.models.fitter import (
+    FitRun,
+    ModelFitter,
+    TilePart,
+    TileWork,
+    Timer,
+    planar_images,
+    planar_tile,
+)
 from btfcl.models.spec import LIGHTS, SIZE, GlslSide, ModelSpec, Option, Texture, parameter
 from btfcl.output.model import TextureSet
 from btfcl.output.textures import SlotLayout, TableLayout
@@ -103,6 +112,43 @@ def leading_eigenvectors(gram: np.ndarray, components: int) -> tuple[np.ndarray,
     return np.maximum(values, 0.0), vectors * np.where(largest < 0, -1.0, 1.0)
 
 
+class GramWork(TileWork):
+    """A tile's share of the Gram pass: per view its mean images (V, h, w, 3) and the Gram
+    matrix of its centred light images (V, L, L), float32 partial products summed in
+    float64."""
+
+    def build(self, device: Device) -> Gemm:
+        return Gemm(device)
+
+    def __call__(self, tile: Tile, device: Device, timer: Timer) -> tuple:
+        nv, nl, h, w, _ = tile.data.shape
+        with timer.phase("gram"):
+            x = tile.data.reshape(nv, nl, -1)       # column order does not matter here
+            mean = x.mean(axis=1, dtype=np.float64).astype(np.float32)
+            gram = self.built(device).nt(x, split=GRAM_SPLIT, offsets=mean)
+        return mean.reshape(nv, h, w, 3), gram
+
+
+class ProjectionWork(TileWork):
+    """A tile's Eigen-Textures (V, C, h, w, 3) on the basis alpha (V, L, C), and its errors
+    as float and as half-rounded model."""
+
+    def __init__(self, basis: np.ndarray):
+        self.basis = basis
+
+    def build(self, device: Device) -> _Projection:
+        return _Projection(Gemm(device), self.basis.shape[2], self.basis)
+
+    def __call__(self, tile: Tile, device: Device, timer: Timer) -> TilePart:
+        project = self.built(device)
+        h, w = tile.data.shape[2:4]
+        with timer.phase("projection"):
+            textures, residuals = project(planar_tile(tile.data, project.vw))
+        errors = {kind: (residuals[kind][0][: h * w].reshape(h, w),
+                         float(residuals[kind][1][: h * w].sum())) for kind in KINDS}
+        return TilePart(errors, planar_images(textures, h, w))
+
+
 class PcaFitter(ModelFitter):
     """Per-view PCA for the fit driver: the Gram pass and the eigenproblems in
     :meth:`prepare`, the projection and its errors per tile."""
@@ -114,39 +160,34 @@ class PcaFitter(ModelFitter):
         nv, nl, height, width, _ = run.btf.shape
         self.components = options["components"]
         self.slots, self.table = _layouts(self.components, nv, nl, height, width)
-        self.gemm = Gemm(run.device)
         self.eigen = self.slots.allocate("float")
         self.stride = self.components + 1
 
     def prepare(self) -> None:
         nv, nl = self.run.btf.shape[:2]
         gram = np.zeros((nv, nl, nl))
-        timer = self.run.timer
-        for tile in self.run.tiles("PCA 1/2 Gram"):
-            h, w = tile.data.shape[2:4]
-            with timer.phase("gram"):
-                x = tile.data.reshape(nv, nl, -1)       # column order does not matter here
-                mean = x.mean(axis=1, dtype=np.float64).astype(np.float32)
-                gram += self.gemm.nt(x, split=GRAM_SPLIT, offsets=mean)
+        # the tiles' matrices are added in grid order, whatever order the tiles finish in,
+        # so the float64 sum (and the fit) does not depend on where they ran
+        order = {(rows.start, cols.start): index for index, (rows, cols)
+                 in enumerate(self.run.btf.tile_grid(self.run.tile_shape))}
+        waiting, added = {}, 0
+        for rows, cols, (mean, partial) in self.run.map_tiles(GramWork(), "PCA 1/2 Gram"):
+            waiting[order[rows.start, cols.start]] = partial
+            while added in waiting:
+                gram += waiting.pop(added)
+                added += 1
             for v in range(nv):
-                self.slots.put(self.eigen, v * self.stride, tile.rows, tile.cols,
-                               mean[v].reshape(h, w, 3))
-        with timer.phase("eigen"):
+                self.slots.put(self.eigen, v * self.stride, rows, cols, mean[v])
+        with self.run.timer.phase("eigen"):
             self.eigenvalues, self.basis = leading_eigenvectors(gram, self.components)
-        self.project = _Projection(self.gemm, self.components, self.basis)
 
-    def fit_tile(self, tile: Tile) -> TileErrors:
-        nv = self.run.btf.shape[0]
-        h, w = tile.data.shape[2:4]
-        with self.run.timer.phase("projection"):
-            textures, residuals = self.project(planar_tile(tile.data, self.gemm.vw))
-        images = planar_images(textures, h, w)
-        for v in range(nv):
+    def tile_work(self) -> ProjectionWork:
+        return ProjectionWork(self.basis)
+
+    def keep(self, rows: slice, cols: slice, values: np.ndarray) -> None:
+        for v in range(values.shape[0]):
             for c in range(self.components):
-                self.slots.put(self.eigen, v * self.stride + 1 + c, tile.rows, tile.cols,
-                               images[v, c])
-        return {kind: (residuals[kind][0][: h * w].reshape(h, w),
-                       float(residuals[kind][1][: h * w].sum())) for kind in KINDS}
+                self.slots.put(self.eigen, v * self.stride + 1 + c, rows, cols, values[v, c])
 
     def largest(self) -> float:
         return max(float(np.abs(a).max()) for a in self.eigen)

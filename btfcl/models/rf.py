@@ -16,10 +16,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from btfcl.compute.device import Device
 from btfcl.core.colorspace import luminance as luminance_of
 from btfcl.core.precision import KINDS
+from btfcl.models import lobe_fit
 from btfcl.models.laf import LafSolver
-from btfcl.models.lobe_fit import LobeFitter, TextureSpec, TileFit, colour_candidates, luminance
+from btfcl.models.lobe_fit import LobeFitter, LobeWork, TextureSpec, TileFit
 from btfcl.models.lobes import LobeDecoder, exponent_form, lobe_spec, per_view_lobes
 
 
@@ -31,41 +33,39 @@ def storage(parameters: dict, shape: tuple[int, ...]) -> dict:
             "paper_bytes_per_texel": 3 + views * (6 + 8 * lobes)}
 
 
-class RfFitter(LobeFitter):
-    """RF on planar tiles, started from LAF."""
+class RfWork(LobeWork):
+    """RF's fit of one tile, started from LAF."""
 
-    def __init__(self, run, options: dict):
-        nv = len(run.btf.views)
-        super().__init__(run, options, {
-            "albedo": TextureSpec(nv + 1, 3, True,
-                                  "slot 0: rho_d; slot 1 + v: rho_v (linear RGB)"),
-            "lobes": TextureSpec(nv * options["lobes"], 4, False,
-                                 "slot v*K + k: lobe k of view v (a, b, c, n)")})
-        self.laf = LafSolver.for_options(run.btf, options, run.device)
-        self.solver = self.lm_solver("lm_rf", len(run.btf.lights), 1)
+    def build(self, device: Device) -> tuple:
+        """The LAF solver and RF's own (one problem per texel and view, over the lights)."""
+        laf = LafSolver.for_options(self.views, self.lights, self.options, device)
+        solver = lobe_fit.lobe_solver("lm_rf", self.options["lobes"], len(self.lights), 1, device)
+        return laf, solver
 
-    def fit_planar(self, planar: np.ndarray, texels: int) -> TileFit:
-        laf = self.laf(planar)
+    def fit_planar(self, built: tuple, planar: np.ndarray, texels: int) -> TileFit:
+        solver_laf, solver = built
+        laf = solver_laf(planar)
         nv, nl, _, n = planar.shape
-        k = self.laf.lobes
+        k = solver_laf.lobes
         rho_d = laf.rho["float"][..., 0]                                        # (n, 3)
-        y = (luminance(planar) / laf.scale).transpose(1, 0, 2).reshape(nl, nv * n)  # (L, V n)
-        start = per_view_lobes(laf.theta, self.laf.views).reshape(nv * n, 4 * k)
+        y = lobe_fit.luminance(planar) / laf.scale
+        y = y.transpose(1, 0, 2).reshape(nl, nv * n)                            # (L, V n)
+        start = per_view_lobes(laf.theta, solver_laf.views).reshape(nv * n, 4 * k)
         held = np.tile((luminance_of(rho_d) / laf.scale).astype(np.float32), nv)
-        result = self.solver.solve(y, self.laf.lights, held, start, self.laf.options)
+        result = solver.solve(y, solver_laf.lights, held, start, solver_laf.options)
         lobes = exponent_form(result.theta.reshape(nv, n, 4 * k)).transpose(0, 2, 1)
-        moments = self.laf.kernels.moments(planar, lobes, self.laf.lights)     # (V, 9, n)
+        moments = solver_laf.kernels.moments(planar, lobes, solver_laf.lights)     # (V, 9, n)
         q1, q2 = moments[:, 1, None], moments[:, 2, None]                       # (V, 1, n)
         excess = moments[:, 6:9] - rho_d.T[None] * q1
         rho_v = np.maximum(np.divide(excess, q2, out=np.zeros_like(excess), where=q2 > 0), 0)
-        candidates = colour_candidates({"rho_d": rho_d, "rho_v": rho_v})
-        laf_lobes = self.laf.lobes_per_view(laf.theta)                          # (V, 4K, n)
+        candidates = lobe_fit.colour_candidates({"rho_d": rho_d, "rho_v": rho_v})
+        laf_lobes = solver_laf.lobes_per_view(laf.theta)                          # (V, 4K, n)
         fit = TileFit({}, {}, {}, [result.select(np.arange(nv * n) % n < texels)],
                       result.status.reshape(nv, n).max(0))
         for kind in KINDS:
             d, a = candidates[kind]["rho_d"], candidates[kind]["rho_v"]
             diffuse = np.broadcast_to(d.T, (nv, 3, n))
-            eps, squares = self.laf.kernels.errors(planar, lobes, diffuse, a, self.laf.lights)
+            eps, squares = solver_laf.kernels.errors(planar, lobes, diffuse, a, solver_laf.lights)
             laf_eps, laf_squares = laf.view_errors[kind]
             use_laf = laf_eps < eps                                             # (V, n)
             laf_albedo = np.broadcast_to(laf.rho[kind][..., 1].T, (nv, 3, n))
@@ -78,6 +78,21 @@ class RfFitter(LobeFitter):
                 "lobes": chosen.reshape(nv, k, 4, n).transpose(0, 1, 3, 2).reshape(
                     nv * k, n, 4)}
         return fit
+
+
+
+class RfFitter(LobeFitter):
+    """RF for the fit driver."""
+
+    work = RfWork
+
+    def __init__(self, run, options: dict):
+        nv = len(run.btf.views)
+        super().__init__(run, options, {
+            "albedo": TextureSpec(nv + 1, 3, True,
+                                  "slot 0: rho_d; slot 1 + v: rho_v (linear RGB)"),
+            "lobes": TextureSpec(nv * options["lobes"], 4, False,
+                                 "slot v*K + k: lobe k of view v (a, b, c, n)")})
 
 
 class RfModel(LobeDecoder):

@@ -17,15 +17,18 @@ from __future__ import annotations
 
 import numpy as np
 
+from btfcl.compute.device import Device
 from btfcl.core.colorspace import luminance as luminance_of
 from btfcl.core.precision import KINDS
 from btfcl.models.laf import LafSolver, laf_terms, lobe_textures
 from btfcl.models.laf import storage as laf_storage
 from btfcl.models.lobe_fit import (
     LobeFitter,
+    LobeWork,
     TextureSpec,
     TileFit,
     colour_candidates,
+    lobe_solver,
     luminance,
     nonnegative_pair,
 )
@@ -39,25 +42,24 @@ def storage(parameters: dict, shape: tuple[int, ...]) -> dict:
             "paper_bytes_per_texel": laf["paper_bytes_per_texel"] + 6 * shape[0]}
 
 
-class SlafFitter(LobeFitter):
-    """SLAF on planar tiles, started from LAF."""
+class SlafWork(LobeWork):
+    """SLAF's fit of one tile, started from LAF."""
 
-    def __init__(self, run, options: dict):
-        views = len(run.btf.views)
-        super().__init__(run, options, {
-            **lobe_textures(options["lobes"]),
-            "scale": TextureSpec(views, 3, True, "slot v: T_v (linear RGB)")})
-        self.laf = LafSolver.for_options(run.btf, options, run.device)
-        self.solver = self.lm_solver("lm_slaf", len(run.btf.lights), views)
+    def build(self, device: Device) -> tuple:
+        """The LAF solver and SLAF's own."""
+        laf = LafSolver.for_options(self.views, self.lights, self.options, device)
+        return laf, lobe_solver("lm_slaf", self.options["lobes"], len(self.lights),
+                                len(self.views), device)
 
-    def fit_planar(self, planar: np.ndarray, texels: int) -> TileFit:
-        laf = self.laf(planar)
+    def fit_planar(self, built: tuple, planar: np.ndarray, texels: int) -> TileFit:
+        solver_laf, solver = built
+        laf = solver_laf(planar)
         nv, nl, _, n = planar.shape
         y = luminance(planar).reshape(nv * nl, n) / laf.scale
-        result = self.solver.solve(y, self.laf.geometry, laf.diffuse.astype(np.float32),
-                                   laf.theta, self.laf.options, linear=np.ones((n, nv)))
-        lobes = self.laf.lobes_per_view(result.theta)
-        moments = self.laf.kernels.moments(planar, lobes, self.laf.lights)     # (V, 9, n)
+        result = solver.solve(y, solver_laf.geometry, laf.diffuse.astype(np.float32),
+                                   laf.theta, solver_laf.options, linear=np.ones((n, nv)))
+        lobes = solver_laf.lobes_per_view(result.theta)
+        moments = solver_laf.kernels.moments(planar, lobes, solver_laf.lights)     # (V, 9, n)
         q = moments[:, :3].transpose(2, 0, 1)                                   # (n, V, 3)
         m = np.stack([moments[:, 3:6], moments[:, 6:9]], -1).transpose(2, 0, 1, 3)
         t = result.linear.astype(np.float64)                                    # (n, V)
@@ -80,8 +82,8 @@ class SlafFitter(LobeFitter):
             r, sc = candidates[kind]["rho"], candidates[kind]["scale"]
             diffuse = (sc * r[None, :, :, 0]).transpose(0, 2, 1)
             albedo = (sc * r[None, :, :, 1]).transpose(0, 2, 1)
-            eps, squares = self.laf.kernels.errors(planar, lobes, diffuse, albedo,
-                                                   self.laf.lights)
+            eps, squares = solver_laf.kernels.errors(planar, lobes, diffuse, albedo,
+                                                   solver_laf.lights)
             laf_eps, laf_squares = laf.view_errors[kind]
             use_laf = laf_eps.sum(0) < eps.sum(0)
             fit.eps[kind] = np.where(use_laf, laf_eps.sum(0), eps.sum(0))
@@ -91,6 +93,18 @@ class SlafFitter(LobeFitter):
                 "lobes": np.where(use_laf[None, :, None], laf.lobe_slots(), slaf_lobes),
                 "scale": np.where(use_laf[None, :, None], 1.0, sc)}
         return fit
+
+
+
+class SlafFitter(LobeFitter):
+    """SLAF for the fit driver."""
+
+    work = SlafWork
+
+    def __init__(self, run, options: dict):
+        super().__init__(run, options, {
+            **lobe_textures(options["lobes"]),
+            "scale": TextureSpec(len(run.btf.views), 3, True, "slot v: T_v (linear RGB)")})
 
 
 class SlafModel(LobeDecoder):

@@ -29,11 +29,14 @@ import numpy as np
 from btfcl.compute.device import get_device
 from btfcl.core.atomic import OutputError, atomic_output, is_own_folder
 from btfcl.core.btf import Btf
+from btfcl.core.digest import digest_of, software_digest
 from btfcl.core.directions import DirectionSet, named
 from btfcl.core.errors import BtfclError
 from btfcl.glsl.library import sampler_arrays, scene_library
 from btfcl.glsl.shader_cost import shader_cost
+from btfcl.io import save_btf
 from btfcl.models import fit_model, get_spec, open_btf_or_model
+from btfcl.models.registry import model_digest
 from btfcl.output.model import (
     ModelOutput,
     direction_texture_names,
@@ -43,7 +46,7 @@ from btfcl.output.model import (
     write_model,
 )
 from btfcl.scene import auto
-from btfcl.scene.cache import Cache, copy_tree, digest_of, model_digest, software_digest
+from btfcl.scene.cache import Cache, copy_tree
 from btfcl.scene.directions import restricted, used_indices
 from btfcl.scene.manifest import MATERIAL_NAME, Material, Scene, SceneError, Synthetic
 from btfcl.scene.output import (
@@ -129,8 +132,9 @@ class SceneBuild:
 
     def __init__(self, scene: Scene, output: str | Path, cache_dir: str | Path | None = None,
                  device_spec: str | None = None, log: Callable[[str], None] = print,
-                 progress: bool = False):
+                 progress: bool = False, cluster=None):
         self.start = time.perf_counter()
+        self.cluster = cluster
         self.scene = scene
         self.output = Path(output)
         _check_output(self.output)
@@ -257,6 +261,19 @@ class SceneBuild:
                                       log=None if quiet else self.log,
                                       progress=self.progress and not quiet, **options))
 
+    def _fit_on_cluster(self, plan: MaterialPlan, data: Btf) -> None:
+        """The material's fit with its tiles on the cluster's workers, which read the scene's
+        data from a store in the cache (written once per data and scene part)."""
+        from btfcl.cluster.fit import fit_on_cluster
+
+        store = self.cache.path("sources", digest_of({"data": plan.data_digest,
+                                                      "scene": plan.scene_part}), ".zarr")
+        if not store.exists():
+            save_btf(data, store)
+        fit_on_cluster(plan.model, data, store, self.cache.path("fits", plan.fit_key),
+                       self.cluster, finish=runtime_only, device=self.device, log=self.log,
+                       progress=self.progress, **plan.options)
+
     def _shader_operations(self, manifest: dict) -> int:
         key = f"{manifest['model']} {json.dumps(manifest['parameters'], sort_keys=True)}"
         if key not in self._operations:
@@ -345,8 +362,11 @@ class SceneBuild:
             self.log(f"{name}: fitting {get_spec(plan.model).label(plan.options)}")
             data = self._loaded(plan)
             fit_start = time.perf_counter()
-            write_model(self._fit(data, plan.model, plan.options),
-                        self.cache.path("fits", plan.fit_key))
+            if self.cluster is None:
+                write_model(self._fit(data, plan.model, plan.options),
+                            self.cache.path("fits", plan.fit_key))
+            else:
+                self._fit_on_cluster(plan, data)
             self._data.pop(name, None)
             self._timed(name, "fit", "", fit_start)
         previous = (read_scene_summary(self.output) or {}).get("materials", {})

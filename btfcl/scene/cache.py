@@ -11,52 +11,14 @@ does not read its inputs again.
 from __future__ import annotations
 
 import hashlib
-import inspect
 import json
 import shutil
-from functools import cache
 from pathlib import Path
 
-from btfcl import __version__
 from btfcl.core.atomic import atomic_output
-from btfcl.core.resources import glsl_dir, kernel_dir
-from btfcl.models import get_spec
+from btfcl.core.digest import digest_of
 
 _CHUNK = 8 * 2**20
-
-
-def digest_of(value) -> str:
-    """Hex digest of a JSON-ready value (keys sorted)."""
-    text = json.dumps(value, sort_keys=True, separators=(",", ":"), default=str)
-    return hashlib.blake2b(text.encode(), digest_size=16).hexdigest()
-
-
-@cache
-def software_digest() -> str:
-    """btfcl's version and the digest of every source file, kernel and shader it runs."""
-    package = Path(__file__).resolve().parents[1]
-    files = sorted(package.rglob("*.py")) + sorted(kernel_dir().glob("*")) \
-        + sorted(glsl_dir().glob("*.glsl"))
-    h = hashlib.blake2b(__version__.encode(), digest_size=16)
-    for path in files:
-        if path.is_file():
-            h.update(path.name.encode())
-            h.update(path.read_bytes())
-    return h.hexdigest()
-
-
-def model_digest(name: str) -> str:
-    """Digest of the files that define model ``name`` outside btfcl's own sources (those
-    :func:`software_digest` covers): a registered model's modules and GLSL snippets."""
-    spec = get_spec(name)
-    own = (Path(__file__).resolve().parents[1], kernel_dir().resolve(), glsl_dir().resolve())
-    files = {Path(inspect.getsourcefile(kind)).resolve() for kind in (spec.fitter, spec.decoder)}
-    files |= {path.resolve() for path in spec.glsl.snippet_paths()}
-    h = hashlib.blake2b(digest_size=16)
-    for path in sorted(f for f in files if not any(f.is_relative_to(d) for d in own)):
-        h.update(str(path).encode())
-        h.update(path.read_bytes())
-    return h.hexdigest()
 
 
 def _stat_key(path: Path) -> list:

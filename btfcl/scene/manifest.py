@@ -80,14 +80,15 @@ class Scene:
     budget_mib: float | None = None                # auto materials together
 
 
-class _Locator:
-    """Finds the line of a key in the manifest's text, for error messages."""
+class Locator:
+    """Finds the line of a key in a TOML manifest's text, within the ``N``-th entry of its
+    array of tables ``table`` (``[[materials]]``, ``[[jobs]]``), for error messages."""
 
-    def __init__(self, path: Path, text: str):
-        self.path = path
+    def __init__(self, path: Path, text: str, table: str = "materials"):
+        self.path, self.table = path, table
         self.lines = text.splitlines()
         self.headers = [i + 1 for i, line in enumerate(self.lines)
-                        if line.strip().startswith("[[materials]]")]
+                        if line.strip().startswith(f"[[{table}]]")]
 
     def line(self, key: str, material: int | None = None) -> int:
         first, last = 1, len(self.lines)
@@ -100,8 +101,22 @@ class _Locator:
                 return number
         return first
 
+    def check_entry(self, entry, index: int, allowed: set[str], required: tuple[str, ...],
+                    what: str) -> None:
+        """SceneError unless the ``index``-th entry is a table of ``allowed`` keys holding
+        the ``required`` ones (``what`` names such an entry)."""
+        if not isinstance(entry, dict):
+            raise self.error("expected a table", self.table)
+        unknown = sorted(set(entry) - allowed)
+        if unknown:
+            raise self.error(f"unknown key; {what} takes {', '.join(sorted(allowed))}",
+                             unknown[0], index)
+        for key in required:
+            if key not in entry:
+                raise self.error("missing", key, index)
+
     def error(self, message: str, key: str, material: int | None = None) -> SceneError:
-        where = f"materials[{material}].{key}" if material is not None else key
+        where = f"{self.table}[{material}].{key}" if material is not None else key
         return SceneError(f"{self.path}:{self.line(key, material)}: {where}: {message}")
 
 
@@ -207,16 +222,8 @@ MATERIAL_KEYS = {"name", "source", "model", "options", "resolution", "colour", "
                  "lights", "eps_target", "budget_mib"}
 
 
-def _material(entry, index: int, base: Path, where: _Locator) -> Material:
-    if not isinstance(entry, dict):
-        raise where.error("expected a table", "materials")
-    unknown = sorted(set(entry) - MATERIAL_KEYS)
-    if unknown:
-        raise where.error(f"unknown key; a material takes {', '.join(sorted(MATERIAL_KEYS))}",
-                          unknown[0], index)
-    for key in ("name", "source", "model"):
-        if key not in entry:
-            raise where.error("missing", key, index)
+def _material(entry, index: int, base: Path, where: Locator) -> Material:
+    where.check_entry(entry, index, MATERIAL_KEYS, ("name", "source", "model"), "a material")
     values = {"line": where.headers[index] if index < len(where.headers) else 0}
     parsers = {
         "name": _name,
@@ -264,9 +271,9 @@ def _choice(value, choices: tuple[str, ...]) -> str:
     return value
 
 
-def read_scene(path: str | Path) -> Scene:
-    """Parse and validate a scene manifest; SceneError with the line and key otherwise."""
-    path = Path(path)
+def read_toml(path: Path) -> tuple[str, dict]:
+    """The text and the data of a TOML manifest; SceneError naming the file, and for a
+    syntax error its line and column."""
     try:
         text = path.read_text()
     except OSError as error:
@@ -274,13 +281,19 @@ def read_scene(path: str | Path) -> Scene:
     except UnicodeDecodeError:
         raise SceneError(f"{path}: not a UTF-8 text file") from None
     try:
-        data = tomllib.loads(text)
+        return text, tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
         at = re.search(r"\(at line (\d+), column (\d+)\)", str(error))
         where = f"{path}:{at.group(1)}:{at.group(2)}" if at else str(path)
         message = re.sub(r"\s*\(at line \d+, column \d+\)", "", str(error))
         raise SceneError(f"{where}: TOML syntax: {message}") from None
-    where = _Locator(path, text)
+
+
+def read_scene(path: str | Path) -> Scene:
+    """Parse and validate a scene manifest; SceneError with the line and key otherwise."""
+    path = Path(path)
+    text, data = read_toml(path)
+    where = Locator(path, text)
     unknown = sorted(set(data) - {"scene", "materials"})
     if unknown:
         raise where.error("unknown table; a scene has [scene] and [[materials]]", unknown[0])

@@ -1,0 +1,159 @@
+"""Fitting on a Dask cluster: one material fitted by one process against local clusters of 1
+and 2 single-threaded workers (one PoCL compute unit each), the bytes that move between
+client and workers and the time per task, and a batch of every synthetic material and
+model on a local cluster against the same jobs one after another."""
+
+from __future__ import annotations
+
+import json
+import pickle
+import tempfile
+from pathlib import Path
+
+from benchmarks.common import fit_flags, run_measured
+from btfcl.cluster.connect import connect
+from btfcl.cluster.tiles import ClusterTiles
+from btfcl.io import open_btf
+from btfcl.models import fit_model, specs
+from btfcl.synth.materials import material_names
+
+ONE_UNIT = {"POCL_MAX_PTHREAD_COUNT": "1"}      # a PoCL device of one compute unit
+FITS = {"laf": {"lobes": 2}, "pca": {"components": 16}}
+PAPER = {"laf": {"lobes": 2}, "slaf": {"lobes": 2}, "rf": {"lobes": 2},
+         "pca": {"components": 16}, "lpca": {"clusters": 32, "components": 8}}
+
+
+class Counting(ClusterTiles):
+    """ClusterTiles that count the pickled bytes of each pass's work (sent once to every
+    worker) and of each tile's result (sent back to the client)."""
+
+    def __init__(self, client, source: str):
+        super().__init__(client, source)
+        self.work_bytes: dict[str, int] = {}
+        self.result_bytes: list[int] = []
+
+    def map(self, run, work, description, grid):
+        self.work_bytes[description] = len(pickle.dumps(work))
+        for rows, cols, result in super().map(run, work, description, grid):
+            self.result_bytes.append(len(pickle.dumps(result)))
+            yield rows, cols, result
+
+
+def _scaling(size: int, store: str) -> list[str]:
+    lines = [f"## One material over a local cluster ({size}² texels, UBO2003)", "",
+             f"Stone, {size}² texels, 81 x 81 directions, from a chunked store; each run is "
+             "`btfcl fit` in its own process, its wall time including, for a cluster, "
+             "starting the local cluster (`--cluster local:N`: N worker processes of one "
+             "thread, each PoCL device of one compute unit). *1 unit* is the single process "
+             "with `POCL_MAX_PTHREAD_COUNT=1` (the same core count as one worker); *2 units* "
+             "is the single process on both cores.", "",
+             "| model | 1 unit s | 2 units s | 1 worker s | 2 workers s | 1 worker / 1 unit "
+             "| 2 workers speed-up over 1 |", "|---|---|---|---|---|---|---|"]
+    with tempfile.TemporaryDirectory() as scratch:
+        for model, options in FITS.items():
+            flags = ["fit", store, "--model", model, *fit_flags(model, options), "-o"]
+            alone = run_measured([*flags, f"{scratch}/{model}-1u"], ONE_UNIT).seconds
+            both = run_measured([*flags, f"{scratch}/{model}-2u"]).seconds
+            one, two = (run_measured([*flags, f"{scratch}/{model}-{n}w", "--cluster",
+                                      f"local:{n}"]).seconds for n in (1, 2))
+            lines.append(f"| {model.upper()} | {alone:.1f} | {both:.1f} | {one:.1f} | "
+                         f"{two:.1f} | {one / alone:.2f} | {one / two:.2f} |")
+    return [*lines, ""]
+
+
+LIBRARY = {"materials": 100, "workers": 50, "texels": 400 * 400, "directions": 151}
+NETWORK_GIB_S = 1.0          # an assumed client link, for the estimate only
+
+
+def _estimate(rows: list[dict]) -> list[str]:
+    """The measured figures scaled to a 100-material UBO2014 library on 50 workers."""
+    n, texels = LIBRARY["directions"], LIBRARY["texels"]
+    lines = [f"Scaled to a library of {LIBRARY['materials']} UBO2014 materials ({texels} texels, "
+             f"{n} x {n} directions) on {LIBRARY['workers']} workers (on paper: task time "
+             "in proportion to texels x samples; results per texel in proportion to the "
+             "model's values per texel by the paper's rule at each shape; the client's link "
+             f"assumed {NETWORK_GIB_S:g} GiB/s):", ""]
+    for r in rows:
+        spec, shape = specs()[r["model"]], r["shape"]
+        wide = (n, n, 400, 400, 3)
+        per_texel = (spec.storage(r["parameters"], wide)["paper_values_per_texel"]
+                     / spec.storage(r["parameters"], shape)["paper_values_per_texel"])
+        result_gib = r["result_bytes"] / (shape[2] * shape[3]) * per_texel * texels / 2**30
+        samples = texels * n * n / (shape[2] * shape[3] * shape[0] * shape[1])
+        unit_hours = r["worker_seconds"] * samples / 3600        # one material, one unit
+        library_hours = unit_hours * LIBRARY["materials"] / LIBRARY["workers"]
+        receive_hours = result_gib * LIBRARY["materials"] / NETWORK_GIB_S / 3600
+        lines.append(f"- {r['model'].upper()}: {result_gib:.2f} GiB of results per material; "
+                     f"{unit_hours:.1f} h of one CPU compute unit per material, so "
+                     f"{library_hours:.1f} h for the library on {LIBRARY['workers']} such "
+                     f"workers, while receiving every result takes the client "
+                     f"{receive_hours:.2f} h: workers {library_hours / receive_hours:.0f} "
+                     "times faster (GPUs) would make the client's link the limit.")
+    return [*lines, ""]
+
+
+def _traffic(size: int, store: str) -> list[str]:
+    lines = [f"## What moves between client and workers ({size}² texels)", "",
+             "Pickled bytes of each pass's work (sent once to every worker) and of the tile "
+             "results (sent back), per material and per tile, and the workers' seconds per "
+             "task (the fit's phases summed over its tasks, divided by their count), on a "
+             "local cluster of 2 workers with the default tiles. The material itself never "
+             "moves: each worker reads its tiles from the store.", "",
+             "| model | tiles | work sent MiB | results MiB | MiB per tile | s per task |",
+             "|---|---|---|---|---|---|"]
+    btf = open_btf(store)
+    measured = []
+    with connect("local:2") as client:
+        for model, options in PAPER.items():
+            counting = Counting(client, store)
+            output = fit_model(model, btf, executor=counting, **options)
+            tiles = len(counting.result_bytes)
+            worker_seconds = sum(output.manifest["fit"]["seconds"].values())
+            results = sum(counting.result_bytes)
+            measured.append({"model": model, "parameters": output.manifest["parameters"],
+                             "shape": btf.shape, "result_bytes": results,
+                             "worker_seconds": worker_seconds})
+            lines.append(f"| {model.upper()} | {tiles} | "
+                         f"{sum(counting.work_bytes.values()) / 2**20:.2f} | "
+                         f"{results / 2**20:.1f} | {results / tiles / 2**20:.2f} | "
+                         f"{worker_seconds / tiles:.2f} |")
+    return [*lines, "", *_estimate(measured)]
+
+
+def _batch(size: int) -> list[str]:
+    with tempfile.TemporaryDirectory() as scratch:
+        folder = Path(scratch)
+        jobs = []
+        for material in material_names():
+            store = folder / f"{material}.zarr"
+            run_measured(["synth", material, "-o", str(store), "--size", str(size)])
+            for model in specs():
+                options = ", ".join(f"{k} = {v}" for k, v in PAPER[model].items())
+                jobs.append(f'[[jobs]]\nsource = "{store}"\nmodel = "{model}"\n'
+                            f"options = {{ {options} }}\n")
+        jobs_file = folder / "jobs.toml"
+        jobs_file.write_text("\n".join(jobs))
+        sequential = run_measured(["batch", str(jobs_file), "-o", str(folder / "one"),
+                                   "--json"])
+        spread = run_measured(["batch", str(jobs_file), "-o", str(folder / "two"), "--json",
+                               "--cluster", "local:2", "--concurrent", "2"])
+    fitted = sum(r["status"] == "fitted" for r in json.loads(spread.stdout))
+    return [f"## A batch: {len(material_names())} materials x {len(specs())} models "
+            f"({size}² texels)", "",
+            "`btfcl batch` of every synthetic material with every model at the paper's "
+            "settings: one after another in one process (both cores), and on a local cluster "
+            "of 2 single-threaded workers with 2 jobs side by side.", "",
+            "| run | jobs fitted | wall s |", "|---|---|---|",
+            f"| one process | {len(jobs)} | {sequential.seconds:.1f} |",
+            f"| local:2, --concurrent 2 | {fitted} | {spread.seconds:.1f} |", ""]
+
+
+def section(quick: bool, pages: Path) -> list[str]:
+    """Markdown lines of the cluster benchmarks."""
+    lines = []
+    with tempfile.TemporaryDirectory() as scratch:
+        for size, part in ((32 if quick else 256, _scaling), (16 if quick else 64, _traffic)):
+            store = str(Path(scratch) / f"stone{size}.zarr")
+            run_measured(["synth", "stone", "-o", store, "--size", str(size)])
+            lines += part(size, store)
+    return [*lines, *_batch(16 if quick else 32)]

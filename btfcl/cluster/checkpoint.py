@@ -1,0 +1,103 @@
+"""Finished tiles kept beside the output, so that a fit that was stopped (Ctrl-C, SIGTERM, a
+crashed client) and is started again with the same command fits only the tiles it had not
+finished. Content-addressed like the scene cache: a pass's tiles live under a key of
+everything they depend on (the source, the model and its options, the tile shape, the
+software, and the pass's work itself, e.g. PCA's basis), so a changed input never reuses a
+stale tile. The folder ``.OUTPUT.checkpoint`` is removed once the output is written."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import pickle
+import shutil
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import zarr
+
+from btfcl.core.digest import digest_of
+from btfcl.core.directions import DirectionSet
+from btfcl.io.store import is_url, read_store
+from btfcl.models.fitter import FitRun, TileExecutor, TileWork
+
+
+def fingerprint(value, digest=None) -> str:
+    """A stable digest of a pass's work and what it holds (arrays by their bytes, direction
+    sets by their angles, whatever the objects have cached)."""
+    h = digest or hashlib.blake2b(digest_size=16)
+    if isinstance(value, TileWork):
+        h.update(f"{type(value).__module__}.{type(value).__qualname__}".encode())
+        fingerprint(value.__getstate__(), h)
+    elif isinstance(value, DirectionSet):
+        fingerprint((value.theta_deg, value.phi_deg), h)
+    elif isinstance(value, np.ndarray):
+        h.update(f"{value.dtype}{value.shape}".encode())
+        h.update(np.ascontiguousarray(value).tobytes())
+    elif isinstance(value, dict):
+        for key in sorted(value, key=repr):
+            h.update(repr(key).encode())
+            fingerprint(value[key], h)
+    elif isinstance(value, (list, tuple)):
+        h.update(f"{type(value).__name__}{len(value)}".encode())
+        for item in value:
+            fingerprint(item, h)
+    else:
+        h.update(repr(value).encode())
+    return h.hexdigest()
+
+
+def store_identity(path: Path | str) -> str:
+    """A digest of a store folder's files by name, size and modification time (a changed
+    store gives another; reading its gigabytes is not needed); of a store at a URL, its URL
+    and metadata (shape, chunks, attributes)."""
+    if is_url(path):
+        data = read_store(path).source.array
+        return digest_of({"store": str(path), "shape": data.shape, "chunks": data.chunks,
+                          "attributes": dict(zarr.open_group(str(path), mode="r").attrs)})
+    path = Path(path).resolve()
+    entries = sorted((str(p.relative_to(path)), p.stat().st_size, p.stat().st_mtime_ns)
+                     for p in path.rglob("*") if p.is_file())
+    return digest_of({"store": str(path), "files": entries})
+
+
+def checkpoint_folder(output: Path) -> Path:
+    """Where the finished tiles of a fit of ``output`` are kept."""
+    return output.with_name(f".{output.name}.checkpoint")
+
+
+class Checkpoint(TileExecutor):
+    """Runs tiles on ``inner`` and keeps each finished one in ``folder`` under the key of
+    ``identity`` (a JSON-ready description of everything but the pass) and the pass; a tile
+    found there is not run again. ``restored`` and ``computed`` count the tiles of this run."""
+
+    def __init__(self, inner: TileExecutor, folder: Path, identity: dict):
+        self.inner, self.folder, self.identity = inner, Path(folder), identity
+        self.restored = self.computed = 0
+
+    def map(self, run: FitRun, work: TileWork, description: str,
+            grid: list[tuple[slice, slice]]) -> Iterator[tuple[slice, slice, object]]:
+        folder = self.folder / digest_of({**self.identity, "pass": description,
+                                          "work": fingerprint(work)})
+        folder.mkdir(parents=True, exist_ok=True)
+        remaining = []
+        for rows, cols in grid:
+            kept = folder / f"{rows.start}-{cols.start}.pickle"
+            if kept.exists():
+                self.restored += 1
+                yield rows, cols, pickle.loads(kept.read_bytes())
+            else:
+                remaining.append((rows, cols))
+        for rows, cols, result in self.inner.map(run, work, description, remaining):
+            kept = folder / f"{rows.start}-{cols.start}.pickle"
+            partial = kept.with_name(f".{kept.name}.{uuid.uuid4().hex[:8]}")
+            partial.write_bytes(pickle.dumps(result, protocol=pickle.HIGHEST_PROTOCOL))
+            os.replace(partial, kept)
+            self.computed += 1
+            yield rows, cols, result
+
+    def remove(self) -> None:
+        """Forget every kept tile (the output they were for is written)."""
+        shutil.rmtree(self.folder, ignore_errors=True)

@@ -1,0 +1,95 @@
+"""Connecting to a cluster: ``local`` / ``local:N`` (a :class:`distributed.LocalCluster` of N
+single-threaded worker processes on this machine, each using one PoCL compute unit) or a
+scheduler's address; every worker opens its OpenCL device once, when it joins
+(:class:`OpenClDevice`)."""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+from btfcl.compute.device import DEVICE_ENV, get_device
+from btfcl.core.errors import BtfclError
+
+INSTALL_HINT = "--cluster needs Dask: pip install 'btfcl[cluster]'"
+try:
+    import distributed
+except ModuleNotFoundError:       # the optional "cluster" extra
+    raise BtfclError(INSTALL_HINT) from None
+
+CONNECT_SECONDS = 30          # to reach a scheduler, or to start a local cluster
+_LOCAL = re.compile(r"^local(?::(\d+))?$")
+
+
+class ClusterError(BtfclError):
+    """A scheduler that cannot be reached, or workers that cannot fit."""
+
+
+class OpenClDevice(distributed.WorkerPlugin):
+    """A worker plugin: the worker opens the OpenCL device ``spec`` names (as ``--device``
+    does; None: the worker's own ``BTFCL_DEVICE`` or PoCL's CPU device) when it starts, so a
+    worker without a usable device fails at once, naming itself, instead of at its first
+    task."""
+
+    idempotent = True
+
+    def __init__(self, spec: str | None):
+        self.spec = spec
+
+    def setup(self, worker) -> None:
+        if self.spec is not None:
+            os.environ[DEVICE_ENV] = self.spec
+        try:
+            device = get_device()
+        except BtfclError as error:
+            raise ClusterError(f"worker {worker.address}: {error}") from None
+        worker.btfcl_device = device.info.label
+
+
+def _client(address: str, timeout: float) -> distributed.Client:
+    module = distributed
+    local = _LOCAL.match(address)
+    if local:
+        workers = int(local.group(1) or os.cpu_count() or 1)
+        if workers < 1:
+            raise ClusterError(f"--cluster {address}: a local cluster needs at least 1 worker")
+        # one PoCL compute unit a worker, so N workers share the cores instead of each
+        # starting a thread per core
+        cluster = module.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                      dashboard_address=":0", silence_logs=logging.ERROR,
+                                      env={"POCL_MAX_PTHREAD_COUNT": "1"})
+        return module.Client(cluster, timeout=timeout)
+    try:
+        return module.Client(address, timeout=timeout)
+    except (OSError, TimeoutError) as error:
+        raise ClusterError(f"cannot reach the Dask scheduler at {address} within "
+                           f"{timeout:g} s ({error})") from None
+
+
+@contextmanager
+def connect(address: str, device: str | None = None, log=lambda line: None,
+            timeout: float = CONNECT_SECONDS) -> Iterator[distributed.Client]:
+    """A Dask client of the cluster at ``address`` (``local``, ``local:N`` or a scheduler's
+    address), its workers' devices opened; a local cluster ends with the block. Reaching the
+    scheduler and finding a worker each wait at most ``timeout`` seconds."""
+    client = _client(address, timeout)
+    try:
+        try:
+            client.wait_for_workers(1, timeout=timeout)
+        except TimeoutError:
+            raise ClusterError(f"the Dask scheduler at {address} has no workers (waited "
+                               f"{timeout:g} s); start some with `dask worker "
+                               f"{client.scheduler.address}`") from None
+        client.register_plugin(OpenClDevice(device), name="btfcl-device")
+        devices = client.run(lambda dask_worker: dask_worker.btfcl_device)
+        log(f"cluster {client.scheduler.address}: {len(devices)} workers "
+            f"({', '.join(sorted(set(devices.values())))}); dashboard {client.dashboard_link}")
+        yield client
+    finally:
+        cluster = client.cluster
+        client.close()
+        if cluster is not None:
+            cluster.close()
