@@ -62,6 +62,9 @@ def _scaling(size: int, store: str) -> list[str]:
 
 
 LIBRARY = {"materials": 100, "workers": 50, "texels": 400 * 400, "directions": 151}
+# the phases of a fit that run in tile tasks on the workers (the others, PCA's eigenproblems
+# and LPCA's seeding and Lloyd iterations on the training texels, run on the client)
+TASK_PHASES = ("read", "fit", "gram", "projection", "error")
 NETWORK_GIB_S = 1.0          # an assumed client link, for the estimate only
 
 
@@ -70,7 +73,8 @@ def _estimate(rows: list[dict]) -> list[str]:
     n, texels = LIBRARY["directions"], LIBRARY["texels"]
     lines = [f"Scaled to a library of {LIBRARY['materials']} UBO2014 materials ({texels} texels, "
              f"{n} x {n} directions) on {LIBRARY['workers']} workers (on paper: task time "
-             "in proportion to texels x samples; results per texel in proportion to the "
+             "in proportion to texels x samples, the client's own phases left out; results "
+             "per texel in proportion to the "
              "model's values per texel by the paper's rule at each shape; the client's link "
              f"assumed {NETWORK_GIB_S:g} GiB/s):", ""]
     for r in rows:
@@ -95,20 +99,24 @@ def _estimate(rows: list[dict]) -> list[str]:
 def _traffic(size: int, store: str) -> list[str]:
     lines = [f"## What moves between client and workers ({size}² texels)", "",
              "Pickled bytes of each pass's work (sent once to every worker) and of the tile "
-             "results (sent back), per material and per tile, and the workers' seconds per "
-             "task (the fit's phases summed over its tasks, divided by their count), on a "
+             "results (sent back), per material and per tile; the workers' seconds per task "
+             "(the tile phases, "
+             f"{', '.join(TASK_PHASES)}, summed over all tasks of all passes and divided by "
+             "the main pass's tasks) and the client's own seconds (the other phases), on a "
              "local cluster of 2 workers with the default tiles. The material itself never "
              "moves: each worker reads its tiles from the store.", "",
-             "| model | tiles | work sent MiB | results MiB | MiB per tile | s per task |",
-             "|---|---|---|---|---|---|"]
+             "| model | tiles | work sent MiB | results MiB | MiB per tile | s per task | "
+             "client s |", "|---|---|---|---|---|---|---|"]
     btf = open_btf(store)
     measured = []
     with connect("local:2") as client:
         for model, options in PAPER.items():
             counting = Counting(client, store)
             output = fit_model(model, btf, executor=counting, **options)
-            tiles = len(counting.result_bytes)
-            worker_seconds = sum(output.manifest["fit"]["seconds"].values())
+            tiles = len(btf.tile_grid(output.manifest["fit"]["tile_shape"]))
+            seconds = output.manifest["fit"]["seconds"]
+            worker_seconds = sum(v for k, v in seconds.items() if k in TASK_PHASES)
+            client_seconds = sum(v for k, v in seconds.items() if k not in TASK_PHASES)
             results = sum(counting.result_bytes)
             measured.append({"model": model, "parameters": output.manifest["parameters"],
                              "shape": btf.shape, "result_bytes": results,
@@ -116,7 +124,7 @@ def _traffic(size: int, store: str) -> list[str]:
             lines.append(f"| {model.upper()} | {tiles} | "
                          f"{sum(counting.work_bytes.values()) / 2**20:.2f} | "
                          f"{results / 2**20:.1f} | {results / tiles / 2**20:.2f} | "
-                         f"{worker_seconds / tiles:.2f} |")
+                         f"{worker_seconds / tiles:.2f} | {client_seconds:.1f} |")
     return [*lines, "", *_estimate(measured)]
 
 
