@@ -7,7 +7,9 @@ import importlib
 import json
 import os
 import signal
+import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -275,3 +277,24 @@ def test_a_bonn_file_is_converted_on_the_workers_by_tiles(client, tmp_path, rng,
     convert_module.convert_on_cluster(tmp_path / "m.btf", tmp_path / "m.zarr", client)
     np.testing.assert_array_equal(open_btf(tmp_path / "m.zarr").to_array(),
                                   open_btf(tmp_path / "m.btf").to_array())
+
+
+def test_a_client_stopped_by_sigterm_resumes_with_the_same_command(store, tmp_path):
+    output = tmp_path / "rf"
+    command = [sys.executable, "-m", "btfcl.cli", "fit", str(store), "--model", "rf",
+               "--lobes", "1", "--starts", "1", "--iterations", "10", "--tile", "1x4",
+               "-o", str(output), "--cluster", "local:1"]            # 16 tiles
+    checkpoint = checkpoint_folder(output)
+    process = subprocess.Popen(command, cwd=tmp_path, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and len(list(checkpoint.rglob("*.pickle"))) < 2:
+        time.sleep(0.05)
+    process.send_signal(signal.SIGTERM)
+    assert process.wait(timeout=60) != 0
+    kept = len(list(checkpoint.rglob("*.pickle")))
+    assert not output.exists() and 2 <= kept < 16
+    done = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert f"checkpoint: {kept} tiles restored, {16 - kept} fitted" in done.stderr
+    assert not checkpoint.exists() and read_manifest(output)["model"] == "rf"
