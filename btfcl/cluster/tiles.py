@@ -1,11 +1,12 @@
 """The tiles of a fit as Dask tasks (:class:`ClusterTiles`): each task is one pass's work on
-one tile, run on a worker that reads the tile from a chunked store it can reach and computes
+a run of tiles, on a worker that reads them from a chunked store it can reach and computes
 on its own OpenCL device; the client keeps the results as they come, in any order. A task of
 a worker that dies runs again on another; the pass's work is sent to each worker once."""
 
 from __future__ import annotations
 
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
 
 from tqdm import tqdm
@@ -17,6 +18,8 @@ from btfcl.core.errors import BtfclError
 from btfcl.io.store import read_store
 from btfcl.models.fitter import FitRun, TileExecutor, TileWork, Timer, check_tile
 
+TASKS_PER_WORKER = 4       # tasks a pass gives each worker: few enough to read ahead
+
 
 @lru_cache(maxsize=8)
 def _store(source: str) -> Btf:
@@ -24,42 +27,62 @@ def _store(source: str) -> Btf:
     return read_store(source)
 
 
-def run_tile(work: TileWork, source: str, bounds: tuple[int, int, int, int],
-             tile_shape: tuple[int, int]) -> tuple[object, dict[str, float]]:
-    """On a worker: ``work`` on the tile (rows, cols) = ``bounds`` of the store ``source``,
-    and the seconds of its phases; an error names the worker."""
+def run_tiles(work: TileWork, source: str, bounds: list[tuple[int, int, int, int]],
+              tile_shape: tuple[int, int]) -> list[tuple[object, dict[str, float]]]:
+    """On a worker: ``work`` on each tile (rows, cols) of ``bounds`` of the store ``source``,
+    the next tile read in a background thread while the current one is fitted (as one
+    process does); per tile its result and the seconds of its phases. An error names the
+    worker."""
     try:
         btf = _store(source)
-        timer = Timer()
-        with timer.phase("read"):
-            tile = Tile(bounds[0], bounds[2],
-                        btf.read(slice(*bounds[:2]), slice(*bounds[2:])))
-        check_tile(tile, btf, tile_shape)
-        return work(tile, get_device(), timer), timer.seconds
+        device = get_device()
+        results = []
+        with ThreadPoolExecutor(max_workers=1) as reader:
+            pending = reader.submit(_read, btf, bounds[0])
+            for index in range(len(bounds)):
+                timer = Timer()
+                with timer.phase("read"):
+                    tile = pending.result()
+                if index + 1 < len(bounds):
+                    pending = reader.submit(_read, btf, bounds[index + 1])
+                check_tile(tile, btf, tile_shape)
+                results.append((work(tile, device, timer), timer.seconds))
+        return results
     except BtfclError as error:
         raise type(error)(f"worker {distributed.get_worker().address}: {error}") from None
 
 
+def _read(btf: Btf, bounds: tuple[int, int, int, int]) -> Tile:
+    return Tile(bounds[0], bounds[2], btf.read(slice(*bounds[:2]), slice(*bounds[2:])))
+
+
 class ClusterTiles(TileExecutor):
     """Runs every tile of a pass on the workers of ``client``, which read the BTF from the
-    chunked store at ``source`` (a path or URL all of them reach)."""
+    chunked store at ``source`` (a path or URL all of them reach). A task fits a run of
+    consecutive tiles (about ``TASKS_PER_WORKER`` tasks a worker), so that each worker reads
+    a tile while it fits the one before."""
 
     def __init__(self, client: distributed.Client, source: str):
         self.client, self.source = client, source
 
+    def _tasks(self, grid: list[tuple[slice, slice]]) -> list[list[tuple[slice, slice]]]:
+        workers = max(1, len(self.client.scheduler_info()["workers"]))
+        size = max(1, -(-len(grid) // (TASKS_PER_WORKER * workers)))
+        return [grid[i:i + size] for i in range(0, len(grid), size)]
+
     def map(self, run: FitRun, work: TileWork, description: str,
             grid: list[tuple[slice, slice]]) -> Iterator[tuple[slice, slice, object]]:
         shared = self.client.scatter(work, broadcast=True, hash=False)
-        futures = {self.client.submit(run_tile, shared, self.source,
-                                      (rows.start, rows.stop, cols.start, cols.stop),
-                                      run.tile_shape, pure=False): (rows, cols)
-                   for rows, cols in grid}
+        futures = {self.client.submit(run_tiles, shared, self.source,
+                                      [(r.start, r.stop, c.start, c.stop) for r, c in tiles],
+                                      run.tile_shape, pure=False): tiles
+                   for tiles in self._tasks(grid)}
         with tqdm(total=len(grid), desc=description, unit="tile", disable=not run.progress,
                   leave=False) as bar:
-            for future, (result, seconds) in distributed.as_completed(futures,
-                                                                      with_results=True):
-                for phase, spent in seconds.items():
-                    run.timer.seconds[phase] = run.timer.seconds.get(phase, 0.0) + spent
-                bar.update()
-                rows, cols = futures.pop(future)
-                yield rows, cols, result
+            for future, results in distributed.as_completed(futures, with_results=True):
+                for (rows, cols), (result, seconds) in zip(futures.pop(future), results,
+                                                           strict=True):
+                    for phase, spent in seconds.items():
+                        run.timer.seconds[phase] = run.timer.seconds.get(phase, 0.0) + spent
+                    bar.update()
+                    yield rows, cols, result
