@@ -78,16 +78,20 @@ def material(data: np.ndarray, views: DirectionSet | None = None,
                           lights or random_directions(rng, nl, "lights"))
 
 
+def hdr_material(seed: int, shape: tuple[int, int, int, int], low: float,
+                 span: float) -> Btf:
+    """A material of shape (V, L, H, W) with values 10^u, u uniform in [low, low + span]."""
+    rng = np.random.default_rng(seed)
+    return material(10.0 ** rng.uniform(low, low + span, (*shape, 3)), seed=seed)
+
+
 @st.composite
 def hdr_materials(draw):
     """Small materials whose values span 1e-6 to 1e4 (log-uniform), odd sizes included."""
     seed = draw(st.integers(0, 2**31))
-    rng = np.random.default_rng(seed)
-    nv, nl = draw(st.integers(3, 6)), draw(st.integers(4, 8))
-    h, w = draw(st.integers(1, 5)), draw(st.integers(1, 7))
-    low, span = draw(st.floats(-6, 2)), draw(st.floats(0, 2))
-    data = 10.0 ** rng.uniform(low, low + span, (nv, nl, h, w, 3))
-    return material(data, seed=seed)
+    shape = (draw(st.integers(3, 6)), draw(st.integers(4, 8)),
+             draw(st.integers(1, 5)), draw(st.integers(1, 7)))
+    return hdr_material(seed, shape, draw(st.floats(-6, 2)), draw(st.floats(0, 2)))
 
 
 @pytest.mark.parametrize("model", MODELS)
@@ -97,6 +101,14 @@ def test_random_hdr_materials(model, btf):
     texels = btf.shape[2] * btf.shape[3]
     clusters = {"clusters": min(3, texels)} if model == "lpca" else {}
     fit_and_check(model, btf, **clusters)
+
+
+@pytest.mark.parametrize("seed, shape", [(2738, (6, 5, 1, 5)), (5480, (6, 6, 2, 5))])
+def test_lobe_start_that_overflows_off_its_subset(seed, shape):
+    """In these materials the best LAF start, ranked on a third of the samples, has a lobe so
+    steep that it overflows float32 on the other samples; the fit restarts from bounded
+    lobes instead of exporting non-finite albedos."""
+    fit_and_check("laf", hdr_material(seed, shape, 0.0, 1.0))
 
 
 @pytest.mark.parametrize("model", MODELS)

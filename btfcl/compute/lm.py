@@ -55,6 +55,11 @@ class LmResult:
         return LmResult(self.theta[problems], self.linear[problems], self.cost[problems],
                         self.iterations[problems], self.status[problems])
 
+    def replace(self, problems: np.ndarray, other: LmResult) -> None:
+        """Overwrite the results of the problems ``problems`` (indices) with ``other``'s."""
+        for name in ("theta", "linear", "cost", "iterations", "status"):
+            getattr(self, name)[problems] = getattr(other, name)
+
     def histograms(self) -> dict:
         """Problems per status name and per iteration count."""
         statuses = np.bincount(self.status, minlength=len(STATUS_NAMES))

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from btfcl.compute.device import Device
-from btfcl.compute.lm import LmOptions, LmResult
+from btfcl.compute.lm import NONFINITE, LmOptions, LmResult
 from btfcl.core.directions import DirectionSet
 from btfcl.core.precision import KINDS
 from btfcl.models.lobe_fit import (
@@ -100,7 +100,10 @@ class LafSolver:
 
     def luminance_fit(self, y: np.ndarray) -> LmResult:
         """The LM fit of the lobes to luminance y (S, n): the starts run START_ITERATIONS
-        each on a subset of the samples, and the best of them continues on all samples."""
+        each on a subset of the samples, and the best of them continues on all samples.
+        Where that start overflows on the other samples (a steep lobe pointing where the
+        subset has no sample), the fit runs again on all samples from start 0, whose lobes
+        are bounded by construction."""
         zeros = np.zeros(y.shape[1], np.float32)
         if self.starts == 1:
             return self.solver.solve(y, self.geometry, zeros,
@@ -114,6 +117,12 @@ class LafSolver:
         final = self.solver.solve(y, self.geometry, zeros, best.theta, self.options,
                                   linear=best.linear)
         final.iterations = final.iterations + best.iterations
+        overflowed = np.nonzero(final.status == NONFINITE)[0]
+        if len(overflowed):
+            y_over = y[:, overflowed]
+            final.replace(overflowed, self.solver.solve(
+                y_over, self.geometry, zeros[overflowed],
+                starting_lobes(y_over, self.geometry, self.lobes, 0), self.options))
         return final
 
     def lobes_per_view(self, theta: np.ndarray) -> np.ndarray:
