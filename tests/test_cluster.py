@@ -19,7 +19,7 @@ from btfcl.cli import main
 from btfcl.cluster.checkpoint import checkpoint_folder
 from btfcl.cluster.connect import ClusterError, connect
 from btfcl.cluster.fit import fit_on_cluster
-from btfcl.cluster.tiles import ClusterTiles
+from btfcl.cluster.tiles import ClusterTiles, guided_runs
 from btfcl.core.errors import BtfclError
 from btfcl.io import open_btf, save_btf
 from btfcl.models import fit_model
@@ -235,6 +235,30 @@ def test_a_worker_without_a_usable_device_is_named():
                                          r"'no-such-device'"):
         with connect("local:1", device="no-such-device"):
             pass
+
+
+def test_tasks_shrink_to_single_tiles_as_a_pass_goes_on():
+    runs = guided_runs(list(range(24)), workers=2)
+    assert [len(run) for run in runs] == [6, 5, 4, 3, 2, 1, 1, 1, 1]
+    assert [tile for run in runs for tile in run] == list(range(24))
+    assert guided_runs(list(range(3)), workers=8) == [[0], [1], [2]]
+
+
+def _page_faults_of_buffers(count: int = 200) -> int:
+    """Minor page faults of ``count`` 1 MiB buffers, each filled and freed in turn."""
+    import resource
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(count):
+        np.ones(2**18, np.float32)
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux") or os.confstr("CS_GNU_LIBC_VERSION")
+                    is None, reason="the allocator thresholds are glibc's")
+def test_workers_reuse_freed_buffers_as_one_process_does(client):
+    # 200 fresh 1 MiB buffers would fault in 200 x 256 pages; reused ones almost none
+    faults = client.run(_page_faults_of_buffers)
+    assert all(count < 200 * 256 // 10 for count in faults.values()), faults
 
 
 def test_a_store_a_worker_cannot_read_is_named(store, client, tmp_path):

@@ -18,7 +18,7 @@ from btfcl.core.errors import BtfclError
 from btfcl.io.store import read_store
 from btfcl.models.fitter import FitRun, TileExecutor, TileWork, Timer, check_tile
 
-TASKS_PER_WORKER = 4       # tasks a pass gives each worker: few enough to read ahead
+SHARE_OF_REMAINING = 2     # a task takes 1 / (this x workers) of the tiles still unassigned
 
 
 @lru_cache(maxsize=8)
@@ -52,6 +52,17 @@ def run_tiles(work: TileWork, source: str, bounds: list[tuple[int, int, int, int
         raise type(error)(f"worker {distributed.get_worker().address}: {error}") from None
 
 
+def guided_runs(grid: list, workers: int) -> list[list]:
+    """``grid`` cut into runs of consecutive items, each 1 / (2 x ``workers``) of those left
+    (rounded up): long runs first, then shorter ones down to single items."""
+    runs, start = [], 0
+    while start < len(grid):
+        size = -(-(len(grid) - start) // (SHARE_OF_REMAINING * max(1, workers)))
+        runs.append(grid[start:start + size])
+        start += size
+    return runs
+
+
 def _read(btf: Btf, bounds: tuple[int, int, int, int]) -> Tile:
     return Tile(bounds[0], bounds[2], btf.read(slice(*bounds[:2]), slice(*bounds[2:])))
 
@@ -59,16 +70,13 @@ def _read(btf: Btf, bounds: tuple[int, int, int, int]) -> Tile:
 class ClusterTiles(TileExecutor):
     """Runs every tile of a pass on the workers of ``client``, which read the BTF from the
     chunked store at ``source`` (a path or URL all of them reach). A task fits a run of
-    consecutive tiles (about ``TASKS_PER_WORKER`` tasks a worker), so that each worker reads
-    a tile while it fits the one before."""
+    consecutive tiles, so that its worker reads a tile while it fits the one before; the
+    runs shrink as the pass goes on (guided self-scheduling: each takes 1 / (2 x workers)
+    of the tiles left), so that the workers finish together, on runs of one tile."""
 
     def __init__(self, client: distributed.Client, source: str):
         self.client, self.source = client, source
 
-    def _tasks(self, grid: list[tuple[slice, slice]]) -> list[list[tuple[slice, slice]]]:
-        workers = max(1, len(self.client.scheduler_info()["workers"]))
-        size = max(1, -(-len(grid) // (TASKS_PER_WORKER * workers)))
-        return [grid[i:i + size] for i in range(0, len(grid), size)]
 
     def map(self, run: FitRun, work: TileWork, description: str,
             grid: list[tuple[slice, slice]]) -> Iterator[tuple[slice, slice, object]]:
@@ -76,7 +84,7 @@ class ClusterTiles(TileExecutor):
         futures = {self.client.submit(run_tiles, shared, self.source,
                                       [(r.start, r.stop, c.start, c.stop) for r, c in tiles],
                                       run.tile_shape, pure=False): tiles
-                   for tiles in self._tasks(grid)}
+                   for tiles in guided_runs(grid, len(self.client.scheduler_info()["workers"]))}
         with tqdm(total=len(grid), desc=description, unit="tile", disable=not run.progress,
                   leave=False) as bar:
             for future, results in distributed.as_completed(futures, with_results=True):
