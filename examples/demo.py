@@ -16,6 +16,7 @@ from pathlib import Path
 from btfcl.cli.preview import default_pairs, save_comparison, save_contact_sheet
 from btfcl.compute.device import get_device
 from btfcl.core.metrics import evaluate
+from btfcl.glsl.web import export_web
 from btfcl.io import save_btf
 from btfcl.models import fit_model, load_model
 from btfcl.output.model import write_model
@@ -58,12 +59,14 @@ def main() -> None:
     print(f"  {'model':<15} {'eps avg':>9} {'eps min':>9} {'eps max':>9} {'PSNR dB':>8}"
           f" {'values/texel':>13} {'stored MiB':>11} {'fit s':>7}")
     columns = {"data": data}
+    folders = {}
     for label, (model, options) in MODELS.items():
         start = time.perf_counter()
         output = fit_model(model, data, device=device, **options)
         seconds = time.perf_counter() - start
         folder = args.out / f"{args.material}_{model}"
         write_model(output, folder)
+        folders[folder.name] = folder
         fitted = load_model(folder).btf()
         report = evaluate(fitted, data, ciede2000=False)
         storage = output.manifest["storage"]
@@ -74,12 +77,15 @@ def main() -> None:
         columns[label] = fitted
     pairs = default_pairs(data)[1::3]
     save_comparison(columns, pairs, args.out / f"{args.material}_models.png")
-    folders = ", ".join(f"{args.material}_{model}/" for model, _ in MODELS.values())
+    export_web(folders, args.out / "web")
     print(f"\nwritten to {args.out}/: contact sheets, {args.material}.zarr (data), "
-          f"{folders} (fitted models: EXR textures and manifest.json), "
-          f"{args.material}_models.png (data and models side by side)")
+          f"{', '.join(f'{name}/' for name in folders)} (fitted models: EXR textures and "
+          f"manifest.json), {args.material}_models.png (data and models side by side), "
+          "web/ (the models for WebGL2, `btfcl web`)")
     print("eps: the paper's mean RGB error per texel (Meseth et al. 2003); values/texel by "
           "the paper's counting rule (Table 2)")
+    print(f"\nsee them in a browser (three.js): `make web`, or `cd examples/web && npm ci`, "
+          f"then `python examples/web/serve.py {args.out}/web` and open the address it prints")
 
 
 if __name__ == "__main__":

@@ -166,8 +166,19 @@ def test_lookup_weights_match_exact_weights_up_to_a_cell(rng):
         assert np.mean(distance < 1e-12) > 0.95     # most queries: identical blends
 
 
+def separated_directions(rng, count: int, degrees: float = 2.0):
+    """Random directions at least ``degrees`` apart: the lookup procedure resolves directions
+    only to its cells (two random ones 0.07 degrees apart shared a cell, seed 307)."""
+    while True:
+        directions = random_directions(rng, count)
+        cosines = directions.vectors @ directions.vectors.T
+        np.fill_diagonal(cosines, -1.0)
+        if cosines.max() < np.cos(np.radians(degrees)):
+            return directions
+
+
 def test_lookup_weights_reproduce_measured_directions(rng):
-    for directions in sets(rng):
+    for directions in [ubo2003(), ubo2014(), separated_directions(rng, 40)]:
         idx, w = directions.triangulation.lookup_weights(directions.vectors)
         own = np.where(idx == np.arange(len(directions))[:, None], w, 0.0).sum(axis=1)
         np.testing.assert_allclose(own, 1.0, atol=1e-9)

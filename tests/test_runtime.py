@@ -7,7 +7,8 @@ from gl_support import check_compiles, context, render_tolerance
 from btfcl import Btf
 from btfcl.core.directions import ubo2003, ubo2014
 from btfcl.core.errors import BtfclError
-from btfcl.glsl.source import TARGETS, fragment_source
+from btfcl.glsl.lights import Light
+from btfcl.glsl.source import TARGETS, fragment_source, mesh_fragment_source
 from btfcl.models import fit_model, load_model
 from btfcl.output.model import read_manifest, write_model
 from btfcl.synth.render import synthesize
@@ -49,6 +50,32 @@ def outputs(tmp_path_factory):
 @pytest.mark.parametrize("model", ["pca", "lpca", "laf", "slaf", "rf"])
 def test_sources_compile_for_every_target(outputs, tmp_path, model, target):
     check_compiles(fragment_source(read_manifest(outputs[model]), target), target, tmp_path)
+
+
+@pytest.mark.parametrize("target", list(TARGETS))
+@pytest.mark.parametrize("model", ["pca", "lpca", "laf", "slaf", "rf"])
+def test_mesh_sources_compile_for_every_target(outputs, tmp_path, model, target):
+    check_compiles(mesh_fragment_source(read_manifest(outputs[model]), target, max_lights=4,
+                                        srgb=target == "es300"), target, tmp_path)
+
+
+@pytest.mark.parametrize("model", ["pca", "lpca", "laf", "slaf", "rf"])
+def test_the_mesh_shader_sums_a_light_list_as_the_reference(outputs, model):
+    from btfcl.glsl.host import RuntimeModel, plane_reference
+
+    runtime = RuntimeModel(context(), outputs[model])
+    decoder = load_model(outputs[model])
+    camera = (0.3, -0.6, 1.4)
+    lights = [Light((0.8, 0.9, 0.7), "point", (1.0, 0.8, 0.6), intensity=1.5),
+              Light((-0.4, 0.2, 0.9), "directional", (0.3, 0.5, 1.0), intensity=0.7),
+              Light((0.5, 0.5, -1.0), "directional")]                  # below: adds 0
+    expected = plane_reference(decoder, camera, lights)
+    got = runtime.render_plane(camera, lights)
+    scale = max(float(outputs["data"].to_array().max()), float(np.abs(expected).max()))
+    assert np.abs(got - expected).max() <= render_tolerance(model, scale)
+    alone = runtime.render_plane(camera, lights[:1])
+    assert np.abs(alone - got).max() > 100 * render_tolerance(model, scale)  # lights count
+    runtime.release()
 
 
 def test_snippets_declare_no_resources_and_no_version():

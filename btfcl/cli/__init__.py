@@ -1,4 +1,5 @@
-"""The ``btfcl`` command line: devices, synth, info, show, fit, eval, convert, batch, build."""
+"""The ``btfcl`` command line: devices, synth, info, show, fit, eval, convert, batch, build,
+web."""
 
 from __future__ import annotations
 
@@ -471,3 +472,29 @@ def build(ctx: click.Context, manifest: Path, output: Path, cache_dir: Path | No
             summary = builder.run()
     click.echo(json.dumps(summary, indent=2) if as_json else format_summary(summary))
 
+
+
+@main.command()
+@click.argument("sources", nargs=-1, required=True, type=_Location())
+@click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
+              help="Folder of the export (replaced if it is one).")
+@click.option("--max-lights", type=click.IntRange(1, 64), default=8, show_default=True,
+              help="Length of the mesh shaders' light list.")
+def web(sources: tuple[Path, ...], output: Path, max_lights: int) -> None:
+    """Export model outputs or scene builds (SOURCES) for WebGL2 hosts: raw texture files,
+    materials.json and GLSL ES 3.0 shaders (examples/web renders them with three.js)."""
+    from btfcl.glsl.web import export_web
+    from btfcl.scene.output import read_built_scene, read_scene_summary
+
+    outputs: dict[str, Path] = {}
+    for source in sources:
+        found = (read_built_scene(source)[1] if read_scene_summary(Path(source))
+                 else {Path(source).name: Path(source)})
+        for name, path in found.items():
+            if name in outputs:
+                raise BtfclError(f"two materials are named {name!r}; export them apart")
+            outputs[name] = path
+    index = export_web(outputs, output, max_lights)
+    click.echo(f"{output}: {len(index['materials'])} materials "
+               f"({', '.join(m['name'] + ' ' + m['model'] for m in index['materials'])}); "
+               f"serve it with examples/web (docs/glsl-runtime.md, \"three.js\")")

@@ -11,12 +11,29 @@ import numpy as np
 
 from btfcl.core.errors import BtfclError
 from btfcl.core.precision import DTYPES
-from btfcl.glsl.source import fragment_source, samplers, scalar_values
+from btfcl.glsl.lights import Light
+from btfcl.glsl.source import fragment_source, mesh_fragment_source, samplers, scalar_values
 from btfcl.output.model import read_manifest, read_textures
 
 VERTEX_SHADER = """#version 330 core
 in vec2 position;
 void main() { gl_Position = vec4(position, 0.0, 1.0); }
+"""
+# the material as the unit square of the plane z = 0 (u along x, v along y), for the mesh
+# shader: each pixel of a W x H target a texel centre
+PLANE_VERTEX_SHADER = """#version 330 core
+in vec2 position;
+out vec3 btf_world_position;
+out vec3 btf_world_normal;
+out vec4 btf_world_tangent;
+out vec2 btf_mesh_uv;
+void main() {
+    btf_mesh_uv = position * 0.5 + 0.5;
+    btf_world_position = vec3(btf_mesh_uv, 0.0);
+    btf_world_normal = vec3(0.0, 0.0, 1.0);
+    btf_world_tangent = vec4(1.0, 0.0, 0.0, 1.0);
+    gl_Position = vec4(position, 0.0, 1.0);
+}
 """
 
 
@@ -44,6 +61,25 @@ def _set_directions(program, view, light) -> None:
     for name, value in (("btf_view", view), ("btf_light", light)):
         if name in program:
             program[name].value = tuple(float(x) for x in value)
+
+
+def plane_reference(decoder, camera, lights: list[Light]) -> np.ndarray:
+    """The NumPy float64 reference of :meth:`RuntimeModel.render_plane`: per texel, the sum
+    over ``lights`` of irradiance times the reference ``decoder`` (a
+    :class:`btfcl.models.decoder.FittedModel`) at the texel's view and light directions,
+    (H, W, 3)."""
+    h, w = decoder.height, decoder.width
+    rows, cols = np.mgrid[0:h, 0:w]
+    position = np.stack([(cols + 0.5) / w, 1.0 - (rows + 0.5) / h, np.zeros((h, w))], -1)
+    view = np.asarray(camera, np.float64) - position
+    view /= np.linalg.norm(view, axis=-1, keepdims=True)
+    image = np.zeros((h, w, 3))
+    for light in lights:
+        direction, irradiance = light.direction(position), light.irradiance(position)
+        for r, c in zip(rows.ravel(), cols.ravel(), strict=True):
+            value = decoder.render(view[r, c], direction[r, c], slice(r, r + 1), slice(c, c + 1))
+            image[r, c] += irradiance[r, c] * value[0, 0]
+    return image
 
 
 class RuntimeModel:
@@ -121,6 +157,39 @@ class RuntimeModel:
         self._quad.render(mode=self.ctx.TRIANGLE_STRIP)
         pixels = np.frombuffer(self._framebuffer.read(components=4, dtype="f4"), "f4")
         return pixels.reshape(self.height, self.width, 4)[::-1, :, :3].copy()
+
+    def render_plane(self, camera, lights: list[Light]) -> np.ndarray:
+        """The material on the unit square of the plane z = 0 (texel centres at (u, v, 0),
+        normal +z, u along +x) seen from the world position ``camera`` and lit by
+        ``lights``, through :func:`btfcl.glsl.source.mesh_fragment_source`: float32
+        (H, W, 3), rows top to bottom like the material."""
+        if not lights:
+            raise BtfclError("render_plane needs at least one light")
+        program = self.ctx.program(vertex_shader=PLANE_VERTEX_SHADER,
+                                   fragment_shader=mesh_fragment_source(
+                                       self.manifest, "330", max_lights=len(lights),
+                                       library=self.library))
+        quad = self.ctx.vertex_array(program, [(self._vertices, "2f", "position")])
+        try:
+            values = {"btf_camera": (*map(float, camera), 1.0),
+                      "btf_uv_scale_offset": (1.0, 1.0, 0.0, 0.0), "btf_uv_rotation": 0.0,
+                      "btf_light_count": len(lights),
+                      "btf_light_vectors": [light.vector for light in lights],
+                      "btf_light_intensities": [(*light.rgb, 0.0) for light in lights]}
+            for name, value in values.items():
+                if name in program:
+                    uniform = program[name]
+                    # moderngl takes an array of one as its element
+                    uniform.value = value[0] if isinstance(value, list) \
+                        and uniform.array_length == 1 else value
+            self._bind(program)
+            self._framebuffer.use()
+            quad.render(mode=self.ctx.TRIANGLE_STRIP)
+            pixels = np.frombuffer(self._framebuffer.read(components=4, dtype="f4"), "f4")
+            return pixels.reshape(self.height, self.width, 4)[::-1, :, :3].copy()
+        finally:
+            quad.release()
+            program.release()
 
     def frame_seconds(self, view, light, frame: tuple[int, int] = (512, 512),
                       frames: int = 20) -> float:

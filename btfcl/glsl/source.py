@@ -14,6 +14,7 @@ import re
 from dataclasses import dataclass
 
 from btfcl.core.errors import BtfclError
+from btfcl.core.resources import glsl_dir
 from btfcl.models.registry import get_spec
 from btfcl.models.spec import SIZE, GlslSide, Scalar
 from btfcl.output.model import direction_texture_names
@@ -124,6 +125,38 @@ def defines(manifest: dict) -> str:
                    for t in glsl_side(manifest).textures if t.arrays_macro)
 
 
+def _resources(target: str, manifest: dict, library: str | None,
+               members: list[tuple[str, str]]) -> tuple[list[str], str]:
+    """Declarations of the host's uniforms ``members`` ((GLSL type, name[N]) each, then the
+    size uniforms) and samplers, and the prefix they are read with: ``btf_`` for plain
+    uniforms, ``btf.`` for Vulkan's std140 block ``BtfParameters`` (set 0, binding 0; the
+    samplers bound from 1 on)."""
+    members = members + [(s.glsl_type, s.name) for s in scalars(manifest)]
+    declared = samplers(manifest, library)
+    if target == "vk450":
+        block = "".join(f"    {glsl_type} {name};\n" for glsl_type, name in members)
+        lines = [f"layout(std140, set = 0, binding = 0) uniform BtfParameters {{\n{block}}} btf;"]
+        lines += [s.declaration(f"layout(set = 0, binding = {binding}) ")
+                  for binding, s in enumerate(declared, start=1)]
+        return lines, "btf."
+    lines = [f"uniform {glsl_type} btf_{name};" for glsl_type, name in members]
+    return lines + [s.declaration() for s in declared], "btf_"
+
+
+def _code(manifest: dict, library: str | None, *extra: str) -> str:
+    """The snippets' code: the model's (or the scene ``library``), after the ``extra``
+    snippet files."""
+    helpers = "".join((glsl_dir() / name).read_text() for name in extra)
+    if library is not None:
+        return helpers + library
+    return helpers + defines(manifest) + snippets(manifest["model"])
+
+
+def _check_target(target: str) -> None:
+    if target not in TARGETS:
+        raise BtfclError(f"unknown GLSL target {target!r}; choose {', '.join(TARGETS)}")
+
+
 def fragment_source(manifest: dict, target: str = "330",
                     frame: tuple[int, int] | None = None, library: str | None = None) -> str:
     """A complete fragment shader that writes the model's RGB for each pixel of a W x H
@@ -131,29 +164,68 @@ def fragment_source(manifest: dict, target: str = "330",
     ``frame`` (width, height) the material instead covers a target of that size. The model's
     code comes from the ``runtime_glsl`` snippets, or from a scene's ``library``
     (``scene.glsl``)."""
-    if target not in TARGETS:
-        raise BtfclError(f"unknown GLSL target {target!r}; choose {', '.join(TARGETS)}")
-    declared = samplers(manifest, library)
-    sizes = scalars(manifest)
-    if target == "vk450":
-        members = "".join(f"    {s.glsl_type} {s.name};\n" for s in sizes)
-        lines = ["layout(std140, set = 0, binding = 0) uniform BtfParameters {\n"
-                 f"    vec4 view;\n    vec4 light;\n{members}}} btf;"]
-        lines += [s.declaration(f"layout(set = 0, binding = {binding}) ")
-                  for binding, s in enumerate(declared, start=1)]
-        lines.append("layout(location = 0) out vec4 btf_color;")
-        call = model_call(manifest, "btf.", "btf.view.xyz", "btf.light.xyz")
-        size = "btf.size"
-    else:
-        lines = ["uniform vec3 btf_view;", "uniform vec3 btf_light;"]
-        lines += [f"uniform {s.glsl_type} btf_{s.name};" for s in sizes]
-        lines += [s.declaration() for s in declared]
-        lines.append("out vec4 btf_color;")
-        call = model_call(manifest, "btf_")
-        size = "btf_size"
+    _check_target(target)
+    vulkan = target == "vk450"
+    direction = "vec4" if vulkan else "vec3"
+    lines, params = _resources(target, manifest, library,
+                               [(direction, "view"), (direction, "light")])
+    lines.append(f"{'layout(location = 0) ' if vulkan else ''}out vec4 btf_color;")
+    suffix = ".xyz" if vulkan else ""
+    call = model_call(manifest, params, f"{params}view{suffix}", f"{params}light{suffix}")
+    size = f"{params}size"
     if frame is not None:
         size = f"ivec2({int(frame[0])}, {int(frame[1])})"
     main = (f"void main() {{\n    vec2 uv = gl_FragCoord.xy / vec2({size});\n"
             f"    btf_color = vec4({call}, 1.0);\n}}\n")
-    code = defines(manifest) + snippets(manifest["model"]) if library is None else library
+    return TARGETS[target] + _code(manifest, library) + "\n" + "\n".join(lines) + "\n" + main
+
+
+MESH_INPUTS = (("vec3", "world_position"), ("vec3", "world_normal"),
+               ("vec4", "world_tangent"), ("vec2", "mesh_uv"))
+
+
+def mesh_fragment_source(manifest: dict, target: str = "330", max_lights: int = 8,
+                         library: str | None = None, srgb: bool = False) -> str:
+    """A complete fragment shader for the material on a mesh, a template for engines: the
+    vertex stage passes the world-space position, normal and glTF tangent and the mesh's uv
+    (inputs ``btf_world_position``, ``btf_world_normal``, ``btf_world_tangent``,
+    ``btf_mesh_uv``); uniforms ``camera`` (xyz: the eye's world position), the uv transform
+    (``uv_scale_offset``: scale xy, offset zw; ``uv_rotation`` radians), and a light list of
+    ``light_count`` <= ``max_lights`` lights (``light_vectors``: btf_lights.glsl's vec4,
+    ``light_intensities``: rgb), each summed through the model. Writes linear RGB, or with
+    ``srgb`` the sRGB encoding of it clamped to [0, 1] (for a display)."""
+    _check_target(target)
+    if not 1 <= max_lights <= 64:
+        raise BtfclError(f"max_lights must be between 1 and 64, not {max_lights}")
+    vulkan = target == "vk450"
+    lines, p = _resources(target, manifest, library, [
+        ("vec4", "camera"), ("vec4", "uv_scale_offset"), ("float", "uv_rotation"),
+        ("int", "light_count"), ("vec4", f"light_vectors[{max_lights}]"),
+        ("vec4", f"light_intensities[{max_lights}]")])
+    for location, (glsl_type, name) in enumerate(MESH_INPUTS):
+        lines.append(f"{f'layout(location = {location}) ' if vulkan else ''}in {glsl_type} "
+                     f"btf_{name};")
+    lines.append(f"{'layout(location = 0) ' if vulkan else ''}out vec4 btf_color;")
+    call = model_call(manifest, p, "view", "light")
+    encode = ("    color = clamp(color, 0.0, 1.0);\n"
+              "    color = mix(12.92 * color, 1.055 * pow(color, vec3(1.0 / 2.4)) - 0.055,\n"
+              "                step(0.0031308, color));\n") if srgb else ""
+    main = f"""void main() {{
+    vec2 uv = btf_uv_transform(btf_mesh_uv, {p}uv_scale_offset.xy, {p}uv_scale_offset.zw,
+                               {p}uv_rotation);
+    mat3 frame = btf_local_frame(btf_world_normal, btf_world_tangent, {p}uv_scale_offset.xy,
+                                 {p}uv_rotation);
+    vec3 view = btf_to_local(frame, normalize({p}camera.xyz - btf_world_position));
+    vec3 color = vec3(0.0);
+    for (int i = 0; i < {max_lights}; ++i) {{
+        if (i >= {p}light_count) break;
+        vec3 light = btf_to_local(frame, btf_light_direction({p}light_vectors[i],
+                                                             btf_world_position));
+        color += btf_light_irradiance({p}light_vectors[i], {p}light_intensities[i].rgb,
+                                      btf_world_position) * {call};
+    }}
+{encode}    btf_color = vec4(color, 1.0);
+}}
+"""
+    code = _code(manifest, library, "btf_frame.glsl", "btf_lights.glsl")
     return TARGETS[target] + code + "\n" + "\n".join(lines) + "\n" + main

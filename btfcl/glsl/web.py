@@ -1,0 +1,95 @@
+"""A browser-friendly export of fitted models for WebGL2 hosts (``btfcl web``; the three.js
+example in ``examples/web``): every texture array as one raw little-endian file (RGBA
+float16 or float32, RGB padded with alpha 1; R uint32 for lookup and cluster textures),
+``materials.json`` listing them with their sizes and formats, each material's GLSL ES 3.0
+fragment shaders (on a mesh, with a light list, and the quad probe that renders texel by
+texel) and the values of its size uniforms. Layout of ``materials.json``: docs/glsl-runtime.md,
+"three.js"."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from btfcl.core.atomic import Accepts, atomic_output, read_json_object, register_folder_kind
+from btfcl.core.errors import BtfclError
+from btfcl.glsl.source import fragment_source, mesh_fragment_source, samplers, scalar_values
+from btfcl.output.model import read_manifest, read_textures
+
+WEB_FORMAT = "btfcl-web"
+WEB_VERSION = 1
+INDEX = "materials.json"
+FORMATS = {"half": ("rgba16f", np.float16), "float": ("rgba32f", np.float32),
+           "uint": ("r32ui", np.uint32)}
+
+
+def _web_folder(path: Path) -> Accepts | None:
+    """A web export holds its index and one folder of files per material."""
+    index = read_json_object(path / INDEX)
+    if index is None or index.get("format") != WEB_FORMAT:
+        return None
+    names = {m.get("name") for m in index.get("materials", []) if isinstance(m, dict)}
+    return lambda parts, is_dir: (parts[0] == INDEX and not is_dir) or parts[0] in names
+
+
+register_folder_kind(_web_folder)
+
+
+def _pixels(array: np.ndarray, precision: str) -> np.ndarray:
+    """One texture array (layers, rows, cols, channels) as the export stores it."""
+    if precision == "uint":
+        return np.ascontiguousarray(array[..., :1], np.uint32)
+    rgba = np.ones((*array.shape[:3], 4), FORMATS[precision][1])
+    rgba[..., :array.shape[-1]] = array
+    return rgba
+
+
+def _material(name: str, output: Path, folder: Path, max_lights: int) -> dict:
+    """Write one material's files into ``folder / name`` and return its index entry."""
+    manifest = read_manifest(output)
+    textures = read_textures(output, manifest)
+    (folder / name).mkdir()
+    entry_samplers = []
+    for sampler in samplers(manifest):
+        texture = textures[sampler.texture]
+        arrays = []
+        for index, array in enumerate(texture.arrays):
+            file = f"{name}/{sampler.texture}_{index}.bin"
+            pixels = _pixels(array, texture.precision)
+            (folder / file).write_bytes(pixels.astype(pixels.dtype.newbyteorder("<")).tobytes())
+            layers, rows, cols, _ = array.shape
+            arrays.append({"file": file, "width": cols, "height": rows, "layers": layers,
+                           "format": FORMATS[texture.precision][0]})
+        entry_samplers.append({"uniform": sampler.uniform, "type": sampler.glsl_type,
+                               "count": sampler.count, "arrays": arrays})
+    shaders = {"mesh": mesh_fragment_source(manifest, "es300", max_lights, srgb=True),
+               "mesh_linear": mesh_fragment_source(manifest, "es300", max_lights),
+               "quad": fragment_source(manifest, "es300")}
+    for kind, source in shaders.items():
+        (folder / name / f"{kind}.frag").write_text(source)
+    return {"name": name, "model": manifest["model"], "width": int(manifest["width"]),
+            "height": int(manifest["height"]),
+            "uniforms": {f"btf_{k}": list(v) if isinstance(v, tuple) else v
+                         for k, v in scalar_values(manifest).items()},
+            "samplers": entry_samplers, "max_lights": max_lights,
+            "shaders": {kind: f"{name}/{kind}.frag" for kind in shaders}}
+
+
+def export_web(outputs: dict[str, Path], folder: str | Path, max_lights: int = 8) -> dict:
+    """Write the model outputs ``outputs`` (material name -> output folder) as a web export
+    in ``folder``, atomically (an existing export there is replaced), and return its index.
+    Material names must be plain folder names."""
+    if not outputs:
+        raise BtfclError("nothing to export: give at least one model output")
+    for name in outputs:
+        if not name or name in (".", "..", INDEX) or any(c in name for c in "/\\\0"):
+            raise BtfclError(f"material name {name!r} is not a plain folder name")
+    with atomic_output(folder, directory=True) as temporary:
+        temporary.mkdir()
+        index = {"format": WEB_FORMAT, "version": WEB_VERSION,
+                 "materials": [_material(name, Path(path), temporary, max_lights)
+                               for name, path in outputs.items()]}
+        (temporary / INDEX).write_text(json.dumps(index, indent=1))
+    return index

@@ -1,0 +1,31 @@
+"""Serve the three.js example with a btfcl web export: ``python examples/web/serve.py EXPORT``
+(after ``npm ci`` in examples/web), then open the printed address."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from browser import THREE, serve
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("export", type=Path, help="folder written by `btfcl web`")
+    args = parser.parse_args()
+    if not (args.export / "materials.json").exists():
+        parser.error(f"{args.export} holds no materials.json: write it with `btfcl web`")
+    if not THREE.exists():
+        parser.error(f"three.js is missing: run `npm ci` in {THREE.parents[2]}")
+    with serve(args.export) as url:
+        print(f"serving {args.export} at {url}/index.html (Ctrl-C stops)")
+        try:
+            while True:
+                time.sleep(3600)
+        except KeyboardInterrupt:
+            pass
+
+
+if __name__ == "__main__":
+    main()

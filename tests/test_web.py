@@ -1,0 +1,159 @@
+"""The web export (btfcl web) and the three.js host in a real browser: headless Chromium
+renders every model texel by texel through three.js and the exported GLSL ES 3.0 shaders,
+and the pixels read back from a float target equal the NumPy reference decoder."""
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from gl_support import IN_CI
+
+from btfcl.cli import main
+from btfcl.core.directions import ubo2003
+from btfcl.core.errors import BtfclError
+from btfcl.glsl.web import INDEX, export_web
+from btfcl.models import fit_model, load_model
+from btfcl.output.model import write_model
+from btfcl.synth.render import synthesize
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples" / "web"))
+import browser  # examples/web/browser.py
+
+MODELS = {"laf": {"lobes": 2, "starts": 1, "iterations": 20},
+          "slaf": {"lobes": 2, "starts": 1, "iterations": 20},
+          "rf": {"lobes": 2, "starts": 1, "iterations": 20},
+          "pca": {"components": 6},
+          "lpca": {"clusters": 5, "components": 3, "training_texels": 0, "iterations": 8}}
+TOLERANCE = 2e-3          # of the data range: the runtime's goal
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("web")
+    data = synthesize("leather", 12, ubo2003(), seed=4)
+    outputs = {}
+    for model, options in MODELS.items():
+        outputs[model] = folder / model
+        write_model(fit_model(model, data, **options), outputs[model])
+    return {"data": data, "outputs": outputs, "export": folder / "export"}
+
+
+@pytest.fixture(scope="module")
+def exported(fitted):
+    export_web(fitted["outputs"], fitted["export"], max_lights=4)
+    return fitted
+
+
+@pytest.fixture(scope="module")
+def page(exported):
+    reason = browser.missing()
+    if reason:
+        if IN_CI:
+            pytest.fail(f"the browser tests must run in CI: {reason}")
+        pytest.skip(reason)
+    with browser.serve(exported["export"]) as url, browser.chromium() as driver:
+        yield driver, url
+
+
+def test_the_export_lists_every_texture_with_its_bytes(exported):
+    index = json.loads((exported["export"] / INDEX).read_text())
+    assert [m["name"] for m in index["materials"]] == list(MODELS)
+    for material in index["materials"]:
+        manifest = load_model(exported["outputs"][material["name"]]).manifest
+        assert material["uniforms"]["btf_size"] == [manifest["width"], manifest["height"]]
+        for sampler in material["samplers"]:
+            for array in sampler["arrays"]:
+                channels = 1 if array["format"] == "r32ui" else 4
+                item = 2 if array["format"] == "rgba16f" else 4
+                size = (exported["export"] / array["file"]).stat().st_size
+                assert size == array["width"] * array["height"] * array["layers"] * channels * item
+        for file in material["shaders"].values():
+            assert (exported["export"] / file).read_text().startswith("#version 300 es")
+
+
+def test_the_command_exports_outputs_and_refuses_clashing_names(fitted, tmp_path):
+    runner = CliRunner()
+    result = runner.invoke(main, ["web", str(fitted["outputs"]["laf"]),
+                                  str(fitted["outputs"]["pca"]), "-o", str(tmp_path / "w")])
+    assert result.exit_code == 0, result.output
+    assert "2 materials (laf laf, pca pca)" in result.output
+    clash = runner.invoke(main, ["web", str(fitted["outputs"]["laf"]),
+                                 str(fitted["outputs"]["laf"]), "-o", str(tmp_path / "x")])
+    assert clash.exit_code != 0 and "two materials are named 'laf'" in clash.output
+    assert not (tmp_path / "x").exists()
+
+
+def test_exporting_something_that_is_not_a_model_names_it(tmp_path):
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(BtfclError, match="empty"):
+        export_web({"empty": tmp_path / "empty"}, tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+    with pytest.raises(BtfclError, match="not a plain folder name"):
+        export_web({"../up": tmp_path / "empty"}, tmp_path / "out")
+
+
+def unit(v):
+    v = np.asarray(v, np.float64)
+    return v / np.linalg.norm(v)
+
+
+def _ready(driver, url: str, page_name: str) -> list[str]:
+    driver.get(f"{url}/{page_name}?export=export/")
+    names = driver.execute_async_script(
+        "const done = arguments[arguments.length - 1];"
+        "window.btfclReady.then(done, (e) => done('error: ' + e.message));")
+    assert isinstance(names, list), names
+    return names
+
+
+@pytest.mark.parametrize("model", list(MODELS))
+def test_three_js_in_chromium_renders_what_the_decoder_does(page, exported, model, rng):
+    driver, url = page
+    assert model in _ready(driver, url, "probe.html")
+    decoder = load_model(exported["outputs"][model])
+    d = decoder.views
+    pairs = [(d.vectors[0], d.vectors[0]), (d.vectors[30], d.vectors[61])]
+    for _ in range(3):                                  # between measured directions
+        pairs.append((unit(rng.normal(size=3) * [1, 1, 0.3] + [0, 0, 1]),
+                      unit(rng.normal(size=3) * [1, 1, 0.3] + [0, 0, 1])))
+    data_range = float(exported["data"].to_array().max())
+    for view, light in pairs:
+        pixels = driver.execute_script("return window.btfclProbe(...arguments);", model,
+                                       [float(x) for x in view], [float(x) for x in light])
+        got = np.array(pixels, np.float64).reshape(decoder.height, decoder.width, 4)
+        got = got[::-1, :, :3]                          # GL rows bottom to top
+        expected = decoder.render(view, light)
+        assert np.abs(got - expected).max() <= TOLERANCE * data_range, (view, light)
+
+
+def test_the_example_page_draws_the_materials_without_errors(page):
+    driver, url = page
+    driver.get(f"{url}/index.html?export=export/&still=1")
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        state = driver.execute_script("return [document.body.dataset.ready || null,"
+                                      " document.body.dataset.error || null];")
+        if state != [None, None]:
+            break
+        time.sleep(0.2)
+    assert state[0] == "true", state
+    time.sleep(1.0)                                     # a few frames
+    lit = driver.execute_script("""
+        const canvas = document.querySelector('canvas');
+        const probe = document.createElement('canvas');
+        probe.width = canvas.width; probe.height = canvas.height;
+        const context = probe.getContext('2d');
+        context.drawImage(canvas, 0, 0);
+        const data = context.getImageData(0, 0, probe.width, probe.height).data;
+        let lit = 0;
+        for (let i = 0; i < data.length; i += 4) {
+            if (data[i] + data[i + 1] + data[i + 2] > 120) lit++;
+        }
+        return lit / (data.length / 4);""")
+    assert lit > 0.02, lit                              # the three objects, not a blank frame
+    errors = [entry for entry in driver.get_log("browser") if entry["level"] == "SEVERE"]
+    assert not errors, errors
