@@ -55,27 +55,71 @@ def test_sources_compile_for_every_target(outputs, tmp_path, model, target):
 @pytest.mark.parametrize("target", list(TARGETS))
 @pytest.mark.parametrize("model", ["pca", "lpca", "laf", "slaf", "rf"])
 def test_mesh_sources_compile_for_every_target(outputs, tmp_path, model, target):
-    check_compiles(mesh_fragment_source(read_manifest(outputs[model]), target, max_lights=4,
-                                        srgb=target == "es300"), target, tmp_path)
+    for filtering in ("nearest", "bilinear"):
+        check_compiles(mesh_fragment_source(read_manifest(outputs[model]), target, max_lights=4,
+                                            srgb=target == "es300", filtering=filtering),
+                       target, tmp_path)
+
+
+LIGHTS = [Light((0.8, 0.9, 0.7), "point", (1.0, 0.8, 0.6), intensity=1.5),
+          Light((-0.4, 0.2, 0.9), "directional", (0.3, 0.5, 1.0), intensity=0.7),
+          Light((0.5, 0.5, -1.0), "directional")]                      # below: adds 0
 
 
 @pytest.mark.parametrize("model", ["pca", "lpca", "laf", "slaf", "rf"])
 def test_the_mesh_shader_sums_a_light_list_as_the_reference(outputs, model):
-    from btfcl.glsl.host import RuntimeModel, plane_reference
+    from btfcl.glsl.host import RuntimeModel, pixel_uv, plane_reference
 
     runtime = RuntimeModel(context(), outputs[model])
     decoder = load_model(outputs[model])
     camera = (0.3, -0.6, 1.4)
-    lights = [Light((0.8, 0.9, 0.7), "point", (1.0, 0.8, 0.6), intensity=1.5),
-              Light((-0.4, 0.2, 0.9), "directional", (0.3, 0.5, 1.0), intensity=0.7),
-              Light((0.5, 0.5, -1.0), "directional")]                  # below: adds 0
-    expected = plane_reference(decoder, camera, lights)
-    got = runtime.render_plane(camera, lights)
+    uv = pixel_uv(decoder.width, decoder.height).reshape(-1, 2)
+    expected = plane_reference(decoder, camera, LIGHTS, uv).reshape(decoder.height,
+                                                                   decoder.width, 3)
+    got = runtime.render_plane(camera, LIGHTS)
+    lights = LIGHTS
     scale = max(float(outputs["data"].to_array().max()), float(np.abs(expected).max()))
     assert np.abs(got - expected).max() <= render_tolerance(model, scale)
     alone = runtime.render_plane(camera, lights[:1])
     assert np.abs(alone - got).max() > 100 * render_tolerance(model, scale)  # lights count
     runtime.release()
+
+
+@pytest.mark.parametrize("model", ["pca", "lpca", "laf", "slaf", "rf"])
+def test_bilinear_magnification_blends_the_four_texels_as_the_reference(outputs, model,
+                                                                        rng):
+    from btfcl.glsl.host import RuntimeModel, pixel_uv, plane_reference
+
+    runtime = RuntimeModel(context(), outputs[model])
+    decoder = load_model(outputs[model])
+    camera, pixels = (0.4, 0.3, 2.0), (3 * decoder.width + 1, 3 * decoder.height - 1)
+    filtered = runtime.render_plane(camera, LIGHTS[:2], pixels, filtering="bilinear")
+    nearest = runtime.render_plane(camera, LIGHTS[:2], pixels)
+    uv = pixel_uv(*pixels)
+    picks = rng.choice(pixels[0] * pixels[1], 40, replace=False)   # the reference is slow
+    rows, cols = np.unravel_index(picks, (pixels[1], pixels[0]))
+    scale = max(float(outputs["data"].to_array().max()), float(np.abs(filtered).max()))
+    for mode, image in (("bilinear", filtered), ("nearest", nearest)):
+        expected = plane_reference(decoder, camera, LIGHTS[:2], uv[rows, cols], mode)
+        assert np.abs(image[rows, cols] - expected).max() <= render_tolerance(model, scale)
+    assert np.abs(filtered - nearest).max() > 100 * render_tolerance(model, scale)
+    runtime.release()
+
+
+def test_bilinear_corners_wrap_and_sum_to_one(rng):
+    from btfcl.glsl.filtering import bilinear_corners, texel_of
+
+    uv = rng.uniform(-2, 2, (500, 2))
+    corners, weights = bilinear_corners(uv, (7, 5))
+    np.testing.assert_allclose(weights.sum(axis=1), 1.0)
+    assert np.all(weights >= 0)
+    rows, cols = texel_of(corners, (7, 5))
+    # the corners are the texel holding uv's nearest centre and its +u / +v neighbours
+    base_rows, base_cols = rows[:, 0], cols[:, 0]
+    np.testing.assert_array_equal(cols[:, 1], (base_cols + 1) % 7)
+    np.testing.assert_array_equal(rows[:, 2], (base_rows - 1) % 5)     # +v is a row up
+    centre = (np.floor(uv * [7, 5] - 0.5) + 0.5) / [7, 5]
+    np.testing.assert_allclose(corners[:, 0], centre)
 
 
 def test_snippets_declare_no_resources_and_no_version():

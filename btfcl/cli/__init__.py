@@ -480,7 +480,9 @@ def build(ctx: click.Context, manifest: Path, output: Path, cache_dir: Path | No
               help="Folder of the export (replaced if it is one).")
 @click.option("--max-lights", type=click.IntRange(1, 64), default=8, show_default=True,
               help="Length of the mesh shaders' light list.")
-def web(sources: tuple[Path, ...], output: Path, max_lights: int) -> None:
+@click.option("--filtering", type=click.Choice(["bilinear", "nearest"]), default="bilinear",
+              show_default=True, help="Magnification filter of the mesh shaders.")
+def web(sources: tuple[Path, ...], output: Path, max_lights: int, filtering: str) -> None:
     """Export model outputs or scene builds (SOURCES) for WebGL2 hosts: raw texture files,
     materials.json and GLSL ES 3.0 shaders (examples/web renders them with three.js)."""
     from btfcl.glsl.web import export_web
@@ -494,7 +496,7 @@ def web(sources: tuple[Path, ...], output: Path, max_lights: int) -> None:
             if name in outputs:
                 raise BtfclError(f"two materials are named {name!r}; export them apart")
             outputs[name] = path
-    index = export_web(outputs, output, max_lights)
+    index = export_web(outputs, output, max_lights, filtering)
     click.echo(f"{output}: {len(index['materials'])} materials "
                f"({', '.join(m['name'] + ' ' + m['model'] for m in index['materials'])}); "
                f"serve it with examples/web (docs/glsl-runtime.md, \"three.js\")")

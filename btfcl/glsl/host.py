@@ -11,6 +11,7 @@ import numpy as np
 
 from btfcl.core.errors import BtfclError
 from btfcl.core.precision import DTYPES
+from btfcl.glsl.filtering import bilinear_corners, texel_of
 from btfcl.glsl.lights import Light
 from btfcl.glsl.source import fragment_source, mesh_fragment_source, samplers, scalar_values
 from btfcl.output.model import read_manifest, read_textures
@@ -63,23 +64,37 @@ def _set_directions(program, view, light) -> None:
             program[name].value = tuple(float(x) for x in value)
 
 
-def plane_reference(decoder, camera, lights: list[Light]) -> np.ndarray:
-    """The NumPy float64 reference of :meth:`RuntimeModel.render_plane`: per texel, the sum
-    over ``lights`` of irradiance times the reference ``decoder`` (a
-    :class:`btfcl.models.decoder.FittedModel`) at the texel's view and light directions,
-    (H, W, 3)."""
-    h, w = decoder.height, decoder.width
-    rows, cols = np.mgrid[0:h, 0:w]
-    position = np.stack([(cols + 0.5) / w, 1.0 - (rows + 0.5) / h, np.zeros((h, w))], -1)
+def pixel_uv(width: int, height: int) -> np.ndarray:
+    """The uv of the pixel centres of a W x H image, rows top to bottom: (H, W, 2)."""
+    rows, cols = np.mgrid[0:height, 0:width]
+    return np.stack([(cols + 0.5) / width, 1.0 - (rows + 0.5) / height], axis=-1)
+
+
+def plane_reference(decoder, camera, lights: list[Light], uv: np.ndarray,
+                    filtering: str = "nearest") -> np.ndarray:
+    """The NumPy float64 reference of :meth:`RuntimeModel.render_plane` at points ``uv``
+    (N, 2) of the unit square: per point the sum over ``lights`` of irradiance times the
+    reference ``decoder`` (a :class:`btfcl.models.decoder.FittedModel`) at the point's view
+    and light directions, at the texel holding it or blended over the four around it
+    (``filtering`` "bilinear"); (N, 3)."""
+    uv = np.asarray(uv, np.float64)
+    size = (decoder.width, decoder.height)
+    position = np.c_[uv, np.zeros(len(uv))]
     view = np.asarray(camera, np.float64) - position
     view /= np.linalg.norm(view, axis=-1, keepdims=True)
-    image = np.zeros((h, w, 3))
+    if filtering == "nearest":
+        corners, weights = uv[:, None, :], np.ones((len(uv), 1))
+    else:
+        corners, weights = bilinear_corners(uv, size)
+    rows, cols = texel_of(corners, size)
+    values = np.zeros((len(uv), 3))
     for light in lights:
         direction, irradiance = light.direction(position), light.irradiance(position)
-        for r, c in zip(rows.ravel(), cols.ravel(), strict=True):
-            value = decoder.render(view[r, c], direction[r, c], slice(r, r + 1), slice(c, c + 1))
-            image[r, c] += irradiance[r, c] * value[0, 0]
-    return image
+        for n in range(len(uv)):
+            for r, c, w in zip(rows[n], cols[n], weights[n], strict=True):
+                value = decoder.render(view[n], direction[n], slice(r, r + 1), slice(c, c + 1))
+                values[n] += w * irradiance[n] * value[0, 0]
+    return values
 
 
 class RuntimeModel:
@@ -158,18 +173,23 @@ class RuntimeModel:
         pixels = np.frombuffer(self._framebuffer.read(components=4, dtype="f4"), "f4")
         return pixels.reshape(self.height, self.width, 4)[::-1, :, :3].copy()
 
-    def render_plane(self, camera, lights: list[Light]) -> np.ndarray:
-        """The material on the unit square of the plane z = 0 (texel centres at (u, v, 0),
-        normal +z, u along +x) seen from the world position ``camera`` and lit by
-        ``lights``, through :func:`btfcl.glsl.source.mesh_fragment_source`: float32
-        (H, W, 3), rows top to bottom like the material."""
+    def render_plane(self, camera, lights: list[Light], pixels: tuple[int, int] | None = None,
+                     filtering: str = "nearest") -> np.ndarray:
+        """The material on the unit square of the plane z = 0 (point (u, v, 0) at uv, normal
+        +z, u along +x) seen from the world position ``camera`` and lit by ``lights``,
+        through :func:`btfcl.glsl.source.mesh_fragment_source` with ``filtering``, into an
+        image of ``pixels`` (W, H; default the material's size, a pixel per texel centre):
+        float32 (H, W, 3), rows top to bottom like the material (uv: :func:`pixel_uv`)."""
         if not lights:
             raise BtfclError("render_plane needs at least one light")
+        width, height = pixels or (self.width, self.height)
         program = self.ctx.program(vertex_shader=PLANE_VERTEX_SHADER,
                                    fragment_shader=mesh_fragment_source(
                                        self.manifest, "330", max_lights=len(lights),
-                                       library=self.library))
+                                       library=self.library, filtering=filtering))
         quad = self.ctx.vertex_array(program, [(self._vertices, "2f", "position")])
+        target = self.ctx.texture((width, height), 4, dtype="f4")
+        framebuffer = self.ctx.framebuffer(color_attachments=[target])
         try:
             values = {"btf_camera": (*map(float, camera), 1.0),
                       "btf_uv_scale_offset": (1.0, 1.0, 0.0, 0.0), "btf_uv_rotation": 0.0,
@@ -183,13 +203,13 @@ class RuntimeModel:
                     uniform.value = value[0] if isinstance(value, list) \
                         and uniform.array_length == 1 else value
             self._bind(program)
-            self._framebuffer.use()
+            framebuffer.use()
             quad.render(mode=self.ctx.TRIANGLE_STRIP)
-            pixels = np.frombuffer(self._framebuffer.read(components=4, dtype="f4"), "f4")
-            return pixels.reshape(self.height, self.width, 4)[::-1, :, :3].copy()
+            image = np.frombuffer(framebuffer.read(components=4, dtype="f4"), "f4")
+            return image.reshape(height, width, 4)[::-1, :, :3].copy()
         finally:
-            quad.release()
-            program.release()
+            for resource in (quad, framebuffer, target, program):
+                resource.release()
 
     def frame_seconds(self, view, light, frame: tuple[int, int] = (512, 512),
                       frames: int = 20) -> float:

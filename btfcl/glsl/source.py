@@ -101,14 +101,16 @@ def scalar_values(manifest: dict) -> dict[str, int | tuple[int, int]]:
     return {s.name: s.value(manifest) for s in scalars(manifest)}
 
 
-def model_call(manifest: dict, params: str, view: str = "", light: str = "") -> str:
+def model_call(manifest: dict, params: str, view: str = "", light: str = "",
+               uv: str = "uv") -> str:
     """The snippet call evaluating the model; ``params`` prefixes the size arguments
-    (``btf_`` for plain uniforms, ``btf.`` for Vulkan's uniform block); ``view`` and
-    ``light`` are the direction expressions (default: the ``view`` and ``light`` uniforms)."""
+    (``btf_`` for plain uniforms, ``btf.`` for Vulkan's uniform block); ``view``, ``light``
+    and ``uv`` are the argument expressions (default: the ``view`` and ``light`` uniforms,
+    the variable ``uv``)."""
     side = glsl_side(manifest)
     arguments = [s.uniform for s in samplers(manifest)]
     arguments += [f"{params}{s.name}" for s in side.scalars]
-    arguments += ["uv", f"normalize({view or params + 'view'})",
+    arguments += [uv, f"normalize({view or params + 'view'})",
                   f"normalize({light or params + 'light'})"]
     return f"{side.function}({', '.join(arguments)})"
 
@@ -180,21 +182,27 @@ def fragment_source(manifest: dict, target: str = "330",
     return TARGETS[target] + _code(manifest, library) + "\n" + "\n".join(lines) + "\n" + main
 
 
+FILTERS = ("nearest", "bilinear")
 MESH_INPUTS = (("vec3", "world_position"), ("vec3", "world_normal"),
                ("vec4", "world_tangent"), ("vec2", "mesh_uv"))
 
 
 def mesh_fragment_source(manifest: dict, target: str = "330", max_lights: int = 8,
-                         library: str | None = None, srgb: bool = False) -> str:
+                         library: str | None = None, srgb: bool = False,
+                         filtering: str = "nearest") -> str:
     """A complete fragment shader for the material on a mesh, a template for engines: the
     vertex stage passes the world-space position, normal and glTF tangent and the mesh's uv
     (inputs ``btf_world_position``, ``btf_world_normal``, ``btf_world_tangent``,
     ``btf_mesh_uv``); uniforms ``camera`` (xyz: the eye's world position), the uv transform
     (``uv_scale_offset``: scale xy, offset zw; ``uv_rotation`` radians), and a light list of
     ``light_count`` <= ``max_lights`` lights (``light_vectors``: btf_lights.glsl's vec4,
-    ``light_intensities``: rgb), each summed through the model. Writes linear RGB, or with
-    ``srgb`` the sRGB encoding of it clamped to [0, 1] (for a display)."""
+    ``light_intensities``: rgb), each summed through the model. ``filtering``: "nearest"
+    evaluates the texel holding the uv, "bilinear" blends the four around it
+    (btf_filter.glsl; four model calls per light). Writes linear RGB, or with ``srgb`` the
+    sRGB encoding of it clamped to [0, 1] (for a display)."""
     _check_target(target)
+    if filtering not in FILTERS:
+        raise BtfclError(f"unknown filtering {filtering!r}; choose {', '.join(FILTERS)}")
     if not 1 <= max_lights <= 64:
         raise BtfclError(f"max_lights must be between 1 and 64, not {max_lights}")
     vulkan = target == "vk450"
@@ -206,7 +214,13 @@ def mesh_fragment_source(manifest: dict, target: str = "330", max_lights: int = 
         lines.append(f"{f'layout(location = {location}) ' if vulkan else ''}in {glsl_type} "
                      f"btf_{name};")
     lines.append(f"{'layout(location = 0) ' if vulkan else ''}out vec4 btf_color;")
-    call = model_call(manifest, p, "view", "light")
+    if filtering == "nearest":
+        shade = f"        color += irradiance * {model_call(manifest, p, 'view', 'light')};"
+    else:
+        corner = model_call(manifest, p, "view", "light", f"btf_bilinear_uv(uv, {p}size, k)")
+        shade = ("        for (int k = 0; k < 4; ++k)\n"
+                 f"            color += irradiance * btf_bilinear_weight(uv, {p}size, k)\n"
+                 f"                     * {corner};")
     encode = ("    color = clamp(color, 0.0, 1.0);\n"
               "    color = mix(12.92 * color, 1.055 * pow(color, vec3(1.0 / 2.4)) - 0.055,\n"
               "                step(0.0031308, color));\n") if srgb else ""
@@ -221,11 +235,12 @@ def mesh_fragment_source(manifest: dict, target: str = "330", max_lights: int = 
         if (i >= {p}light_count) break;
         vec3 light = btf_to_local(frame, btf_light_direction({p}light_vectors[i],
                                                              btf_world_position));
-        color += btf_light_irradiance({p}light_vectors[i], {p}light_intensities[i].rgb,
-                                      btf_world_position) * {call};
+        vec3 irradiance = btf_light_irradiance({p}light_vectors[i],
+                                               {p}light_intensities[i].rgb, btf_world_position);
+{shade}
     }}
 {encode}    btf_color = vec4(color, 1.0);
 }}
 """
-    code = _code(manifest, library, "btf_frame.glsl", "btf_lights.glsl")
+    code = _code(manifest, library, "btf_frame.glsl", "btf_lights.glsl", "btf_filter.glsl")
     return TARGETS[target] + code + "\n" + "\n".join(lines) + "\n" + main

@@ -46,7 +46,7 @@ def _pixels(array: np.ndarray, precision: str) -> np.ndarray:
     return rgba
 
 
-def _material(name: str, output: Path, folder: Path, max_lights: int) -> dict:
+def _material(name: str, output: Path, folder: Path, max_lights: int, filtering: str) -> dict:
     """Write one material's files into ``folder / name`` and return its index entry."""
     manifest = read_manifest(output)
     textures = read_textures(output, manifest)
@@ -64,8 +64,10 @@ def _material(name: str, output: Path, folder: Path, max_lights: int) -> dict:
                            "format": FORMATS[texture.precision][0]})
         entry_samplers.append({"uniform": sampler.uniform, "type": sampler.glsl_type,
                                "count": sampler.count, "arrays": arrays})
-    shaders = {"mesh": mesh_fragment_source(manifest, "es300", max_lights, srgb=True),
-               "mesh_linear": mesh_fragment_source(manifest, "es300", max_lights),
+    shaders = {"mesh": mesh_fragment_source(manifest, "es300", max_lights, srgb=True,
+                                            filtering=filtering),
+               "mesh_linear": mesh_fragment_source(manifest, "es300", max_lights,
+                                                   filtering=filtering),
                "quad": fragment_source(manifest, "es300")}
     for kind, source in shaders.items():
         (folder / name / f"{kind}.frag").write_text(source)
@@ -73,14 +75,16 @@ def _material(name: str, output: Path, folder: Path, max_lights: int) -> dict:
             "height": int(manifest["height"]),
             "uniforms": {f"btf_{k}": list(v) if isinstance(v, tuple) else v
                          for k, v in scalar_values(manifest).items()},
-            "samplers": entry_samplers, "max_lights": max_lights,
+            "samplers": entry_samplers, "max_lights": max_lights, "filtering": filtering,
             "shaders": {kind: f"{name}/{kind}.frag" for kind in shaders}}
 
 
-def export_web(outputs: dict[str, Path], folder: str | Path, max_lights: int = 8) -> dict:
+def export_web(outputs: dict[str, Path], folder: str | Path, max_lights: int = 8,
+               filtering: str = "bilinear") -> dict:
     """Write the model outputs ``outputs`` (material name -> output folder) as a web export
     in ``folder``, atomically (an existing export there is replaced), and return its index.
-    Material names must be plain folder names."""
+    Material names must be plain folder names; the mesh shaders take up to ``max_lights``
+    lights and filter with ``filtering`` (:func:`btfcl.glsl.source.mesh_fragment_source`)."""
     if not outputs:
         raise BtfclError("nothing to export: give at least one model output")
     for name in outputs:
@@ -89,7 +93,7 @@ def export_web(outputs: dict[str, Path], folder: str | Path, max_lights: int = 8
     with atomic_output(folder, directory=True) as temporary:
         temporary.mkdir()
         index = {"format": WEB_FORMAT, "version": WEB_VERSION,
-                 "materials": [_material(name, Path(path), temporary, max_lights)
+                 "materials": [_material(name, Path(path), temporary, max_lights, filtering)
                                for name, path in outputs.items()]}
         (temporary / INDEX).write_text(json.dumps(index, indent=1))
     return index

@@ -1,7 +1,8 @@
 // The example page (index.html): the export's materials on a sphere, a draped cloth and a
 // flat tile, lit by two point lights circling above them. ?export=URL picks the export
 // (default export/), ?materials=a,b,c the materials of the sphere, cloth and tile (default:
-// the export's, in order), ?still=1 stops the animation at a fixed time (for screenshots).
+// the export's, in order), ?still=1 draws one frame at a fixed time, and again when the
+// view is turned (for screenshots and software renderers).
 import * as THREE from 'three';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 import { loadExport, setLights } from './btfcl-three.js';
@@ -69,6 +70,14 @@ function lightsAt(seconds) {
   });
 }
 
+const still = params.has('still');
+const clock = new THREE.Clock();
+function frame() {
+  const lights = lightsAt(still ? 2.0 : clock.getElapsedTime());
+  for (const material of materials) setLights(material, lights);
+  renderer.render(scene, camera);
+}
+
 const materials = [];
 loadExport(params.get('export') || 'export/').then((loaded) => {
   const names = params.get('materials') ? params.get('materials').split(',') : Object.keys(loaded);
@@ -85,22 +94,22 @@ loadExport(params.get('export') || 'export/').then((loaded) => {
     shape.label = `${shape.name}: ${btf.name} (${btf.entry.model})`;
   });
   status.textContent = shapes.map((s) => s.label).join(' \u00b7 ');
+  // a still frame is drawn once (software renderers take seconds a frame), else animated
+  if (still) {
+    frame();
+    controls.addEventListener('change', frame);
+  } else {
+    renderer.setAnimationLoop(frame);
+  }
   document.body.dataset.ready = 'true';
 }).catch((error) => {
   status.textContent = `could not load the export: ${error.message}`;
   document.body.dataset.error = error.message;
 });
 
-const clock = new THREE.Clock();
-renderer.setAnimationLoop(() => {
-  const seconds = params.get('still') ? 2.0 : clock.getElapsedTime();
-  const lights = lightsAt(seconds);
-  for (const material of materials) setLights(material, lights);
-  renderer.render(scene, camera);
-});
-
 window.addEventListener('resize', () => {
   camera.aspect = window.innerWidth / window.innerHeight;
   camera.updateProjectionMatrix();
   renderer.setSize(window.innerWidth, window.innerHeight);
+  if (still && materials.length) frame();
 });

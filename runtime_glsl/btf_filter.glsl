@@ -1,0 +1,33 @@
+// btfcl runtime: filtering over texels. A model function evaluates the texel holding its uv;
+// for magnification a host evaluates it at the four texels around the sample point and
+// blends (bilinear over texels, correct for every model, the non-linear ones included).
+// Needs nothing; NumPy reference: btfcl/glsl/filtering.py.
+//
+//     for (int k = 0; k < 4; ++k)
+//         color += btf_bilinear_weight(uv, size, k)
+//                  * btf_MODEL(..., btf_bilinear_uv(uv, size, k), view, light);
+#ifndef BTF_FILTER_GLSL
+#define BTF_FILTER_GLSL
+
+// Texel-space position of uv on a material of `size` = (W, H): texel centres at integers.
+vec2 btf_texel_position(vec2 uv, ivec2 size) {
+    return uv * vec2(size) - 0.5;
+}
+
+// The uv of the centre of corner `corner` (0..3: +u bit 0, +v bit 1) of the four texels
+// around uv.
+vec2 btf_bilinear_uv(vec2 uv, ivec2 size, int corner) {
+    vec2 base = floor(btf_texel_position(uv, size));
+    vec2 offset = vec2(float(corner & 1), float(corner >> 1));
+    return (base + offset + 0.5) / vec2(size);
+}
+
+// The bilinear weight of that corner; the four weights sum to 1.
+float btf_bilinear_weight(vec2 uv, ivec2 size, int corner) {
+    vec2 p = btf_texel_position(uv, size);
+    vec2 f = p - floor(p);
+    vec2 w = vec2((corner & 1) == 1 ? f.x : 1.0 - f.x, (corner >> 1) == 1 ? f.y : 1.0 - f.y);
+    return w.x * w.y;
+}
+
+#endif  // BTF_FILTER_GLSL
