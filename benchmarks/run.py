@@ -13,11 +13,21 @@ import sys
 import time
 from pathlib import Path
 
-from benchmarks import cluster, foundation, linear, lobes, quotes, scene, stability, sweep
+from benchmarks import (
+    cluster,
+    engine,
+    foundation,
+    linear,
+    lobes,
+    quotes,
+    scene,
+    stability,
+    sweep,
+)
 from benchmarks.common import machine_lines, peak_rss_gib
 
 SECTIONS = {"foundation": foundation, "linear": linear, "lobes": lobes, "sweep": sweep,
-            "stability": stability, "scene": scene, "cluster": cluster}
+            "stability": stability, "scene": scene, "cluster": cluster, "engine": engine}
 
 
 def _block(name: str, lines: list[str]) -> str:

@@ -106,6 +106,31 @@ def test_bilinear_magnification_blends_the_four_texels_as_the_reference(outputs,
     runtime.release()
 
 
+def test_a_tiled_plane_in_perspective_is_shaded_as_the_reference(outputs, rng):
+    from btfcl.glsl.host import PlaneView, RuntimeModel, plane_reference
+
+    runtime = RuntimeModel(context(), outputs["pca"])
+    decoder = load_model(outputs["pca"])
+    view, pixels = PlaneView(camera=(0.3, -2.5, 0.8), tiles=3.0, extent=1.5), (96, 64)
+    image = runtime.render_view(view, LIGHTS[:2], pixels, filtering="bilinear")
+    covered = np.argwhere(image[..., 3] == 1.0)
+    assert 0.2 < len(covered) / (pixels[0] * pixels[1]) < 0.95      # plane and sky
+    rows, cols = covered[rng.choice(len(covered), 30, replace=False)].T
+    # each pixel centre's ray, unprojected with the same matrix, meets the plane at
+    inverse = np.linalg.inv(view.matrix(pixels))
+    ndc = np.stack([(cols + 0.5) / pixels[0] * 2 - 1, 1 - (rows + 0.5) / pixels[1] * 2], -1)
+    near, far = (inverse @ np.c_[ndc, np.full(len(ndc), z), np.ones(len(ndc))].T
+                 for z in (-1.0, 1.0))
+    near, far = (near[:3] / near[3]).T, (far[:3] / far[3]).T
+    position = near + (far - near) * (-near[:, 2:] / (far[:, 2:] - near[:, 2:]))
+    uv = (position[:, :2] / view.extent + 1) / 2 * view.tiles
+    expected = plane_reference(decoder, view.camera, LIGHTS[:2], uv, "bilinear", position)
+    scale = max(float(outputs["data"].to_array().max()), float(np.abs(expected).max()))
+    # bilinear filtering is continuous, so float32 varyings move the result only slightly
+    assert np.abs(image[rows, cols, :3] - expected).max() <= render_tolerance("pca", scale)
+    runtime.release()
+
+
 def test_bilinear_corners_wrap_and_sum_to_one(rng):
     from btfcl.glsl.filtering import bilinear_corners, texel_of
 

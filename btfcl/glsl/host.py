@@ -5,6 +5,7 @@ textures to a moderngl context and renders the model into a float texture with a
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +37,58 @@ void main() {
     gl_Position = vec4(position, 0.0, 1.0);
 }
 """
+
+
+# the square [-extent, extent]^2 of the plane z = 0 (mesh uv 0..1 across it) in perspective
+VIEW_VERTEX_SHADER = """#version 330 core
+in vec2 position;
+uniform mat4 matrix;
+uniform float extent;
+out vec3 btf_world_position;
+out vec3 btf_world_normal;
+out vec4 btf_world_tangent;
+out vec2 btf_mesh_uv;
+void main() {
+    btf_mesh_uv = position * 0.5 + 0.5;
+    btf_world_position = vec3(position * extent, 0.0);
+    btf_world_normal = vec3(0.0, 0.0, 1.0);
+    btf_world_tangent = vec4(1.0, 0.0, 0.0, 1.0);
+    gl_Position = matrix * vec4(btf_world_position, 1.0);
+}
+"""
+
+
+@dataclass(frozen=True)
+class PlaneView:
+    """A material tiled ``tiles`` times across the square [-extent, extent]^2 of the plane
+    z = 0 (normal +z, u along +x), seen from ``camera`` towards ``target`` through a
+    perspective of ``fov_deg`` degrees vertically."""
+
+    camera: tuple[float, float, float]
+    target: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    tiles: float = 1.0
+    extent: float = 1.0
+    fov_deg: float = 45.0
+
+    def matrix(self, pixels: tuple[int, int]) -> np.ndarray:
+        """The world-to-clip matrix (4, 4) for an image of ``pixels`` (W, H)."""
+        eye, target = np.asarray(self.camera, float), np.asarray(self.target, float)
+        forward = (target - eye) / np.linalg.norm(target - eye)
+        right = np.cross(forward, (0.0, 0.0, 1.0))
+        if np.linalg.norm(right) < 1e-9:               # looking straight down: y is up
+            right = np.cross(forward, (0.0, 1.0, 0.0))
+        right /= np.linalg.norm(right)
+        up = np.cross(right, forward)
+        look = np.eye(4)
+        look[:3, :3] = np.stack([right, up, -forward])
+        look[:3, 3] = -look[:3, :3] @ eye
+        far = 4.0 * (np.linalg.norm(eye - target) + self.extent)
+        near = far * 1e-4
+        f = 1.0 / np.tan(np.radians(self.fov_deg) / 2)
+        projection = np.array([[f * pixels[1] / pixels[0], 0, 0, 0], [0, f, 0, 0],
+                               [0, 0, (far + near) / (near - far), 2 * far * near / (near - far)],
+                               [0, 0, -1, 0]])
+        return projection @ look
 
 
 def standalone_context():
@@ -71,15 +124,18 @@ def pixel_uv(width: int, height: int) -> np.ndarray:
 
 
 def plane_reference(decoder, camera, lights: list[Light], uv: np.ndarray,
-                    filtering: str = "nearest") -> np.ndarray:
-    """The NumPy float64 reference of :meth:`RuntimeModel.render_plane` at points ``uv``
-    (N, 2) of the unit square: per point the sum over ``lights`` of irradiance times the
-    reference ``decoder`` (a :class:`btfcl.models.decoder.FittedModel`) at the point's view
-    and light directions, at the texel holding it or blended over the four around it
-    (``filtering`` "bilinear"); (N, 3)."""
+                    filtering: str = "nearest", position: np.ndarray | None = None) -> np.ndarray:
+    """The NumPy float64 reference of :meth:`RuntimeModel.render_plane` (and of
+    :meth:`RuntimeModel.render_view`) at material coordinates ``uv`` (N, 2) on the plane
+    z = 0 (normal +z, u along +x), at world points ``position`` (N, 3; default (u, v, 0)):
+    per point the sum over ``lights`` of irradiance times the reference ``decoder`` (a
+    :class:`btfcl.models.decoder.FittedModel`) at the point's view and light directions, at
+    the texel holding it or blended over the four around it (``filtering`` "bilinear");
+    (N, 3)."""
     uv = np.asarray(uv, np.float64)
     size = (decoder.width, decoder.height)
-    position = np.c_[uv, np.zeros(len(uv))]
+    if position is None:
+        position = np.c_[uv, np.zeros(len(uv))]
     view = np.asarray(camera, np.float64) - position
     view /= np.linalg.norm(view, axis=-1, keepdims=True)
     if filtering == "nearest":
@@ -180,10 +236,28 @@ class RuntimeModel:
         through :func:`btfcl.glsl.source.mesh_fragment_source` with ``filtering``, into an
         image of ``pixels`` (W, H; default the material's size, a pixel per texel centre):
         float32 (H, W, 3), rows top to bottom like the material (uv: :func:`pixel_uv`)."""
-        if not lights:
-            raise BtfclError("render_plane needs at least one light")
         width, height = pixels or (self.width, self.height)
-        program = self.ctx.program(vertex_shader=PLANE_VERTEX_SHADER,
+        identity = np.eye(4, dtype="f4")
+        image = self._draw_plane(PLANE_VERTEX_SHADER, identity, camera, lights, (width, height),
+                                 filtering, tiles=1.0)
+        return image[..., :3]
+
+    def render_view(self, view: PlaneView, lights: list[Light], pixels: tuple[int, int],
+                    filtering: str = "nearest", frames: int = 0) -> np.ndarray | float:
+        """The material tiled over the plane of ``view``, seen in perspective and lit by
+        ``lights``: float32 (H, W, 4) for ``pixels`` (W, H), rows top to bottom, alpha 1
+        where the plane covers the pixel and 0 elsewhere; with ``frames`` > 0 instead the
+        mean wall-clock seconds of that many frames after a warm-up frame."""
+        return self._draw_plane(VIEW_VERTEX_SHADER, view.matrix(pixels), view.camera, lights,
+                                pixels, filtering, view.tiles, frames, extent=view.extent)
+
+    def _draw_plane(self, vertex_shader: str, matrix: np.ndarray, camera,
+                    lights: list[Light], pixels: tuple[int, int], filtering: str,
+                    tiles: float, frames: int = 0, extent: float = 1.0) -> np.ndarray | float:
+        if not lights:
+            raise BtfclError("a lit render needs at least one light")
+        width, height = pixels
+        program = self.ctx.program(vertex_shader=vertex_shader,
                                    fragment_shader=mesh_fragment_source(
                                        self.manifest, "330", max_lights=len(lights),
                                        library=self.library, filtering=filtering))
@@ -192,10 +266,12 @@ class RuntimeModel:
         framebuffer = self.ctx.framebuffer(color_attachments=[target])
         try:
             values = {"btf_camera": (*map(float, camera), 1.0),
-                      "btf_uv_scale_offset": (1.0, 1.0, 0.0, 0.0), "btf_uv_rotation": 0.0,
-                      "btf_light_count": len(lights),
+                      "btf_uv_scale_offset": (float(tiles), float(tiles), 0.0, 0.0),
+                      "btf_uv_rotation": 0.0, "btf_light_count": len(lights),
                       "btf_light_vectors": [light.vector for light in lights],
-                      "btf_light_intensities": [(*light.rgb, 0.0) for light in lights]}
+                      "btf_light_intensities": [(*light.rgb, 0.0) for light in lights],
+                      "matrix": tuple(np.asarray(matrix, "f4").T.ravel()),
+                      "extent": float(extent)}
             for name, value in values.items():
                 if name in program:
                     uniform = program[name]
@@ -204,9 +280,17 @@ class RuntimeModel:
                         and uniform.array_length == 1 else value
             self._bind(program)
             framebuffer.use()
+            framebuffer.clear(0.0, 0.0, 0.0, 0.0)
             quad.render(mode=self.ctx.TRIANGLE_STRIP)
+            if frames:
+                self.ctx.finish()
+                start = time.perf_counter()
+                for _ in range(frames):
+                    quad.render(mode=self.ctx.TRIANGLE_STRIP)
+                self.ctx.finish()
+                return (time.perf_counter() - start) / frames
             image = np.frombuffer(framebuffer.read(components=4, dtype="f4"), "f4")
-            return image.reshape(height, width, 4)[::-1, :, :3].copy()
+            return image.reshape(height, width, 4)[::-1].copy()
         finally:
             for resource in (quad, framebuffer, target, program):
                 resource.release()

@@ -1,0 +1,95 @@
+"""The runtime in an engine's setting: a tiled plane seen at a grazing angle, filtered with
+nearest texels and bilinearly, against a supersampled reference, with the frame time of
+each; and the frame time against the number of lights. Rendered by the moderngl host
+(btfcl.glsl.host.RuntimeModel.render_view) through the mesh shader."""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from btfcl.core.directions import ubo2003
+from btfcl.glsl.host import PlaneView, RuntimeModel, standalone_context
+from btfcl.glsl.lights import Light
+from btfcl.models import fit_model, specs
+from btfcl.output.model import write_model
+from btfcl.synth.render import synthesize
+
+PAPER = {"laf": {"lobes": 2}, "slaf": {"lobes": 2}, "rf": {"lobes": 2},
+         "pca": {"components": 16}, "lpca": {"clusters": 32, "components": 8}}
+GRAZING = PlaneView(camera=(0.0, -3.2, 0.45), target=(0.0, 0.6, 0.0), tiles=8.0, extent=2.0)
+SUN = [Light((0.3, 0.5, 0.8), intensity=1.0)]
+SUPERSAMPLE = 4                      # 4 x 4 = 16 samples per pixel in the reference
+LIGHT_COUNTS = (1, 2, 4, 8)
+
+
+def _lights(count: int) -> list[Light]:
+    """``count`` directional lights spread around the zenith."""
+    angles = np.linspace(0, 2 * np.pi, count, endpoint=False)
+    return [Light((0.5 * np.cos(a), 0.5 * np.sin(a), 0.8), intensity=1.0 / count)
+            for a in angles]
+
+
+def _filter_rows(runtime: RuntimeModel, pixels: tuple[int, int], frames: int,
+                 data_range: float) -> list[str]:
+    width, height = pixels
+    big = runtime.render_view(GRAZING, SUN, (width * SUPERSAMPLE, height * SUPERSAMPLE))
+    reference = big.reshape(height, SUPERSAMPLE, width, SUPERSAMPLE, 4).mean(axis=(1, 3))
+    covered = reference[..., 3] == 1.0            # pixels the plane covers entirely
+    far = covered.copy()
+    far[height // 2:] = False                     # the upper half: the far, minified plane
+    cells = []
+    for filtering in ("nearest", "bilinear"):
+        image = runtime.render_view(GRAZING, SUN, pixels, filtering)
+        error = np.abs(image[..., :3] - reference[..., :3]).mean(axis=-1) / data_range
+        seconds = runtime.render_view(GRAZING, SUN, pixels, filtering, frames=frames)
+        cells.append(f"{error[covered].mean():.4f} | {error[far].mean():.4f} | "
+                     f"{seconds * 1e3:.1f}")
+    return cells
+
+
+def section(quick: bool, pages: Path) -> list[str]:
+    """Markdown lines of the engine benchmarks."""
+    size, pixels, frames = (32, (256, 256), 3) if quick else (64, (512, 512), 5)
+    data = synthesize("stone", size, ubo2003(), seed=0)
+    data_range = float(data.to_array().max())
+    ctx = standalone_context()
+    filters, lights = [], []
+    with tempfile.TemporaryDirectory() as scratch:
+        for model, options in PAPER.items():
+            folder = Path(scratch) / model
+            write_model(fit_model(model, data, **options), folder)
+            runtime = RuntimeModel(ctx, folder)
+            label = model.upper() + specs()[model].label(options)[len(model):]
+            filters.append(f"| {label} | " + " | ".join(_filter_rows(runtime, pixels, frames,
+                                                                     data_range)) + " |")
+            times = [runtime.render_view(GRAZING, _lights(n), pixels, frames=frames)
+                     for n in LIGHT_COUNTS]
+            lights.append(f"| {label} | " + " | ".join(f"{t * 1e3:.1f}" for t in times)
+                          + f" | {(times[-1] - times[0]) / (LIGHT_COUNTS[-1] - 1) * 1e3:.1f} |")
+            runtime.release()
+    w, h = pixels
+    return [
+        f"## Filtering a tiled plane at a grazing angle ({w} x {h})", "",
+        f"Stone, {size}² texels (UBO2003), fitted at the paper's settings, tiled "
+        f"{GRAZING.tiles:g} x {GRAZING.tiles:g} times over a plane seen from "
+        f"{GRAZING.camera[2]:g} above it (`benchmarks/engine.py`), one directional light, "
+        "through the mesh shader (`mesh_fragment_source`) on the moderngl host. Error: mean "
+        "absolute difference per pixel (RGB mean) from a reference of 16 samples per pixel "
+        f"(rendered at {SUPERSAMPLE}x the resolution with nearest texels and averaged), in "
+        "units of the data range, over every pixel the plane covers and over those of the "
+        "image's upper half, where the far plane is minified. Frame: mean of "
+        f"{frames} frames.", "",
+        "| model | nearest error | nearest error (far) | nearest frame ms | bilinear error "
+        "| bilinear error (far) | bilinear frame ms |", "|---|---|---|---|---|---|---|",
+        *filters, "",
+        "Mip levels (minification) are not yet there: the far half's error is what they are "
+        "to cut.", "",
+        f"## Frame time against the number of lights ({w} x {h})", "",
+        "The same view, nearest texels, 1 to 8 directional lights summed in the mesh "
+        "shader's light loop (each light one model call); the last column is the added "
+        "time per light.", "",
+        "| model | " + " | ".join(f"{n} light{'s' if n > 1 else ''} ms" for n in LIGHT_COUNTS)
+        + " | ms per added light |", "|---" * (len(LIGHT_COUNTS) + 2) + "|", *lights, ""]
