@@ -302,3 +302,19 @@ def test_outputs_are_copies_that_edits_cannot_spread_to_the_cache(tmp_path):
     assert fit_steps(again) == {"cloth": "cached"}
     assert {n: (material / n).read_bytes() for n in names} == before
     load_model(material)
+
+
+def test_a_scene_build_exports_for_the_web(built, tmp_path):
+    _, output, summary = built
+    result = CliRunner().invoke(main, ["web", str(output), "-o", str(tmp_path / "web")])
+    assert result.exit_code == 0, result.output
+    index = json.loads((tmp_path / "web" / "materials.json").read_text())
+    assert {m["name"] for m in index["materials"]} == set(summary["materials"])
+    for material in index["materials"]:
+        manifest = read_manifest(output / summary["materials"][material["name"]]["path"])
+        assert material["model"] == manifest["model"]
+        assert material["uniforms"]["btf_size"] == [manifest["width"], manifest["height"]]
+        for sampler in material["samplers"]:
+            # the build leaves out direction textures a runtime never samples: so does this
+            assert sampler["uniform"].removeprefix("btf_") in manifest["textures"]
+            assert all((tmp_path / "web" / a["file"]).is_file() for a in sampler["arrays"])
