@@ -47,7 +47,9 @@ bench: $(BENCH_STAMP)
 	$(BIN)/python -m benchmarks.run $(if $(QUICK),--quick)
 
 web: $(BASE_STAMP) $(THREE_STAMP)
-	@test -f $(DEMO_OUT)/web/materials.json || $(MAKE) --no-print-directory demo
+	@test -d $(DEMO_OUT)/leather_lpca || $(MAKE) --no-print-directory demo
+	$(BIN)/btfcl web $(DEMO_OUT)/leather_laf $(DEMO_OUT)/leather_slaf $(DEMO_OUT)/leather_rf \
+		$(DEMO_OUT)/leather_pca $(DEMO_OUT)/leather_lpca -o $(DEMO_OUT)/web
 	$(BIN)/python $(WEB)/serve.py $(DEMO_OUT)/web
 
 web-screenshot: $(TEST_STAMP) $(THREE_STAMP)

@@ -6,6 +6,7 @@ each; and the frame time against the number of lights. Rendered by the moderngl 
 from __future__ import annotations
 
 import tempfile
+from contextlib import ExitStack
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +24,7 @@ GRAZING = PlaneView(camera=(0.0, -3.2, 0.45), target=(0.0, 0.6, 0.0), tiles=8.0,
 SUN = [Light((0.3, 0.5, 0.8), intensity=1.0)]
 SUPERSAMPLE = 4                      # 4 x 4 = 16 samples per pixel in the reference
 LIGHT_COUNTS = (1, 2, 4, 8)
+FILTERS = ("nearest", "bilinear", "magnified")
 
 
 def _lights(count: int) -> list[Light]:
@@ -41,10 +43,10 @@ def _filter_rows(runtime: RuntimeModel, pixels: tuple[int, int], frames: int,
     far = covered.copy()
     far[height // 2:] = False                     # the upper half: the far, minified plane
     cells = []
-    for filtering in ("nearest", "bilinear"):
+    for filtering in FILTERS:
         image = runtime.render_view(GRAZING, SUN, pixels, filtering)
         error = np.abs(image[..., :3] - reference[..., :3]).mean(axis=-1) / data_range
-        seconds = runtime.render_view(GRAZING, SUN, pixels, filtering, frames=frames)
+        seconds = runtime.view_seconds(GRAZING, SUN, pixels, filtering, frames)
         cells.append(f"{error[covered].mean():.4f} | {error[far].mean():.4f} | "
                      f"{seconds * 1e3:.1f}")
     return cells
@@ -57,19 +59,23 @@ def section(quick: bool, pages: Path) -> list[str]:
     data_range = float(data.to_array().max())
     ctx = standalone_context()
     filters, lights = [], []
-    with tempfile.TemporaryDirectory() as scratch:
+    with tempfile.TemporaryDirectory() as scratch, ExitStack() as owned:
+        owned.callback(ctx.release)
         for model, options in PAPER.items():
             folder = Path(scratch) / model
             write_model(fit_model(model, data, **options), folder)
-            runtime = RuntimeModel(ctx, folder)
             label = model.upper() + specs()[model].label(options)[len(model):]
-            filters.append(f"| {label} | " + " | ".join(_filter_rows(runtime, pixels, frames,
-                                                                     data_range)) + " |")
-            times = [runtime.render_view(GRAZING, _lights(n), pixels, frames=frames)
-                     for n in LIGHT_COUNTS]
+            runtime = RuntimeModel(ctx, folder)
+            try:
+                filters.append(f"| {label} | " + " | ".join(
+                    _filter_rows(runtime, pixels, frames, data_range)) + " |")
+                times = [runtime.view_seconds(GRAZING, _lights(n), pixels, frames=frames)
+                         for n in LIGHT_COUNTS]
+            finally:
+                runtime.release()
+            added = (times[-1] - times[0]) / (LIGHT_COUNTS[-1] - 1)
             lights.append(f"| {label} | " + " | ".join(f"{t * 1e3:.1f}" for t in times)
-                          + f" | {(times[-1] - times[0]) / (LIGHT_COUNTS[-1] - 1) * 1e3:.1f} |")
-            runtime.release()
+                          + f" | {added * 1e3:.1f} |")
     w, h = pixels
     return [
         f"## Filtering a tiled plane at a grazing angle ({w} x {h})", "",
@@ -82,11 +88,13 @@ def section(quick: bool, pages: Path) -> list[str]:
         "units of the data range, over every pixel the plane covers and over those of the "
         "image's upper half, where the far plane is minified. Frame: mean of "
         f"{frames} frames.", "",
-        "| model | nearest error | nearest error (far) | nearest frame ms | bilinear error "
-        "| bilinear error (far) | bilinear frame ms |", "|---|---|---|---|---|---|---|",
+        "| model | " + " | ".join(f"{f} error | {f} error (far) | {f} frame ms" for f in FILTERS)
+        + " |", "|---" * (1 + 3 * len(FILTERS)) + "|",
         *filters, "",
-        "Mip levels (minification) are not yet there: the far half's error is what they are "
-        "to cut.", "",
+        "*magnified* blends the four texels only where the material is magnified (level of "
+        "detail from the uv derivatives below 0) and takes the nearest texel elsewhere. Mip "
+        "levels (minification) are not yet there: the far half's error is what they are to "
+        "cut.", "",
         f"## Frame time against the number of lights ({w} x {h})", "",
         "The same view, nearest texels, 1 to 8 directional lights summed in the mesh "
         "shader's light loop (each light one model call); the last column is the added "

@@ -84,7 +84,7 @@ def main() -> None:
           "web/ (the models for WebGL2, `btfcl web`)")
     print("eps: the paper's mean RGB error per texel (Meseth et al. 2003); values/texel by "
           "the paper's counting rule (Table 2)")
-    print(f"\nsee them in a browser (three.js): `make web`, or `cd examples/web && npm ci`, "
+    print(f"\nsee them in a browser (three.js): `make web`, or `npm ci --prefix examples/web`, "
           f"then `python examples/web/serve.py {args.out}/web` and open the address it prints")
 
 

@@ -1,7 +1,8 @@
 // btfcl runtime: filtering over texels. A model function evaluates the texel holding its uv;
 // for magnification a host evaluates it at the four texels around the sample point and
-// blends (bilinear over texels, correct for every model, the non-linear ones included).
-// Needs nothing; NumPy reference: btfcl/glsl/filtering.py.
+// blends (bilinear over texels, correct for every model, the non-linear ones included),
+// where btf_lod says the material is magnified. Needs nothing; NumPy reference:
+// btfcl/glsl/filtering.py.
 //
 //     for (int k = 0; k < 4; ++k)
 //         color += btf_bilinear_weight(uv, size, k)
@@ -28,6 +29,15 @@ float btf_bilinear_weight(vec2 uv, ivec2 size, int corner) {
     vec2 f = p - floor(p);
     vec2 w = vec2((corner & 1) == 1 ? f.x : 1.0 - f.x, (corner >> 1) == 1 ? f.y : 1.0 - f.y);
     return w.x * w.y;
+}
+
+// Level of detail at uv (fragment shaders only): log2 of the texels one pixel step spans,
+// from the uv derivatives as OpenGL chooses a mip level; below 0 where the material is
+// magnified. Pass uv before wrapping (btf_uv_transform's), so that it is continuous.
+float btf_lod(vec2 uv, ivec2 size) {
+    vec2 dx = dFdx(uv) * vec2(size);
+    vec2 dy = dFdy(uv) * vec2(size);
+    return 0.5 * log2(max(dot(dx, dx), dot(dy, dy)));
 }
 
 #endif  // BTF_FILTER_GLSL

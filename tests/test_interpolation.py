@@ -169,12 +169,13 @@ def test_lookup_weights_match_exact_weights_up_to_a_cell(rng):
 def separated_directions(rng, count: int, degrees: float = 2.0):
     """Random directions at least ``degrees`` apart: the lookup procedure resolves directions
     only to its cells (two random ones 0.07 degrees apart shared a cell, seed 307)."""
-    while True:
+    for _ in range(100):          # 40 directions 2 degrees apart: about half the draws
         directions = random_directions(rng, count)
         cosines = directions.vectors @ directions.vectors.T
         np.fill_diagonal(cosines, -1.0)
         if cosines.max() < np.cos(np.radians(degrees)):
             return directions
+    raise AssertionError(f"no {count} random directions {degrees} degrees apart in 100 draws")
 
 
 def test_lookup_weights_reproduce_measured_directions(rng):

@@ -55,7 +55,7 @@ def test_sources_compile_for_every_target(outputs, tmp_path, model, target):
 @pytest.mark.parametrize("target", list(TARGETS))
 @pytest.mark.parametrize("model", ["pca", "lpca", "laf", "slaf", "rf"])
 def test_mesh_sources_compile_for_every_target(outputs, tmp_path, model, target):
-    for filtering in ("nearest", "bilinear"):
+    for filtering in ("nearest", "bilinear", "magnified"):
         check_compiles(mesh_fragment_source(read_manifest(outputs[model]), target, max_lights=4,
                                             srgb=target == "es300", filtering=filtering),
                        target, tmp_path)
@@ -77,10 +77,9 @@ def test_the_mesh_shader_sums_a_light_list_as_the_reference(outputs, model):
     expected = plane_reference(decoder, camera, LIGHTS, uv).reshape(decoder.height,
                                                                    decoder.width, 3)
     got = runtime.render_plane(camera, LIGHTS)
-    lights = LIGHTS
     scale = max(float(outputs["data"].to_array().max()), float(np.abs(expected).max()))
     assert np.abs(got - expected).max() <= render_tolerance(model, scale)
-    alone = runtime.render_plane(camera, lights[:1])
+    alone = runtime.render_plane(camera, LIGHTS[:1])
     assert np.abs(alone - got).max() > 100 * render_tolerance(model, scale)  # lights count
     runtime.release()
 
@@ -131,12 +130,27 @@ def test_a_tiled_plane_in_perspective_is_shaded_as_the_reference(outputs, rng):
     runtime.release()
 
 
+@pytest.mark.parametrize("model", ["pca", "rf"])
+def test_magnified_filtering_is_bilinear_up_close_and_nearest_far_away(outputs, model):
+    from btfcl.glsl.host import RuntimeModel
+
+    runtime = RuntimeModel(context(), outputs[model])
+    w, h = runtime.width, runtime.height
+    for pixels, same_as in (((3 * w, 3 * h), "bilinear"), ((w // 3, h // 3), "nearest")):
+        auto = runtime.render_plane((0.4, 0.3, 2.0), LIGHTS[:2], pixels, filtering="magnified")
+        fixed = runtime.render_plane((0.4, 0.3, 2.0), LIGHTS[:2], pixels, filtering=same_as)
+        np.testing.assert_array_equal(auto, fixed)
+    runtime.release()
+
+
 def test_bilinear_corners_wrap_and_sum_to_one(rng):
     from btfcl.glsl.filtering import bilinear_corners, texel_of
 
     uv = rng.uniform(-2, 2, (500, 2))
     corners, weights = bilinear_corners(uv, (7, 5))
     np.testing.assert_allclose(weights.sum(axis=1), 1.0)
+    # each weight belongs to its corner: they interpolate the sample point itself
+    np.testing.assert_allclose((weights[..., None] * corners).sum(axis=1), uv, atol=1e-12)
     assert np.all(weights >= 0)
     rows, cols = texel_of(corners, (7, 5))
     # the corners are the texel holding uv's nearest centre and its +u / +v neighbours

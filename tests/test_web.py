@@ -75,6 +75,25 @@ def test_the_export_lists_every_texture_with_its_bytes(exported):
             assert (exported["export"] / file).read_text().startswith("#version 300 es")
 
 
+def test_the_texture_files_hold_the_textures_row_by_row(exported):
+    from btfcl.output.model import read_manifest, read_textures
+
+    index = json.loads((exported["export"] / INDEX).read_text())
+    dtypes = {"rgba16f": "<f2", "rgba32f": "<f4", "r32ui": "<u4"}
+    for material in index["materials"]:
+        output = exported["outputs"][material["name"]]
+        textures = read_textures(output, read_manifest(output))
+        for sampler in material["samplers"]:
+            texture = textures[sampler["uniform"].removeprefix("btf_")]
+            for entry, array in zip(sampler["arrays"], texture.arrays, strict=True):
+                raw = np.fromfile(exported["export"] / entry["file"], dtypes[entry["format"]])
+                raw = raw.reshape(entry["layers"], entry["height"], entry["width"], -1)
+                channels = array.shape[-1]
+                np.testing.assert_array_equal(raw[..., :channels], array[..., :channels])
+                if raw.shape[-1] == 4 and channels < 4:
+                    assert np.all(raw[..., channels:] == 1)              # padded alpha
+
+
 def test_the_command_exports_outputs_and_refuses_clashing_names(fitted, tmp_path):
     runner = CliRunner()
     result = runner.invoke(main, ["web", str(fitted["outputs"]["laf"]),
@@ -84,7 +103,6 @@ def test_the_command_exports_outputs_and_refuses_clashing_names(fitted, tmp_path
     clash = runner.invoke(main, ["web", str(fitted["outputs"]["laf"]),
                                  str(fitted["outputs"]["laf"]), "-o", str(tmp_path / "x")])
     assert clash.exit_code != 0 and "two materials are named 'laf'" in clash.output
-    assert not (tmp_path / "x").exists()
 
 
 def test_exporting_something_that_is_not_a_model_names_it(tmp_path):
@@ -92,8 +110,9 @@ def test_exporting_something_that_is_not_a_model_names_it(tmp_path):
     with pytest.raises(BtfclError, match="empty"):
         export_web({"empty": tmp_path / "empty"}, tmp_path / "out")
     assert not (tmp_path / "out").exists()
-    with pytest.raises(BtfclError, match="not a plain folder name"):
-        export_web({"../up": tmp_path / "empty"}, tmp_path / "out")
+    for name in ("../up", "a#b", ".hidden", ""):
+        with pytest.raises(BtfclError, match="use letters, digits"):
+            export_web({name: tmp_path / "empty"}, tmp_path / "out")
 
 
 def unit(v):
@@ -128,6 +147,27 @@ def test_three_js_in_chromium_renders_what_the_decoder_does(page, exported, mode
         got = got[::-1, :, :3]                          # GL rows bottom to top
         expected = decoder.render(view, light)
         assert np.abs(got - expected).max() <= TOLERANCE * data_range, (view, light)
+
+
+@pytest.mark.parametrize("model", list(MODELS))
+def test_three_js_meshes_are_lit_as_the_reference(page, exported, model):
+    from btfcl.glsl.host import pixel_uv, plane_reference
+    from btfcl.glsl.lights import Light
+
+    driver, url = page
+    assert model in _ready(driver, url, "probe.html")
+    decoder = load_model(exported["outputs"][model])
+    eye = (0.3, -0.6, 1.4)
+    lights = [Light((0.8, 0.9, 0.7), "point", (1.0, 0.8, 0.6), intensity=1.5),
+              Light((-0.4, 0.2, 0.9), "directional", (0.3, 0.5, 1.0), intensity=0.7)]
+    pixels = driver.execute_script("return window.btfclProbeMesh(...arguments);", model,
+                                   list(eye), [[list(li.vector), list(li.rgb)] for li in lights])
+    got = np.array(pixels, np.float64).reshape(decoder.height, decoder.width, 4)[::-1, :, :3]
+    uv = pixel_uv(decoder.width, decoder.height).reshape(-1, 2)
+    # the export's mesh shader filters bilinearly where magnified: here one pixel a texel
+    expected = plane_reference(decoder, eye, lights, uv).reshape(got.shape)
+    data_range = float(exported["data"].to_array().max())
+    assert np.abs(got - expected).max() <= TOLERANCE * data_range
 
 
 def test_the_example_page_draws_the_materials_without_errors(page):

@@ -473,15 +473,17 @@ def build(ctx: click.Context, manifest: Path, output: Path, cache_dir: Path | No
     click.echo(json.dumps(summary, indent=2) if as_json else format_summary(summary))
 
 
-
 @main.command()
-@click.argument("sources", nargs=-1, required=True, type=_Location())
+@click.argument("sources", nargs=-1, required=True,
+                type=click.Path(exists=True, file_okay=False, path_type=Path))
 @click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
               help="Folder of the export (replaced if it is one).")
 @click.option("--max-lights", type=click.IntRange(1, 64), default=8, show_default=True,
               help="Length of the mesh shaders' light list.")
-@click.option("--filtering", type=click.Choice(["bilinear", "nearest"]), default="bilinear",
-              show_default=True, help="Magnification filter of the mesh shaders.")
+@click.option("--filtering", type=click.Choice(["magnified", "bilinear", "nearest"]),
+              default="magnified", show_default=True,
+              help="Texel filter of the mesh shaders: bilinear where magnified, everywhere, "
+                   "or none.")
 def web(sources: tuple[Path, ...], output: Path, max_lights: int, filtering: str) -> None:
     """Export model outputs or scene builds (SOURCES) for WebGL2 hosts: raw texture files,
     materials.json and GLSL ES 3.0 shaders (examples/web renders them with three.js)."""
@@ -490,8 +492,8 @@ def web(sources: tuple[Path, ...], output: Path, max_lights: int, filtering: str
 
     outputs: dict[str, Path] = {}
     for source in sources:
-        found = (read_built_scene(source)[1] if read_scene_summary(Path(source))
-                 else {Path(source).name: Path(source)})
+        found = (read_built_scene(source)[1] if read_scene_summary(source)
+                 else {source.resolve().name: source})
         for name, path in found.items():
             if name in outputs:
                 raise BtfclError(f"two materials are named {name!r}; export them apart")

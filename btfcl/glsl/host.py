@@ -5,6 +5,7 @@ textures to a moderngl context and renders the model into a float texture with a
 from __future__ import annotations
 
 import time
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -69,6 +70,11 @@ class PlaneView:
     tiles: float = 1.0
     extent: float = 1.0
     fov_deg: float = 45.0
+
+    def uniforms(self, pixels: tuple[int, int]) -> dict:
+        """The view vertex shader's uniforms for an image of ``pixels`` (W, H)."""
+        return {"matrix": tuple(np.asarray(self.matrix(pixels), "f4").T.ravel()),
+                "extent": float(self.extent)}
 
     def matrix(self, pixels: tuple[int, int]) -> np.ndarray:
         """The world-to-clip matrix (4, 4) for an image of ``pixels`` (W, H)."""
@@ -236,42 +242,52 @@ class RuntimeModel:
         through :func:`btfcl.glsl.source.mesh_fragment_source` with ``filtering``, into an
         image of ``pixels`` (W, H; default the material's size, a pixel per texel centre):
         float32 (H, W, 3), rows top to bottom like the material (uv: :func:`pixel_uv`)."""
-        width, height = pixels or (self.width, self.height)
-        identity = np.eye(4, dtype="f4")
-        image = self._draw_plane(PLANE_VERTEX_SHADER, identity, camera, lights, (width, height),
-                                 filtering, tiles=1.0)
-        return image[..., :3]
+        pixels = pixels or (self.width, self.height)
+        return self._draw_plane(PLANE_VERTEX_SHADER, {}, camera, lights, pixels,
+                                filtering, tiles=1.0)[..., :3]
 
     def render_view(self, view: PlaneView, lights: list[Light], pixels: tuple[int, int],
-                    filtering: str = "nearest", frames: int = 0) -> np.ndarray | float:
+                    filtering: str = "nearest") -> np.ndarray:
         """The material tiled over the plane of ``view``, seen in perspective and lit by
         ``lights``: float32 (H, W, 4) for ``pixels`` (W, H), rows top to bottom, alpha 1
-        where the plane covers the pixel and 0 elsewhere; with ``frames`` > 0 instead the
-        mean wall-clock seconds of that many frames after a warm-up frame."""
-        return self._draw_plane(VIEW_VERTEX_SHADER, view.matrix(pixels), view.camera, lights,
-                                pixels, filtering, view.tiles, frames, extent=view.extent)
+        where the plane covers the pixel and 0 elsewhere."""
+        return self._draw_plane(VIEW_VERTEX_SHADER, view.uniforms(pixels), view.camera, lights,
+                                pixels, filtering, view.tiles)
 
-    def _draw_plane(self, vertex_shader: str, matrix: np.ndarray, camera,
-                    lights: list[Light], pixels: tuple[int, int], filtering: str,
-                    tiles: float, frames: int = 0, extent: float = 1.0) -> np.ndarray | float:
+    def view_seconds(self, view: PlaneView, lights: list[Light], pixels: tuple[int, int],
+                     filtering: str = "nearest", frames: int = 5) -> float:
+        """Mean wall-clock seconds of one frame of :meth:`render_view`: ``frames`` frames
+        after a warm-up frame, the context finished before the clock stops."""
+        return self._draw_plane(VIEW_VERTEX_SHADER, view.uniforms(pixels), view.camera, lights,
+                                pixels, filtering, view.tiles, frames)
+
+    def _draw_plane(self, vertex_shader: str, placement: dict, camera, lights: list[Light],
+                    pixels: tuple[int, int], filtering: str, tiles: float,
+                    frames: int = 0) -> np.ndarray | float:
+        """Draw the full-screen quad through ``vertex_shader`` (its own uniforms
+        ``placement``) and the mesh shader into a W x H float target: its RGBA image
+        (H, W, 4), rows top to bottom, or with ``frames`` the mean seconds of a frame."""
         if not lights:
             raise BtfclError("a lit render needs at least one light")
         width, height = pixels
-        program = self.ctx.program(vertex_shader=vertex_shader,
-                                   fragment_shader=mesh_fragment_source(
-                                       self.manifest, "330", max_lights=len(lights),
-                                       library=self.library, filtering=filtering))
-        quad = self.ctx.vertex_array(program, [(self._vertices, "2f", "position")])
-        target = self.ctx.texture((width, height), 4, dtype="f4")
-        framebuffer = self.ctx.framebuffer(color_attachments=[target])
-        try:
+        with ExitStack() as owned:
+            def release(resource):
+                owned.callback(resource.release)
+                return resource
+
+            program = release(self.ctx.program(
+                vertex_shader=vertex_shader, fragment_shader=mesh_fragment_source(
+                    self.manifest, "330", max_lights=len(lights), library=self.library,
+                    filtering=filtering)))
+            quad = release(self.ctx.vertex_array(program, [(self._vertices, "2f", "position")]))
+            target = release(self.ctx.texture((width, height), 4, dtype="f4"))
+            framebuffer = release(self.ctx.framebuffer(color_attachments=[target]))
             values = {"btf_camera": (*map(float, camera), 1.0),
                       "btf_uv_scale_offset": (float(tiles), float(tiles), 0.0, 0.0),
                       "btf_uv_rotation": 0.0, "btf_light_count": len(lights),
                       "btf_light_vectors": [light.vector for light in lights],
                       "btf_light_intensities": [(*light.rgb, 0.0) for light in lights],
-                      "matrix": tuple(np.asarray(matrix, "f4").T.ravel()),
-                      "extent": float(extent)}
+                      **placement}
             for name, value in values.items():
                 if name in program:
                     uniform = program[name]
@@ -291,9 +307,6 @@ class RuntimeModel:
                 return (time.perf_counter() - start) / frames
             image = np.frombuffer(framebuffer.read(components=4, dtype="f4"), "f4")
             return image.reshape(height, width, 4)[::-1].copy()
-        finally:
-            for resource in (quad, framebuffer, target, program):
-                resource.release()
 
     def frame_seconds(self, view, light, frame: tuple[int, int] = (512, 512),
                       frames: int = 20) -> float:

@@ -11,6 +11,7 @@ own host code the same way; the snippets declare no resources.
 from __future__ import annotations
 
 import re
+import textwrap
 from dataclasses import dataclass
 
 from btfcl.core.errors import BtfclError
@@ -182,7 +183,7 @@ def fragment_source(manifest: dict, target: str = "330",
     return TARGETS[target] + _code(manifest, library) + "\n" + "\n".join(lines) + "\n" + main
 
 
-FILTERS = ("nearest", "bilinear")
+FILTERS = ("nearest", "bilinear", "magnified")
 MESH_INPUTS = (("vec3", "world_position"), ("vec3", "world_normal"),
                ("vec4", "world_tangent"), ("vec2", "mesh_uv"))
 
@@ -198,8 +199,9 @@ def mesh_fragment_source(manifest: dict, target: str = "330", max_lights: int = 
     ``light_count`` <= ``max_lights`` lights (``light_vectors``: btf_lights.glsl's vec4,
     ``light_intensities``: rgb), each summed through the model. ``filtering``: "nearest"
     evaluates the texel holding the uv, "bilinear" blends the four around it
-    (btf_filter.glsl; four model calls per light). Writes linear RGB, or with ``srgb`` the
-    sRGB encoding of it clamped to [0, 1] (for a display)."""
+    (btf_filter.glsl; four model calls per light), "magnified" blends them only where the
+    material is magnified (btf_lod < 0) and takes the nearest texel elsewhere. Writes linear
+    RGB, or with ``srgb`` the sRGB encoding of it clamped to [0, 1] (for a display)."""
     _check_target(target)
     if filtering not in FILTERS:
         raise BtfclError(f"unknown filtering {filtering!r}; choose {', '.join(FILTERS)}")
@@ -214,13 +216,17 @@ def mesh_fragment_source(manifest: dict, target: str = "330", max_lights: int = 
         lines.append(f"{f'layout(location = {location}) ' if vulkan else ''}in {glsl_type} "
                      f"btf_{name};")
     lines.append(f"{'layout(location = 0) ' if vulkan else ''}out vec4 btf_color;")
-    if filtering == "nearest":
-        shade = f"        color += irradiance * {model_call(manifest, p, 'view', 'light')};"
-    else:
-        corner = model_call(manifest, p, "view", "light", f"btf_bilinear_uv(uv, {p}size, k)")
-        shade = ("        for (int k = 0; k < 4; ++k)\n"
-                 f"            color += irradiance * btf_bilinear_weight(uv, {p}size, k)\n"
-                 f"                     * {corner};")
+    nearest = f"        color += irradiance * {model_call(manifest, p, 'view', 'light')};"
+    corner = model_call(manifest, p, "view", "light", f"btf_bilinear_uv(uv, {p}size, k)")
+    bilinear = ("        for (int k = 0; k < 4; ++k)\n"
+                f"            color += irradiance * btf_bilinear_weight(uv, {p}size, k)\n"
+                f"                     * {corner};")
+    shade = {"nearest": nearest, "bilinear": bilinear,
+             "magnified": (f"        if (magnified) {{\n{textwrap.indent(bilinear, '    ')}\n"
+                           f"        }} else {{\n{textwrap.indent(nearest, '    ')}\n"
+                           "        }")}[filtering]
+    lod = (f"    bool magnified = btf_lod(uv, {p}size) < 0.0;\n"
+           if filtering == "magnified" else "")
     encode = ("    color = clamp(color, 0.0, 1.0);\n"
               "    color = mix(12.92 * color, 1.055 * pow(color, vec3(1.0 / 2.4)) - 0.055,\n"
               "                step(0.0031308, color));\n") if srgb else ""
@@ -230,7 +236,7 @@ def mesh_fragment_source(manifest: dict, target: str = "330", max_lights: int = 
     mat3 frame = btf_local_frame(btf_world_normal, btf_world_tangent, {p}uv_scale_offset.xy,
                                  {p}uv_rotation);
     vec3 view = btf_to_local(frame, normalize({p}camera.xyz - btf_world_position));
-    vec3 color = vec3(0.0);
+{lod}    vec3 color = vec3(0.0);
     for (int i = 0; i < {max_lights}; ++i) {{
         if (i >= {p}light_count) break;
         vec3 light = btf_to_local(frame, btf_light_direction({p}light_vectors[i],

@@ -9,6 +9,7 @@ texel) and the values of its size uniforms. Layout of ``materials.json``: docs/g
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,7 @@ from btfcl.output.model import read_manifest, read_textures
 WEB_FORMAT = "btfcl-web"
 WEB_VERSION = 1
 INDEX = "materials.json"
+NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9._-]*$")     # safe in a URL path and on disk
 FORMATS = {"half": ("rgba16f", np.float16), "float": ("rgba32f", np.float32),
            "uint": ("r32ui", np.uint32)}
 
@@ -80,16 +82,18 @@ def _material(name: str, output: Path, folder: Path, max_lights: int, filtering:
 
 
 def export_web(outputs: dict[str, Path], folder: str | Path, max_lights: int = 8,
-               filtering: str = "bilinear") -> dict:
+               filtering: str = "magnified") -> dict:
     """Write the model outputs ``outputs`` (material name -> output folder) as a web export
     in ``folder``, atomically (an existing export there is replaced), and return its index.
-    Material names must be plain folder names; the mesh shaders take up to ``max_lights``
+    Material names are letters, digits, ".", "_" and "-" (they become folder names and URL
+    paths), not starting with "." or "-"; the mesh shaders take up to ``max_lights``
     lights and filter with ``filtering`` (:func:`btfcl.glsl.source.mesh_fragment_source`)."""
     if not outputs:
         raise BtfclError("nothing to export: give at least one model output")
     for name in outputs:
-        if not name or name in (".", "..", INDEX) or any(c in name for c in "/\\\0"):
-            raise BtfclError(f"material name {name!r} is not a plain folder name")
+        if not NAME.match(name) or name == INDEX:
+            raise BtfclError(f"material name {name!r}: use letters, digits, '.', '_' and '-' "
+                             "(it becomes a folder name and a URL path)")
     with atomic_output(folder, directory=True) as temporary:
         temporary.mkdir()
         index = {"format": WEB_FORMAT, "version": WEB_VERSION,

@@ -98,6 +98,13 @@ export class BtfMaterial {
     this.shaders = shaders;
   }
 
+  // Free the material's textures (the shader materials made from it are the caller's).
+  dispose() {
+    for (const value of Object.values(this.samplerUniforms)) {
+      for (const texture of [value].flat()) texture.dispose();
+    }
+  }
+
   uniforms() {
     const uniforms = {};
     for (const [name, value] of Object.entries(this.samplerUniforms)) uniforms[name] = { value };

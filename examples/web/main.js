@@ -71,9 +71,10 @@ function lightsAt(seconds) {
 }
 
 const still = params.has('still');
-const clock = new THREE.Clock();
+const timer = new THREE.Timer();
 function frame() {
-  const lights = lightsAt(still ? 2.0 : clock.getElapsedTime());
+  timer.update();
+  const lights = lightsAt(still ? 2.0 : timer.getElapsed());
   for (const material of materials) setLights(material, lights);
   renderer.render(scene, camera);
 }
