@@ -35,10 +35,11 @@ class _Handler(http.server.SimpleHTTPRequestHandler):
 
 
 @contextmanager
-def serve(export: Path) -> Iterator[str]:
-    """The URL of a local server of the example, with ``export`` at ``export/``."""
+def serve(export: Path, port: int = 0) -> Iterator[str]:
+    """The URL of a local server of the example on ``port`` (0: any free one), with
+    ``export`` at ``export/``."""
     handler = functools.partial(_Handler, export=Path(export).resolve())
-    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", port), handler)
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()
     try:
