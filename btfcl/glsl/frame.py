@@ -2,7 +2,8 @@
 a material (glTF's KHR_texture_transform) and the material's local frame on a mesh (x along
 the material's u, y along its v, z the normal) from world-space normals and glTF /
 MikkTSpace tangents (xyz along +u of the mesh's uv, w = +-1; bitangent
-w * cross(normal, tangent)). Arrays broadcast over leading axes."""
+w * cross(normal, tangent)). Normals, tangents, uv and directions broadcast over leading
+axes; a transform's scale, offset and rotation are one for all."""
 
 from __future__ import annotations
 
@@ -17,7 +18,10 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.sum(a * b, axis=-1, keepdims=True)
 
 
-def uv_transform(uv: np.ndarray, scale=(1.0, 1.0), offset=(0.0, 0.0),
+Pair = tuple[float, float]
+
+
+def uv_transform(uv: np.ndarray, scale: Pair = (1.0, 1.0), offset: Pair = (0.0, 0.0),
                  rotation: float = 0.0) -> np.ndarray:
     """The material's uv (..., 2) from the mesh's ``uv`` (..., 2): scaled, rotated by
     ``rotation`` radians (u' = c u + s v, v' = -s u + c v), offset."""
@@ -28,7 +32,7 @@ def uv_transform(uv: np.ndarray, scale=(1.0, 1.0), offset=(0.0, 0.0),
     return turned + np.asarray(offset, np.float64)
 
 
-def local_frame(normal: np.ndarray, tangent: np.ndarray, scale=(1.0, 1.0),
+def local_frame(normal: np.ndarray, tangent: np.ndarray, scale: Pair = (1.0, 1.0),
                 rotation: float = 0.0) -> np.ndarray:
     """The material's frame (..., 3, 3) in world space, columns x, y, z, from normals
     (..., 3) and tangents (..., 4) and the uv transform's ``scale`` and ``rotation``."""

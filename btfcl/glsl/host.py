@@ -16,12 +16,14 @@ from btfcl.core.precision import DTYPES
 from btfcl.glsl.filtering import bilinear_corners, texel_of
 from btfcl.glsl.lights import Light
 from btfcl.glsl.source import fragment_source, mesh_fragment_source, samplers, scalar_values
+from btfcl.models.decoder import FittedModel
 from btfcl.output.model import read_manifest, read_textures
 
 VERTEX_SHADER = """#version 330 core
 in vec2 position;
 void main() { gl_Position = vec4(position, 0.0, 1.0); }
 """
+Vector = tuple[float, float, float]
 # the material as the unit square of the plane z = 0 (u along x, v along y), for the mesh
 # shader: each pixel of a W x H target a texel centre
 PLANE_VERTEX_SHADER = """#version 330 core
@@ -129,7 +131,7 @@ def pixel_uv(width: int, height: int) -> np.ndarray:
     return np.stack([(cols + 0.5) / width, 1.0 - (rows + 0.5) / height], axis=-1)
 
 
-def plane_reference(decoder, camera, lights: list[Light], uv: np.ndarray,
+def plane_reference(decoder: FittedModel, camera: Vector, lights: list[Light], uv: np.ndarray,
                     filtering: str = "nearest", position: np.ndarray | None = None) -> np.ndarray:
     """The NumPy float64 reference of :meth:`RuntimeModel.render_plane` (and of
     :meth:`RuntimeModel.render_view`) at material coordinates ``uv`` (N, 2) on the plane
@@ -235,7 +237,8 @@ class RuntimeModel:
         pixels = np.frombuffer(self._framebuffer.read(components=4, dtype="f4"), "f4")
         return pixels.reshape(self.height, self.width, 4)[::-1, :, :3].copy()
 
-    def render_plane(self, camera, lights: list[Light], pixels: tuple[int, int] | None = None,
+    def render_plane(self, camera: Vector, lights: list[Light],
+                     pixels: tuple[int, int] | None = None,
                      filtering: str = "nearest") -> np.ndarray:
         """The material on the unit square of the plane z = 0 (point (u, v, 0) at uv, normal
         +z, u along +x) seen from the world position ``camera`` and lit by ``lights``,
@@ -261,9 +264,9 @@ class RuntimeModel:
         return self._draw_plane(VIEW_VERTEX_SHADER, view.uniforms(pixels), view.camera, lights,
                                 pixels, filtering, view.tiles, frames)
 
-    def _draw_plane(self, vertex_shader: str, placement: dict, camera, lights: list[Light],
-                    pixels: tuple[int, int], filtering: str, tiles: float,
-                    frames: int = 0) -> np.ndarray | float:
+    def _draw_plane(self, vertex_shader: str, placement: dict, camera: Vector,
+                    lights: list[Light], pixels: tuple[int, int], filtering: str,
+                    tiles: float, frames: int = 0) -> np.ndarray | float:
         """Draw the full-screen quad through ``vertex_shader`` (its own uniforms
         ``placement``) and the mesh shader into a W x H float target: its RGBA image
         (H, W, 4), rows top to bottom, or with ``frames`` the mean seconds of a frame."""

@@ -22,7 +22,7 @@ class Light:
     color: tuple[float, float, float] = (1.0, 1.0, 1.0)
     intensity: float = 1.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.kind not in ("point", "directional"):
             raise BtfclError(f"unknown light kind {self.kind!r}; choose point or directional")
         if not np.all(np.isfinite([*self.position, *self.color, self.intensity])):
