@@ -24,41 +24,29 @@ in vec2 position;
 void main() { gl_Position = vec4(position, 0.0, 1.0); }
 """
 Vector = tuple[float, float, float]
-# the material as the unit square of the plane z = 0 (u along x, v along y), for the mesh
-# shader: each pixel of a W x H target a texel centre
+# a square of the plane z = 0 (normal +z, u along +x, mesh uv 0..1 across it) from corner
+# (x, y) with sides `side`, for the mesh shader; `matrix` takes world points to clip space
 PLANE_VERTEX_SHADER = """#version 330 core
 in vec2 position;
-out vec3 btf_world_position;
-out vec3 btf_world_normal;
-out vec4 btf_world_tangent;
-out vec2 btf_mesh_uv;
-void main() {
-    btf_mesh_uv = position * 0.5 + 0.5;
-    btf_world_position = vec3(btf_mesh_uv, 0.0);
-    btf_world_normal = vec3(0.0, 0.0, 1.0);
-    btf_world_tangent = vec4(1.0, 0.0, 0.0, 1.0);
-    gl_Position = vec4(position, 0.0, 1.0);
-}
-"""
-
-
-# the square [-extent, extent]^2 of the plane z = 0 (mesh uv 0..1 across it) in perspective
-VIEW_VERTEX_SHADER = """#version 330 core
-in vec2 position;
 uniform mat4 matrix;
-uniform float extent;
+uniform vec2 corner;
+uniform float side;
 out vec3 btf_world_position;
 out vec3 btf_world_normal;
 out vec4 btf_world_tangent;
 out vec2 btf_mesh_uv;
 void main() {
     btf_mesh_uv = position * 0.5 + 0.5;
-    btf_world_position = vec3(position * extent, 0.0);
+    btf_world_position = vec3(corner + btf_mesh_uv * side, 0.0);
     btf_world_normal = vec3(0.0, 0.0, 1.0);
     btf_world_tangent = vec4(1.0, 0.0, 0.0, 1.0);
     gl_Position = matrix * vec4(btf_world_position, 1.0);
 }
 """
+# the unit square seen straight on, filling the target: each pixel a texel centre
+UNIT_SQUARE = {"matrix": (2.0, 0.0, 0.0, 0.0, 0.0, 2.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0,
+                          -1.0, -1.0, 0.0, 1.0),
+               "corner": (0.0, 0.0), "side": 1.0}
 
 
 @dataclass(frozen=True)
@@ -74,9 +62,10 @@ class PlaneView:
     fov_deg: float = 45.0
 
     def uniforms(self, pixels: tuple[int, int]) -> dict:
-        """The view vertex shader's uniforms for an image of ``pixels`` (W, H)."""
+        """The plane vertex shader's uniforms for an image of ``pixels`` (W, H)."""
         return {"matrix": tuple(np.asarray(self.matrix(pixels), "f4").T.ravel()),
-                "extent": float(self.extent)}
+                "corner": (-float(self.extent), -float(self.extent)),
+                "side": 2.0 * float(self.extent)}
 
     def matrix(self, pixels: tuple[int, int]) -> np.ndarray:
         """The world-to-clip matrix (4, 4) for an image of ``pixels`` (W, H)."""
@@ -246,30 +235,30 @@ class RuntimeModel:
         image of ``pixels`` (W, H; default the material's size, a pixel per texel centre):
         float32 (H, W, 3), rows top to bottom like the material (uv: :func:`pixel_uv`)."""
         pixels = pixels or (self.width, self.height)
-        return self._draw_plane(PLANE_VERTEX_SHADER, {}, camera, lights, pixels,
-                                filtering, tiles=1.0)[..., :3]
+        return self._draw_plane(UNIT_SQUARE, camera, lights, pixels, filtering,
+                                tiles=1.0)[..., :3]
 
     def render_view(self, view: PlaneView, lights: list[Light], pixels: tuple[int, int],
                     filtering: str = "nearest") -> np.ndarray:
         """The material tiled over the plane of ``view``, seen in perspective and lit by
         ``lights``: float32 (H, W, 4) for ``pixels`` (W, H), rows top to bottom, alpha 1
         where the plane covers the pixel and 0 elsewhere."""
-        return self._draw_plane(VIEW_VERTEX_SHADER, view.uniforms(pixels), view.camera, lights,
-                                pixels, filtering, view.tiles)
+        return self._draw_plane(view.uniforms(pixels), view.camera, lights, pixels, filtering,
+                                view.tiles)
 
     def view_seconds(self, view: PlaneView, lights: list[Light], pixels: tuple[int, int],
                      filtering: str = "nearest", frames: int = 5) -> float:
         """Mean wall-clock seconds of one frame of :meth:`render_view`: ``frames`` frames
         after a warm-up frame, the context finished before the clock stops."""
-        return self._draw_plane(VIEW_VERTEX_SHADER, view.uniforms(pixels), view.camera, lights,
-                                pixels, filtering, view.tiles, frames)
+        return self._draw_plane(view.uniforms(pixels), view.camera, lights, pixels, filtering,
+                                view.tiles, frames)
 
-    def _draw_plane(self, vertex_shader: str, placement: dict, camera: Vector,
-                    lights: list[Light], pixels: tuple[int, int], filtering: str,
-                    tiles: float, frames: int = 0) -> np.ndarray | float:
-        """Draw the full-screen quad through ``vertex_shader`` (its own uniforms
-        ``placement``) and the mesh shader into a W x H float target: its RGBA image
-        (H, W, 4), rows top to bottom, or with ``frames`` the mean seconds of a frame."""
+    def _draw_plane(self, placement: dict, camera: Vector, lights: list[Light],
+                    pixels: tuple[int, int], filtering: str, tiles: float,
+                    frames: int = 0) -> np.ndarray | float:
+        """Draw a square of the plane z = 0 (``placement``: PLANE_VERTEX_SHADER's uniforms)
+        through the mesh shader into a W x H float target: its RGBA image (H, W, 4), rows
+        top to bottom, or with ``frames`` the mean seconds of a frame."""
         if not lights:
             raise BtfclError("a lit render needs at least one light")
         width, height = pixels
@@ -279,7 +268,7 @@ class RuntimeModel:
                 return resource
 
             program = release(self.ctx.program(
-                vertex_shader=vertex_shader, fragment_shader=mesh_fragment_source(
+                vertex_shader=PLANE_VERTEX_SHADER, fragment_shader=mesh_fragment_source(
                     self.manifest, "330", max_lights=len(lights), library=self.library,
                     filtering=filtering)))
             quad = release(self.ctx.vertex_array(program, [(self._vertices, "2f", "position")]))
