@@ -1,7 +1,8 @@
 """The runtime in an engine's setting: a tiled plane seen at a grazing angle, filtered with
-nearest texels and bilinearly, against a supersampled reference, with the frame time of
-each; and the frame time against the number of lights. Rendered by the moderngl host
-(btfcl.glsl.host.RuntimeModel.render_view) through the mesh shader."""
+nearest texels, bilinearly and with mip levels, against a supersampled reference, with the
+frame time of each; the mip levels' bytes and fit time; and the frame time against the
+number of lights. Rendered by the moderngl host (btfcl.glsl.host.RuntimeModel.render_view)
+through the mesh shader."""
 
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ GRAZING = PlaneView(camera=(0.0, -3.2, 0.45), target=(0.0, 0.6, 0.0), tiles=8.0,
 SUN = [Light((0.3, 0.5, 0.8), intensity=1.0)]
 SUPERSAMPLE = 4                      # 4 x 4 = 16 samples per pixel in the reference
 LIGHT_COUNTS = (1, 2, 4, 8)
-FILTERS = ("nearest", "bilinear", "magnified")
+FILTERS = ("nearest", "bilinear", "magnified", "mipmap", "trilinear")
 
 
 def _lights(count: int) -> list[Light]:
@@ -34,22 +35,38 @@ def _lights(count: int) -> list[Light]:
             for a in angles]
 
 
-def _filter_rows(runtime: RuntimeModel, pixels: tuple[int, int], frames: int,
+def _filter_rows(label: str, runtime: RuntimeModel, pixels: tuple[int, int], frames: int,
                  data_range: float) -> list[str]:
+    """A table row per filter: errors, frame time, and both against nearest texels."""
     width, height = pixels
     big = runtime.render_view(GRAZING, SUN, (width * SUPERSAMPLE, height * SUPERSAMPLE))
     reference = big.reshape(height, SUPERSAMPLE, width, SUPERSAMPLE, 4).mean(axis=(1, 3))
     covered = reference[..., 3] == 1.0            # pixels the plane covers entirely
     far = covered.copy()
     far[height // 2:] = False                     # the upper half: the far, minified plane
-    cells = []
+    rows, nearest = [], None
     for filtering in FILTERS:
         image = runtime.render_view(GRAZING, SUN, pixels, filtering)
         error = np.abs(image[..., :3] - reference[..., :3]).mean(axis=-1) / data_range
         seconds = runtime.view_seconds(GRAZING, SUN, pixels, filtering, frames)
-        cells.append(f"{error[covered].mean():.4f} | {error[far].mean():.4f} | "
-                     f"{seconds * 1e3:.1f}")
-    return cells
+        far_error = error[far].mean()
+        nearest = nearest or (far_error, seconds)
+        rows.append(f"| {label} | {filtering} | {error[covered].mean():.4f} | "
+                    f"{far_error:.4f} | {far_error / nearest[0]:.2f} | {seconds * 1e3:.1f} | "
+                    f"{seconds / nearest[1]:.2f} |")
+    return rows
+
+
+def _level_row(label: str, manifest: dict) -> str:
+    """The mip levels of a fit: rule, levels, extra bytes and the levels' fit seconds."""
+    levels = manifest["fit"]["mip_levels"]
+    storage = manifest["storage"]
+    extra = storage["mip_level_bytes"]
+    per_texel = storage["stored_bytes"] - extra - sum(
+        v for k, v in storage["textures"].items() if k.startswith(("lookup_", "triangles_")))
+    seconds = sum(sum(level.get("seconds", {}).values()) for level in levels)
+    return (f"| {label} | {levels[0]['rule']} | {len(levels)} | {extra / 2**10:.1f} | "
+            f"{extra / max(per_texel, 1):.1%} | {seconds:.1f} |")
 
 
 def section(quick: bool, pages: Path) -> list[str]:
@@ -58,17 +75,18 @@ def section(quick: bool, pages: Path) -> list[str]:
     data = synthesize("stone", size, ubo2003(), seed=0)
     data_range = float(data.to_array().max())
     ctx = standalone_context()
-    filters, lights = [], []
+    filters, lights, levels = [], [], []
     with tempfile.TemporaryDirectory() as scratch, ExitStack() as owned:
         owned.callback(ctx.release)
         for model, options in PAPER.items():
             folder = Path(scratch) / model
-            write_model(fit_model(model, data, **options), folder)
+            output = fit_model(model, data, mipmaps=True, **options)
+            write_model(output, folder)
             label = model.upper() + specs()[model].label(options)[len(model):]
+            levels.append(_level_row(label, output.manifest))
             runtime = RuntimeModel(ctx, folder)
             try:
-                filters.append(f"| {label} | " + " | ".join(
-                    _filter_rows(runtime, pixels, frames, data_range)) + " |")
+                filters += _filter_rows(label, runtime, pixels, frames, data_range)
                 times = [runtime.view_seconds(GRAZING, _lights(n), pixels, frames=frames)
                          for n in LIGHT_COUNTS]
             finally:
@@ -87,14 +105,24 @@ def section(quick: bool, pages: Path) -> list[str]:
         f"(rendered at {SUPERSAMPLE}x the resolution with nearest texels and averaged), in "
         "units of the data range, over every pixel the plane covers and over those of the "
         "image's upper half, where the far plane is minified. Frame: mean of "
-        f"{frames} frames.", "",
-        "| model | " + " | ".join(f"{f} error | {f} error (far) | {f} frame ms" for f in FILTERS)
-        + " |", "|---" * (1 + 3 * len(FILTERS)) + "|",
-        *filters, "",
-        "*magnified* blends the four texels only where the material is magnified (level of "
-        "detail from the uv derivatives below 0) and takes the nearest texel elsewhere. Mip "
-        "levels (minification) are not yet there: the far half's error is what they are to "
-        "cut.", "",
+        f"{frames} frames; *x nearest*: the far error and the frame time over nearest "
+        "texels'.", "",
+        "| model | filtering | error | error (far) | far error x nearest | frame ms | "
+        "frame x nearest |", "|---" * 7 + "|", *filters, "",
+        "*bilinear* blends the four texels around the sample everywhere, *magnified* only "
+        "where the material is magnified (level of detail from the uv derivatives below 0) "
+        "and takes the nearest texel elsewhere. *mipmap* takes the nearest texel where "
+        "magnified and, where minified, blends the nearest texels of the two mip levels "
+        "around the level of detail (two model calls); *trilinear* does the same with the "
+        "four texels where magnified (`btfcl fit --mipmaps`, `mesh_fragment_source("
+        "filtering=...)`).", "",
+        "Mip levels of those fits (`fit_model(..., mipmaps=True)`): how they are made "
+        "(*filtered*: area-filtered textures, exact for a model linear in them; *projected*: "
+        "the area-filtered data assigned and projected on level 0's clusters; *refitted*: "
+        "each level fitted to the area-filtered data), their bytes, as a share of the "
+        "per-texel textures' level 0, and the seconds their fits took.", "",
+        "| model | levels made | levels | extra KiB | extra share | levels fit s |",
+        "|---" * 6 + "|", *levels, "",
         f"## Frame time against the number of lights ({w} x {h})", "",
         "The same view, nearest texels, 1 to 8 directional lights summed in the mesh "
         "shader's light loop (each light one model call); the last column is the added "

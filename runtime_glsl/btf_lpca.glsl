@@ -5,31 +5,34 @@
 #define BTF_LPCA_GLSL
 
 // Linear RGB of the local-PCA model at texture coordinate `uv` for unit local directions
-// `view` and `light`, cosine included (do not multiply by n . l again); 0 for light.z <= 0.
+// `view` and `light`, cosine included (do not multiply by n . l again), from mip level
+// `level`; 0 for light.z <= 0.
 // clusters: cluster id per texel; weights: the per-texel weights, 4 per slot; bases: table
 // of mu_k (c = 0) and b_kc (c >= 1) at entry ((k (C + 1) + c) V + v) L + l;
-// *_lut / *_triangles: the output's lookup and triangle textures; size: material (W, H).
-vec3 btf_lpca(usampler2D clusters, sampler2DArray weights, sampler2DArray bases,
-              usampler2D view_lut, sampler2DArray view_triangles,
-              usampler2D light_lut, sampler2DArray light_triangles,
-              ivec2 size, int components, int views, int lights,
-              vec2 uv, vec3 view, vec3 light) {
+// *_lut / *_triangles: the output's lookup and triangle textures; size: material (W, H) at
+// level 0.
+vec3 btf_lpca_level(usampler2D clusters, sampler2DArray weights, sampler2DArray bases,
+                    usampler2D view_lut, sampler2DArray view_triangles,
+                    usampler2D light_lut, sampler2DArray light_triangles,
+                    ivec2 size, int components, int views, int lights,
+                    vec2 uv, vec3 view, vec3 light, int level) {
     if (light.z <= 0.0) return vec3(0.0);
     ivec3 vi, li;
     vec3 vw, lw;
     btf_pair_weights(view_lut, view_triangles, light_lut, light_triangles, view, light,
                      vi, vw, li, lw);
-    ivec2 texel = btf_texel(uv, size);
-    int k = int(texelFetch(clusters, texel, 0).r);
-    ivec3 extent = textureSize(weights, 0);
+    ivec2 at = btf_level_size(size, level);
+    ivec2 texel = btf_texel(uv, at);
+    int k = int(texelFetch(clusters, texel, level).r);
+    ivec3 extent = textureSize(weights, level);
     vec3 result = vec3(0.0);
     vec4 quad = vec4(0.0);
     for (int c = 0; c <= components; ++c) {
         float w = 1.0;   // the mean (c = 0) enters with weight 1
         if (c > 0) {
             if ((c - 1) % 4 == 0)   // weights come four to a slot
-                quad = texelFetch(weights, btf_slot_address(extent, size, (c - 1) / 4,
-                                                            texel).xyz, 0);
+                quad = texelFetch(weights, btf_slot_address(extent, at, (c - 1) / 4,
+                                                            texel).xyz, level);
             w = quad[(c - 1) % 4];
         }
         vec3 blended = vec3(0.0);
@@ -41,6 +44,17 @@ vec3 btf_lpca(usampler2D clusters, sampler2DArray weights, sampler2DArray bases,
         result += w * blended;
     }
     return result;
+}
+
+// btf_lpca_level at level 0, the full-resolution material.
+vec3 btf_lpca(usampler2D clusters, sampler2DArray weights, sampler2DArray bases,
+              usampler2D view_lut, sampler2DArray view_triangles,
+              usampler2D light_lut, sampler2DArray light_triangles,
+              ivec2 size, int components, int views, int lights,
+              vec2 uv, vec3 view, vec3 light) {
+    return btf_lpca_level(clusters, weights, bases, view_lut, view_triangles, light_lut,
+                          light_triangles, size, components, views, lights, uv, view, light,
+                          0);
 }
 
 #endif  // BTF_LPCA_GLSL

@@ -12,47 +12,52 @@
 #error "BTF_PCA_ARRAYS must be 1 to 4"
 #endif
 
-// RGB of slot `slot` at `texel`. Sampler arrays may only be indexed by constants in GLSL 330
-// and ES 300, hence the branches.
-vec3 btf_pca_fetch(sampler2DArray eigen[BTF_PCA_ARRAYS], ivec2 size, int slot, ivec2 texel) {
-    ivec4 at = btf_slot_address(textureSize(eigen[0], 0), size, slot, texel);
+// RGB of slot `slot` at `texel` of mip level `level` (`size`: the material's at that
+// level). Sampler arrays may only be indexed by constants in GLSL 330 and ES 300, hence the
+// branches.
+vec3 btf_pca_fetch(sampler2DArray eigen[BTF_PCA_ARRAYS], ivec2 size, int slot, ivec2 texel,
+                   int level) {
+    ivec4 at = btf_slot_address(textureSize(eigen[0], level), size, slot, texel);
 #if BTF_PCA_ARRAYS == 1
-    return texelFetch(eigen[0], at.xyz, 0).rgb;
+    return texelFetch(eigen[0], at.xyz, level).rgb;
 #else
-    if (at.w == 0) return texelFetch(eigen[0], at.xyz, 0).rgb;
-    if (at.w == 1) return texelFetch(eigen[1], at.xyz, 0).rgb;
+    if (at.w == 0) return texelFetch(eigen[0], at.xyz, level).rgb;
+    if (at.w == 1) return texelFetch(eigen[1], at.xyz, level).rgb;
 #if BTF_PCA_ARRAYS >= 3
-    if (at.w == 2) return texelFetch(eigen[2], at.xyz, 0).rgb;
+    if (at.w == 2) return texelFetch(eigen[2], at.xyz, level).rgb;
 #endif
 #if BTF_PCA_ARRAYS == 4
-    if (at.w == 3) return texelFetch(eigen[3], at.xyz, 0).rgb;
+    if (at.w == 3) return texelFetch(eigen[3], at.xyz, level).rgb;
 #endif
     return vec3(0.0);
 #endif
 }
 
 // Linear RGB of the PCA model at texture coordinate `uv` for unit local directions `view`
-// and `light`, cosine included (do not multiply by n . l again); 0 for light.z <= 0.
+// and `light`, cosine included (do not multiply by n . l again), from mip level `level`; 0
+// for light.z <= 0.
 // eigen/weights: the output's "eigen" and "weights" textures; *_lut / *_triangles: its
-// lookup and triangle textures; size: material (W, H); components: C; lights: L.
+// lookup and triangle textures; size: material (W, H) at level 0; components: C; lights: L.
 // Half-float Eigen-Textures hold values up to 65504; btfcl stores float beyond that.
-vec3 btf_pca(sampler2DArray eigen[BTF_PCA_ARRAYS], sampler2DArray weights,
-             usampler2D view_lut, sampler2DArray view_triangles,
-             usampler2D light_lut, sampler2DArray light_triangles,
-             ivec2 size, int components, int lights, vec2 uv, vec3 view, vec3 light) {
+vec3 btf_pca_level(sampler2DArray eigen[BTF_PCA_ARRAYS], sampler2DArray weights,
+                   usampler2D view_lut, sampler2DArray view_triangles,
+                   usampler2D light_lut, sampler2DArray light_triangles,
+                   ivec2 size, int components, int lights, vec2 uv, vec3 view, vec3 light,
+                   int level) {
     if (light.z <= 0.0) return vec3(0.0);
     ivec3 vi, li;
     vec3 vw, lw;
     btf_pair_weights(view_lut, view_triangles, light_lut, light_triangles, view, light,
                      vi, vw, li, lw);
-    ivec2 texel = btf_texel(uv, size);
+    ivec2 at = btf_level_size(size, level);
+    ivec2 texel = btf_texel(uv, at);
     int quads = (components + 3) / 4;
     vec3 result = vec3(0.0);
     for (int a = 0; a < 3; ++a) {
         if (vw[a] != 0.0) {
             int first = vi[a] * (components + 1);
             // the light weights sum to 1, so the blended mean is the view's mean
-            vec3 value = btf_pca_fetch(eigen, size, first, texel);
+            vec3 value = btf_pca_fetch(eigen, at, first, texel, level);
             for (int q = 0; q < quads; ++q) {
                 vec4 alpha = vec4(0.0);
                 for (int b = 0; b < 3; ++b)
@@ -60,13 +65,22 @@ vec3 btf_pca(sampler2DArray eigen[BTF_PCA_ARRAYS], sampler2DArray weights,
                                                               + q);
                 for (int j = 0; j < 4; ++j)
                     if (4 * q + j < components)
-                        value += alpha[j] * btf_pca_fetch(eigen, size, first + 1 + 4 * q + j,
-                                                          texel);
+                        value += alpha[j] * btf_pca_fetch(eigen, at, first + 1 + 4 * q + j,
+                                                          texel, level);
             }
             result += vw[a] * value;
         }
     }
     return result;
+}
+
+// btf_pca_level at level 0, the full-resolution material.
+vec3 btf_pca(sampler2DArray eigen[BTF_PCA_ARRAYS], sampler2DArray weights,
+             usampler2D view_lut, sampler2DArray view_triangles,
+             usampler2D light_lut, sampler2DArray light_triangles,
+             ivec2 size, int components, int lights, vec2 uv, vec3 view, vec3 light) {
+    return btf_pca_level(eigen, weights, view_lut, view_triangles, light_lut,
+                         light_triangles, size, components, lights, uv, view, light, 0);
 }
 
 #endif  // BTF_PCA_GLSL

@@ -4,8 +4,15 @@
 // Conventions (btfcl DESIGN.md): texel (col, row) of an H x W material covers
 // uv = ((col + 0.5) / W, 1 - (row + 0.5) / H) at its centre; uv repeats. Textures hold
 // per-texel "slots" or "tables" (btfcl/output/textures.py); the addresses here match it.
+// Mip level k of a slot texture (btfcl/output/levels.py) is level k of the same texture
+// array: the same atlas with every side halved k times, a material of btf_level_size.
 #ifndef BTF_TEXTURE_GLSL
 #define BTF_TEXTURE_GLSL
+
+// The material's (W, H) at mip level `level` of a material of `size` = (W, H) texels.
+ivec2 btf_level_size(ivec2 size, int level) {
+    return max(size >> level, ivec2(1));
+}
 
 // Texel (col, row) holding uv for a material of `size` = (W, H) texels, with wrapping.
 ivec2 btf_texel(vec2 uv, ivec2 size) {
@@ -36,9 +43,11 @@ ivec4 btf_slot_address(ivec3 extent, ivec2 size, int slot, ivec2 texel) {
     return ivec4(origin + texel, layer % extent.z, layer / extent.z);
 }
 
-// Slot `slot` of a slot texture held in one array, at `texel`; `size` the material's (W, H).
-vec4 btf_slot_fetch(sampler2DArray slots, ivec2 size, int slot, ivec2 texel) {
-    return texelFetch(slots, btf_slot_address(textureSize(slots, 0), size, slot, texel).xyz, 0);
+// Slot `slot` of a slot texture held in one array, at `texel` of mip level `level`; `size`
+// the material's (W, H) at that level (btf_level_size).
+vec4 btf_slot_fetch(sampler2DArray slots, ivec2 size, int slot, ivec2 texel, int level) {
+    ivec3 extent = textureSize(slots, level);
+    return texelFetch(slots, btf_slot_address(extent, size, slot, texel).xyz, level);
 }
 
 #endif  // BTF_TEXTURE_GLSL

@@ -171,3 +171,13 @@ def test_fit_errors(material, tmp_path):
     code, output = run("fit", material, "--model", "laf", "--components", "2", "-o",
                        tmp_path / "z")
     assert code == 2 and "--components applies to --model pca or lpca" in output
+
+
+def test_fit_with_mipmaps_writes_and_reports_the_levels(material, tmp_path):
+    code, output = run("fit", material, "--model", "pca", "--components", "2", "--mipmaps",
+                       "-o", tmp_path / "levels")
+    assert code == 0, output
+    assert "mip levels           4 (filtered)" in output          # 16 -> 8, 4, 2, 1
+    code, output = run("fit", material, "--model", "pca", "--mipmaps", "--mask-nonfinite",
+                       "-o", tmp_path / "masked")
+    assert code == 2 and "--mipmaps and --mask-nonfinite do not combine" in output

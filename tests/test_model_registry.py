@@ -37,7 +37,7 @@ SNIPPET = """// btfcl test model: one colour per texel, whatever the directions.
 // The texel's colour; 0 for light.z <= 0, as every model.
 vec3 btf_toy(sampler2DArray colour, ivec2 size, vec2 uv, vec3 view, vec3 light) {
     if (light.z <= 0.0) return vec3(0.0);
-    return btf_slot_fetch(colour, size, 0, btf_texel(uv, size)).rgb;
+    return btf_slot_fetch(colour, size, 0, btf_texel(uv, size), 0).rgb;
 }
 
 #endif  // BTF_TOY_GLSL

@@ -15,6 +15,7 @@ from btfcl.core.metrics import evaluate
 from btfcl.glsl.source import TARGETS, fragment_source
 from btfcl.io import save_btf
 from btfcl.models import load_model
+from btfcl.output.levels import level_count
 from btfcl.output.model import read_manifest
 from btfcl.scene import build as build_module
 from btfcl.scene.build import SceneBuild
@@ -198,7 +199,7 @@ def test_a_failed_build_leaves_the_previous_output(built, tmp_path, monkeypatch)
     scene = write_scene(folder, SCENE.replace("lobes = 1", "lobes = 2"))
     write_scene(folder)
 
-    def broken(self, btf, model, options, quiet=False):
+    def broken(self, btf, model, options, quiet=False, mipmaps=False):
         raise RuntimeError("the device went away")
 
     monkeypatch.setattr(SceneBuild, "_fit", broken)
@@ -318,3 +319,18 @@ def test_a_scene_build_exports_for_the_web(built, tmp_path):
             # the build leaves out direction textures a runtime never samples: so does this
             assert sampler["uniform"].removeprefix("btf_") in manifest["textures"]
             assert all((tmp_path / "web" / a["file"]).is_file() for a in sampler["arrays"])
+
+
+def test_a_build_with_mipmaps_fits_the_levels_under_their_own_key(built, tmp_path):
+    folder, output, summary = built
+    scene = write_scene(folder)
+    copy = tmp_path / "out"
+    shutil.copytree(output, copy)
+    levelled = SceneBuild(scene, copy, log=lambda line: None, mipmaps=True).run()
+    assert fit_steps(levelled) == {"tiles": "", "cloth": "", "chosen": ""}   # not cached
+    for name, material in levelled["materials"].items():
+        assert material["key"] != summary["materials"][name]["key"]
+        manifest = read_manifest(copy / material["path"])
+        levels = level_count(int(manifest["height"]), int(manifest["width"]))
+        assert manifest["mip_levels"] == levels          # 4 x 4: 2, 6 x 6: 1, 3 x 4: none
+        assert (manifest["storage"]["mip_level_bytes"] > 0) == (levels > 0)

@@ -8,12 +8,13 @@ from btfcl import Btf
 from btfcl.core.colorspace import luminance
 from btfcl.core.directions import angles_to_vectors, ubo2003, ubo2014
 from btfcl.core.errors import BtfclError, ShapeError
+from btfcl.core.resample import area_weights
 from btfcl.glsl.library import scene_library, segments
 from btfcl.models import fit_model
 from btfcl.scene import auto
 from btfcl.scene.directions import cone_samples, restricted, used_indices
 from btfcl.scene.manifest import Directions
-from btfcl.scene.sources import SceneSource, area_weights
+from btfcl.scene.sources import SceneSource
 from btfcl.synth.render import synthesize
 
 
@@ -78,9 +79,9 @@ def test_scene_source_matches_a_float64_reference(rng, monkeypatch, luminance_on
     """Restriction, area filtering and luminance, tile by tile and read in blocks of a few
     texels, against the whole-array float64 computation (tolerance: float32 rounding of
     values ~1)."""
-    import btfcl.scene.sources as sources
+    import btfcl.core.resample as resample
 
-    monkeypatch.setattr(sources, "READ_BYTES", read_texels * 81 * 81 * 12)
+    monkeypatch.setattr(resample, "READ_BYTES", read_texels * 81 * 81 * 12)
     d = ubo2003()
     data = rng.random((81, 81, 13, 11, 3)).astype(np.float32)
     btf = Btf.from_array(data, d, d)

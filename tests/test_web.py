@@ -38,7 +38,7 @@ def fitted(tmp_path_factory):
     outputs = {}
     for model, options in MODELS.items():
         outputs[model] = folder / model
-        write_model(fit_model(model, data, **options), outputs[model])
+        write_model(fit_model(model, data, mipmaps=True, **options), outputs[model])
     return {"data": data, "outputs": outputs, "export": folder / "export"}
 
 
@@ -164,10 +164,33 @@ def test_three_js_meshes_are_lit_as_the_reference(page, exported, model):
                                    list(eye), [[list(li.vector), list(li.rgb)] for li in lights])
     got = np.array(pixels, np.float64).reshape(decoder.height, decoder.width, 4)[::-1, :, :3]
     uv = pixel_uv(decoder.width, decoder.height).reshape(-1, 2)
-    # the export's mesh shader filters bilinearly where magnified: here one pixel a texel
+    # one pixel a texel: the export's trilinear mesh shader reads the nearest texel of level 0
     expected = plane_reference(decoder, eye, lights, uv).reshape(got.shape)
     data_range = float(exported["data"].to_array().max())
     assert np.abs(got - expected).max() <= TOLERANCE * data_range
+
+
+@pytest.mark.parametrize("model", list(MODELS))
+def test_three_js_uploads_the_mip_levels_the_mesh_shader_blends(page, exported, model):
+    """On a target of one pixel per texel of level 1, the export's trilinear mesh shader
+    shows level 1 (btf_lod is 1): three.js uploaded the levels where the runtime reads them."""
+    from btfcl.glsl.host import pixel_uv, plane_reference
+    from btfcl.glsl.lights import Light
+
+    driver, url = page
+    assert model in _ready(driver, url, "probe.html")
+    decoder = load_model(exported["outputs"][model], 1)
+    eye, lights = (0.3, -0.6, 1.4), [Light((-0.4, 0.2, 0.9), "directional", intensity=1.2)]
+    pixels = driver.execute_script("return window.btfclProbeMesh(...arguments);", model,
+                                   list(eye), [[list(li.vector), list(li.rgb)] for li in lights],
+                                   1)
+    got = np.array(pixels, np.float64).reshape(decoder.height, decoder.width, 4)[::-1, :, :3]
+    uv = pixel_uv(decoder.width, decoder.height).reshape(-1, 2)
+    expected = plane_reference(decoder, eye, lights, uv).reshape(got.shape)
+    data_range = float(exported["data"].to_array().max())
+    assert np.abs(got - expected).max() <= TOLERANCE * data_range
+    level0 = plane_reference(load_model(exported["outputs"][model]), eye, lights, uv)
+    assert np.abs(level0.reshape(got.shape) - expected).max() > 5 * TOLERANCE * data_range
 
 
 def test_the_example_page_draws_the_materials_without_errors(page):

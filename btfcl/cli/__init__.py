@@ -274,11 +274,13 @@ class _FitCommand(click.Command):
 @click.option("--cluster", default=None, metavar="ADDRESS",
               help="Fit the tiles on a Dask cluster: a scheduler's address, or local / "
                    "local:N for N worker processes here (docs/cluster.md).")
+@click.option("--mipmaps", is_flag=True,
+              help="Add mip levels to the per-texel textures (docs/glsl-runtime.md).")
 @click.option("--json", "as_json", is_flag=True, help="Print the fit summary as JSON.")
 @click.pass_context
 def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precision: str,
-        tile: str | None, mask_nonfinite: bool, cluster: str | None, as_json: bool,
-        **parameters) -> None:
+        tile: str | None, mask_nonfinite: bool, cluster: str | None, mipmaps: bool,
+        as_json: bool, **parameters) -> None:
     """Fit MODEL to the BTF at SOURCE and write its textures and manifest."""
     from btfcl.cli.summary import format_lm
     from btfcl.compute.device import get_device
@@ -296,9 +298,12 @@ def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precisi
     log = None if ctx.obj["quiet"] or as_json else (lambda line: click.echo(line, err=True))
     start = time.perf_counter()
     options = dict(precision=precision, tile_shape=_tile_shape(tile), device=device,
-                   progress=_progress(ctx), **given)
+                   progress=_progress(ctx), mipmaps=mipmaps, **given)
     if cluster and mask_nonfinite:
         raise click.UsageError("--mask-nonfinite fits in one process; leave out --cluster")
+    if mipmaps and mask_nonfinite:
+        raise click.UsageError("--mipmaps and --mask-nonfinite do not combine yet: fit the "
+                               "levels of data without non-finite samples")
     if cluster:
         from btfcl.cluster.connect import connect
         from btfcl.cluster.fit import fit_on_cluster
@@ -325,6 +330,9 @@ def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precisi
                "paper_values_per_texel": storage["paper_values_per_texel"],
                "paper_bytes_per_texel": storage["paper_bytes_per_texel"],
                "stored_bytes": storage["stored_bytes"]}
+    if "mip_levels" in fit_report:
+        summary["mip_levels"] = fit_report["mip_levels"]
+        summary["mip_level_bytes"] = storage["mip_level_bytes"]
     if "lm" in fit_report:
         summary["lm"] = fit_report["lm"]
     if "masked" in fit_report:
@@ -338,6 +346,10 @@ def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precisi
                f" / {fit_report['eps_max']:.5g} ({fit_report['precision']} textures)")
     click.echo(f"per texel            {storage['paper_values_per_texel']:.1f} values by the "
                f"paper's rule; {storage['stored_bytes'] / 2**20:.1f} MiB stored")
+    if "mip_levels" in fit_report:
+        click.echo(f"mip levels           {len(fit_report['mip_levels'])} "
+                   f"({fit_report['mip_levels'][0]['rule'] if fit_report['mip_levels'] else '-'}"
+                   f"), {storage['mip_level_bytes'] / 2**20:.2f} MiB of them")
     if "lm" in fit_report:
         click.echo(format_lm(fit_report["lm"]))
 
@@ -440,9 +452,11 @@ def batch(ctx: click.Context, jobs_file: Path, output: Path, cluster: str | None
 @click.option("--cluster", default=None, metavar="ADDRESS",
               help="Fit the materials' tiles on a Dask cluster (the cache must be on a file "
                    "system the workers reach).")
+@click.option("--mipmaps", is_flag=True,
+              help="Add mip levels to every material's per-texel textures.")
 @click.pass_context
 def build(ctx: click.Context, manifest: Path, output: Path, cache_dir: Path | None,
-          plan_only: bool, as_json: bool, cluster: str | None) -> None:
+          plan_only: bool, as_json: bool, cluster: str | None, mipmaps: bool) -> None:
     """Build the scene MANIFEST (TOML): fit only what the scene needs, write its textures,
     scene.json and the trimmed scene.glsl."""
     from btfcl.scene.build import SceneBuild
@@ -453,7 +467,8 @@ def build(ctx: click.Context, manifest: Path, output: Path, cache_dir: Path | No
     log = (lambda line: None) if quiet else (lambda line: click.echo(line, err=True))
     scene = read_scene(manifest)
     if plan_only or cluster is None:
-        builder = SceneBuild(scene, output, cache_dir, ctx.obj["device"], log, _progress(ctx))
+        builder = SceneBuild(scene, output, cache_dir, ctx.obj["device"], log, _progress(ctx),
+                             mipmaps=mipmaps)
         if plan_only:
             click.echo(json.dumps(builder.plan_summary(), indent=2) if as_json
                        else "\n".join(builder.plan_lines()))
@@ -466,7 +481,7 @@ def build(ctx: click.Context, manifest: Path, output: Path, cache_dir: Path | No
 
         with connect(cluster, ctx.obj["device"], log=log) as client:
             builder = SceneBuild(scene, output, cache_dir, ctx.obj["device"], log,
-                                 _progress(ctx), cluster=client)
+                                 _progress(ctx), cluster=client, mipmaps=mipmaps)
             if not as_json:
                 click.echo("\n".join(builder.plan_lines()))
             summary = builder.run()
@@ -480,10 +495,13 @@ def build(ctx: click.Context, manifest: Path, output: Path, cache_dir: Path | No
               help="Folder of the export (replaced if it is one).")
 @click.option("--max-lights", type=click.IntRange(1, 64), default=8, show_default=True,
               help="Length of the mesh shaders' light list.")
-@click.option("--filtering", type=click.Choice(["magnified", "bilinear", "nearest"]),
-              default="magnified", show_default=True,
-              help="Texel filter of the mesh shaders: bilinear where magnified, everywhere, "
-                   "or none.")
+@click.option("--filtering", type=click.Choice(
+                  ["trilinear", "mipmap", "magnified", "bilinear", "nearest"]),
+              default="trilinear", show_default=True,
+              help="Texel filter of the mesh shaders: trilinear (bilinear where magnified, "
+                   "mip levels blended where minified), mipmap (nearest texel where "
+                   "magnified), magnified (no levels), bilinear everywhere, or none. "
+                   "Materials fitted without --mipmaps have level 0 only.")
 def web(sources: tuple[Path, ...], output: Path, max_lights: int, filtering: str) -> None:
     """Export model outputs or scene builds (SOURCES) for WebGL2 hosts: raw texture files,
     materials.json and GLSL ES 3.0 shaders (examples/web renders them with three.js)."""

@@ -14,10 +14,11 @@ import numpy as np
 from btfcl.core.errors import BtfclError
 from btfcl.core.precision import DTYPES
 from btfcl.glsl.filtering import bilinear_corners, texel_of
+from btfcl.glsl.gl_levels import write_levels
 from btfcl.glsl.lights import Light
 from btfcl.glsl.source import fragment_source, mesh_fragment_source, samplers, scalar_values
 from btfcl.models.decoder import FittedModel
-from btfcl.output.model import read_manifest, read_textures
+from btfcl.output.model import mip_levels, read_manifest, read_textures
 
 VERTEX_SHADER = """#version 330 core
 in vec2 position;
@@ -161,13 +162,14 @@ class RuntimeModel:
         self.library = library
         self.manifest = read_manifest(self.path)
         self.height, self.width = int(self.manifest["height"]), int(self.manifest["width"])
+        self.levels = mip_levels(self.manifest)
         textures = read_textures(self.path, self.manifest)
         self.samplers = samplers(self.manifest, library)
         self.textures = {}
         for sampler in self.samplers:
             texture = textures[sampler.texture]
             uploaded = []
-            for array in texture.arrays:
+            for a, array in enumerate(texture.arrays):
                 layers, rows, cols, channels = array.shape
                 dtype = _gl_dtype(texture.precision)
                 if not sampler.glsl_type.endswith("Array"):        # a plain 2D texture
@@ -177,6 +179,8 @@ class RuntimeModel:
                     gl_texture = ctx.texture_array((cols, rows, layers), channels,
                                                    array.tobytes(), dtype=dtype)
                 gl_texture.filter = (moderngl.NEAREST, moderngl.NEAREST)
+                if texture.levels:
+                    write_levels(ctx, gl_texture, [level[a] for level in texture.levels])
                 uploaded.append(gl_texture)
             self.textures[sampler.texture] = uploaded
         self.program = ctx.program(vertex_shader=VERTEX_SHADER,
@@ -216,15 +220,39 @@ class RuntimeModel:
             resource.release()
         self.textures = {}
 
-    def render(self, view, light) -> np.ndarray:
-        """The model for unit directions ``view`` and ``light`` at every texel: float32
-        (H, W, 3), rows top to bottom like the material."""
+    def render(self, view, light, level: int = 0) -> np.ndarray:
+        """The model for unit directions ``view`` and ``light`` at every texel of mip level
+        ``level``: float32 (H / 2^level, W / 2^level, 3), rows top to bottom like the
+        material."""
+        if level:
+            return self._render_level(view, light, level)
         _set_directions(self.program, view, light)
         self._bind(self.program)
         self._framebuffer.use()
         self._quad.render(mode=self.ctx.TRIANGLE_STRIP)
         pixels = np.frombuffer(self._framebuffer.read(components=4, dtype="f4"), "f4")
         return pixels.reshape(self.height, self.width, 4)[::-1, :, :3].copy()
+
+    def _render_level(self, view, light, level: int) -> np.ndarray:
+        """:meth:`render` at mip level ``level`` > 0, through a program of its own."""
+        height, width = self.height >> level, self.width >> level
+        with ExitStack() as owned:
+            def release(resource):
+                owned.callback(resource.release)
+                return resource
+
+            program = release(self.ctx.program(
+                vertex_shader=VERTEX_SHADER, fragment_shader=fragment_source(
+                    self.manifest, "330", library=self.library, level=level)))
+            quad = release(self.ctx.vertex_array(program, [(self._vertices, "2f", "position")]))
+            target = release(self.ctx.texture((width, height), 4, dtype="f4"))
+            framebuffer = release(self.ctx.framebuffer(color_attachments=[target]))
+            _set_directions(program, view, light)
+            self._bind(program)
+            framebuffer.use()
+            quad.render(mode=self.ctx.TRIANGLE_STRIP)
+            pixels = np.frombuffer(framebuffer.read(components=4, dtype="f4"), "f4")
+            return pixels.reshape(height, width, 4)[::-1, :, :3].copy()
 
     def render_plane(self, camera: Vector, lights: list[Light],
                      pixels: tuple[int, int] | None = None,
@@ -279,7 +307,7 @@ class RuntimeModel:
                       "btf_uv_rotation": 0.0, "btf_light_count": len(lights),
                       "btf_light_vectors": [light.vector for light in lights],
                       "btf_light_intensities": [(*light.rgb, 0.0) for light in lights],
-                      **placement}
+                      "btf_levels": self.levels, **placement}
             for name, value in values.items():
                 if name in program:
                     uniform = program[name]

@@ -18,7 +18,7 @@ from btfcl.core.errors import BtfclError
 from btfcl.core.resources import glsl_dir
 from btfcl.models.registry import get_spec
 from btfcl.models.spec import SIZE, GlslSide, Scalar
-from btfcl.output.model import direction_texture_names
+from btfcl.output.model import direction_texture_names, mip_levels
 
 TARGETS = {
     "330": "#version 330 core\n",
@@ -103,16 +103,19 @@ def scalar_values(manifest: dict) -> dict[str, int | tuple[int, int]]:
 
 
 def model_call(manifest: dict, params: str, view: str = "", light: str = "",
-               uv: str = "uv") -> str:
+               uv: str = "uv", level: str = "") -> str:
     """The snippet call evaluating the model; ``params`` prefixes the size arguments
     (``btf_`` for plain uniforms, ``btf.`` for Vulkan's uniform block); ``view``, ``light``
     and ``uv`` are the argument expressions (default: the ``view`` and ``light`` uniforms,
-    the variable ``uv``)."""
+    the variable ``uv``); with ``level`` (an int expression) the call evaluates that mip
+    level (the model's ``_level`` function)."""
     side = glsl_side(manifest)
     arguments = [s.uniform for s in samplers(manifest)]
     arguments += [f"{params}{s.name}" for s in side.scalars]
     arguments += [uv, f"normalize({view or params + 'view'})",
                   f"normalize({light or params + 'light'})"]
+    if level:
+        return f"{side.function}_level({', '.join([*arguments, level])})"
     return f"{side.function}({', '.join(arguments)})"
 
 
@@ -161,21 +164,27 @@ def _check_target(target: str) -> None:
 
 
 def fragment_source(manifest: dict, target: str = "330",
-                    frame: tuple[int, int] | None = None, library: str | None = None) -> str:
+                    frame: tuple[int, int] | None = None, library: str | None = None,
+                    level: int = 0) -> str:
     """A complete fragment shader that writes the model's RGB for each pixel of a W x H
     target (pixel centres at the texels' uv), for the view and light set as uniforms; with
-    ``frame`` (width, height) the material instead covers a target of that size. The model's
-    code comes from the ``runtime_glsl`` snippets, or from a scene's ``library``
+    ``frame`` (width, height) the material instead covers a target of that size; with
+    ``level`` the model's mip level ``level`` covers a target of its size. The model's code
+    comes from the ``runtime_glsl`` snippets, or from a scene's ``library``
     (``scene.glsl``)."""
     _check_target(target)
+    if not 0 <= level <= mip_levels(manifest):
+        raise BtfclError(f"mip level {level} requested; the output has levels 0 to "
+                         f"{mip_levels(manifest)}")
     vulkan = target == "vk450"
     direction = "vec4" if vulkan else "vec3"
     lines, params = _resources(target, manifest, library,
                                [(direction, "view"), (direction, "light")])
     lines.append(f"{'layout(location = 0) ' if vulkan else ''}out vec4 btf_color;")
     suffix = ".xyz" if vulkan else ""
-    call = model_call(manifest, params, f"{params}view{suffix}", f"{params}light{suffix}")
-    size = f"{params}size"
+    call = model_call(manifest, params, f"{params}view{suffix}", f"{params}light{suffix}",
+                      level=str(level) if level else "")
+    size = f"btf_level_size({params}size, {level})" if level else f"{params}size"
     if frame is not None:
         size = f"ivec2({int(frame[0])}, {int(frame[1])})"
     main = (f"void main() {{\n    vec2 uv = gl_FragCoord.xy / vec2({size});\n"
@@ -183,7 +192,8 @@ def fragment_source(manifest: dict, target: str = "330",
     return TARGETS[target] + _code(manifest, library) + "\n" + "\n".join(lines) + "\n" + main
 
 
-FILTERS = ("nearest", "bilinear", "magnified")
+FILTERS = ("nearest", "bilinear", "magnified", "mipmap", "trilinear")
+LEVEL_FILTERS = ("mipmap", "trilinear")      # filters that read the mip levels
 MESH_INPUTS = (("vec3", "world_position"), ("vec3", "world_normal"),
                ("vec4", "world_tangent"), ("vec2", "mesh_uv"))
 
@@ -200,33 +210,52 @@ def mesh_fragment_source(manifest: dict, target: str = "330", max_lights: int = 
     ``light_intensities``: rgb), each summed through the model. ``filtering``: "nearest"
     evaluates the texel holding the uv, "bilinear" blends the four around it
     (btf_filter.glsl; four model calls per light), "magnified" blends them only where the
-    material is magnified (btf_lod < 0) and takes the nearest texel elsewhere. Writes linear
-    RGB, or with ``srgb`` the sRGB encoding of it clamped to [0, 1] (for a display)."""
+    material is magnified (btf_lod < 0) and takes the nearest texel elsewhere; "mipmap"
+    takes the nearest texel where magnified and, where minified, blends the nearest texels
+    of the two mip levels around btf_lod (two model calls; uniform ``levels``: the
+    manifest's ``mip_levels``), "trilinear" the same with the four texels where magnified.
+    Writes linear RGB, or with ``srgb`` the sRGB encoding of it clamped to [0, 1] (for a
+    display)."""
     _check_target(target)
     if filtering not in FILTERS:
         raise BtfclError(f"unknown filtering {filtering!r}; choose {', '.join(FILTERS)}")
     if not 1 <= max_lights <= 64:
         raise BtfclError(f"max_lights must be between 1 and 64, not {max_lights}")
     vulkan = target == "vk450"
-    lines, p = _resources(target, manifest, library, [
-        ("vec4", "camera"), ("vec4", "uv_scale_offset"), ("float", "uv_rotation"),
-        ("int", "light_count"), ("vec4", f"light_vectors[{max_lights}]"),
-        ("vec4", f"light_intensities[{max_lights}]")])
+    members = [("vec4", "camera"), ("vec4", "uv_scale_offset"), ("float", "uv_rotation"),
+               ("int", "light_count"), ("vec4", f"light_vectors[{max_lights}]"),
+               ("vec4", f"light_intensities[{max_lights}]")]
+    if filtering in LEVEL_FILTERS:
+        members.append(("int", "levels"))
+    lines, p = _resources(target, manifest, library, members)
     for location, (glsl_type, name) in enumerate(MESH_INPUTS):
         lines.append(f"{f'layout(location = {location}) ' if vulkan else ''}in {glsl_type} "
                      f"btf_{name};")
     lines.append(f"{'layout(location = 0) ' if vulkan else ''}out vec4 btf_color;")
-    nearest = f"        color += irradiance * {model_call(manifest, p, 'view', 'light')};"
+    nearest = f"color += irradiance * {model_call(manifest, p, 'view', 'light')};"
     corner = model_call(manifest, p, "view", "light", f"btf_bilinear_uv(uv, {p}size, k)")
-    bilinear = ("        for (int k = 0; k < 4; ++k)\n"
-                f"            color += irradiance * btf_bilinear_weight(uv, {p}size, k)\n"
-                f"                     * {corner};")
-    shade = {"nearest": nearest, "bilinear": bilinear,
-             "magnified": (f"        if (magnified) {{\n{textwrap.indent(bilinear, '    ')}\n"
-                           f"        }} else {{\n{textwrap.indent(nearest, '    ')}\n"
-                           "        }")}[filtering]
-    lod = (f"    bool magnified = btf_lod(uv, {p}size) < 0.0;\n"
-           if filtering == "magnified" else "")
+    bilinear = ("for (int k = 0; k < 4; ++k)\n"
+                f"    color += irradiance * btf_bilinear_weight(uv, {p}size, k)\n"
+                f"             * {corner};")
+    levels = (f"color += irradiance * (1.0 - blend)\n"
+              f"         * {model_call(manifest, p, 'view', 'light', level='low')};\n"
+              "if (blend > 0.0)\n"
+              f"    color += irradiance * blend\n"
+              f"             * {model_call(manifest, p, 'view', 'light', level='low + 1')};")
+    magnified = {"magnified": bilinear, "mipmap": nearest, "trilinear": bilinear}
+    minified = {"magnified": nearest, "mipmap": levels, "trilinear": levels}
+    if filtering in magnified:
+        shade = (f"if (lod < 0.0) {{\n{textwrap.indent(magnified[filtering], '    ')}\n"
+                 f"}} else {{\n{textwrap.indent(minified[filtering], '    ')}\n}}")
+    else:
+        shade = {"nearest": nearest, "bilinear": bilinear}[filtering]
+    shade = textwrap.indent(shade, " " * 8)
+    lod = f"    float lod = btf_lod(uv, {p}size);\n" if filtering in magnified else ""
+    if filtering in LEVEL_FILTERS:
+        lod += ("    // the mip levels around lod, and the blend between them\n"
+                f"    float level = clamp(lod, 0.0, float({p}levels));\n"
+                "    int low = int(level);\n"
+                "    float blend = level - float(low);\n")
     encode = ("    color = clamp(color, 0.0, 1.0);\n"
               "    color = mix(12.92 * color, 1.055 * pow(color, vec3(1.0 / 2.4)) - 0.055,\n"
               "                step(0.0031308, color));\n") if srgb else ""

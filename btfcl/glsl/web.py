@@ -1,7 +1,8 @@
 """A browser-friendly export of fitted models for WebGL2 hosts (``btfcl web``; the three.js
 example in ``examples/web``): every texture array as one raw little-endian file (RGBA
 float16 or float32, RGB padded with alpha 1; R uint32 for lookup and cluster textures),
-``materials.json`` listing them with their sizes and formats, each material's GLSL ES 3.0
+``materials.json`` listing them with their sizes and formats (and each mip level's file),
+each material's GLSL ES 3.0
 fragment shaders (on a mesh, with a light list, and the quad probe that renders texel by
 texel) and the values of its size uniforms. Layout of ``materials.json``: docs/glsl-runtime.md,
 "three.js"."""
@@ -17,7 +18,7 @@ import numpy as np
 from btfcl.core.atomic import Accepts, atomic_output, read_json_object, register_folder_kind
 from btfcl.core.errors import BtfclError
 from btfcl.glsl.source import fragment_source, mesh_fragment_source, samplers, scalar_values
-from btfcl.output.model import read_manifest, read_textures
+from btfcl.output.model import mip_levels, read_manifest, read_textures
 
 WEB_FORMAT = "btfcl-web"
 WEB_VERSION = 1
@@ -48,6 +49,14 @@ def _pixels(array: np.ndarray, precision: str) -> np.ndarray:
     return rgba
 
 
+def _write(folder: Path, file: str, array: np.ndarray, precision: str) -> dict:
+    """Write one texture array (or one of its mip levels) as ``folder / file``; its entry."""
+    pixels = _pixels(array, precision)
+    (folder / file).write_bytes(pixels.astype(pixels.dtype.newbyteorder("<")).tobytes())
+    layers, rows, cols, _ = array.shape
+    return {"file": file, "width": cols, "height": rows, "layers": layers}
+
+
 def _material(name: str, output: Path, folder: Path, max_lights: int, filtering: str) -> dict:
     """Write one material's files into ``folder / name`` and return its index entry."""
     manifest = read_manifest(output)
@@ -58,12 +67,13 @@ def _material(name: str, output: Path, folder: Path, max_lights: int, filtering:
         texture = textures[sampler.texture]
         arrays = []
         for index, array in enumerate(texture.arrays):
-            file = f"{name}/{sampler.texture}_{index}.bin"
-            pixels = _pixels(array, texture.precision)
-            (folder / file).write_bytes(pixels.astype(pixels.dtype.newbyteorder("<")).tobytes())
-            layers, rows, cols, _ = array.shape
-            arrays.append({"file": file, "width": cols, "height": rows, "layers": layers,
-                           "format": FORMATS[texture.precision][0]})
+            stem = f"{name}/{sampler.texture}_{index}"
+            entry = {**_write(folder, f"{stem}.bin", array, texture.precision),
+                     "format": FORMATS[texture.precision][0]}
+            entry["levels"] = [_write(folder, f"{stem}_level{k}.bin", levels[index],
+                                      texture.precision)
+                               for k, levels in enumerate(texture.levels, start=1)]
+            arrays.append(entry)
         entry_samplers.append({"uniform": sampler.uniform, "type": sampler.glsl_type,
                                "count": sampler.count, "arrays": arrays})
     shaders = {"mesh": mesh_fragment_source(manifest, "es300", max_lights, srgb=True,
@@ -74,7 +84,7 @@ def _material(name: str, output: Path, folder: Path, max_lights: int, filtering:
     for kind, source in shaders.items():
         (folder / name / f"{kind}.frag").write_text(source)
     return {"name": name, "model": manifest["model"], "width": int(manifest["width"]),
-            "height": int(manifest["height"]),
+            "height": int(manifest["height"]), "mip_levels": mip_levels(manifest),
             "uniforms": {f"btf_{k}": list(v) if isinstance(v, tuple) else v
                          for k, v in scalar_values(manifest).items()},
             "samplers": entry_samplers, "max_lights": max_lights, "filtering": filtering,
@@ -82,7 +92,7 @@ def _material(name: str, output: Path, folder: Path, max_lights: int, filtering:
 
 
 def export_web(outputs: dict[str, Path], folder: str | Path, max_lights: int = 8,
-               filtering: str = "magnified") -> dict:
+               filtering: str = "trilinear") -> dict:
     """Write the model outputs ``outputs`` (material name -> output folder) as a web export
     in ``folder``, atomically (an existing export there is replaced), and return its index.
     Material names are letters, digits, ".", "_" and "-" (they become folder names and URL

@@ -11,20 +11,25 @@ from btfcl.io import describe_format, open_btf
 from btfcl.models.decoder import FittedModel
 from btfcl.models.driver import fit_model
 from btfcl.models.registry import get_spec, specs
-from btfcl.output.model import read_manifest, read_textures
+from btfcl.output.model import at_level, read_manifest, read_textures
 
 __all__ = ["fit_model", "get_spec", "load_model", "open_btf_or_model", "specs"]
 
 
-def load_model(path: str | Path) -> FittedModel:
-    """Read a fitted model's output folder into its reference decoder."""
+def load_model(path: str | Path, level: int = 0) -> FittedModel:
+    """Read a fitted model's output folder into its reference decoder; with ``level`` that
+    of its mip level ``level`` (a material of H / 2^level x W / 2^level texels)."""
     path = Path(path)
     manifest = read_manifest(path)
     try:
         spec = get_spec(manifest["model"])
     except BtfclError as error:
         raise FormatError(f"{path}: {error}") from None
-    return spec.decoder(path, manifest, read_textures(path, manifest))
+    textures = read_textures(path, manifest)
+    try:
+        return spec.decoder(path, *at_level(manifest, textures, level))
+    except FormatError as error:
+        raise FormatError(f"{path}: {error}") from None
 
 
 def open_btf_or_model(path: str | Path, progress: bool = False) -> Btf:

@@ -11,10 +11,17 @@ import numpy as np
 
 from btfcl.compute.device import Device
 from btfcl.core.btf import Btf
-from btfcl.core.precision import HALF_MAX, KINDS, check_precision, choose_precision
-from btfcl.models.fitter import FitRun, TileErrors, TileExecutor
+from btfcl.core.errors import BtfclError
+from btfcl.core.precision import HALF_MAX, KINDS, check_precision, choose_precision, stored
+from btfcl.core.resample import area_filtered
+from btfcl.models.fitter import FitRun, ModelFitter, TileErrors, TileExecutor
 from btfcl.models.registry import get_spec
+from btfcl.models.spec import ModelSpec
+from btfcl.output.levels import halve, level_count, level_layout
 from btfcl.output.model import ModelOutput, TextureSet, direction_textures, storage_summary
+from btfcl.output.textures import SlotLayout
+
+LEVEL_MEMORY_BYTES = 512 * 2**20   # a mip level's data up to this size is read into memory
 
 
 class ErrorAccumulator:
@@ -69,10 +76,82 @@ def model_output(btf: Btf, model: str, parameters: dict, textures: dict[str, Tex
     return ModelOutput(manifest, textures)
 
 
+def main_pass(spec: ModelSpec, fitter: ModelFitter, description: str = "") -> ErrorAccumulator:
+    """Run ``fitter``'s preparation and main pass over its run's tiles, keeping each tile's
+    values; the errors of every texel."""
+    run = fitter.run
+    fitter.prepare()
+    nv, nl, height, width, _ = run.btf.shape
+    errors = ErrorAccumulator(height, width, nv * nl)
+    description = description or fitter.main_pass or spec.name.upper()
+    for rows, cols, part in run.map_tiles(fitter.tile_work(), description):
+        fitter.keep(rows, cols, part.values)
+        errors.add(rows, cols, part.errors)
+    return errors
+
+
+def repacked(texture: TextureSet, level: int, layout: SlotLayout) -> list[np.ndarray]:
+    """The slots of ``texture`` (a level's fit, in the level's own atlas) placed in the
+    atlas of level ``level`` of ``layout`` (level 0's), as the GL texture's level holds
+    them."""
+    target = level_layout(layout, level)
+    arrays = [np.zeros(target.array_shape(a), texture.arrays[0].dtype)
+              for a in range(target.arrays)]
+    rows, cols = slice(0, target.height), slice(0, target.width)
+    for slot in range(target.count):
+        target.put(arrays, slot, rows, cols, texture.layout.get(texture.arrays, slot, rows, cols))
+    return arrays
+
+
+def add_levels(spec: ModelSpec, fitter: ModelFitter, textures: dict[str, TextureSet],
+               precision: str) -> list[dict]:
+    """Add every mip level (:mod:`btfcl.output.levels`) to the per-texel ``textures`` of a
+    finished fit in ``precision``, by the fitter's ``mip_rule``; a summary per level."""
+    run = fitter.run
+    per_texel = [name for name, t in textures.items() if isinstance(t.layout, SlotLayout)]
+    count = level_count(run.btf.height, run.btf.width)
+    height, width = run.btf.height, run.btf.width
+    if count == 0:
+        run.log(f"no mip levels: {width} x {height} texels cannot be halved (a side is odd)")
+    if fitter.mip_rule == "filtered":      # exact: the model is linear in these textures
+        values = fitter.textures("float")
+        for name in per_texel:
+            arrays = values[name].arrays
+            for _ in range(count):
+                arrays = [halve(a) for a in arrays]
+                textures[name].levels.append([stored(a, textures[name].precision)
+                                              for a in arrays])
+        return [{"level": k, "height": height >> k, "width": width >> k, "rule": "filtered"}
+                for k in range(1, count + 1)]
+    summaries, source = [], run.btf
+    for k in range(1, count + 1):
+        source = area_filtered(source, (height >> k, width >> k), {"mip_level": k},
+                               LEVEL_MEMORY_BYTES)
+        # levels run in this process: their data exist only here, filtered from level 0
+        level_run = FitRun(spec.name, source, source.default_tile_shape(fitter.tile_bytes),
+                           run.device, run.progress, run.log)
+        level = fitter.level_fitter(level_run)
+        errors = main_pass(spec, level, f"{spec.name.upper()} mip level {k}/{count}")
+        if precision == "half" and level.largest() >= HALF_MAX:
+            raise BtfclError(f"mip level {k} of the {spec.name} fit holds values beyond half "
+                             f"precision's {HALF_MAX}; fit with --precision float")
+        fitted = level.textures(precision)
+        for name in per_texel:
+            textures[name].levels.append(repacked(fitted[name], k, textures[name].layout))
+        summary = errors.summary(precision)
+        summaries.append({"level": k, "height": height >> k, "width": width >> k,
+                          "rule": fitter.mip_rule, "eps_avg": summary["eps_avg"],
+                          "seconds": level_run.timer.rounded()})
+        run.log(f"mip level {k}: {width >> k} x {height >> k} texels, {fitter.mip_rule}, "
+                f"eps avg {summary['eps_avg']:.5g}")
+    return summaries
+
+
 def fit_model(model: str, btf: Btf, precision: str = "auto",
               tile_shape: tuple[int, int] | None = None, device: Device | None = None,
               progress: bool = False, log: Callable[[str], None] | None = None,
-              executor: TileExecutor | None = None, **options) -> ModelOutput:
+              executor: TileExecutor | None = None, mipmaps: bool = False,
+              **options) -> ModelOutput:
     """Fit ``model`` (a registered model's name, :func:`btfcl.models.registry.specs`) to
     ``btf``.
 
@@ -88,6 +167,11 @@ def fit_model(model: str, btf: Btf, precision: str = "auto",
     executor : TileExecutor, optional
         Where the tiles run (default: in this process; :mod:`btfcl.cluster` runs them on a
         Dask cluster).
+    mipmaps : bool
+        Add every mip level of the per-texel textures (:mod:`btfcl.output.levels`), each by
+        the model's rule: filtered from level 0 where the model is linear in the textures
+        (PCA), fitted to the area-filtered data otherwise (LAF, SLAF, RF; LPCA assigns and
+        projects them on level 0's clusters). Levels are fitted in this process.
     **options
         The model's options (``btfcl.models.registry.get_spec(model).options``); the rest
         take their defaults.
@@ -99,13 +183,7 @@ def fit_model(model: str, btf: Btf, precision: str = "auto",
     run = FitRun(spec.name, btf, tile_shape or btf.default_tile_shape(spec.fitter.tile_bytes),
                  device, progress, log, executor)
     fitter = spec.fitter(run, options)
-    fitter.prepare()
-    nv, nl, height, width, _ = btf.shape
-    errors = ErrorAccumulator(height, width, nv * nl)
-    main_pass = fitter.main_pass or spec.name.upper()
-    for rows, cols, part in run.map_tiles(fitter.tile_work(), main_pass):
-        fitter.keep(rows, cols, part.values)
-        errors.add(rows, cols, part.errors)
+    errors = main_pass(spec, fitter)
     chosen = choose_precision(precision, errors.mean_eps(), fitter.largest() < HALF_MAX)
     report = errors.report(chosen)
     parameters = fitter.parameters()
@@ -113,7 +191,12 @@ def fit_model(model: str, btf: Btf, precision: str = "auto",
             f"{fitter.precision_of}){fitter.note()}")
     fit = {**report, "seconds": run.timer.rounded(), **fitter.summary(),
            "tile_shape": list(run.tile_shape)}
-    output = model_output(btf, spec.name, parameters, fitter.textures(chosen),
+    textures = fitter.textures(chosen)
+    if mipmaps:
+        fit["mip_levels"] = add_levels(spec, fitter, textures, chosen)
+    output = model_output(btf, spec.name, parameters, textures,
                           spec.storage(parameters, btf.shape), fit)
+    if mipmaps:
+        output.manifest["mip_levels"] = len(fit["mip_levels"])
     output.maps.update(fitter.maps())
     return output

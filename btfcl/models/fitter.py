@@ -162,13 +162,18 @@ class ModelFitter(ABC):
     tile's values to :meth:`keep`, then asks for :meth:`textures` in the chosen precision.
 
     Attributes a model may override: ``tile_bytes`` (float32 input bytes per tile by
-    default), ``main_pass`` (the progress bar of the main pass, default the model's name)
-    and ``precision_of`` (what the chosen precision applies to, for the log).
+    default), ``main_pass`` (the progress bar of the main pass, default the model's name),
+    ``precision_of`` (what the chosen precision applies to, for the log) and ``mip_rule``,
+    how the fit's mip levels are made (:func:`btfcl.models.driver.add_levels`): "filtered"
+    (the per-texel textures area-filtered, exact for a model linear in them), "refitted"
+    (each level fitted to the area-filtered data by :meth:`level_fitter`) or "projected"
+    (the same, keeping what the levels share).
     """
 
     tile_bytes: int = FIT_TILE_BYTES
     main_pass: str = ""
     precision_of: str = "textures"
+    mip_rule: str = "refitted"
 
     def __init__(self, run: FitRun, options: dict):
         self.run, self.options = run, options
@@ -191,6 +196,12 @@ class ModelFitter(ABC):
     @abstractmethod
     def largest(self) -> float:
         """The largest magnitude among the values whose precision is chosen."""
+
+    def level_fitter(self, run: FitRun) -> ModelFitter:
+        """The fitter of a mip level, ``run`` over its area-filtered data: by default a new
+        fit with the same options. A model whose levels share textures with level 0 (a
+        table) returns one that keeps them."""
+        return type(self)(run, self.options)
 
     def parameters(self) -> dict:
         """The manifest's ``parameters``: the options, unless the model records others."""

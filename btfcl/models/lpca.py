@@ -347,9 +347,11 @@ class LpcaFitter(ModelFitter):
     assignment, projection and errors."""
 
     main_pass = "LPCA projection"
+    mip_rule = "projected"
 
     def __init__(self, run: FitRun, options: dict):
         super().__init__(run, options)
+        self.clusters_of: LpcaFitter | None = None
         _, _, height, width, _ = run.btf.shape
         self.training = training_count(options, height * width)
         self.clusters, self.components = options["clusters"], options["components"]
@@ -370,7 +372,19 @@ class LpcaFitter(ModelFitter):
             x[inside] = rows
         return x
 
+    def level_fitter(self, run: FitRun) -> LpcaFitter:
+        """A mip level's fitter: it assigns and projects the level's texels on this fit's
+        clusters, which the bases table holds for every level."""
+        level = LpcaFitter(run, self.options)
+        level.clusters_of = self
+        return level
+
     def prepare(self) -> None:
+        if self.clusters_of is not None:
+            fitted = self.clusters_of
+            self.work, self.means, self.bases = fitted.work, fitted.means, fitted.bases
+            self.history, self.reseeds, self.status = [], 0, "projected"
+            return
         rng = np.random.default_rng(self.options["seed"])
         timer = self.run.timer
         x = self._training_set(rng)

@@ -154,6 +154,7 @@ class PcaFitter(ModelFitter):
     :meth:`prepare`, the projection and its errors per tile."""
 
     main_pass = "PCA 2/2 projection"
+    mip_rule = "filtered"
 
     def __init__(self, run: FitRun, options: dict):
         super().__init__(run, options)

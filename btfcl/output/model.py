@@ -21,6 +21,7 @@ from btfcl.core.atomic import Accepts, atomic_output, read_json_object, register
 from btfcl.core.directions import DirectionSet
 from btfcl.core.errors import FormatError
 from btfcl.core.precision import DTYPES
+from btfcl.output.levels import level_layout
 from btfcl.output.textures import (
     SlotLayout,
     TableLayout,
@@ -39,18 +40,33 @@ SCHEMA_VERSION = 1
 class TextureSet:
     """One named texture of an output: layout, precision and the data of each array.
 
-    ``arrays[a]`` has shape (layers, rows, cols, channels).
+    ``arrays[a]`` has shape (layers, rows, cols, channels); ``levels[k - 1][a]`` that array
+    at mip level k (:mod:`btfcl.output.levels`), each side halved k times.
     """
 
     layout: SlotLayout | TableLayout
     precision: str
     arrays: list[np.ndarray]
     content: str = ""
+    levels: list[list[np.ndarray]] = field(default_factory=list)
 
     @property
     def nbytes(self) -> int:
-        """Bytes on the GPU, atlas padding included."""
-        return int(sum(a.nbytes for a in self.arrays))
+        """Bytes on the GPU, atlas padding and mip levels included."""
+        return int(sum(a.nbytes for arrays in (self.arrays, *self.levels) for a in arrays))
+
+    @property
+    def level_bytes(self) -> int:
+        """Bytes of the mip levels alone."""
+        return int(sum(a.nbytes for arrays in self.levels for a in arrays))
+
+    def at_level(self, level: int) -> TextureSet:
+        """The texture as level ``level`` of the material sees it: a per-texel texture's
+        level, a shared one (a table, or a texture without levels) itself."""
+        if level == 0 or not self.levels:
+            return self
+        return TextureSet(level_layout(self.layout, level), self.precision,
+                          self.levels[level - 1], self.content)
 
 
 @dataclass
@@ -95,7 +111,9 @@ def direction_textures(name: str, directions: DirectionSet) -> dict[str, Texture
 def storage_summary(textures: dict[str, TextureSet], texels: int) -> dict:
     """Bytes actually stored (GPU texture memory), in total and per texel."""
     total = sum(t.nbytes for t in textures.values())
+    levels = sum(t.level_bytes for t in textures.values())
     return {"stored_bytes": total, "stored_bytes_per_texel": total / texels,
+            "mip_level_bytes": levels,
             "textures": {name: t.nbytes for name, t in textures.items()}}
 
 
@@ -107,10 +125,13 @@ def _listed_files(manifest: dict) -> set[str] | None:
         return None
     names = [MANIFEST, *maps.values()]
     for entry in textures.values():
-        files = entry.get("files") if isinstance(entry, dict) else None
-        if not isinstance(files, list) or not all(isinstance(f, list) for f in files):
+        if not isinstance(entry, dict):
             return None
-        names += [name for array in files for name in array]
+        files = [entry.get("files"), *entry.get("levels", [])]
+        if not all(isinstance(level, list) and all(isinstance(f, list) for f in level)
+                   for level in files):
+            return None
+        names += [name for level in files for array in level for name in array]
     return set(names) if all(isinstance(name, str) for name in names) else None
 
 
@@ -139,6 +160,11 @@ def write_model(output: ModelOutput, path: str | Path) -> None:
                      for a, array in enumerate(texture.arrays)]
             entries[name] = {"layout": texture.layout.to_dict(), "precision": texture.precision,
                              "files": files, "content": texture.content}
+            if texture.levels:
+                entries[name]["levels"] = [
+                    [write_layers(temporary, f"{name}_{a}_level{k}", array, texture.precision)
+                     for a, array in enumerate(arrays)]
+                    for k, arrays in enumerate(texture.levels, start=1)]
         manifest["textures"] = entries
         for name, values in output.maps.items():
             np.save(temporary / f"{name}.npy", values, allow_pickle=False)
@@ -201,11 +227,44 @@ def read_textures(path: str | Path, manifest: dict) -> dict[str, TextureSet]:
             raise FormatError(f"{where}: unknown precision {precision!r}")
         if len(files) != layout.arrays:
             raise FormatError(f"{where}: {len(files)} arrays listed, layout has {layout.arrays}")
-        arrays = [read_layers(path, array_files, layout.channels, precision, path / MANIFEST)
-                  for array_files in files]
-        for a, array in enumerate(arrays):
-            if array.shape != layout.array_shape(a):
-                raise FormatError(f"{where}: array {a} has shape {array.shape}, layout says "
-                                  f"{layout.array_shape(a)}")
-        textures[name] = TextureSet(layout, precision, arrays, entry.get("content", ""))
+        level_files = entry.get("levels", [])
+        if level_files and len(level_files) != mip_levels(manifest):
+            raise FormatError(f"{where}: {len(level_files)} mip levels listed, the manifest "
+                              f"has {mip_levels(manifest)}")
+        if level_files and not isinstance(layout, SlotLayout):
+            raise FormatError(f"{where}: only per-texel (slot) textures have mip levels")
+        levels = []
+        for level, listed in enumerate([files, *level_files]):
+            if len(listed) != layout.arrays:
+                raise FormatError(f"{where}: {len(listed)} arrays listed at level {level}, "
+                                  f"layout has {layout.arrays}")
+            shaped = level_layout(layout, level) if level else layout
+            arrays = [read_layers(path, array_files, layout.channels, precision,
+                                  path / MANIFEST) for array_files in listed]
+            for a, array in enumerate(arrays):
+                if array.shape != shaped.array_shape(a):
+                    raise FormatError(f"{where}: array {a} at level {level} has shape "
+                                      f"{array.shape}, layout says {shaped.array_shape(a)}")
+            levels.append(arrays)
+        textures[name] = TextureSet(layout, precision, levels[0], entry.get("content", ""),
+                                    levels[1:])
     return textures
+
+
+def mip_levels(manifest: dict) -> int:
+    """The mip levels below level 0 an output has (0: none)."""
+    return int(manifest.get("mip_levels", 0))
+
+
+def at_level(manifest: dict, textures: dict[str, TextureSet],
+             level: int) -> tuple[dict, dict[str, TextureSet]]:
+    """The manifest and textures of mip level ``level`` of an output: a smaller material of
+    the same model, which every decoder reads like level 0."""
+    if not 0 <= level <= mip_levels(manifest):
+        raise FormatError(f"mip level {level} requested; the output has levels 0 to "
+                          f"{mip_levels(manifest)}")
+    if level == 0:
+        return manifest, textures
+    height, width = int(manifest["height"]) >> level, int(manifest["width"]) >> level
+    return ({**manifest, "height": height, "width": width, "level": level},
+            {name: texture.at_level(level) for name, texture in textures.items()})

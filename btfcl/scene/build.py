@@ -79,6 +79,7 @@ class MaterialPlan:
     reason: str = ""
     trials: list[auto.Trial] = field(default_factory=list)
     left_out: dict[str, str] = field(default_factory=dict)    # auto candidates, and why
+    mipmaps: bool = False                # the fit adds mip levels
 
     @property
     def scene_part(self) -> dict:
@@ -97,6 +98,7 @@ class MaterialPlan:
     def fit_key(self) -> str:
         return digest_of({"data": self.data_digest, "scene": self.scene_part,
                           "model": self.model, "options": self.options,
+                          **({"mipmaps": True} if self.mipmaps else {}),
                           "software": software_digest(), "model_files": model_digest(self.model)})
 
     @property
@@ -126,14 +128,15 @@ class SceneBuild:
     """Plans the build of ``scene`` into ``output`` on construction; :meth:`run` does it.
 
     ``device_spec`` names the OpenCL device (as ``btfcl --device`` does); the device is
-    opened only when something
-    is fitted or rendered; ``log`` receives progress lines.
+    opened only when something is fitted or rendered; ``log`` receives progress lines; with
+    ``mipmaps`` every material's fit adds its mip levels (:func:`btfcl.models.fit_model`).
     """
 
     def __init__(self, scene: Scene, output: str | Path, cache_dir: str | Path | None = None,
                  device_spec: str | None = None, log: Callable[[str], None] = print,
-                 progress: bool = False, cluster=None):
+                 progress: bool = False, cluster=None, mipmaps: bool = False):
         self.start = time.perf_counter()
+        self.mipmaps = mipmaps
         self.cluster = cluster
         self.scene = scene
         self.output = Path(output)
@@ -187,7 +190,7 @@ class SceneBuild:
             raise self._error(material, f"resolution {resolution[0]} x {resolution[1]} exceeds "
                               f"the source's {size[0]} x {size[1]} texels")
         plan = MaterialPlan(material, views, lights, size, digest, view_indices, light_indices,
-                            resolution)
+                            resolution, mipmaps=self.mipmaps)
         if material.model != "auto":
             plan.model = material.model
             plan.options = get_spec(material.model).check_options(material.options)
@@ -256,10 +259,12 @@ class SceneBuild:
                          restricted(plan.lights, plan.light_indices), plan.light_indices,
                          plan.resolution, plan.material.colour == "luminance")
 
-    def _fit(self, btf: Btf, model: str, options: dict, quiet: bool = False) -> ModelOutput:
+    def _fit(self, btf: Btf, model: str, options: dict, quiet: bool = False,
+             mipmaps: bool = False) -> ModelOutput:
         return runtime_only(fit_model(model, btf, device=self.device,
                                       log=None if quiet else self.log,
-                                      progress=self.progress and not quiet, **options))
+                                      progress=self.progress and not quiet, mipmaps=mipmaps,
+                                      **options))
 
     def _fit_on_cluster(self, plan: MaterialPlan, data: Btf) -> None:
         """The material's fit with its tiles on the cluster's workers, which read the scene's
@@ -272,7 +277,7 @@ class SceneBuild:
             save_btf(data, store)
         fit_on_cluster(plan.model, data, store, self.cache.path("fits", plan.fit_key),
                        self.cluster, finish=runtime_only, device=self.device, log=self.log,
-                       progress=self.progress, **plan.options)
+                       progress=self.progress, mipmaps=plan.mipmaps, **plan.options)
 
     def _shader_operations(self, manifest: dict) -> int:
         key = f"{manifest['model']} {json.dumps(manifest['parameters'], sort_keys=True)}"
@@ -363,7 +368,7 @@ class SceneBuild:
             data = self._loaded(plan)
             fit_start = time.perf_counter()
             if self.cluster is None:
-                write_model(self._fit(data, plan.model, plan.options),
+                write_model(self._fit(data, plan.model, plan.options, mipmaps=plan.mipmaps),
                             self.cache.path("fits", plan.fit_key))
             else:
                 self._fit_on_cluster(plan, data)

@@ -1,5 +1,6 @@
 // Loads a btfcl web export (`btfcl web ... -o DIR`: materials.json, raw texture files and
-// GLSL ES 3.0 shaders) into three.js: textures as DataTexture / DataArrayTexture, and per
+// GLSL ES 3.0 shaders) into three.js: textures as DataTexture / DataArrayTexture (with mip
+// levels: DataTexture mipmaps / an uncompressed CompressedArrayTexture), and per
 // material a RawShaderMaterial running btfcl's mesh shader (local frame from the mesh's
 // normal and tangent, a light list) or its quad probe (one texel per pixel). Layout of the
 // export: docs/glsl-runtime.md, "three.js".
@@ -65,23 +66,42 @@ async function fetchOk(url) {
   return response;
 }
 
-async function loadArray(base, entry, samplerType) {
-  const kind = FORMATS[entry.format];
-  if (!kind) throw new Error(`${entry.file}: unknown texture format ${entry.format}`);
+// The values of one texture file (an array or one of its mip levels), checked for size.
+async function loadLevel(base, entry, kind, channels) {
   const bytes = await (await fetchOk(new URL(entry.file, base))).arrayBuffer();
   const data = new kind.array(bytes);
-  const channels = entry.format === 'r32ui' ? 1 : 4;
   const expected = entry.width * entry.height * entry.layers * channels;
   if (data.length !== expected) {
     throw new Error(`${entry.file}: ${data.length} values, the index says ${expected}`);
   }
-  const texture = samplerType === 'usampler2D'
-    ? new THREE.DataTexture(data, entry.width, entry.height)
-    : new THREE.DataArrayTexture(data, entry.width, entry.height, entry.layers);
+  return { data, width: entry.width, height: entry.height };
+}
+
+async function loadArray(base, entry, samplerType) {
+  const kind = FORMATS[entry.format];
+  if (!kind) throw new Error(`${entry.file}: unknown texture format ${entry.format}`);
+  const channels = entry.format === 'r32ui' ? 1 : 4;
+  const levels = await Promise.all([entry, ...(entry.levels || [])].map(
+    (level) => loadLevel(base, { ...level, layers: entry.layers }, kind, channels)));
+  const { data } = levels[0];
+  let texture;
+  if (samplerType === 'usampler2D') {
+    texture = new THREE.DataTexture(data, entry.width, entry.height);
+    if (levels.length > 1) texture.mipmaps = levels;
+  } else if (levels.length > 1) {
+    // three.js uploads the levels of an array texture only for CompressedArrayTexture,
+    // which takes uncompressed RGBA data level by level (texSubImage3D)
+    texture = new THREE.CompressedArrayTexture(levels, entry.width, entry.height,
+                                               entry.layers, kind.format, kind.type);
+  } else {
+    texture = new THREE.DataArrayTexture(data, entry.width, entry.height, entry.layers);
+  }
   texture.format = kind.format;
   texture.type = kind.type;
   texture.internalFormat = kind.internal;
-  texture.minFilter = texture.magFilter = THREE.NearestFilter;   // the runtime uses texelFetch
+  // the runtime uses texelFetch, each level chosen by the shader
+  texture.minFilter = levels.length > 1 ? THREE.NearestMipmapNearestFilter : THREE.NearestFilter;
+  texture.magFilter = THREE.NearestFilter;
   texture.generateMipmaps = false;
   texture.flipY = false;                                          // first row of a layer first
   texture.unpackAlignment = 1;
@@ -124,6 +144,7 @@ export class BtfMaterial {
       btf_light_count: { value: 0 },
       btf_light_vectors: { value: Array.from({ length: max }, () => new THREE.Vector4()) },
       btf_light_intensities: { value: Array.from({ length: max }, () => new THREE.Vector4()) },
+      btf_levels: { value: this.entry.mip_levels || 0 },
     });
     const material = shaderMaterial(MESH_VERTEX_SHADER,
                                     linear ? this.shaders.mesh_linear : this.shaders.mesh,

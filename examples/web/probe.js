@@ -42,11 +42,12 @@ planeScene.add(plane);
 
 window.btfclReady = loadExport(exportUrl).then((materials) => {
   // RGBA float pixels of material `name` on the plane, rows bottom to top, for lights
-  // [[x, y, z, w], [r, g, b]] seen from `eye` [x, y, z] (z > 0)
-  window.btfclProbeMesh = (name, eye, lights) => {
+  // [[x, y, z, w], [r, g, b]] seen from `eye` [x, y, z] (z > 0), on a target of one pixel
+  // per texel of mip level `level` (the mesh shader's level of detail is `level` there)
+  window.btfclProbeMesh = (name, eye, lights, level = 0) => {
     const material = materials[name];
     if (!material) throw new Error(`no material ${name} in the export`);
-    const { width, height } = material.entry;
+    const width = material.entry.width >> level, height = material.entry.height >> level;
     const [x, y, z] = eye;
     const camera = new THREE.OrthographicCamera(-x, 1 - x, 1 - y, -y, 0.01, 2 * z);
     camera.position.set(x, y, z);

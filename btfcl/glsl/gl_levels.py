@@ -1,0 +1,72 @@
+"""Mip levels for moderngl textures: moderngl 5 allocates and writes level 0 only, so the
+levels of a model's textures (:mod:`btfcl.output.levels`) are uploaded with the OpenGL 3.3
+calls themselves, loaded through the context's own function loader."""
+
+from __future__ import annotations
+
+import ctypes
+from functools import cache
+
+import numpy as np
+
+GL_TEXTURE_2D, GL_TEXTURE_2D_ARRAY = 0x0DE1, 0x8C1A
+GL_TEXTURE_MAX_LEVEL, GL_TEXTURE_MIN_FILTER = 0x813D, 0x2801
+GL_NEAREST_MIPMAP_NEAREST = 0x2700
+GL_UNPACK_ALIGNMENT = 0x0CF5
+GL_TEXTURE_BINDING_2D, GL_TEXTURE_BINDING_2D_ARRAY = 0x8069, 0x8C1D
+# (internal format, pixel format) per (numpy kind and size, channels); pixel types per kind
+FORMATS = {
+    ("f2", 1): (0x822D, 0x1903), ("f2", 2): (0x822F, 0x8227), ("f2", 3): (0x881B, 0x1907),
+    ("f2", 4): (0x881A, 0x1908),
+    ("f4", 1): (0x822E, 0x1903), ("f4", 2): (0x8230, 0x8227), ("f4", 3): (0x8815, 0x1907),
+    ("f4", 4): (0x8814, 0x1908),
+    ("u4", 1): (0x8236, 0x8D94), ("u4", 2): (0x823C, 0x8228), ("u4", 3): (0x8D71, 0x8D98),
+    ("u4", 4): (0x8D70, 0x8D99),
+}
+TYPES = {"f2": 0x140B, "f4": 0x1406, "u4": 0x1405}
+
+_uint, _int, _ptr = ctypes.c_uint, ctypes.c_int, ctypes.c_void_p
+SIGNATURES = {
+    "glBindTexture": (_uint, _uint),
+    "glGetIntegerv": (_uint, ctypes.POINTER(_int)),
+    "glPixelStorei": (_uint, _int),
+    "glTexParameteri": (_uint, _uint, _int),
+    "glTexImage2D": (_uint, _int, _int, _int, _int, _int, _uint, _uint, _ptr),
+    "glTexImage3D": (_uint, _int, _int, _int, _int, _int, _int, _uint, _uint, _ptr),
+}
+
+
+@cache
+def _functions(loader) -> dict:
+    """The GL functions of SIGNATURES, from ``loader`` (glcontext's load_opengl_function)."""
+    return {name: ctypes.CFUNCTYPE(None, *arguments)(loader(name))
+            for name, arguments in SIGNATURES.items()}
+
+
+def write_levels(ctx, texture, levels: list[np.ndarray]) -> None:
+    """Upload ``levels`` (level 1, 2, ...; each (layers, rows, cols, channels) for a texture
+    array, (1, rows, cols, channels) for a 2D texture) as the mip levels of the moderngl
+    ``texture`` (level 0 already written), and sample it by nearest level."""
+    gl = _functions(ctx.mglo._context.load_opengl_function)
+    array = hasattr(texture, "layers")
+    target = GL_TEXTURE_2D_ARRAY if array else GL_TEXTURE_2D
+    binding = GL_TEXTURE_BINDING_2D_ARRAY if array else GL_TEXTURE_BINDING_2D
+    previous = _int()
+    gl["glGetIntegerv"](binding, ctypes.byref(previous))
+    gl["glBindTexture"](target, texture.glo)
+    gl["glPixelStorei"](GL_UNPACK_ALIGNMENT, 1)
+    for level, data in enumerate(levels, start=1):
+        data = np.ascontiguousarray(data)
+        kind = f"{data.dtype.kind}{data.dtype.itemsize}"
+        internal, pixel_format = FORMATS[kind, data.shape[-1]]
+        layers, rows, cols, _ = data.shape
+        pointer = data.ctypes.data_as(_ptr)
+        if array:
+            gl["glTexImage3D"](target, level, internal, cols, rows, layers, 0, pixel_format,
+                               TYPES[kind], pointer)
+        else:
+            gl["glTexImage2D"](target, level, internal, cols, rows, 0, pixel_format,
+                               TYPES[kind], pointer)
+    gl["glTexParameteri"](target, GL_TEXTURE_MAX_LEVEL, len(levels))
+    gl["glTexParameteri"](target, GL_TEXTURE_MIN_FILTER, GL_NEAREST_MIPMAP_NEAREST)
+    gl["glBindTexture"](target, previous.value)

@@ -1,0 +1,155 @@
+"""Mip levels: counted and checked in the output layer, made by each model's rule (PCA's
+exactly the area-filtered model), written and read back, and evaluated by the GLSL runtime
+at every level as the reference decoder of that level."""
+
+import numpy as np
+import pytest
+from gl_support import check_compiles, context, render_tolerance
+
+from btfcl.core.directions import ubo2003
+from btfcl.core.errors import BtfclError, FormatError
+from btfcl.core.resample import area_filtered
+from btfcl.glsl.lights import Light
+from btfcl.glsl.source import TARGETS, fragment_source, mesh_fragment_source
+from btfcl.models import fit_model, load_model
+from btfcl.output.levels import check_levels, halve, level_count
+from btfcl.output.model import read_manifest, write_model
+from btfcl.synth.render import synthesize
+
+MODELS = {"pca": {"components": 5}, "lpca": {"clusters": 4, "components": 3,
+                                             "training_texels": 0, "iterations": 6},
+          "laf": {"lobes": 2, "starts": 1, "iterations": 20},
+          "slaf": {"lobes": 1, "starts": 1, "iterations": 15},
+          "rf": {"lobes": 1, "starts": 1, "iterations": 15}}
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory):
+    """Each model with mip levels, on a material of 12 rows of 8 texels (levels 6 x 4 and
+    3 x 2)."""
+    folder = tmp_path_factory.mktemp("levels")
+    data = synthesize("leather", 12, ubo2003(), seed=2)
+    from btfcl import Btf
+
+    data = Btf.from_array(data.to_array()[:, :, :, :8], data.views, data.lights)
+    for model, options in MODELS.items():
+        write_model(fit_model(model, data, mipmaps=True, **options), folder / model)
+    return folder, data
+
+
+def test_level_count_halves_while_both_sides_are_even():
+    assert level_count(64, 64) == 6
+    assert level_count(400, 400) == 4            # 25 x 25 is odd
+    assert level_count(12, 8) == 2
+    assert level_count(7, 8) == 0
+    check_levels(2, 12, 8)
+    with pytest.raises(BtfclError, match="0 to 2 mip levels"):
+        check_levels(3, 12, 8)
+
+
+def test_halve_is_the_area_average_of_each_block(rng):
+    array = rng.random((3, 8, 12, 4))
+    expected = np.einsum("ir,lrcn,jc->lijn", np.kron(np.eye(4), [0.5, 0.5]), array,
+                         np.kron(np.eye(6), [0.5, 0.5]))
+    np.testing.assert_allclose(halve(array), expected, rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("model", list(MODELS))
+def test_levels_are_written_read_and_counted(fitted, model):
+    folder, _ = fitted
+    manifest = read_manifest(folder / model)
+    assert manifest["mip_levels"] == 2
+    levels = manifest["fit"]["mip_levels"]
+    assert [(lv["level"], lv["height"], lv["width"]) for lv in levels] == [(1, 6, 4), (2, 3, 2)]
+    assert manifest["storage"]["mip_level_bytes"] > 0
+    for level in range(3):
+        decoder = load_model(folder / model, level)
+        assert (decoder.height, decoder.width) == (12 >> level, 8 >> level)
+    with pytest.raises(FormatError, match="levels 0 to 2"):
+        load_model(folder / model, 3)
+
+
+def test_pca_levels_are_the_area_filtered_model(fitted):
+    """PCA is linear in its per-texel textures, so a level decodes to the area average of
+    the level-0 model (tolerance: the textures' half or float rounding)."""
+    folder, _ = fitted
+    full = load_model(folder / "pca").measured(slice(0, 12), slice(0, 8))
+    precision = read_manifest(folder / "pca")["fit"]["precision"]
+    tolerance = (2e-3 if precision == "half" else 1e-6) * np.abs(full).max()
+    for level in (1, 2):
+        got = load_model(folder / "pca", level).measured(slice(0, 12 >> level),
+                                                          slice(0, 8 >> level))
+        n = 2 ** level
+        expected = full.reshape(*full.shape[:2], 12 // n, n, 8 // n, n, 3).mean(axis=(3, 5))
+        assert np.abs(got - expected).max() <= tolerance
+
+
+@pytest.mark.parametrize("model", ["lpca", "laf", "slaf", "rf"])
+def test_fitted_levels_model_the_area_filtered_data(fitted, model):
+    """Levels of the non-linear models are fits of the area-filtered data: a level's error
+    to those data is recorded, and is below the error of the nearest level-0 texel."""
+    folder, data = fitted
+    manifest = read_manifest(folder / model)
+    for summary in manifest["fit"]["mip_levels"]:
+        level = summary["level"]
+        height, width = summary["height"], summary["width"]
+        filtered = area_filtered(data, (height, width), {}).to_array()
+        decoded = load_model(folder / model, level).measured(slice(0, height),
+                                                              slice(0, width))
+        nearest = load_model(folder / model).measured(slice(0, 12), slice(0, 8))
+        nearest = nearest[:, :, ::2 ** level, ::2 ** level]
+        assert np.abs(decoded - filtered).mean() < np.abs(nearest - filtered).mean()
+        assert summary["rule"] == ("projected" if model == "lpca" else "refitted")
+
+
+@pytest.mark.parametrize("model", list(MODELS))
+def test_the_runtime_evaluates_every_level_as_its_reference(fitted, model):
+    from btfcl.glsl.host import RuntimeModel
+
+    folder, data = fitted
+    runtime = RuntimeModel(context(), folder / model)
+    view, light = np.array([0.3, -0.2, 0.93]), np.array([-0.45, 0.1, 0.89])
+    view, light = view / np.linalg.norm(view), light / np.linalg.norm(light)
+    for level in range(3):
+        expected = load_model(folder / model, level).render(view, light)
+        got = runtime.render(view, light, level)
+        scale = max(float(data.to_array().max()), float(np.abs(expected).max()))
+        assert got.shape == expected.shape
+        assert np.abs(got - expected).max() <= render_tolerance(model, scale)
+    runtime.release()
+
+
+@pytest.mark.parametrize("model", list(MODELS))
+def test_mipmap_filtering_at_half_size_shows_level_one(fitted, model):
+    """The material's unit square on a target of half its texels a side: btf_lod is 1, so
+    the mip filters show level 1, as the reference decoder of level 1 at each pixel."""
+    from btfcl.glsl.host import RuntimeModel, pixel_uv, plane_reference
+
+    folder, data = fitted
+    runtime = RuntimeModel(context(), folder / model)
+    decoder = load_model(folder / model, 1)
+    lights = [Light((0.2, -0.4, 0.9), "directional", intensity=1.2)]
+    camera = (0.3, -0.6, 1.4)
+    uv = pixel_uv(decoder.width, decoder.height).reshape(-1, 2)
+    expected = plane_reference(decoder, camera, lights, uv).reshape(decoder.height,
+                                                                   decoder.width, 3)
+    scale = max(float(data.to_array().max()), float(np.abs(expected).max()))
+    pixels = (decoder.width, decoder.height)
+    for filtering in ("mipmap", "trilinear"):
+        got = runtime.render_plane(camera, lights, pixels, filtering)
+        assert np.abs(got - expected).max() <= render_tolerance(model, scale)
+    nearest = runtime.render_plane(camera, lights, pixels)            # level 0's texels
+    assert np.abs(nearest - expected).max() > 10 * render_tolerance(model, scale)
+    runtime.release()
+
+
+@pytest.mark.parametrize("target", list(TARGETS))
+@pytest.mark.parametrize("model", list(MODELS))
+def test_level_sources_compile_for_every_target(fitted, tmp_path, model, target):
+    manifest = read_manifest(fitted[0] / model)
+    check_compiles(fragment_source(manifest, target, level=2), target, tmp_path)
+    for filtering in ("mipmap", "trilinear"):
+        check_compiles(mesh_fragment_source(manifest, target, max_lights=2,
+                                            filtering=filtering), target, tmp_path)
+    with pytest.raises(BtfclError, match="levels 0 to 2"):
+        fragment_source(manifest, target, level=3)
