@@ -40,4 +40,13 @@ float btf_lod(vec2 uv, ivec2 size) {
     return 0.5 * log2(max(dot(dx, dx), dot(dy, dy)));
 }
 
+// A pixel's footprint on the material (fragment shaders only), from the uv derivatives:
+// .xy the longer of the two derivative vectors (uv per pixel step), .z its length in texels,
+// .w the shorter one's in texels. An anisotropic filter spreads taps along .xy.
+vec4 btf_footprint(vec2 uv, ivec2 size) {
+    vec2 du = dFdx(uv), dv = dFdy(uv);
+    float a = length(du * vec2(size)), b = length(dv * vec2(size));
+    return a >= b ? vec4(du, a, b) : vec4(dv, b, a);
+}
+
 #endif  // BTF_FILTER_GLSL

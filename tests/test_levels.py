@@ -143,6 +143,36 @@ def test_mipmap_filtering_at_half_size_shows_level_one(fitted, model):
     runtime.release()
 
 
+@pytest.mark.parametrize("model", list(MODELS))
+def test_mipmap_taps_average_the_footprint(fitted, model):
+    """The unit square on a target of W / 4 x H pixels: a pixel covers 4 x 1 texels, so the
+    mip filters average 4 taps along u, each a texel of level 0; on W / 4 x H / 2 pixels
+    (4 x 2 texels) 2 taps, each the level-1 texel covering its 2 x 2 half; as the reference
+    of those texels at the pixel's view."""
+    from btfcl.glsl.host import RuntimeModel, pixel_uv, plane_reference
+
+    folder, data = fitted
+    runtime = RuntimeModel(context(), folder / model)
+    lights = [Light((0.2, -0.4, 0.9), "directional", intensity=1.2)]
+    camera = (0.3, -0.6, 1.4)
+    for level in (0, 1):
+        decoder = load_model(folder / model, level)
+        pixels = (8 // 4, 12 >> level)                  # of the 12 x 8 texels
+        centres = pixel_uv(*pixels).reshape(-1, 2)
+        position = np.c_[centres, np.zeros(len(centres))]
+        taps = 4 >> level
+        offsets = [np.array([((t + 0.5) / taps - 0.5) / pixels[0], 0.0]) for t in range(taps)]
+        expected = sum(plane_reference(decoder, camera, lights, centres + offset,
+                                       position=position) for offset in offsets) / taps
+        expected = expected.reshape(pixels[1], pixels[0], 3)
+        scale = max(float(data.to_array().max()), float(np.abs(expected).max()))
+        for filtering in ("mipmap", "trilinear"):
+            got = runtime.render_plane(camera, lights, pixels, filtering)
+            assert np.abs(got - expected).max() <= render_tolerance(model, scale), \
+                (filtering, level)
+    runtime.release()
+
+
 @pytest.mark.parametrize("target", list(TARGETS))
 @pytest.mark.parametrize("model", list(MODELS))
 def test_level_sources_compile_for_every_target(fitted, tmp_path, model, target):

@@ -198,9 +198,50 @@ MESH_INPUTS = (("vec3", "world_position"), ("vec3", "world_normal"),
                ("vec4", "world_tangent"), ("vec2", "mesh_uv"))
 
 
+def _shading(manifest: dict, p: str, filtering: str, anisotropy: int) -> tuple[str, str]:
+    """The mesh shader's per-fragment set-up before the light loop and the loop's body
+    summing one light (``irradiance`` times the model at ``view`` and ``light``), for
+    ``filtering``."""
+    nearest = f"color += irradiance * {model_call(manifest, p, 'view', 'light')};"
+    corner = model_call(manifest, p, "view", "light", f"btf_bilinear_uv(uv, {p}size, k)")
+    bilinear = ("for (int k = 0; k < 4; ++k)\n"
+                f"    color += irradiance * btf_bilinear_weight(uv, {p}size, k)\n"
+                f"             * {corner};")
+    if filtering in ("nearest", "bilinear"):
+        return "", {"nearest": nearest, "bilinear": bilinear}[filtering]
+    if filtering == "magnified":
+        return (f"    bool magnified = btf_lod(uv, {p}size) < 0.0;\n",
+                f"if (magnified) {{\n{textwrap.indent(bilinear, '    ')}\n}} else {{\n"
+                f"{textwrap.indent(nearest, '    ')}\n}}")
+    low = model_call(manifest, p, "view", "light", "at", "low")
+    if filtering == "mipmap":
+        body = f"color += irradiance / float(taps) * {low};"
+    else:
+        high = model_call(manifest, p, "view", "light", "at", "low + 1")
+        body = (f"color += irradiance / float(taps) * (1.0 - blend)\n         * {low};\n"
+                f"if (blend > 0.0)\n    color += irradiance / float(taps) * blend\n"
+                f"             * {high};")
+    taps = ("for (int t = 0; t < taps; ++t) {\n"
+            "    vec2 at = uv + footprint.xy * ((float(t) + 0.5) / float(taps) - 0.5);\n"
+            f"{textwrap.indent(body, '    ')}\n}}")
+    level = ("    int low = int(level + 0.5);\n" if filtering == "mipmap" else
+             "    int low = int(level);\n    float blend = level - float(low);\n")
+    setup = (f"    vec4 footprint = btf_footprint(uv, {p}size);\n"
+             f"    // up to {anisotropy} taps along the footprint's major axis, each covering a\n"
+             "    // square of its own, at the mip level of that square (a ratio within 0.1%\n"
+             "    // of a whole number takes that many taps)\n"
+             "    int taps = int(clamp(ceil(footprint.z / max(footprint.w, 1.0) - 1e-3), 1.0,\n"
+             f"                         {float(anisotropy):.1f}));\n"
+             "    float level = clamp(log2(max(footprint.z / float(taps), footprint.w)), 0.0,\n"
+             f"                        float({p}levels));\n" + level)
+    magnified = nearest if filtering == "mipmap" else bilinear
+    return setup, (f"if (footprint.z < 1.0) {{\n{textwrap.indent(magnified, '    ')}\n"
+                   f"}} else {{\n{textwrap.indent(taps, '    ')}\n}}")
+
+
 def mesh_fragment_source(manifest: dict, target: str = "330", max_lights: int = 8,
                          library: str | None = None, srgb: bool = False,
-                         filtering: str = "nearest") -> str:
+                         filtering: str = "nearest", anisotropy: int = 4) -> str:
     """A complete fragment shader for the material on a mesh, a template for engines: the
     vertex stage passes the world-space position, normal and glTF tangent and the mesh's uv
     (inputs ``btf_world_position``, ``btf_world_normal``, ``btf_world_tangent``,
@@ -210,17 +251,21 @@ def mesh_fragment_source(manifest: dict, target: str = "330", max_lights: int = 
     ``light_intensities``: rgb), each summed through the model. ``filtering``: "nearest"
     evaluates the texel holding the uv, "bilinear" blends the four around it
     (btf_filter.glsl; four model calls per light), "magnified" blends them only where the
-    material is magnified (btf_lod < 0) and takes the nearest texel elsewhere; "mipmap"
-    takes the nearest texel where magnified and, where minified, blends the nearest texels
-    of the two mip levels around btf_lod (two model calls; uniform ``levels``: the
-    manifest's ``mip_levels``), "trilinear" the same with the four texels where magnified.
-    Writes linear RGB, or with ``srgb`` the sRGB encoding of it clamped to [0, 1] (for a
+    material is magnified (btf_lod < 0) and takes the nearest texel elsewhere. "mipmap"
+    takes the nearest texel where magnified (the pixel's footprint under a texel) and
+    elsewhere averages up to ``anisotropy`` taps along the footprint's major axis, each the
+    nearest texel of the mip level nearest its share of the footprint (one model call a
+    tap; uniform ``levels``: the manifest's ``mip_levels``); "trilinear" blends the four
+    texels where magnified and the two levels around each tap's (two calls a tap). Writes
+    linear RGB, or with ``srgb`` the sRGB encoding of it clamped to [0, 1] (for a
     display)."""
     _check_target(target)
     if filtering not in FILTERS:
         raise BtfclError(f"unknown filtering {filtering!r}; choose {', '.join(FILTERS)}")
     if not 1 <= max_lights <= 64:
         raise BtfclError(f"max_lights must be between 1 and 64, not {max_lights}")
+    if not 1 <= anisotropy <= 16:
+        raise BtfclError(f"anisotropy must be between 1 and 16 taps, not {anisotropy}")
     vulkan = target == "vk450"
     members = [("vec4", "camera"), ("vec4", "uv_scale_offset"), ("float", "uv_rotation"),
                ("int", "light_count"), ("vec4", f"light_vectors[{max_lights}]"),
@@ -232,30 +277,8 @@ def mesh_fragment_source(manifest: dict, target: str = "330", max_lights: int = 
         lines.append(f"{f'layout(location = {location}) ' if vulkan else ''}in {glsl_type} "
                      f"btf_{name};")
     lines.append(f"{'layout(location = 0) ' if vulkan else ''}out vec4 btf_color;")
-    nearest = f"color += irradiance * {model_call(manifest, p, 'view', 'light')};"
-    corner = model_call(manifest, p, "view", "light", f"btf_bilinear_uv(uv, {p}size, k)")
-    bilinear = ("for (int k = 0; k < 4; ++k)\n"
-                f"    color += irradiance * btf_bilinear_weight(uv, {p}size, k)\n"
-                f"             * {corner};")
-    levels = (f"color += irradiance * (1.0 - blend)\n"
-              f"         * {model_call(manifest, p, 'view', 'light', level='low')};\n"
-              "if (blend > 0.0)\n"
-              f"    color += irradiance * blend\n"
-              f"             * {model_call(manifest, p, 'view', 'light', level='low + 1')};")
-    magnified = {"magnified": bilinear, "mipmap": nearest, "trilinear": bilinear}
-    minified = {"magnified": nearest, "mipmap": levels, "trilinear": levels}
-    if filtering in magnified:
-        shade = (f"if (lod < 0.0) {{\n{textwrap.indent(magnified[filtering], '    ')}\n"
-                 f"}} else {{\n{textwrap.indent(minified[filtering], '    ')}\n}}")
-    else:
-        shade = {"nearest": nearest, "bilinear": bilinear}[filtering]
+    lod, shade = _shading(manifest, p, filtering, anisotropy)
     shade = textwrap.indent(shade, " " * 8)
-    lod = f"    float lod = btf_lod(uv, {p}size);\n" if filtering in magnified else ""
-    if filtering in LEVEL_FILTERS:
-        lod += ("    // the mip levels around lod, and the blend between them\n"
-                f"    float level = clamp(lod, 0.0, float({p}levels));\n"
-                "    int low = int(level);\n"
-                "    float blend = level - float(low);\n")
     encode = ("    color = clamp(color, 0.0, 1.0);\n"
               "    color = mix(12.92 * color, 1.055 * pow(color, vec3(1.0 / 2.4)) - 0.055,\n"
               "                step(0.0031308, color));\n") if srgb else ""
