@@ -111,11 +111,13 @@ def section(quick: bool, pages: Path) -> list[str]:
         "frame x nearest |", "|---" * 7 + "|", *filters, "",
         "*bilinear* blends the four texels around the sample everywhere, *magnified* only "
         "where the material is magnified (level of detail from the uv derivatives below 0) "
-        "and takes the nearest texel elsewhere. *mipmap* takes the nearest texel where "
-        "magnified and, where minified, blends the nearest texels of the two mip levels "
-        "around the level of detail (two model calls); *trilinear* does the same with the "
-        "four texels where magnified (`btfcl fit --mipmaps`, `mesh_fragment_source("
-        "filtering=...)`).", "",
+        "and takes the nearest texel elsewhere. The level filters average up to 4 taps along "
+        "the pixel's footprint, each at the mip level of its share of it: *mipmap* the "
+        "nearest texel of the nearest level (one model call a tap; one texel of level 0 "
+        "where a tap's share is under a texel), *trilinear* the two levels around it blended "
+        "(two calls a tap; the four texels around the sample where the footprint is under a "
+        "texel) (`btfcl fit --mipmaps`, `mesh_fragment_source(filtering=...)`; "
+        "docs/glsl-runtime.md, \"Filtering\").", "",
         "Mip levels of those fits (`fit_model(..., mipmaps=True)`): how they are made "
         "(*filtered*: area-filtered textures, exact for a model linear in them; *projected*: "
         "the area-filtered data assigned and projected on level 0's clusters; *refitted*: "
