@@ -5,7 +5,7 @@ textures to a moderngl context and renders the model into a float texture with a
 from __future__ import annotations
 
 import time
-from contextlib import ExitStack
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -236,23 +236,29 @@ class RuntimeModel:
     def _render_level(self, view, light, level: int) -> np.ndarray:
         """:meth:`render` at mip level ``level`` > 0, through a program of its own."""
         height, width = self.height >> level, self.width >> level
-        with ExitStack() as owned:
-            def release(resource):
-                owned.callback(resource.release)
-                return resource
-
-            program = release(self.ctx.program(
-                vertex_shader=VERTEX_SHADER, fragment_shader=fragment_source(
-                    self.manifest, "330", library=self.library, level=level)))
-            quad = release(self.ctx.vertex_array(program, [(self._vertices, "2f", "position")]))
-            target = release(self.ctx.texture((width, height), 4, dtype="f4"))
-            framebuffer = release(self.ctx.framebuffer(color_attachments=[target]))
+        shader = fragment_source(self.manifest, "330", library=self.library, level=level)
+        with self._pass(VERTEX_SHADER, shader, (width, height)) as (program, quad, framebuffer):
             _set_directions(program, view, light)
             self._bind(program)
             framebuffer.use()
             quad.render(mode=self.ctx.TRIANGLE_STRIP)
             pixels = np.frombuffer(framebuffer.read(components=4, dtype="f4"), "f4")
             return pixels.reshape(height, width, 4)[::-1, :, :3].copy()
+
+    @contextmanager
+    def _pass(self, vertex_shader: str, fragment_shader: str, pixels: tuple[int, int]):
+        """(program, vertex array over the quad's vertices, framebuffer of a W x H float
+        target) for one render pass, released when it ends."""
+        with ExitStack() as owned:
+            def release(resource):
+                owned.callback(resource.release)
+                return resource
+
+            program = release(self.ctx.program(vertex_shader=vertex_shader,
+                                               fragment_shader=fragment_shader))
+            quad = release(self.ctx.vertex_array(program, [(self._vertices, "2f", "position")]))
+            target = release(self.ctx.texture(pixels, 4, dtype="f4"))
+            yield program, quad, release(self.ctx.framebuffer(color_attachments=[target]))
 
     def render_plane(self, camera: Vector, lights: list[Light],
                      pixels: tuple[int, int] | None = None,
@@ -290,18 +296,9 @@ class RuntimeModel:
         if not lights:
             raise BtfclError("a lit render needs at least one light")
         width, height = pixels
-        with ExitStack() as owned:
-            def release(resource):
-                owned.callback(resource.release)
-                return resource
-
-            program = release(self.ctx.program(
-                vertex_shader=PLANE_VERTEX_SHADER, fragment_shader=mesh_fragment_source(
-                    self.manifest, "330", max_lights=len(lights), library=self.library,
-                    filtering=filtering)))
-            quad = release(self.ctx.vertex_array(program, [(self._vertices, "2f", "position")]))
-            target = release(self.ctx.texture((width, height), 4, dtype="f4"))
-            framebuffer = release(self.ctx.framebuffer(color_attachments=[target]))
+        shader = mesh_fragment_source(self.manifest, "330", max_lights=len(lights),
+                                      library=self.library, filtering=filtering)
+        with self._pass(PLANE_VERTEX_SHADER, shader, pixels) as (program, quad, framebuffer):
             values = {"btf_camera": (*map(float, camera), 1.0),
                       "btf_uv_scale_offset": (float(tiles), float(tiles), 0.0, 0.0),
                       "btf_uv_rotation": 0.0, "btf_light_count": len(lights),
@@ -333,12 +330,8 @@ class RuntimeModel:
         """Mean wall-clock seconds to render one ``frame`` (width, height) covered by the
         material, for unit directions ``view`` and ``light``: ``frames`` frames after one
         warm-up frame, the context finished before the clock stops."""
-        program = self.ctx.program(vertex_shader=VERTEX_SHADER, fragment_shader=fragment_source(
-            self.manifest, "330", frame=frame, library=self.library))
-        quad = self.ctx.vertex_array(program, [(self._vertices, "2f", "position")])
-        target = self.ctx.texture(frame, 4, dtype="f4")
-        framebuffer = self.ctx.framebuffer(color_attachments=[target])
-        try:
+        shader = fragment_source(self.manifest, "330", frame=frame, library=self.library)
+        with self._pass(VERTEX_SHADER, shader, frame) as (program, quad, framebuffer):
             _set_directions(program, view, light)
             self._bind(program)
             framebuffer.use()
@@ -349,6 +342,3 @@ class RuntimeModel:
                 quad.render(mode=self.ctx.TRIANGLE_STRIP)
             self.ctx.finish()
             return (time.perf_counter() - start) / frames
-        finally:
-            for resource in (quad, framebuffer, target, program):
-                resource.release()
