@@ -61,12 +61,10 @@ def _level_row(label: str, manifest: dict) -> str:
     """The mip levels of a fit: rule, levels, extra bytes and the levels' fit seconds."""
     levels = manifest["fit"]["mip_levels"]
     storage = manifest["storage"]
-    extra = storage["mip_level_bytes"]
-    per_texel = storage["stored_bytes"] - extra - sum(
-        v for k, v in storage["textures"].items() if k.startswith(("lookup_", "triangles_")))
-    seconds = sum(sum(level.get("seconds", {}).values()) for level in levels)
-    return (f"| {label} | {levels[0]['rule']} | {len(levels)} | {extra / 2**10:.1f} | "
-            f"{extra / max(per_texel, 1):.1%} | {seconds:.1f} |")
+    seconds = manifest["fit"]["seconds"]["mip_levels"]
+    return (f"| {label} | {levels[0]['rule']} | {len(levels)} | "
+            f"{storage['mip_level_bytes'] / 2**10:.1f} | {storage['mip_level_share']:.1%} | "
+            f"{seconds:.1f} |")
 
 
 def section(quick: bool, pages: Path) -> list[str]:
@@ -113,11 +111,11 @@ def section(quick: bool, pages: Path) -> list[str]:
         "where the material is magnified (level of detail from the uv derivatives below 0) "
         "and takes the nearest texel elsewhere. The level filters average up to 4 taps along "
         "the pixel's footprint, each at the mip level of its share of it: *mipmap* the "
-        "nearest texel of the nearest level (one model call a tap; one texel of level 0 "
-        "where a tap's share is under a texel), *trilinear* the two levels around it blended "
-        "(two calls a tap; the four texels around the sample where the footprint is under a "
-        "texel) (`btfcl fit --mipmaps`, `mesh_fragment_source(filtering=...)`; "
-        "docs/glsl-runtime.md, \"Filtering\").", "",
+        "nearest texel of the nearest level (one model call a tap), *trilinear* the two "
+        "levels around it blended (two calls a tap); where the whole footprint is under a "
+        "texel, *mipmap* takes the nearest texel and *trilinear* blends four (`btfcl fit "
+        "--mipmaps`, `mesh_fragment_source(filtering=...)`; docs/glsl-runtime.md, "
+        "\"Filtering\").", "",
         "Mip levels of those fits (`fit_model(..., mipmaps=True)`): how they are made "
         "(*filtered*: area-filtered textures, exact for a model linear in them; *projected*: "
         "the area-filtered data assigned and projected on level 0's clusters; *refitted*: "

@@ -13,11 +13,11 @@
 #endif
 
 // RGB of slot `slot` at `texel` of mip level `level` (`size`: the material's at that
-// level). Sampler arrays may only be indexed by constants in GLSL 330 and ES 300, hence the
-// branches.
-vec3 btf_pca_fetch(sampler2DArray eigen[BTF_PCA_ARRAYS], ivec2 size, int slot, ivec2 texel,
-                   int level) {
-    ivec4 at = btf_slot_address(textureSize(eigen[0], level), size, slot, texel);
+// level, `extent`: textureSize(eigen[0], level), asked once per call of the model). Sampler
+// arrays may only be indexed by constants in GLSL 330 and ES 300, hence the branches.
+vec3 btf_pca_fetch(sampler2DArray eigen[BTF_PCA_ARRAYS], ivec3 extent, ivec2 size, int slot,
+                   ivec2 texel, int level) {
+    ivec4 at = btf_slot_address(extent, size, slot, texel);
 #if BTF_PCA_ARRAYS == 1
     return texelFetch(eigen[0], at.xyz, level).rgb;
 #else
@@ -51,13 +51,14 @@ vec3 btf_pca_level(sampler2DArray eigen[BTF_PCA_ARRAYS], sampler2DArray weights,
                      vi, vw, li, lw);
     ivec2 at = btf_level_size(size, level);
     ivec2 texel = btf_texel(uv, at);
+    ivec3 extent = textureSize(eigen[0], level);
     int quads = (components + 3) / 4;
     vec3 result = vec3(0.0);
     for (int a = 0; a < 3; ++a) {
         if (vw[a] != 0.0) {
             int first = vi[a] * (components + 1);
             // the light weights sum to 1, so the blended mean is the view's mean
-            vec3 value = btf_pca_fetch(eigen, at, first, texel, level);
+            vec3 value = btf_pca_fetch(eigen, extent, at, first, texel, level);
             for (int q = 0; q < quads; ++q) {
                 vec4 alpha = vec4(0.0);
                 for (int b = 0; b < 3; ++b)
@@ -65,8 +66,8 @@ vec3 btf_pca_level(sampler2DArray eigen[BTF_PCA_ARRAYS], sampler2DArray weights,
                                                               + q);
                 for (int j = 0; j < 4; ++j)
                     if (4 * q + j < components)
-                        value += alpha[j] * btf_pca_fetch(eigen, at, first + 1 + 4 * q + j,
-                                                          texel, level);
+                        value += alpha[j] * btf_pca_fetch(eigen, extent, at,
+                                                          first + 1 + 4 * q + j, texel, level);
             }
             result += vw[a] * value;
         }

@@ -177,7 +177,7 @@ def test_fit_with_mipmaps_writes_and_reports_the_levels(material, tmp_path):
     code, output = run("fit", material, "--model", "pca", "--components", "2", "--mipmaps",
                        "-o", tmp_path / "levels")
     assert code == 0, output
-    assert "mip levels           4 (filtered)" in output          # 16 -> 8, 4, 2, 1
+    assert "mip levels  4 down to 1 x 1 texels (filtered)" in output     # 16 -> 8, 4, 2, 1
     code, output = run("fit", material, "--model", "pca", "--mipmaps", "--mask-nonfinite",
                        "-o", tmp_path / "masked")
     assert code == 2 and "--mipmaps and --mask-nonfinite do not combine" in output

@@ -145,22 +145,22 @@ def test_mipmap_filtering_at_half_size_shows_level_one(fitted, model):
 
 @pytest.mark.parametrize("model", list(MODELS))
 def test_mipmap_taps_average_the_footprint(fitted, model):
-    """The unit square on a target of W / 4 x H pixels: a pixel covers 4 x 1 texels, so the
-    mip filters average 4 taps along u, each a texel of level 0; on W / 4 x H / 2 pixels
-    (4 x 2 texels) 2 taps, each the level-1 texel covering its 2 x 2 half; as the reference
-    of those texels at the pixel's view."""
+    """The unit square of 12 x 8 texels on a target of 2 x 12 pixels: a pixel covers 4 x 1
+    texels, so the mip filters average 4 taps along u, each a texel of level 0; on 2 x 6
+    pixels (4 x 2 texels) 2 taps, each the level-1 texel covering its 2 x 2 half; on 4 x 16
+    pixels (2 x 0.75 texels, under a texel across) 2 taps of level 0; as the reference of
+    those texels at the pixel's view (tap counts chosen so that no tap lies on a texel
+    edge, where float32 and float64 may round apart)."""
     from btfcl.glsl.host import RuntimeModel, pixel_uv, plane_reference
 
     folder, data = fitted
     runtime = RuntimeModel(context(), folder / model)
     lights = [Light((0.2, -0.4, 0.9), "directional", intensity=1.2)]
     camera = (0.3, -0.6, 1.4)
-    for level in (0, 1):
+    for pixels, taps, level in (((2, 12), 4, 0), ((2, 6), 2, 1), ((4, 16), 2, 0)):
         decoder = load_model(folder / model, level)
-        pixels = (8 // 4, 12 >> level)                  # of the 12 x 8 texels
         centres = pixel_uv(*pixels).reshape(-1, 2)
         position = np.c_[centres, np.zeros(len(centres))]
-        taps = 4 >> level
         offsets = [np.array([((t + 0.5) / taps - 0.5) / pixels[0], 0.0]) for t in range(taps)]
         expected = sum(plane_reference(decoder, camera, lights, centres + offset,
                                        position=position) for offset in offsets) / taps
@@ -169,7 +169,7 @@ def test_mipmap_taps_average_the_footprint(fitted, model):
         for filtering in ("mipmap", "trilinear"):
             got = runtime.render_plane(camera, lights, pixels, filtering)
             assert np.abs(got - expected).max() <= render_tolerance(model, scale), \
-                (filtering, level)
+                (filtering, pixels)
     runtime.release()
 
 
@@ -183,3 +183,48 @@ def test_level_sources_compile_for_every_target(fitted, tmp_path, model, target)
                                             filtering=filtering), target, tmp_path)
     with pytest.raises(BtfclError, match="levels 0 to 2"):
         fragment_source(manifest, target, level=3)
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    (lambda m: m["textures"]["albedo"].pop("levels"), "2 mip levels expected"),
+    (lambda m: m["textures"]["albedo"].update(levels=3), "2 mip levels expected"),
+    (lambda m: m["textures"]["lookup_views"].update(levels=[[["x.exr"]]]),
+     "0 mip levels expected"),
+    (lambda m: m.update(mip_levels="two"), "mip_levels must be a whole number"),
+    (lambda m: m.update(mip_levels=3), "0 to 2 mip levels"),
+])
+def test_a_manifest_with_wrong_levels_is_refused(fitted, tmp_path, edit, message):
+    import json
+    import shutil
+
+    folder = tmp_path / "laf"
+    shutil.copytree(fitted[0] / "laf", folder)
+    manifest = json.loads((folder / "manifest.json").read_text())
+    edit(manifest)
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(FormatError, match=message):
+        load_model(folder)
+
+
+def test_levels_beyond_half_precision_turn_an_auto_fit_to_float(fitted, monkeypatch):
+    """A level too large for the half textures of level 0: an auto fit stores all as float,
+    a fit asked for half says so."""
+    import btfcl.models.driver as driver
+
+    _, data = fitted
+    original, asked = driver.add_levels, []
+
+    def overflowing(spec, fitter, textures, precision):
+        asked.append(precision)
+        if precision == "half":
+            raise driver.LevelOverflow("mip level 1 holds values beyond half precision")
+        return original(spec, fitter, textures, precision)
+
+    monkeypatch.setattr(driver, "add_levels", overflowing)
+    output = fit_model("pca", data, components=2, mipmaps=True)
+    assert asked == ["half", "float"]                 # auto chose half for level 0 first
+    assert output.manifest["fit"]["precision"] == "float"
+    assert output.textures["eigen"].precision == "float"
+    assert len(output.textures["eigen"].levels) == 2
+    with pytest.raises(BtfclError, match="beyond half precision"):
+        fit_model("pca", data, components=2, mipmaps=True, precision="half")

@@ -327,10 +327,11 @@ def test_a_build_with_mipmaps_fits_the_levels_under_their_own_key(built, tmp_pat
     copy = tmp_path / "out"
     shutil.copytree(output, copy)
     levelled = SceneBuild(scene, copy, log=lambda line: None, mipmaps=True).run()
-    assert fit_steps(levelled) == {"tiles": "", "cloth": "", "chosen": ""}   # not cached
+    # 4 x 4 texels: 2 levels, 6 x 6: 1, 3 x 4: none, the same fit as without, cached
+    assert fit_steps(levelled) == {"tiles": "", "cloth": "", "chosen": "cached"}
     for name, material in levelled["materials"].items():
-        assert material["key"] != summary["materials"][name]["key"]
         manifest = read_manifest(copy / material["path"])
         levels = level_count(int(manifest["height"]), int(manifest["width"]))
-        assert manifest["mip_levels"] == levels          # 4 x 4: 2, 6 x 6: 1, 3 x 4: none
-        assert (manifest["storage"]["mip_level_bytes"] > 0) == (levels > 0)
+        assert manifest.get("mip_levels", 0) == levels
+        assert (material["key"] != summary["materials"][name]["key"]) == (levels > 0)
+        assert (material["mip_level_bytes"] > 0) == (levels > 0)

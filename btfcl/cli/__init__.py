@@ -282,7 +282,7 @@ def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precisi
         tile: str | None, mask_nonfinite: bool, cluster: str | None, mipmaps: bool,
         as_json: bool, **parameters) -> None:
     """Fit MODEL to the BTF at SOURCE and write its textures and manifest."""
-    from btfcl.cli.summary import format_lm
+    from btfcl.cli.summary import format_levels, format_lm
     from btfcl.compute.device import get_device
     from btfcl.models import fit_model, get_spec, open_btf_or_model, specs
     from btfcl.output.model import write_model
@@ -346,10 +346,8 @@ def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precisi
                f" / {fit_report['eps_max']:.5g} ({fit_report['precision']} textures)")
     click.echo(f"per texel            {storage['paper_values_per_texel']:.1f} values by the "
                f"paper's rule; {storage['stored_bytes'] / 2**20:.1f} MiB stored")
-    if "mip_levels" in fit_report:
-        click.echo(f"mip levels           {len(fit_report['mip_levels'])} "
-                   f"({fit_report['mip_levels'][0]['rule'] if fit_report['mip_levels'] else '-'}"
-                   f"), {storage['mip_level_bytes'] / 2**20:.2f} MiB of them")
+    if fit_report.get("mip_levels"):
+        click.echo(format_levels(fit_report["mip_levels"], storage))
     if "lm" in fit_report:
         click.echo(format_lm(fit_report["lm"]))
 
@@ -496,12 +494,13 @@ def build(ctx: click.Context, manifest: Path, output: Path, cache_dir: Path | No
 @click.option("--max-lights", type=click.IntRange(1, 64), default=8, show_default=True,
               help="Length of the mesh shaders' light list.")
 @click.option("--filtering", type=click.Choice(
-                  ["trilinear", "mipmap", "magnified", "bilinear", "nearest"]),
-              default="trilinear", show_default=True,
+                  ["auto", "trilinear", "mipmap", "magnified", "bilinear", "nearest"]),
+              default="auto", show_default=True,
               help="Texel filter of the mesh shaders: trilinear (bilinear where magnified, "
-                   "mip levels blended where minified), mipmap (nearest texel where "
-                   "magnified), magnified (no levels), bilinear everywhere, or none. "
-                   "Materials fitted without --mipmaps have level 0 only.")
+                   "mip-level taps along the pixel's footprint where minified), mipmap (the "
+                   "same, nearest texels and levels), magnified (bilinear where magnified, "
+                   "no levels), bilinear everywhere, or nearest; auto: trilinear for "
+                   "materials fitted with --mipmaps, magnified for the others.")
 def web(sources: tuple[Path, ...], output: Path, max_lights: int, filtering: str) -> None:
     """Export model outputs or scene builds (SOURCES) for WebGL2 hosts: raw texture files,
     materials.json and GLSL ES 3.0 shaders (examples/web renders them with three.js)."""

@@ -114,11 +114,22 @@ def format_model(manifest: dict) -> str:
         lines.append(f"per texel   {storage['paper_values_per_texel']:.1f} values, "
                      f"{storage['paper_bytes_per_texel']:.1f} bytes by the paper's rule; "
                      f"{storage['stored_bytes_per_texel']:.1f} bytes stored")
+    if fit.get("mip_levels"):
+        lines.append(format_levels(fit["mip_levels"], storage))
     textures = manifest.get("textures", {})
     lines.append("textures    " + ", ".join(
         f"{name} ({entry['precision']}, {sum(len(f) for f in entry['files'])} layers)"
         for name, entry in textures.items()))
     return "\n".join(lines)
+
+
+def format_levels(levels: list[dict], storage: dict) -> str:
+    """A line for a fit's mip levels (the manifest's ``fit.mip_levels``): how many, down to
+    which size, how they were made and their bytes."""
+    last = levels[-1]
+    return (f"mip levels  {len(levels)} down to {last['width']} x {last['height']} texels "
+            f"({last['rule']}), {storage.get('mip_level_bytes', 0) / 2**10:.1f} KiB, "
+            f"+{storage.get('mip_level_share', 0.0):.1%} on their textures")
 
 
 def format_lm(histograms: dict) -> str:

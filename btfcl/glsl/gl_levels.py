@@ -1,13 +1,15 @@
 """Mip levels for moderngl textures: moderngl 5 allocates and writes level 0 only, so the
 levels of a model's textures (:mod:`btfcl.output.levels`) are uploaded with the OpenGL 3.3
-calls themselves, loaded through the context's own function loader."""
+calls themselves, loaded through the context's own function loader (glcontext's
+``load_opengl_function``, held by moderngl 5.13 as ``ctx.mglo._context``)."""
 
 from __future__ import annotations
 
 import ctypes
-from functools import cache
 
 import numpy as np
+
+from btfcl.core.errors import BtfclError
 
 GL_TEXTURE_2D, GL_TEXTURE_2D_ARRAY = 0x0DE1, 0x8C1A
 GL_TEXTURE_MAX_LEVEL, GL_TEXTURE_MIN_FILTER = 0x813D, 0x2801
@@ -36,7 +38,6 @@ SIGNATURES = {
 }
 
 
-@cache
 def _functions(loader) -> dict:
     """The GL functions of SIGNATURES, from ``loader`` (glcontext's load_opengl_function)."""
     return {name: ctypes.CFUNCTYPE(None, *arguments)(loader(name))
@@ -47,7 +48,11 @@ def write_levels(ctx, texture, levels: list[np.ndarray]) -> None:
     """Upload ``levels`` (level 1, 2, ...; each (layers, rows, cols, channels) for a texture
     array, (1, rows, cols, channels) for a 2D texture) as the mip levels of the moderngl
     ``texture`` (level 0 already written), and sample it by nearest level."""
-    gl = _functions(ctx.mglo._context.load_opengl_function)
+    loader = getattr(getattr(ctx.mglo, "_context", None), "load_opengl_function", None)
+    if loader is None:
+        raise BtfclError("this moderngl context has no OpenGL function loader to upload mip "
+                         "levels with; install moderngl 5.13 or later")
+    gl = _functions(loader)
     array = hasattr(texture, "layers")
     target = GL_TEXTURE_2D_ARRAY if array else GL_TEXTURE_2D
     binding = GL_TEXTURE_BINDING_2D_ARRAY if array else GL_TEXTURE_BINDING_2D

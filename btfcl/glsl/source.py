@@ -232,13 +232,10 @@ def _shading(manifest: dict, p: str, filtering: str, anisotropy: int) -> tuple[s
              "    // of a whole number takes that many taps)\n"
              "    int taps = int(clamp(ceil(footprint.z / max(footprint.w, 1.0) - 1e-3), 1.0,\n"
              f"                         {float(anisotropy):.1f}));\n"
-             "    float lod = log2(max(footprint.z / float(taps), footprint.w));\n"
-             f"    float level = clamp(lod, 0.0, float({p}levels));\n" + level)
-    # "mipmap" takes one texel while a tap's square is under a texel (a footprint within
-    # 0.1% of one counts as one), "trilinear" four while the whole footprint is
-    magnified, condition = ((nearest, "lod < -1e-3") if filtering == "mipmap"
-                            else (bilinear, "footprint.z < 1.0"))
-    return setup, (f"if ({condition}) {{\n{textwrap.indent(magnified, '    ')}\n"
+             "    float level = clamp(log2(max(footprint.z / float(taps), footprint.w)), 0.0,\n"
+             f"                        float({p}levels));\n" + level)
+    magnified = nearest if filtering == "mipmap" else bilinear
+    return setup, (f"if (footprint.z < 1.0) {{\n{textwrap.indent(magnified, '    ')}\n"
                    f"}} else {{\n{textwrap.indent(taps, '    ')}\n}}")
 
 
@@ -258,10 +255,10 @@ def mesh_fragment_source(manifest: dict, target: str = "330", max_lights: int = 
     filters average up to ``anisotropy`` taps along the pixel's footprint (btf_footprint),
     each covering a square of the footprint's shorter side, at the mip level of that square
     (uniform ``levels``: the manifest's ``mip_levels``): "mipmap" takes the nearest texel of
-    the nearest level per tap (one model call a tap), and one texel of level 0 where a
-    tap's square is under a texel; "trilinear" blends the two levels around each tap's
-    (two calls a tap), and the four texels around the sample where the whole footprint is
-    under a texel. Writes
+    the nearest level per tap (one model call a tap), "trilinear" blends the two levels
+    around each tap's (two calls a tap); where the whole footprint is under a texel,
+    "mipmap" takes the nearest texel of level 0 and "trilinear" blends the four around the
+    sample. Writes
     linear RGB, or with ``srgb`` the sRGB encoding of it clamped to [0, 1] (for a
     display)."""
     _check_target(target)

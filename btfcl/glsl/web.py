@@ -61,6 +61,8 @@ def _material(name: str, output: Path, folder: Path, max_lights: int, filtering:
     """Write one material's files into ``folder / name`` and return its index entry."""
     manifest = read_manifest(output)
     textures = read_textures(output, manifest)
+    if filtering == "auto":
+        filtering = "trilinear" if mip_levels(manifest) else "magnified"
     (folder / name).mkdir()
     entry_samplers = []
     for sampler in samplers(manifest):
@@ -92,12 +94,13 @@ def _material(name: str, output: Path, folder: Path, max_lights: int, filtering:
 
 
 def export_web(outputs: dict[str, Path], folder: str | Path, max_lights: int = 8,
-               filtering: str = "trilinear") -> dict:
+               filtering: str = "auto") -> dict:
     """Write the model outputs ``outputs`` (material name -> output folder) as a web export
     in ``folder``, atomically (an existing export there is replaced), and return its index.
     Material names are letters, digits, ".", "_" and "-" (they become folder names and URL
     paths), not starting with "." or "-"; the mesh shaders take up to ``max_lights``
-    lights and filter with ``filtering`` (:func:`btfcl.glsl.source.mesh_fragment_source`)."""
+    lights and filter with ``filtering`` (:func:`btfcl.glsl.source.mesh_fragment_source`;
+    "auto": "trilinear" for a material with mip levels, "magnified" for one without)."""
     if not outputs:
         raise BtfclError("nothing to export: give at least one model output")
     for name in outputs:

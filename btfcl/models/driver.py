@@ -5,6 +5,7 @@ its manifest. A model supplies what differs as a :class:`btfcl.models.fitter.Mod
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -90,6 +91,10 @@ def main_pass(spec: ModelSpec, fitter: ModelFitter, description: str = "") -> Er
     return errors
 
 
+class LevelOverflow(BtfclError):
+    """A mip level whose values do not fit the half-float textures chosen for level 0."""
+
+
 def repacked(texture: TextureSet, level: int, layout: SlotLayout) -> list[np.ndarray]:
     """The slots of ``texture`` (a level's fit, in the level's own atlas) placed in the
     atlas of level ``level`` of ``layout`` (level 0's), as the GL texture's level holds
@@ -121,20 +126,24 @@ def add_levels(spec: ModelSpec, fitter: ModelFitter, textures: dict[str, Texture
                 arrays = [halve(a) for a in arrays]
                 textures[name].levels.append([stored(a, textures[name].precision)
                                               for a in arrays])
-        return [{"level": k, "height": height >> k, "width": width >> k, "rule": "filtered"}
-                for k in range(1, count + 1)]
+        summaries = [{"level": k, "height": height >> k, "width": width >> k,
+                      "rule": "filtered"} for k in range(1, count + 1)]
+        for summary in summaries:
+            run.log(f"mip level {summary['level']}: {summary['width']} x "
+                    f"{summary['height']} texels, filtered")
+        return summaries
     summaries, source = [], run.btf
     for k in range(1, count + 1):
         source = area_filtered(source, (height >> k, width >> k), {"mip_level": k},
                                LEVEL_MEMORY_BYTES)
         # levels run in this process: their data exist only here, filtered from level 0
-        level_run = FitRun(spec.name, source, source.default_tile_shape(fitter.tile_bytes),
-                           run.device, run.progress, run.log)
+        level_run = FitRun(spec.name, source, run.tile_shape, run.device, run.progress,
+                           run.log)
         level = fitter.level_fitter(level_run)
         errors = main_pass(spec, level, f"{spec.name.upper()} mip level {k}/{count}")
         if precision == "half" and level.largest() >= HALF_MAX:
-            raise BtfclError(f"mip level {k} of the {spec.name} fit holds values beyond half "
-                             f"precision's {HALF_MAX}; fit with --precision float")
+            raise LevelOverflow(f"mip level {k} of the {spec.name} fit holds values beyond "
+                                f"half precision's {HALF_MAX}; choose float textures")
         fitted = level.textures(precision)
         for name in per_texel:
             textures[name].levels.append(repacked(fitted[name], k, textures[name].layout))
@@ -193,7 +202,18 @@ def fit_model(model: str, btf: Btf, precision: str = "auto",
            "tile_shape": list(run.tile_shape)}
     textures = fitter.textures(chosen)
     if mipmaps:
-        fit["mip_levels"] = add_levels(spec, fitter, textures, chosen)
+        start = time.perf_counter()
+        try:
+            fit["mip_levels"] = add_levels(spec, fitter, textures, chosen)
+        except LevelOverflow as overflow:
+            if precision != "auto":
+                raise
+            run.log(f"{overflow}: all textures stored as float")
+            chosen = "float"
+            fit.update(errors.report(chosen))
+            textures = fitter.textures(chosen)
+            fit["mip_levels"] = add_levels(spec, fitter, textures, chosen)
+        fit["seconds"]["mip_levels"] = round(time.perf_counter() - start, 3)
     output = model_output(btf, spec.name, parameters, textures,
                           spec.storage(parameters, btf.shape), fit)
     if mipmaps:

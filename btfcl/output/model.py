@@ -19,9 +19,9 @@ import numpy as np
 from btfcl import __version__
 from btfcl.core.atomic import Accepts, atomic_output, read_json_object, register_folder_kind
 from btfcl.core.directions import DirectionSet
-from btfcl.core.errors import FormatError
+from btfcl.core.errors import BtfclError, FormatError
 from btfcl.core.precision import DTYPES
-from btfcl.output.levels import level_layout
+from btfcl.output.levels import check_levels, level_layout
 from btfcl.output.textures import (
     SlotLayout,
     TableLayout,
@@ -109,11 +109,13 @@ def direction_textures(name: str, directions: DirectionSet) -> dict[str, Texture
 
 
 def storage_summary(textures: dict[str, TextureSet], texels: int) -> dict:
-    """Bytes actually stored (GPU texture memory), in total and per texel."""
+    """Bytes actually stored (GPU texture memory), in total and per texel, and those of the
+    mip levels, also as a share of their textures' level 0."""
     total = sum(t.nbytes for t in textures.values())
     levels = sum(t.level_bytes for t in textures.values())
+    levelled = sum(t.nbytes - t.level_bytes for t in textures.values() if t.levels)
     return {"stored_bytes": total, "stored_bytes_per_texel": total / texels,
-            "mip_level_bytes": levels,
+            "mip_level_bytes": levels, "mip_level_share": levels / levelled if levels else 0.0,
             "textures": {name: t.nbytes for name, t in textures.items()}}
 
 
@@ -125,7 +127,7 @@ def _listed_files(manifest: dict) -> set[str] | None:
         return None
     names = [MANIFEST, *maps.values()]
     for entry in textures.values():
-        if not isinstance(entry, dict):
+        if not isinstance(entry, dict) or not isinstance(entry.get("levels", []), list):
             return None
         files = [entry.get("files"), *entry.get("levels", [])]
         if not all(isinstance(level, list) and all(isinstance(f, list) for f in level)
@@ -216,6 +218,11 @@ def read_textures(path: str | Path, manifest: dict) -> dict[str, TextureSet]:
     """Load every texture a manifest lists, checking shapes against the layouts."""
     path = Path(path)
     textures = {}
+    try:
+        count = mip_levels(manifest)
+        check_levels(count, int(manifest["height"]), int(manifest["width"]))
+    except (BtfclError, TypeError, ValueError) as error:
+        raise FormatError(f"{path / MANIFEST}: {error}") from None
     for name, entry in manifest["textures"].items():
         where = f"{path / MANIFEST}: texture {name!r}"
         try:
@@ -228,11 +235,11 @@ def read_textures(path: str | Path, manifest: dict) -> dict[str, TextureSet]:
         if len(files) != layout.arrays:
             raise FormatError(f"{where}: {len(files)} arrays listed, layout has {layout.arrays}")
         level_files = entry.get("levels", [])
-        if level_files and len(level_files) != mip_levels(manifest):
-            raise FormatError(f"{where}: {len(level_files)} mip levels listed, the manifest "
-                              f"has {mip_levels(manifest)}")
-        if level_files and not isinstance(layout, SlotLayout):
-            raise FormatError(f"{where}: only per-texel (slot) textures have mip levels")
+        expected = count if _per_texel(name, layout, manifest) else 0
+        if not isinstance(level_files, list) or len(level_files) != expected:
+            raise FormatError(f"{where}: {expected} mip levels expected (the manifest's "
+                              f"mip_levels for a per-texel texture, none otherwise), "
+                              f"listed: {level_files!r:.60}")
         levels = []
         for level, listed in enumerate([files, *level_files]):
             if len(listed) != layout.arrays:
@@ -253,7 +260,18 @@ def read_textures(path: str | Path, manifest: dict) -> dict[str, TextureSet]:
 
 def mip_levels(manifest: dict) -> int:
     """The mip levels below level 0 an output has (0: none)."""
-    return int(manifest.get("mip_levels", 0))
+    levels = manifest.get("mip_levels", 0)
+    if not isinstance(levels, int) or isinstance(levels, bool) or levels < 0:
+        raise FormatError(f"manifest: mip_levels must be a whole number >= 0, not {levels!r}")
+    return levels
+
+
+def _per_texel(name: str, layout: SlotLayout | TableLayout, manifest: dict) -> bool:
+    """Whether texture ``name`` holds per-texel slots (the textures with mip levels), not a
+    table or a direction lookup."""
+    lookups = {n for d in ("views", "lights") for n in direction_texture_names(d)}
+    return isinstance(layout, SlotLayout) and name not in lookups and \
+        (layout.height, layout.width) == (int(manifest["height"]), int(manifest["width"]))
 
 
 def at_level(manifest: dict, textures: dict[str, TextureSet],

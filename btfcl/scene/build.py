@@ -37,6 +37,7 @@ from btfcl.glsl.shader_cost import shader_cost
 from btfcl.io import save_btf
 from btfcl.models import fit_model, get_spec, open_btf_or_model
 from btfcl.models.registry import model_digest
+from btfcl.output.levels import level_count
 from btfcl.output.model import (
     ModelOutput,
     direction_texture_names,
@@ -98,8 +99,13 @@ class MaterialPlan:
     def fit_key(self) -> str:
         return digest_of({"data": self.data_digest, "scene": self.scene_part,
                           "model": self.model, "options": self.options,
-                          **({"mipmaps": True} if self.mipmaps else {}),
+                          **({"mipmaps": True} if self.levelled else {}),
                           "software": software_digest(), "model_files": model_digest(self.model)})
+
+    @property
+    def levelled(self) -> bool:
+        """Whether the fit has mip levels: asked for, at a resolution that has some."""
+        return self.mipmaps and level_count(*self.resolution) > 0
 
     @property
     def samples(self) -> tuple[int, int]:
@@ -277,7 +283,7 @@ class SceneBuild:
             save_btf(data, store)
         fit_on_cluster(plan.model, data, store, self.cache.path("fits", plan.fit_key),
                        self.cluster, finish=runtime_only, device=self.device, log=self.log,
-                       progress=self.progress, mipmaps=plan.mipmaps, **plan.options)
+                       progress=self.progress, mipmaps=plan.levelled, **plan.options)
 
     def _shader_operations(self, manifest: dict) -> int:
         key = f"{manifest['model']} {json.dumps(manifest['parameters'], sort_keys=True)}"
@@ -368,7 +374,7 @@ class SceneBuild:
             data = self._loaded(plan)
             fit_start = time.perf_counter()
             if self.cluster is None:
-                write_model(self._fit(data, plan.model, plan.options, mipmaps=plan.mipmaps),
+                write_model(self._fit(data, plan.model, plan.options, mipmaps=plan.levelled),
                             self.cache.path("fits", plan.fit_key))
             else:
                 self._fit_on_cluster(plan, data)
@@ -420,15 +426,20 @@ class SceneBuild:
 
     def _over_budget(self, entries: dict) -> list[str]:
         """Budgets the fitted textures exceed (auto predicts bytes from its trial fits, whose
-        texture precision may differ from the full fit's)."""
+        texture precision may differ from the full fit's). Budgets count level 0: the mip
+        levels come on top."""
         lines = []
         automatic = [p.material for p in self.plans if p.material.model == "auto"]
+
+        def level_zero(name: str) -> int:
+            return entries[name]["stored_bytes"] - entries[name]["mip_level_bytes"]
+
         for m in automatic:
-            stored = entries[m.name]["stored_bytes"]
+            stored = level_zero(m.name)
             if m.budget_mib is not None and stored > m.budget_mib * 2**20:
                 lines.append(f"{m.name}: {stored / 2**20:.3g} MiB of textures, over its budget "
                              f"of {m.budget_mib:g} MiB")
-        total = sum(entries[m.name]["stored_bytes"] for m in automatic)
+        total = sum(level_zero(m.name) for m in automatic)
         if self.scene.budget_mib is not None and total > self.scene.budget_mib * 2**20:
             lines.append(f"the auto materials take {total / 2**20:.3g} MiB, over the scene's "
                          f"budget of {self.scene.budget_mib:g} MiB")
@@ -446,6 +457,7 @@ class SceneBuild:
                 "colour": plan.material.colour, "samples": [used, full],
                 "eps_avg": fit["eps_avg"], "eps_min": fit["eps_min"],
                 "eps_max": fit["eps_max"], "stored_bytes": storage["stored_bytes"],
+                "mip_level_bytes": storage.get("mip_level_bytes", 0),
                 "fit_seconds": round(sum(fit["seconds"].values()), 3),
                 "trials": [t.to_dict() for t in plan.trials], "left_out": plan.left_out}
 
