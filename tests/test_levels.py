@@ -228,3 +228,25 @@ def test_levels_beyond_half_precision_turn_an_auto_fit_to_float(fitted, monkeypa
     assert len(output.textures["eigen"].levels) == 2
     with pytest.raises(BtfclError, match="beyond half precision"):
         fit_model("pca", data, components=2, mipmaps=True, precision="half")
+
+
+@pytest.mark.parametrize("resolution", [(6, 4), (3, 2), (5, 3), (12, 8)])
+def test_area_filtering_by_blocks_and_by_weights_match_float64(rng, resolution, monkeypatch):
+    """Whole-number factors take block means, others the weight matrices; both as the
+    float64 einsum with area_weights, read in small blocks (tolerance: float32 rounding of
+    values ~1)."""
+    from conftest import random_directions
+
+    import btfcl.core.resample as resample
+    from btfcl import Btf
+    from btfcl.core.resample import AreaFiltered, area_weights
+
+    data = rng.random((3, 4, 12, 8, 3)).astype(np.float32)
+    btf = Btf.from_array(data, random_directions(rng, 3), random_directions(rng, 4))
+    height, width = resolution
+    monkeypatch.setattr(resample, "READ_BYTES", 4096)          # a row or two at a time
+    expected = np.einsum("ih,vlhwc,jw->vlijc", area_weights(12, height),
+                         data.astype(np.float64), area_weights(8, width))
+    got = AreaFiltered(btf, resolution).read(slice(0, height), slice(0, width))
+    assert got.dtype == np.float32
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-6)

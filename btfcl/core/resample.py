@@ -50,6 +50,10 @@ class AreaFiltered:
 
     def read(self, rows: slice, cols: slice) -> np.ndarray:
         """float32 (V', L', rows, cols, 3): texels (rows, cols) at the target resolution."""
+        factors = (self.btf.height // self._shape[2], self.btf.width // self._shape[3])
+        if factors[0] * self._shape[2] == self.btf.height and \
+                factors[1] * self._shape[3] == self.btf.width:
+            return self._block_means(rows, cols, *factors)
         wr, wc = self.row_weights[rows], self.col_weights[cols]
         used_rows, used_cols = np.flatnonzero(wr.any(axis=0)), np.flatnonzero(wc.any(axis=0))
         first_row, last_row = int(used_rows[0]), int(used_rows[-1]) + 1
@@ -72,6 +76,23 @@ class AreaFiltered:
                 out += np.einsum("ih,vlhwc,jw->vlijc", wr[:, r0:r1], part.astype(np.float64),
                                  wc[:, c0:c1], optimize=True)
         return out.astype(np.float32, copy=False)
+
+
+    def _block_means(self, rows: slice, cols: slice, fy: int, fx: int) -> np.ndarray:
+        """:meth:`read` where every target texel is the mean of fy x fx source texels: block
+        means, a few target rows at a time (at most READ_BYTES of source each)."""
+        nv, nl = self._shape[:2]
+        width = cols.stop - cols.start
+        per_row = self.btf.shape[0] * self.btf.shape[1] * 3 * 4 * fy * fx * width
+        step = max(1, READ_BYTES // per_row)
+        out = np.empty((nv, nl, rows.stop - rows.start, width, 3), np.float32)
+        for r0 in range(rows.start, rows.stop, step):
+            r1 = min(r0 + step, rows.stop)
+            part = self.part(slice(r0 * fy, r1 * fy), slice(cols.start * fx, cols.stop * fx))
+            blocks = part.reshape(nv, nl, r1 - r0, fy, width, fx, 3)
+            out[:, :, r0 - rows.start:r1 - rows.start] = blocks.mean(axis=(3, 5),
+                                                                     dtype=np.float64)
+        return out
 
 
 def area_filtered(btf: Btf, resolution: tuple[int, int], provenance: dict,
