@@ -87,13 +87,17 @@ class Checkpoint(TileExecutor):
             kept = folder / f"{rows.start}-{cols.start}.pickle"
             if kept.exists():
                 self.restored += 1
-                yield rows, cols, pickle.loads(kept.read_bytes())
+                with kept.open("rb") as file:
+                    result = pickle.load(file)
+                yield rows, cols, result
             else:
                 remaining.append((rows, cols))
         for rows, cols, result in self.inner.map(run, work, description, remaining):
             kept = folder / f"{rows.start}-{cols.start}.pickle"
             partial = kept.with_name(f".{kept.name}.{uuid.uuid4().hex[:8]}")
-            partial.write_bytes(pickle.dumps(result, protocol=pickle.HIGHEST_PROTOCOL))
+            # streamed to the file: no copy of a large result in memory first
+            with partial.open("wb") as file:
+                pickle.dump(result, file, protocol=pickle.HIGHEST_PROTOCOL)
             os.replace(partial, kept)
             self.computed += 1
             yield rows, cols, result
