@@ -9,6 +9,7 @@ import pytest
 from btfcl.core.atomic import atomic_output
 from btfcl.core.errors import FormatError
 from btfcl.io import convert, describe_format, open_btf, save_btf
+from btfcl.io.chunk_reader import chunk_reader
 from btfcl.io.npz import read_npz
 from btfcl.io.store import read_store
 from tests.conftest import random_btf
@@ -44,6 +45,32 @@ def test_store_reads_tiles_lazily_and_aligned(rng, tmp_path):
     assert rows % 32 == 0 or rows == 70
     np.testing.assert_array_equal(store.read(slice(33, 69), slice(1, 44)),
                                   btf.to_array()[:, :, 33:69, 1:44])
+
+
+def test_chunk_files_read_as_zarr_reads_them(rng, tmp_path):
+    """A local store's tiles come from its chunk files (btfcl.io.chunk_reader): equal to
+    zarr's own reads of any rectangle, edge chunks included; a missing chunk reads as NaN,
+    which the store names as missing; another codec reads through zarr."""
+    import zarr
+
+    btf = random_btf(rng, 3, 4, 70, 45)
+    save_btf(btf, tmp_path / "s.zarr")
+    store = read_store(tmp_path / "s.zarr")
+    assert store.source.reader is not None
+    array = zarr.open_group(str(tmp_path / "s.zarr"), mode="r")["data"]
+    for _ in range(5):
+        r0, c0 = rng.integers(0, 69), rng.integers(0, 44)
+        rows = slice(int(r0), int(rng.integers(r0 + 1, 71)))
+        cols = slice(int(c0), int(rng.integers(c0 + 1, 46)))
+        np.testing.assert_array_equal(store.source.reader.read(rows, cols),
+                                      array[:, :, rows, cols])
+    (tmp_path / "s.zarr" / "data" / "c" / "2" / "0" / "1" / "0" / "0").unlink()
+    with pytest.raises(FormatError, match="rows 32..63, cols 0..31 hold NaN: chunks are missing"):
+        read_store(tmp_path / "s.zarr").read(slice(32, 64), slice(0, 32))
+    other = zarr.create_array(str(tmp_path / "z.zarr"), shape=(3, 4, 9, 7, 3),
+                              chunks=(1, 4, 4, 4, 3), dtype="f4",
+                              compressors=zarr.codecs.ZstdCodec())
+    assert chunk_reader(other) is None
 
 
 def test_convert_between_all_writers(rng, tmp_path):

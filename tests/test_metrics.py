@@ -87,3 +87,12 @@ def test_incompatible_and_non_finite_inputs(rng):
     with pytest.raises(NonFiniteError, match=r"candidate has 2 NaN or infinite values .*"
                                              r"texel \(row 3, col 4\), view 1, light 2"):
         evaluate(bad, a, tile_shape=(5, 6))
+
+
+def test_largest_magnitude_reads_the_extremes(rng):
+    from btfcl.core.precision import largest_magnitude
+
+    a, b = rng.normal(size=(5, 7)), rng.normal(size=3) * 10
+    assert largest_magnitude(a, b) == np.abs(np.concatenate([a.ravel(), b])).max()
+    assert largest_magnitude(-np.ones(2) * 3, np.zeros(0)) == 3.0
+    assert largest_magnitude() == 0.0

@@ -73,6 +73,9 @@ def _tile_shape(text: str | None) -> tuple[int, int] | None:
 def main(ctx: click.Context, device: str | None, quiet: bool) -> None:
     """Measured-material (BTF) tools on OpenCL: synthesize, inspect, convert and evaluate BTFs,
     and fit the LAF, SLAF, RF, PCA and LPCA models for the GLSL runtime."""
+    from btfcl.core.memory import reuse_freed_memory
+
+    reuse_freed_memory()       # the command streams tiles: reuse their pages
     ctx.ensure_object(dict)
     ctx.obj.update(device=device, quiet=quiet)
 

@@ -5,8 +5,6 @@ scheduler's address; every worker opens its OpenCL device once, when it joins
 
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import logging
 import os
 import re
@@ -15,6 +13,7 @@ from contextlib import contextmanager
 
 from btfcl.compute.device import DEVICE_ENV, get_device
 from btfcl.core.errors import BtfclError
+from btfcl.core.memory import reuse_freed_memory
 
 INSTALL_HINT = "--cluster needs Dask: pip install 'btfcl[cluster]'"
 try:
@@ -24,24 +23,6 @@ except ModuleNotFoundError:       # the optional "cluster" extra
 
 CONNECT_SECONDS = 30          # to reach a scheduler, or to start a local cluster
 _LOCAL = re.compile(r"^local(?::(\d+))?$")
-M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3      # glibc's mallopt parameters
-MMAP_ABOVE_BYTES = 32 * 2**20     # glibc's largest dynamic mmap threshold ...
-TRIM_ABOVE_BYTES = 64 * 2**20     # ... and trim threshold
-
-
-def malloc_as_one_process() -> None:
-    """Give glibc's allocator in this worker the thresholds it reaches by itself in one
-    process. Dask starts workers with ``MALLOC_TRIM_THRESHOLD_=65536``, which fixes the mmap
-    threshold at 128 KiB and hands freed memory back at once: every decompressed store chunk
-    (about 1 MiB) was then fresh pages the kernel had to clear, and a worker read tiles 1.7
-    times slower, with 40 times the page faults, than one process. Nothing happens where the
-    C library is not glibc."""
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        libc.mallopt(M_MMAP_THRESHOLD, MMAP_ABOVE_BYTES)
-        libc.mallopt(M_TRIM_THRESHOLD, TRIM_ABOVE_BYTES)
-    except (OSError, AttributeError):
-        pass
 
 
 class ClusterError(BtfclError):
@@ -52,7 +33,10 @@ class OpenClDevice(distributed.WorkerPlugin):
     """A worker plugin: the worker opens the OpenCL device ``spec`` names (as ``--device``
     does; None: the worker's own ``BTFCL_DEVICE`` or PoCL's CPU device) when it starts, so a
     worker without a usable device fails at once, naming itself, instead of at its first
-    task; it also sets the worker's allocator as in one process (:func:`malloc_as_one_process`)."""
+    task; it also has the worker reuse freed memory (:func:`btfcl.core.memory.reuse_freed_memory`:
+    Dask starts workers with ``MALLOC_TRIM_THRESHOLD_=65536``, which handed every freed
+    store chunk back to the kernel, and a worker read tiles 1.7 times slower than one
+    process)."""
 
     idempotent = True
 
@@ -60,7 +44,7 @@ class OpenClDevice(distributed.WorkerPlugin):
         self.spec = spec
 
     def setup(self, worker) -> None:
-        malloc_as_one_process()
+        reuse_freed_memory()
         if self.spec is not None:
             os.environ[DEVICE_ENV] = self.spec
         try:

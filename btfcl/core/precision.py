@@ -22,6 +22,13 @@ def check_precision(precision: str) -> None:
         raise BtfclError(f"precision must be auto, half or float, got {precision!r}")
 
 
+def largest_magnitude(*arrays: np.ndarray) -> float:
+    """The largest absolute value in ``arrays``, from their extremes: no temporary array as
+    large as theirs (empty arrays count 0)."""
+    return max((max(abs(float(a.max())), abs(float(a.min()))) for a in arrays if a.size),
+               default=0.0)
+
+
 def stored(values: np.ndarray, precision: str) -> np.ndarray:
     """``values`` as stored in a texture of ``precision``; half floats saturate at
     +-HALF_MAX instead of overflowing to infinity."""

@@ -21,6 +21,7 @@ from btfcl.core.btf import ArraySource, Btf
 from btfcl.core.directions import DirectionSet
 from btfcl.core.errors import BtfclError, FormatError
 from btfcl.core.precision import data_values
+from btfcl.io.chunk_reader import chunk_reader
 
 STORE_FORMAT = "btfcl-store"
 STORE_VERSION = 1
@@ -61,10 +62,20 @@ class StoreSource(ArraySource):
     def __init__(self, array, chunks: tuple[int, int], path: Path | str):
         super().__init__(array, chunks)
         self.path = path
+        self.reader = chunk_reader(array)      # local stores: chunk files read directly
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["reader"] = None                 # a thread pool: rebuilt where unpickled
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.reader = chunk_reader(self.array)
 
     def read(self, rows: slice, cols: slice) -> np.ndarray:
         try:
-            tile = super().read(rows, cols)
+            tile = self.reader.read(rows, cols) if self.reader else super().read(rows, cols)
         except Exception as error:  # codecs raise RuntimeError, ValueError, ...
             raise FormatError(f"{self.path}: cannot read texels rows {rows.start}.."
                               f"{rows.stop - 1}, cols {cols.start}..{cols.stop - 1} "

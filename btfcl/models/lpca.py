@@ -36,7 +36,7 @@ from btfcl.compute.gemm import Gemm, Operand
 from btfcl.core.btf import Tile
 from btfcl.core.errors import BtfclError
 from btfcl.core.metrics import error_sums
-from btfcl.core.precision import KINDS, as_stored, stored
+from btfcl.core.precision import KINDS, as_stored, largest_magnitude, stored
 from btfcl.models.decoder import FittedModel
 from btfcl.models.fitter import FitRun, ModelFitter, TilePart, TileWork, Timer
 from btfcl.models.spec import LIGHTS, SIZE, VIEWS, GlslSide, ModelSpec, Option, Texture, parameter
@@ -428,8 +428,7 @@ class LpcaFitter(ModelFitter):
                                         padded[:, 4 * q:4 * q + 4].reshape(h, w, 4))
 
     def largest(self) -> float:
-        return max(float(np.abs(self.means).max()), float(np.abs(self.bases).max()),
-                   max(float(np.abs(a).max()) for a in self.weights))
+        return largest_magnitude(self.means, self.bases, *self.weights)
 
     def textures(self, precision: str) -> dict[str, TextureSet]:
         nv, nl = self.run.btf.shape[:2]

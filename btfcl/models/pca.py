@@ -26,7 +26,7 @@ from btfcl.compute.device import Device
 from btfcl.compute.gemm import Gemm
 from btfcl.core.btf import Tile
 from btfcl.core.errors import BtfclError
-from btfcl.core.precision import KINDS, stored
+from btfcl.core.precision import KINDS, largest_magnitude, stored
 from btfcl.models.decoder import FittedModel
 from btfcl.models.fitter import (
     FitRun,
@@ -191,7 +191,7 @@ class PcaFitter(ModelFitter):
                 self.slots.put(self.eigen, v * self.stride + 1 + c, rows, cols, values[v, c])
 
     def largest(self) -> float:
-        return max(float(np.abs(a).max()) for a in self.eigen)
+        return largest_magnitude(*self.eigen)
 
     def textures(self, precision: str) -> dict[str, TextureSet]:
         nv, nl = self.run.btf.shape[:2]

@@ -1,0 +1,28 @@
+"""Keeping freed memory for reuse in a process that streams large tiles (the ``btfcl``
+command, a cluster worker). glibc's allocator serves every allocation above 32 MiB (a texel
+tile, a decoded block) with fresh pages from the kernel and hands them back when freed; on
+a virtual machine whose freed pages go back to the host, touching fresh pages ran at
+0.06-0.2 GiB/s here against 3-7 GiB/s for reused ones, so reading a store tile took ten
+times its decoding. :func:`reuse_freed_memory` makes glibc take large blocks from its heap
+too and keep up to ``KEEP_BYTES`` of freed memory, so the next tile reuses the last one's
+pages. It changes the allocator of the whole process, so the library never calls it on
+import; nothing happens where the C library is not glibc."""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+
+M_TRIM_THRESHOLD, M_MMAP_MAX = -1, -4      # glibc's mallopt parameters
+KEEP_BYTES = 2**30                         # freed memory kept at the top of the heap
+
+
+def reuse_freed_memory() -> None:
+    """Serve large allocations from the heap (no mmap) and keep freed memory up to
+    ``KEEP_BYTES`` for reuse."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        libc.mallopt(M_MMAP_MAX, 0)
+        libc.mallopt(M_TRIM_THRESHOLD, KEEP_BYTES)
+    except (OSError, AttributeError):
+        pass

@@ -1,0 +1,96 @@
+"""Reading a local store's tiles straight from its chunk files: zarr 3's asynchronous reads
+cost about a millisecond per chunk here, thirty times Blosc's own decoding of one, and a
+texel tile is hundreds of chunks (one per view and chunk of texels). :class:`ChunkReader`
+opens the chunk files of a tile, decodes them with Blosc in a thread pool (the codec
+releases the GIL) and copies each into its place. Only the layout btfcl writes takes this
+path: a local zarr v3 array with a regular chunk grid, default "/" chunk keys, and the
+codecs bytes (little endian) then Blosc; :func:`chunk_reader` returns None otherwise and
+the store reads through zarr."""
+
+from __future__ import annotations
+
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+from numcodecs import Blosc
+
+READ_THREADS = os.cpu_count() or 1
+
+
+class ChunkReader:
+    """Tiles of a local zarr v3 array of shape (V, L, H, W, 3) from its chunk files under
+    ``folder``, chunked (1, L, rows, cols, 3); missing chunks read as NaN (the store's fill
+    value)."""
+
+    def __init__(self, folder: Path, shape: tuple[int, ...], chunk_shape: tuple[int, ...]):
+        self.folder, self.shape, self.chunk_shape = folder, shape, chunk_shape
+        self.codec = Blosc()         # decoding reads the compressor and shuffle from the data
+        self.pool = ThreadPoolExecutor(max_workers=READ_THREADS)
+        self._local = threading.local()
+
+    def _chunk(self, out: np.ndarray, view: int, row: int, col: int, rows: slice,
+               cols: slice) -> None:
+        """Decode chunk (view, row, col) and copy its part inside (rows, cols) into ``out``
+        (V, L, h, w, 3), whose first texel is (rows.start, cols.start)."""
+        _, nl, cr, cc, _ = self.chunk_shape
+        r0, c0 = row * cr, col * cc
+        r1, c1 = min(r0 + cr, self.shape[2]), min(c0 + cc, self.shape[3])
+        lo_r, hi_r = max(r0, rows.start), min(r1, rows.stop)
+        lo_c, hi_c = max(c0, cols.start), min(c1, cols.stop)
+        target = out[view, :, lo_r - rows.start:hi_r - rows.start,
+                     lo_c - cols.start:hi_c - cols.start]
+        path = self.folder / "c" / str(view) / "0" / str(row) / str(col) / "0"
+        try:
+            encoded = path.read_bytes()
+        except FileNotFoundError:
+            target[...] = np.nan
+            return
+        # a chunk is stored whole, edge chunks included (zarr pads them to the chunk shape);
+        # each thread decodes into a buffer of its own, reused: fresh pages cost more than
+        # the decoding on some machines
+        buffer = getattr(self._local, "buffer", None)
+        if buffer is None:
+            buffer = self._local.buffer = np.empty((nl, cr, cc, 3), "<f4")
+        self.codec.decode(encoded, out=buffer)
+        target[...] = buffer[:, lo_r - r0:hi_r - r0, lo_c - c0:hi_c - c0]
+
+    def read(self, rows: slice, cols: slice) -> np.ndarray:
+        """float32 (V, L, rows, cols, 3)."""
+        nv, nl = self.shape[:2]
+        cr, cc = self.chunk_shape[2:4]
+        out = np.empty((nv, nl, rows.stop - rows.start, cols.stop - cols.start, 3),
+                       np.float32)
+        jobs = [self.pool.submit(self._chunk, out, v, i, j, rows, cols)
+                for v in range(nv)
+                for i in range(rows.start // cr, (rows.stop - 1) // cr + 1)
+                for j in range(cols.start // cc, (cols.stop - 1) // cc + 1)]
+        for job in jobs:
+            job.result()
+        return out
+
+
+def chunk_reader(array) -> ChunkReader | None:
+    """A :class:`ChunkReader` for the zarr array ``array``, or None where its layout is not
+    the one btfcl writes to a local folder."""
+    from zarr.codecs import BloscCodec, BytesCodec
+    from zarr.storage import LocalStore
+
+    metadata = getattr(array, "metadata", None)
+    if not isinstance(array.store, LocalStore) or getattr(metadata, "zarr_format", 0) != 3:
+        return None
+    codecs = tuple(metadata.codecs)
+    grid = getattr(metadata.chunk_grid, "chunk_shape", None)
+    separator = getattr(metadata.chunk_key_encoding, "separator", None)
+    layout_ok = (len(codecs) == 2 and isinstance(codecs[0], BytesCodec)
+                 and str(getattr(codecs[0].endian, "value", codecs[0].endian)) == "little"
+                 and isinstance(codecs[1], BloscCodec) and grid is not None
+                 and type(metadata.chunk_key_encoding).__name__ == "DefaultChunkKeyEncoding"
+                 and separator == "/" and np.dtype(array.dtype) == np.dtype("<f4")
+                 and len(grid) == 5 and grid[0] == 1 and grid[1] == array.shape[1]
+                 and grid[4] == 3)
+    if not layout_ok:
+        return None
+    return ChunkReader(Path(array.store.root) / array.path, tuple(array.shape), tuple(grid))
