@@ -42,9 +42,10 @@ def test_masked_evaluation_matches_a_float64_reference(rng):
     norms = np.linalg.norm(candidate.to_array().astype(np.float64)
                            - reference.to_array().astype(np.float64), axis=-1)
     expected = np.where(valid, norms, 0).sum((0, 1)) / np.maximum(valid.sum((0, 1)), 1)
-    np.testing.assert_allclose(report.eps_map, expected, rtol=1e-12, atol=1e-15)
+    # float32 differences of the float32 data, float64 sums: float32 rounding
+    np.testing.assert_allclose(report.eps_map, expected, rtol=1e-6, atol=1e-12)
     rmse = np.sqrt(np.sum(np.where(valid, norms, 0) ** 2) / (3 * valid.sum()))
-    assert report.rmse == pytest.approx(rmse, rel=1e-12)
+    assert report.rmse == pytest.approx(rmse, rel=1e-6)
     assert report.samples == 3 * valid.sum() and report.ciede2000_mean is not None
     with pytest.raises(NonFiniteError, match="--mask-nonfinite"):
         evaluate(candidate, holey)

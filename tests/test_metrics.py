@@ -5,7 +5,7 @@ import pytest
 from btfcl import Btf
 from btfcl.core import metrics as metrics_module
 from btfcl.core.errors import ShapeError
-from btfcl.core.metrics import NonFiniteError, evaluate, luminance_quantile
+from btfcl.core.metrics import NonFiniteError, evaluate
 from tests.conftest import random_btf, random_directions
 
 
@@ -36,13 +36,14 @@ def test_against_direct_computation(rng):
     candidate = perturbed(reference, rng)
     report = evaluate(candidate, reference, tile_shape=(4, 5))
     expected = reference_errors(candidate.to_array(), reference.to_array())
-    np.testing.assert_allclose(report.eps_map, expected["eps"], rtol=1e-12)
-    assert report.eps_avg == pytest.approx(expected["eps"].mean(), rel=1e-12)
-    assert report.eps_min == pytest.approx(expected["eps"].min(), rel=1e-12)
-    assert report.eps_max == pytest.approx(expected["eps"].max(), rel=1e-12)
-    assert report.rmse == pytest.approx(expected["rmse"], rel=1e-10)
-    assert report.psnr_db == pytest.approx(expected["psnr"], rel=1e-10)
-    assert report.ciede2000_mean == pytest.approx(expected["de"], rel=1e-9)
+    # evaluate differences float32 data in float32 and sums in float64: float32 rounding
+    np.testing.assert_allclose(report.eps_map, expected["eps"], rtol=1e-6)
+    assert report.eps_avg == pytest.approx(expected["eps"].mean(), rel=1e-6)
+    assert report.eps_min == pytest.approx(expected["eps"].min(), rel=1e-6)
+    assert report.eps_max == pytest.approx(expected["eps"].max(), rel=1e-6)
+    assert report.rmse == pytest.approx(expected["rmse"], rel=1e-6)
+    assert report.psnr_db == pytest.approx(expected["psnr"], rel=1e-6)
+    assert report.ciede2000_mean == pytest.approx(expected["de"], rel=1e-6)
     assert report.samples == 4 * 5 * 11 * 13 * 3
 
 
@@ -65,12 +66,6 @@ def test_results_do_not_depend_on_the_tile_size(rng, monkeypatch, cap):
         assert other.ciede2000_mean == pytest.approx(reports[0].ciede2000_mean, rel=1e-12)
         assert other.ciede2000_samples == reports[0].ciede2000_samples
     assert (reports[0].ciede2000_samples < 3 * 4 * 17 * 10) == (cap == 500)
-
-
-def test_luminance_quantile(rng):
-    btf = random_btf(rng)
-    y = btf.to_array().astype(np.float64) @ np.array([0.2126, 0.7152, 0.0722])
-    assert luminance_quantile(btf, 0.5) == pytest.approx(np.quantile(y, 0.5))
 
 
 def test_incompatible_and_non_finite_inputs(rng):

@@ -30,6 +30,7 @@ from btfcl.core.errors import BtfclError, ShapeError
 SAMPLE_CAP = 2**22
 EVALUATION_TILE_BYTES = 32 * 2**20   # float32 bytes per tile; float64 work arrays are larger
 LUMINANCE_QUANTILE = 0.999
+CIEDE_BLOCK = 2**18         # colour pairs converted and compared at a time
 
 
 class NonFiniteError(BtfclError):
@@ -103,6 +104,8 @@ def check_compatible(candidate: Btf, reference: Btf) -> None:
 def check_finite(tile: np.ndarray, rows: slice, cols: slice, what: str,
                  hint: str = "") -> None:
     """NonFiniteError naming the count and the first bad texel and direction pair."""
+    if math.isfinite(float(np.sum(tile, dtype=np.float64))):   # one pass, no mask
+        return
     bad = ~np.isfinite(tile)
     if bad.any():
         v, li, r, c, _ = (int(i[0]) for i in np.nonzero(bad))
@@ -116,9 +119,10 @@ def check_finite(tile: np.ndarray, rows: slice, cols: slice, what: str,
 def error_sums(difference: np.ndarray, pair_axes) -> tuple[np.ndarray, float]:
     """The parts of the paper's eps for candidate - reference ``difference`` (RGB last): the
     sums of the RGB error norm over ``pair_axes`` (the (view, light) pairs), per texel, and
-    the sum of all squared differences."""
-    squared = np.square(difference).sum(axis=-1)
-    return np.sqrt(squared).sum(axis=pair_axes), float(squared.sum(dtype=np.float64))
+    the sum of all squared differences; in ``difference``'s precision, summed in float64."""
+    squared = np.einsum("...c,...c->...", difference, difference)
+    total = float(squared.sum(dtype=np.float64))
+    return np.sqrt(squared, out=squared).sum(axis=pair_axes, dtype=np.float64), total
 
 
 def _stride(btf: Btf, cap: int) -> int:
@@ -132,19 +136,6 @@ def _subsample(tile: np.ndarray, rows: slice, cols: slice, width: int, stride: i
     c = np.arange(cols.start, cols.stop)[None, :]
     keep = ((r * width + c) % stride) == 0
     return tile[:, :, keep]
-
-
-def luminance_quantile(btf: Btf, quantile: float = LUMINANCE_QUANTILE,
-                       tile_shape: tuple[int, int] | None = None,
-                       cap: int | None = None) -> float:
-    """The ``quantile`` of Y = 0.2126 R + 0.7152 G + 0.0722 B over the BTF's samples
-    (all of them up to ``cap``, default ``SAMPLE_CAP``, and a texel stride beyond)."""
-    stride = _stride(btf, cap or SAMPLE_CAP)
-    values = [luminance(_subsample(t.data.astype(np.float64), t.rows, t.cols, btf.width,
-                                   stride)).ravel()
-              for t in btf.tiles(tile_shape)]
-    values = np.concatenate(values)
-    return float(np.quantile(values[np.isfinite(values)], quantile))
 
 
 def _ciede2000(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -181,43 +172,55 @@ def evaluate(candidate: Btf, reference: Btf, tile_shape: tuple[int, int] | None 
     scale = None
     stride = _stride(reference, SAMPLE_CAP)
     tile_shape = tile_shape or reference.default_tile_shape(EVALUATION_TILE_BYTES)
-    if ciede2000:
-        y = luminance_quantile(reference, tile_shape=tile_shape)
-        scale = 1.0 / y if y > 0 else 1.0
-    delta_sum, delta_count = 0.0, 0
+    # CIEDE2000 pairs: a texel stride's sample, gathered in the one pass over the data;
+    # the luminance scale comes from the same sample's reference values
+    sampled_ref: list[np.ndarray] = []
+    sampled_cand: list[np.ndarray] = []
     grid = reference.tile_grid(tile_shape)
     for rows, cols in tqdm(grid, desc="evaluating", unit="tile", disable=not progress,
                            leave=False):
-        ref = reference.read(rows, cols).astype(np.float64)
-        cand = candidate.read(rows, cols).astype(np.float64)
+        # float32 differences of float32 data, sums in float64
+        ref = np.asarray(reference.read(rows, cols), np.float32)
+        cand = np.asarray(candidate.read(rows, cols), np.float32)
         check_finite(cand, rows, cols, "the candidate")
+        if ciede2000:                    # before masking: masked samples stay non-finite
+            sampled_ref.append(_subsample(ref, rows, cols, width, stride).reshape(-1, 3))
+            sampled_cand.append(_subsample(cand, rows, cols, width, stride).reshape(-1, 3))
         if masked:
             valid = np.isfinite(ref).all(axis=-1)                  # (V, L, h, w)
             ref = np.where(valid[..., None], ref, cand)            # masked: no difference
         else:
             check_finite(ref, rows, cols, "the reference",
                          "; --mask-nonfinite leaves such samples out")
-            valid = np.ones(ref.shape[:-1], dtype=bool)
-        counts = valid.sum(axis=(0, 1))
+            valid = None
+        counts = (np.full(ref.shape[2:4], ref.shape[0] * ref.shape[1]) if valid is None
+                  else valid.sum(axis=(0, 1)))
         eps_sum, squared_sum = error_sums(cand - ref, (0, 1))
         eps_map[rows, cols] = eps_sum / np.maximum(counts, 1)
         squared += squared_sum
         compared += int(counts.sum())
-        if valid.any():
+        if valid is None:
+            peak = max(peak, float(ref.max()))
+        elif valid.any():
             peak = max(peak, float(ref[valid].max()))
-        if ciede2000:
-            keep = _subsample(valid, rows, cols, width, stride).reshape(-1)
-            a = _subsample(ref, rows, cols, width, stride).reshape(-1, 3)[keep] * scale
-            b = _subsample(cand, rows, cols, width, stride).reshape(-1, 3)[keep] * scale
-            if len(a):
-                delta = _ciede2000(a, b)
-                delta_sum += float(np.sum(delta))
-                delta_count += len(a)
+    delta_mean, delta_count = None, 0
+    if ciede2000:
+        a, b = np.concatenate(sampled_ref), np.concatenate(sampled_cand)
+        y = luminance(a.astype(np.float64))
+        y = float(np.quantile(y[np.isfinite(y)], LUMINANCE_QUANTILE))
+        scale = 1.0 / y if y > 0 else 1.0
+        keep = np.isfinite(a).all(axis=-1)           # masked samples are left out
+        a, b = a[keep], b[keep]
+        delta_count = len(a)
+        if delta_count:             # in blocks: colour's temporaries stay small
+            delta_mean = sum(float(np.sum(_ciede2000(a[i:i + CIEDE_BLOCK] * scale,
+                                                     b[i:i + CIEDE_BLOCK] * scale)))
+                             for i in range(0, delta_count, CIEDE_BLOCK)) / delta_count
     samples = 3 * compared
     rmse = math.sqrt(squared / max(samples, 1))
     psnr = math.inf if rmse == 0 else 20.0 * math.log10(max(peak, 1e-30) / rmse)
     return ErrorReport(
         eps_map=eps_map, rmse=rmse, psnr_db=psnr, peak=peak,
-        ciede2000_mean=delta_sum / delta_count if ciede2000 and delta_count else None,
+        ciede2000_mean=delta_mean,
         luminance_scale=scale, samples=samples, ciede2000_samples=delta_count,
     )
