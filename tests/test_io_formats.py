@@ -71,6 +71,44 @@ def test_chunk_files_read_as_zarr_reads_them(rng, tmp_path):
                               chunks=(1, 4, 4, 4, 3), dtype="f4",
                               compressors=zarr.codecs.ZstdCodec())
     assert chunk_reader(other) is None
+    zeros = zarr.create_array(str(tmp_path / "f.zarr"), shape=(3, 4, 9, 7, 3),
+                              chunks=(1, 4, 4, 4, 3), dtype="f4", fill_value=0.0,
+                              compressors=zarr.codecs.BloscCodec(cname="lz4"))
+    assert chunk_reader(zeros) is None           # unwritten chunks there are 0, not NaN
+
+
+def test_chunk_files_that_decode_short_or_slices_left_open(rng, tmp_path):
+    """A chunk file holding a smaller Blosc frame is a damaged store, not stale values; open
+    and negative slices read as through zarr."""
+    btf = random_btf(rng, 2, 3, 40, 36)
+    save_btf(btf, tmp_path / "s.zarr")
+    store = read_store(tmp_path / "s.zarr")
+    np.testing.assert_array_equal(store.read(slice(-5, None), slice(None, 7)),
+                                  btf.to_array()[:, :, -5:, :7])
+    from numcodecs import Blosc
+
+    chunk = tmp_path / "s.zarr" / "data" / "c" / "1" / "0" / "0" / "1" / "0"
+    chunk.write_bytes(Blosc(cname="lz4").encode(np.ones(100, "<f4")))   # a valid, short frame
+    with pytest.raises(FormatError, match="decodes to 400 bytes"):
+        read_store(tmp_path / "s.zarr").read(slice(0, 32), slice(32, 36))
+
+
+def test_a_forked_process_reads_the_store_too(rng, tmp_path):
+    """The chunk reader's threads do not survive a fork: the child starts its own."""
+    import multiprocessing
+
+    btf = random_btf(rng, 2, 3, 20, 20)
+    save_btf(btf, tmp_path / "s.zarr")
+    store = read_store(tmp_path / "s.zarr")
+    store.read(slice(0, 20), slice(0, 20))                     # the parent's pool runs
+    context = multiprocessing.get_context("fork")
+    with context.Pool(1) as pool:
+        total = pool.apply_async(_tile_sum, (store,)).get(timeout=60)
+    assert total == pytest.approx(float(btf.to_array()[:, :, 0:8, 0:8].sum()))
+
+
+def _tile_sum(store) -> float:
+    return float(store.read(slice(0, 8), slice(0, 8)).sum())
 
 
 def test_convert_between_all_writers(rng, tmp_path):

@@ -91,3 +91,14 @@ def test_largest_magnitude_reads_the_extremes(rng):
     assert largest_magnitude(a, b) == np.abs(np.concatenate([a.ravel(), b])).max()
     assert largest_magnitude(-np.ones(2) * 3, np.zeros(0)) == 3.0
     assert largest_magnitude() == 0.0
+
+
+def test_differences_beyond_float32_squares_stay_finite(rng):
+    """A diverged candidate (differences of 1e20, whose float32 squares overflow) gives a
+    finite RMSE and PSNR: squares are taken in float64."""
+    reference = random_btf(rng, 2, 3, 4, 5)
+    far = Btf.from_array(reference.to_array() + np.float32(1e20), reference.views,
+                         reference.lights)
+    report = evaluate(far, reference, ciede2000=False)
+    assert report.rmse == pytest.approx(1e20, rel=1e-6)
+    assert np.isfinite(report.psnr_db)

@@ -95,10 +95,13 @@ class Checkpoint(TileExecutor):
         for rows, cols, result in self.inner.map(run, work, description, remaining):
             kept = folder / f"{rows.start}-{cols.start}.pickle"
             partial = kept.with_name(f".{kept.name}.{uuid.uuid4().hex[:8]}")
-            # streamed to the file: no copy of a large result in memory first
-            with partial.open("wb") as file:
-                pickle.dump(result, file, protocol=pickle.HIGHEST_PROTOCOL)
-            os.replace(partial, kept)
+            try:      # streamed to the file: no copy of a large result in memory first
+                with partial.open("wb") as file:
+                    pickle.dump(result, file, protocol=pickle.HIGHEST_PROTOCOL)
+                os.replace(partial, kept)
+            except BaseException:
+                partial.unlink(missing_ok=True)
+                raise
             self.computed += 1
             yield rows, cols, result
 

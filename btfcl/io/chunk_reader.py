@@ -3,9 +3,9 @@ cost about a millisecond per chunk here, thirty times Blosc's own decoding of on
 texel tile is hundreds of chunks (one per view and chunk of texels). :class:`ChunkReader`
 opens the chunk files of a tile, decodes them with Blosc in a thread pool (the codec
 releases the GIL) and copies each into its place. Only the layout btfcl writes takes this
-path: a local zarr v3 array with a regular chunk grid, default "/" chunk keys, and the
-codecs bytes (little endian) then Blosc; :func:`chunk_reader` returns None otherwise and
-the store reads through zarr."""
+path: a local zarr v3 array of float32 with a regular chunk grid, default "/" chunk keys,
+NaN as fill value (a missing chunk is NaN), and the codecs bytes (little endian) then Blosc;
+:func:`chunk_reader` returns None otherwise and the store reads through zarr."""
 
 from __future__ import annotations
 
@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 from numcodecs import Blosc
 
-READ_THREADS = os.cpu_count() or 1
+READ_THREADS = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") \
+    else os.cpu_count() or 1
 
 
 class ChunkReader:
@@ -28,8 +29,14 @@ class ChunkReader:
     def __init__(self, folder: Path, shape: tuple[int, ...], chunk_shape: tuple[int, ...]):
         self.folder, self.shape, self.chunk_shape = folder, shape, chunk_shape
         self.codec = Blosc()         # decoding reads the compressor and shuffle from the data
+        self._start()
+
+    def _start(self) -> None:
+        """The thread pool and per-thread buffers, of this process (a forked child makes
+        its own: the parent's threads do not exist there)."""
         self.pool = ThreadPoolExecutor(max_workers=READ_THREADS)
         self._local = threading.local()
+        self._pid = os.getpid()
 
     def _chunk(self, out: np.ndarray, view: int, row: int, col: int, rows: slice,
                cols: slice) -> None:
@@ -54,11 +61,19 @@ class ChunkReader:
         buffer = getattr(self._local, "buffer", None)
         if buffer is None:
             buffer = self._local.buffer = np.empty((nl, cr, cc, 3), "<f4")
+        # Blosc decodes a smaller frame without a word: its 16-byte header holds the
+        # uncompressed size at bytes 4-7 (little endian, the Blosc 1 format)
+        size = int.from_bytes(encoded[4:8], "little") if len(encoded) >= 16 else -1
+        if size != buffer.nbytes:
+            raise ValueError(f"chunk {path} decodes to {size} bytes, not {buffer.nbytes}")
         self.codec.decode(encoded, out=buffer)
         target[...] = buffer[:, lo_r - r0:hi_r - r0, lo_c - c0:hi_c - c0]
 
     def read(self, rows: slice, cols: slice) -> np.ndarray:
-        """float32 (V, L, rows, cols, 3)."""
+        """float32 (V, L, rows, cols, 3) for slices of step 1 within the array (as
+        ``slice.indices`` gives them)."""
+        if os.getpid() != self._pid:
+            self._start()
         nv, nl = self.shape[:2]
         cr, cc = self.chunk_shape[2:4]
         out = np.empty((nv, nl, rows.stop - rows.start, cols.stop - cols.start, 3),
@@ -90,7 +105,7 @@ def chunk_reader(array) -> ChunkReader | None:
                  and type(metadata.chunk_key_encoding).__name__ == "DefaultChunkKeyEncoding"
                  and separator == "/" and np.dtype(array.dtype) == np.dtype("<f4")
                  and len(grid) == 5 and grid[0] == 1 and grid[1] == array.shape[1]
-                 and grid[4] == 3)
+                 and grid[4] == 3 and np.isnan(float(metadata.fill_value)))
     if not layout_ok:
         return None
     return ChunkReader(Path(array.store.root) / array.path, tuple(array.shape), tuple(grid))

@@ -74,8 +74,12 @@ class StoreSource(ArraySource):
         self.reader = chunk_reader(self.array)
 
     def read(self, rows: slice, cols: slice) -> np.ndarray:
+        rows = slice(*rows.indices(self.shape[2]))
+        cols = slice(*cols.indices(self.shape[3]))
+        direct = self.reader is not None and rows.step == cols.step == 1 \
+            and rows.stop > rows.start and cols.stop > cols.start
         try:
-            tile = self.reader.read(rows, cols) if self.reader else super().read(rows, cols)
+            tile = self.reader.read(rows, cols) if direct else super().read(rows, cols)
         except Exception as error:  # codecs raise RuntimeError, ValueError, ...
             raise FormatError(f"{self.path}: cannot read texels rows {rows.start}.."
                               f"{rows.stop - 1}, cols {cols.start}..{cols.stop - 1} "
