@@ -5,8 +5,9 @@ a virtual machine whose freed pages go back to the host, touching fresh pages ra
 0.06-0.2 GiB/s here against 3-7 GiB/s for reused ones, so reading a store tile took ten
 times its decoding. :func:`reuse_freed_memory` makes glibc take large blocks from its heap
 too and keep up to ``KEEP_BYTES`` of freed memory, so the next tile reuses the last one's
-pages. It changes the allocator of the whole process, so the library never calls it on
-import; nothing happens where the C library is not glibc."""
+pages. The bound holds per allocator arena (threads may have their own), so a process can
+keep somewhat more. It changes the allocator of the whole process, so the library never
+calls it on import; nothing happens where the C library is not glibc."""
 
 from __future__ import annotations
 
