@@ -119,9 +119,13 @@ def check_finite(tile: np.ndarray, rows: slice, cols: slice, what: str,
 def error_sums(difference: np.ndarray, pair_axes) -> tuple[np.ndarray, float]:
     """The parts of the paper's eps for candidate - reference ``difference`` (RGB last): the
     sums of the RGB error norm over ``pair_axes`` (the (view, light) pairs), per texel, and
-    the sum of all squared differences; squares and sums in float64."""
-    squared = np.einsum("...c,...c->...", difference, difference, dtype=np.float64)
-    total = float(squared.sum())
+    the sum of all squared differences; squares in ``difference``'s precision (float64 where
+    float32 ones overflow), sums in float64."""
+    squared = np.einsum("...c,...c->...", difference, difference)
+    total = float(squared.sum(dtype=np.float64))
+    if not math.isfinite(total):          # float32 squares overflowed: take them in float64
+        squared = np.einsum("...c,...c->...", difference, difference, dtype=np.float64)
+        total = float(squared.sum())
     return np.sqrt(squared, out=squared).sum(axis=pair_axes, dtype=np.float64), total
 
 
