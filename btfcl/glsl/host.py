@@ -316,12 +316,7 @@ class RuntimeModel:
             framebuffer.clear(0.0, 0.0, 0.0, 0.0)
             quad.render(mode=self.ctx.TRIANGLE_STRIP)
             if frames:
-                self.ctx.finish()
-                start = time.perf_counter()
-                for _ in range(frames):
-                    quad.render(mode=self.ctx.TRIANGLE_STRIP)
-                self.ctx.finish()
-                return (time.perf_counter() - start) / frames
+                return self._mean_seconds(quad, frames)
             image = np.frombuffer(framebuffer.read(components=4, dtype="f4"), "f4")
             return image.reshape(height, width, 4)[::-1].copy()
 
@@ -336,9 +331,14 @@ class RuntimeModel:
             self._bind(program)
             framebuffer.use()
             quad.render(mode=self.ctx.TRIANGLE_STRIP)
-            self.ctx.finish()
-            start = time.perf_counter()
-            for _ in range(frames):
-                quad.render(mode=self.ctx.TRIANGLE_STRIP)
-            self.ctx.finish()
-            return (time.perf_counter() - start) / frames
+            return self._mean_seconds(quad, frames)
+
+    def _mean_seconds(self, quad, frames: int) -> float:
+        """Mean wall-clock seconds of ``frames`` renders of ``quad`` after the warm-up one
+        just drawn, the context finished before the clock starts and stops."""
+        self.ctx.finish()
+        start = time.perf_counter()
+        for _ in range(frames):
+            quad.render(mode=self.ctx.TRIANGLE_STRIP)
+        self.ctx.finish()
+        return (time.perf_counter() - start) / frames
