@@ -114,8 +114,8 @@ def add_levels(spec: ModelSpec, fitter: ModelFitter, textures: dict[str, Texture
     finished fit in ``precision``, by the fitter's ``mip_rule``; a summary per level."""
     run = fitter.run
     per_texel = [name for name, t in textures.items() if isinstance(t.layout, SlotLayout)]
-    count = level_count(run.btf.height, run.btf.width)
     height, width = run.btf.height, run.btf.width
+    count = level_count(height, width)
     if count == 0:
         run.log(f"no mip levels: {width} x {height} texels cannot be halved (a side is odd)")
     if fitter.mip_rule == "filtered":      # exact: the model is linear in these textures
