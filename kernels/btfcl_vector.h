@@ -70,12 +70,15 @@
 
 // Lane masks: comparisons give -1 per true lane on vectors but 1 on scalars, so masks are
 // only tested through these (and combined with &, |, select).
+// BTFCL_BITS turns a mask into all-ones / all-zeros unsigned lanes, for bitwise blends.
 #if VW == 1
 #define BTFCL_ANY(m) ((m) != 0)
 #define BTFCL_NOT(m) (!(m))
+#define BTFCL_BITS(m) (0u - (uint)((m) != 0))
 #else
 #define BTFCL_ANY(m) any(m)
 #define BTFCL_NOT(m) (~(m))
+#define BTFCL_BITS(m) as_vecu(m)
 #endif
 
 inline float btfcl_hsum(vecf v) {
@@ -103,8 +106,8 @@ inline vecf btfcl_round_half(vecf x) {
     vecu magnitude = bits & 0x7FFFFFFFu;
     vecf normal = as_vecf((bits + 0x0FFFu + ((bits >> 13) & 1u)) & 0xFFFFE000u);
     vecf tiny = ((x * 16777216.0f + 12582912.0f) - 12582912.0f) * 5.9604645e-8f;
-    vecu small = as_vecu(magnitude < 0x38800000u);                  // |x| < 2^-14
-    vecu large = as_vecu(magnitude >= 0x477FF000u);                 // |x| >= 65520
+    vecu small = BTFCL_BITS(magnitude < 0x38800000u);                  // |x| < 2^-14
+    vecu large = BTFCL_BITS(magnitude >= 0x477FF000u);                 // |x| >= 65520
     vecu rounded = (as_vecu(tiny) & small) | (as_vecu(normal) & ~small);
     return as_vecf((((bits & 0x80000000u) | 0x7F800000u) & large) | (rounded & ~large));
 }

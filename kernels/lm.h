@@ -229,6 +229,7 @@ __kernel void lm_start(__global const float *y, __global const float4 *geometry,
                        __global float *gradient, __global int *status,
                        __global int *iterations, const int passes, const float gtol) {
     const int p = get_global_id(0) * VW;
+    if (p >= n) return;
     vecf th[P], m[PACKED], q[P], d[P];
     load_planes(theta, P, n, p, th);
     vecf k = BTFCL_LOAD(held, p);
@@ -273,6 +274,7 @@ __kernel void lm_iterate(__global const float *y, __global const float4 *geometr
                          __global int *iterations, const int max_iterations, const int steps,
                          const float ftol, const float xtol, const float gtol) {
     const int p = get_global_id(0) * VW;
+    if (p >= n) return;
     veci st = BTFCL_LOADI(status, p);
     veci active = st == RUNNING;
     if (!BTFCL_ANY(active)) return;

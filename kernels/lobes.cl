@@ -22,6 +22,7 @@ __kernel void lobe_moments(__global const float *data, __global const float *lob
                            __global float *moments) {
     const int t = get_global_id(0) * VW;
     const int v = get_global_id(1);
+    if (t >= n) return;
     vecf theta[4 * LOBES], exponent[LOBES];
     view_lobes(lobes, n, v * 4L * LOBES * n + t, theta, exponent);
     vecf q0 = (vecf)(0.0f), q1 = q0, q2 = q0, m0[3] = {q0, q0, q0}, m1[3] = {q0, q0, q0};
@@ -55,6 +56,7 @@ __kernel void lobe_error(__global const float *data, __global const float *lobes
                          __global float *errors) {
     const int t = get_global_id(0) * VW;
     const int v = get_global_id(1);
+    if (t >= n) return;
     const int views = get_global_size(1);
     vecf theta[4 * LOBES], exponent[LOBES], d[3], a[3];
     view_lobes(lobes, n, v * 4L * LOBES * n + t, theta, exponent);

@@ -10,9 +10,12 @@
 // Build options: VW (btfcl_vector.h), CLUSTERS, COMPONENTS.
 #include "btfcl_vector.h"
 
-// Squared norm of each row of x (rows of `stride` floats, a multiple of VW, zero-padded).
-__kernel void row_squares(__global const float *x, const int stride, __global float *out) {
+// Squared norm of each of `rows` rows of x (rows of `stride` floats, a multiple of VW,
+// zero-padded).
+__kernel void row_squares(__global const float *x, const int rows, const int stride,
+                          __global float *out) {
     const int row = get_global_id(0);
+    if (row >= rows) return;
     __global const float *r = x + (long)row * stride;
     vecf acc = (vecf)(0.0f);
     for (int i = 0; i < stride; i += VW) {
@@ -24,11 +27,13 @@ __kernel void row_squares(__global const float *x, const int stride, __global fl
 
 // Per texel: the cluster with the smallest error (the lowest index on ties), that error, and
 // the coefficients b_kc . (x - mu_k) in it. mu2[k] = |mu_k|^2, mu_b[k * C + c] = mu_k . b_kc.
-__kernel void lpca_assign(__global const float *proj, __global const float *x2,
-                          __global const float *mu2, __global const float *mu_b,
+__kernel void lpca_assign(const int texels, __global const float *proj,
+                          __global const float *x2, __global const float *mu2,
+                          __global const float *mu_b,
                           __global int *cluster, __global float *error,
                           __global float *coefficients) {
     const int t = get_global_id(0);
+    if (t >= texels) return;
     const int width = CLUSTERS * COMPONENTS + CLUSTERS;
     __global const float *p = proj + (long)t * width;
     float best = INFINITY;

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from btfcl import Btf, DirectionSet
+from btfcl.compute.device import PROFILES, Device, get_device
 
 
 @pytest.fixture
@@ -14,6 +15,14 @@ def rng(request) -> np.random.Generator:
     seed = secrets.randbits(32)
     print(f"random seed for {request.node.name}: {seed}")
     return np.random.default_rng(seed)
+
+
+@pytest.fixture(params=sorted(PROFILES))
+def device(request) -> Device:
+    """The device btfcl uses ($BTFCL_DEVICE, else PoCL's CPU device) under each launch
+    profile: on PoCL, the GPU profile's vector widths and work-groups run on the CPU, so a GPU
+    executes tested code (benchmarks/gpu_check.sh runs these tests on the GPU itself)."""
+    return get_device(f"@{request.param}")
 
 
 def random_directions(rng: np.random.Generator, count: int, name: str = "random",

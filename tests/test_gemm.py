@@ -7,9 +7,9 @@ from btfcl.compute.gemm import Gemm, nt_reference
 from btfcl.core.errors import ShapeError
 
 
-@pytest.fixture(scope="module")
-def gemm():
-    return Gemm()
+@pytest.fixture
+def gemm(device):
+    return Gemm(device)
 
 
 @pytest.mark.parametrize(("batch", "m", "n", "k"),

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from btfcl.compute import lm_reference as ref
-from btfcl.compute.device import get_device
+from btfcl.compute.device import Device
 from btfcl.compute.lm import CONVERGED, ITERATION_CAP, NONFINITE, LmOptions
 from btfcl.core.errors import ShapeError
 from btfcl.models.lobe_fit import light_geometry, lobe_solver, pair_geometry
@@ -16,9 +16,9 @@ from tests.conftest import exponent_variable, random_directions
 REFERENCES = {"laf": LafLuminance, "slaf": SlafLuminance, "rf": RfLuminance}
 
 
-def solver(model: str, lobes: int, group: int, groups: int):
+def solver(model: str, lobes: int, group: int, groups: int, device: Device):
     """The OpenCL solver of a lobe model's program (kernels/lm_<model>.cl)."""
-    return lobe_solver(f"lm_{model}", lobes, group, groups, get_device())
+    return lobe_solver(f"lm_{model}", lobes, group, groups, device)
 
 
 def random_lobes(rng, count: int, lobes: int, peak: float, sharpest: float) -> np.ndarray:
@@ -65,10 +65,10 @@ def perturbed(rng, theta: np.ndarray, amount: float) -> np.ndarray:
 
 
 @pytest.mark.parametrize("model", ["laf", "slaf", "rf"])
-def test_recovers_known_parameters(rng, model):
+def test_recovers_known_parameters(rng, model, device):
     geometry, y, held, theta, group, groups = problem(rng, model, 48, 1, noise=0.0,
                                                       sharpest=12)
-    lm = solver(model, 1, group, groups)
+    lm = solver(model, 1, group, groups, device)
     start = perturbed(rng, theta, 0.1)
     result = lm.solve(y, geometry, held.astype(np.float32), start,
                           LmOptions(max_iterations=200))
@@ -83,13 +83,13 @@ def test_recovers_known_parameters(rng, model):
 
 
 @pytest.mark.parametrize(("model", "lobes"), [("laf", 1), ("laf", 2), ("slaf", 2), ("rf", 2)])
-def test_final_cost_matches_the_float64_reference(rng, model, lobes):
+def test_final_cost_matches_the_float64_reference(rng, model, lobes, device):
     geometry, y, held, theta, group, groups = problem(rng, model, 40, lobes, noise=0.02)
     start = perturbed(rng, theta, 0.2)
     # tolerances below float32 resolution: both run to their minimum, not to where a
     # tolerance happens to stop them on a flat valley floor
     options = LmOptions(max_iterations=300, ftol=1e-10, xtol=1e-10, gtol=1e-10)
-    result = solver(model, lobes, group, groups).solve(
+    result = solver(model, lobes, group, groups, device).solve(
         y, geometry, held.astype(np.float32), start, options)
     expected = ref.solve(REFERENCES[model](geometry, held), y.T, start, group, options)
     relative = (result.cost - expected.cost) / expected.cost
@@ -102,9 +102,9 @@ def test_final_cost_matches_the_float64_reference(rng, model, lobes):
         assert np.all(result.linear >= 0)
 
 
-def test_compaction_does_not_change_results(rng):
+def test_compaction_does_not_change_results(rng, device):
     geometry, y, held, theta, group, groups = problem(rng, "laf", 37, 2, noise=0.01)
-    lm = solver("laf", 2, group, groups)
+    lm = solver("laf", 2, group, groups, device)
     start = perturbed(rng, theta, 0.3)
     results = [lm.solve(y, geometry, held.astype(np.float32), start,
                             LmOptions(max_iterations=60, steps_per_launch=steps))
@@ -115,13 +115,13 @@ def test_compaction_does_not_change_results(rng):
     assert len(np.unique(results[0].iterations)) > 1      # problems finished at different times
 
 
-def test_statuses_and_no_nan_written(rng):
+def test_statuses_and_no_nan_written(rng, device):
     geometry, y, held, theta, group, groups = problem(rng, "laf", 16, 1, noise=0.01)
     start = perturbed(rng, theta, 0.3)
     start[3, 0] = np.nan                                    # a non-finite start
     y[:, 5] = 0.0                                           # nothing to fit, exactly
     start[5, :3] = 0.0
-    lm = solver("laf", 1, group, groups)
+    lm = solver("laf", 1, group, groups, device)
     result = lm.solve(y, geometry, held.astype(np.float32), start,
                           LmOptions(max_iterations=2))
     assert result.status[3] == NONFINITE
@@ -135,18 +135,18 @@ def test_statuses_and_no_nan_written(rng):
     assert sum(counts["status"].values()) == 16 and sum(counts["iterations"].values()) == 16
 
 
-def test_steps_keep_lobes_in_bounds(rng):
+def test_steps_keep_lobes_in_bounds(rng, device):
     geometry, y, held, theta, group, groups = problem(rng, "rf", 64, 2, noise=0.3)
-    result = solver("rf", 2, group, groups).solve(
+    result = solver("rf", 2, group, groups, device).solve(
         y * 50, geometry, held.astype(np.float32), theta, LmOptions(max_iterations=80))
     lobes = result.theta.reshape(64, 2, 4)
     assert np.abs(lobes[:, :, :3]).max() <= 10.0
     assert np.all((exponent(lobes[:, :, 3]) > 0) & (exponent(lobes[:, :, 3]) <= 1000))
 
 
-def test_shapes_are_checked(rng):
+def test_shapes_are_checked(rng, device):
     geometry, y, held, theta, group, groups = problem(rng, "laf", 8, 1, noise=0.0)
-    lm = solver("laf", 1, group, groups)
+    lm = solver("laf", 1, group, groups, device)
     with pytest.raises(ShapeError, match="theta must have shape"):
         lm.solve(y, geometry, held.astype(np.float32), theta[:, :3])
     with pytest.raises(ShapeError, match="y must have shape"):
@@ -154,7 +154,7 @@ def test_shapes_are_checked(rng):
 
 
 @pytest.mark.parametrize(("model", "linear"), [("laf", True), ("slaf", True), ("rf", False)])
-def test_the_program_tells_the_solver_its_parameters_and_linearity(model, linear):
-    lm = solver(model, 3, 81, 2)
+def test_the_program_tells_the_solver_its_parameters_and_linearity(model, linear, device):
+    lm = solver(model, 3, 81, 2, device)
     assert (lm.parameters, lm.linear) == (12, linear)
     assert lm.groups == (2 if linear else 0)

@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 
 from btfcl import Btf
-from btfcl.compute.device import get_device
 from btfcl.core.directions import ubo2003
 from btfcl.core.errors import BtfclError
 from btfcl.core.metrics import evaluate
@@ -93,7 +92,7 @@ def test_lm_histograms_are_reported(fitted, material):
     assert set(report["status"]) <= {"converged", "iteration cap", "singular", "non-finite"}
 
 
-def test_moment_and_error_kernels_match_numpy(rng):
+def test_moment_and_error_kernels_match_numpy(rng, device):
     lobes_count, views, lights, n = 2, 3, 10, 16
     light = rng.normal(size=(lights, 3)) * [1, 1, 0.4] + [0, 0, 1]
     light /= np.linalg.norm(light, axis=1, keepdims=True)
@@ -105,7 +104,7 @@ def test_moment_and_error_kernels_match_numpy(rng):
     lobes[:, 2::4] = rng.uniform(0.3, 1.0, (views, lobes_count, n))
     lobes[:, 3::4] = rng.uniform(0.5, 40, (views, lobes_count, n))
     lobes = lobes.astype(np.float32)
-    kernels = LobeKernels(get_device(), lobes_count)
+    kernels = LobeKernels(device, lobes_count)
     moments = kernels.moments(planar, lobes, geometry)
     per_lobe = lobes.astype(np.float64).reshape(views, lobes_count, 4, n).transpose(0, 3, 1, 2)
     s = lobe_sum(per_lobe, light)                                          # (L, V, n)

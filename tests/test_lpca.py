@@ -44,10 +44,10 @@ def same_partition(a: np.ndarray, b: np.ndarray) -> bool:
 
 @pytest.mark.parametrize(("n", "dim", "clusters", "components"),
                          [(1, 8, 1, 1), (37, 13, 3, 2), (200, 120, 7, 5)])
-def test_assignment_kernel_matches_float64(rng, n, dim, clusters, components):
+def test_assignment_kernel_matches_float64(rng, n, dim, clusters, components, device):
     means, bases = random_clusters(rng, clusters, dim, components)
     x = (means[rng.integers(0, clusters, n)] + rng.normal(0, 0.5, (n, dim))).astype(np.float32)
-    cluster, error, coefficients = lpca.Assigner(Gemm(), means, bases)(x)
+    cluster, error, coefficients = lpca.Assigner(Gemm(device), means, bases)(x)
     ref_cluster, ref_error, ref_coefficients = lpca_reference.assign(
         x.astype(np.float64), means.astype(np.float64), bases.astype(np.float64))
     # float32 expansion of the error: accurate to ~1e-6 of |x|^2 (the kernel's comment)

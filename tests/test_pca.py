@@ -159,7 +159,7 @@ def test_bad_parameters(rng):
     assert output.manifest["fit"]["eps_max"] < 1e-6
 
 
-def test_projection_kernel_matches_numpy_including_half_rounding(rng):
+def test_projection_kernel_matches_numpy_including_half_rounding(rng, device):
     """pca_project against NumPy: Eigen-Textures, and errors with float and half-rounded
     textures (the kernel's float16 rounding must equal numpy's, subnormals included)."""
     from btfcl.compute.gemm import Gemm
@@ -168,7 +168,7 @@ def test_projection_kernel_matches_numpy_including_half_rounding(rng):
     scale = 10.0 ** rng.uniform(-6, 3, (nv, nl, 3, n))      # subnormal to large halves
     planar = (rng.normal(size=(nv, nl, 3, n)) * scale).astype(np.float32)
     basis = np.stack([np.linalg.qr(rng.normal(size=(nl, c)))[0] for _ in range(nv)])
-    textures, residuals = pca._Projection(Gemm(), c, basis)(planar)
+    textures, residuals = pca._Projection(Gemm(device), c, basis)(planar)
     x = planar.astype(np.float64)
     mean = x.mean(axis=1)
     expected = np.einsum("vlc,vlkn->vckn", basis, x - mean[:, None])

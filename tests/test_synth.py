@@ -20,11 +20,11 @@ def some_directions(rng, count):
 
 
 @pytest.mark.parametrize("name", material_names())
-def test_kernel_matches_the_float64_reference(rng, name):
+def test_kernel_matches_the_float64_reference(rng, name, device):
     size = int(rng.integers(13, 40))
     views, lights = some_directions(rng, 6), some_directions(rng, 7)
     seed = int(rng.integers(0, 1000))
-    data = synthesize(name, size, views, lights, seed=seed).to_array()
+    data = synthesize(name, size, views, lights, seed=seed, device=device).to_array()
     rows, cols = rng.integers(0, size, 25), rng.integers(0, size, 25)
     expected = render_texels(material_maps(name, seed), size, views, lights, rows, cols)
     got = data[:, :, rows, cols]

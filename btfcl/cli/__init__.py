@@ -66,7 +66,8 @@ def _tile_shape(text: str | None) -> tuple[int, int] | None:
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.option("--device", envvar="BTFCL_DEVICE", default=None, metavar="DEVICE",
               help="OpenCL device: index from `btfcl devices`, PLATFORM:DEVICE, or part of its "
-                   "name (default: PoCL's CPU device; env BTFCL_DEVICE).")
+                   "name, optionally @cpu or @gpu for the launch profile (default: PoCL's CPU "
+                   "device; env BTFCL_DEVICE).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
 @click.version_option(package_name="btfcl")
 @click.pass_context
@@ -84,7 +85,7 @@ def main(ctx: click.Context, device: str | None, quiet: bool) -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 def devices(as_json: bool) -> None:
     """List OpenCL devices with version, compute units and fp64/fp16 support."""
-    from btfcl.compute.device import list_devices, selected_index
+    from btfcl.compute.device import get_device, list_devices, selected_index
 
     found = list_devices()
     chosen = selected_index(click.get_current_context().obj["device"])
@@ -97,7 +98,9 @@ def devices(as_json: bool) -> None:
         click.echo(f"     {d.version}, {d.compute_units} compute units, "
                    f"{d.global_memory_bytes / 2**30:.1f} GiB, fp64 {'yes' if d.fp64 else 'no'}, "
                    f"fp16 {'yes' if d.fp16 else 'no'}")
-    click.echo("* the device btfcl uses (--device / BTFCL_DEVICE to change)")
+    profile = get_device(click.get_current_context().obj["device"]).profile.name
+    click.echo(f"* the device btfcl uses, with the {profile} launch profile "
+               "(--device / BTFCL_DEVICE to change; SPEC@cpu or SPEC@gpu for the profile)")
 
 
 @main.command()

@@ -3,7 +3,10 @@
 The default device is PoCL's CPU device (installed by ``pyopencl[pocl]``). ``--device`` on the
 command line or the ``BTFCL_DEVICE`` environment variable picks another one, by flat index
 (``btfcl devices`` lists them), by ``PLATFORM:DEVICE`` indices, or by a case-insensitive part of
-"platform name / device name".
+"platform name / device name", optionally followed by ``@cpu`` or ``@gpu``: the launch
+profile (vector widths, work-group sizes, host buffers) the kernels use on it, by default the
+one of the device's type. ``BTFCL_DEVICE=@gpu`` runs the GPU code paths on PoCL's CPU device,
+which is how the tests cover them without a GPU.
 """
 
 from __future__ import annotations
@@ -49,6 +52,65 @@ class DeviceInfo:
     @property
     def label(self) -> str:
         return f"{self.platform} / {self.name}"
+
+
+@dataclass(frozen=True)
+class LaunchProfile:
+    """How the kernels are launched on a kind of device.
+
+    ``lm_width``, ``lane_width`` and ``gemm_width`` are the lanes per work-item (btfcl_vector.h's
+    VW) of the Levenberg-Marquardt kernels, of the per-texel lobe and PCA kernels and of the
+    matrix product; ``group`` the work-items per work-group along the first axis (the other
+    axes take 1) of those kernels, ``scalar_group`` that of the kernels with one problem per
+    work-item (LPCA assignment, synthesis; None: the driver's choice); ``host_pointer``:
+    buffers use host arrays in place (USE_HOST_PTR) where a kernel only reads them.
+    """
+
+    name: str
+    lm_width: int
+    lane_width: int
+    gemm_width: int
+    group: int
+    scalar_group: int | None
+    host_pointer: bool
+
+
+PROFILES = {
+    # CPUs: each work-item computes a vector of problems (PoCL does not vectorise loops
+    # across work-items), one work-item per group keeps PoCL's per-group stack small
+    "cpu": LaunchProfile("cpu", lm_width=16, lane_width=8, gemm_width=8, group=1,
+                         scalar_group=None, host_pointer=True),
+    # GPUs: a scalar work-item per problem, 64 to a group (two warps, one wavefront)
+    "gpu": LaunchProfile("gpu", lm_width=1, lane_width=1, gemm_width=4, group=64,
+                         scalar_group=64, host_pointer=False),
+}
+
+
+def split_profile(spec: str | None) -> tuple[str | None, str | None]:
+    """A device spec without its ``@profile`` suffix, and the profile's name (None: none).
+
+    Raises
+    ------
+    DeviceError
+        The suffix names no profile.
+    """
+    if spec is None or "@" not in spec:
+        return spec, None
+    device, profile = (part.strip() for part in spec.rsplit("@", 1))
+    if profile.lower() not in PROFILES:
+        raise DeviceError(f"unknown launch profile {profile!r} in device {spec!r}; "
+                          f"choose @{' or @'.join(PROFILES)}")
+    return device or None, profile.lower()
+
+
+def resolve_spec(spec: str | None) -> tuple[str | None, str | None]:
+    """The device part and the profile of ``spec``; where ``spec`` is None or names only a
+    profile (``"@gpu"``), the device part of ``$BTFCL_DEVICE``."""
+    env_device, env_profile = split_profile(os.environ.get(DEVICE_ENV) or None)
+    if spec is None:
+        return env_device, env_profile
+    device, profile = split_profile(spec)
+    return (env_device if device is None else device), profile
 
 
 def _platforms() -> list[cl.Platform]:
@@ -109,9 +171,9 @@ def find_cl_device(spec: str | None = None) -> cl.Device:
     ----------
     spec : str, optional
         ``"N"`` (flat index), ``"P:D"`` (platform and device index) or a case-insensitive
-        substring of "platform / device".
+        substring of "platform / device"; an ``@profile`` suffix is ignored here.
     """
-    spec = spec if spec is not None else os.environ.get(DEVICE_ENV) or None
+    spec, _ = resolve_spec(spec)
     devices = _all_devices()
     if spec is None:
         for _, _, device in devices:
@@ -176,15 +238,24 @@ class Device:
     cl_device: cl.Device
     context: cl.Context
     queue: cl.CommandQueue
+    profile: LaunchProfile
     _programs: dict = field(default_factory=dict, repr=False)
 
     @property
     def info(self) -> DeviceInfo:
         return _describe(-1, -1, -1, self.cl_device)
 
-    @property
-    def is_cpu(self) -> bool:
-        return bool(self.cl_device.type & cl.device_type.CPU)
+    def launch(self, kernel: cl.Kernel, extent: tuple[int, ...], *args,
+               scalar: bool = False) -> None:
+        """Run ``kernel`` over ``extent`` work-items in work-groups of the profile's
+        ``group`` (``scalar_group`` for a ``scalar`` kernel) along the first axis, that axis
+        rounded up to whole groups: every kernel returns early past its own bounds."""
+        size = self.profile.scalar_group if scalar else self.profile.group
+        if size is None:
+            kernel(self.queue, extent, None, *args)
+            return
+        first = -(-extent[0] // size) * size
+        kernel(self.queue, (first, *extent[1:]), (size,) + (1,) * (len(extent) - 1), *args)
 
     def program(self, name: str, defines: Mapping[str, object] | None = None) -> cl.Program:
         """Build ``kernels/<name>.cl`` with ``-D`` options, once per process and option set.
@@ -223,15 +294,18 @@ class Device:
 
 
 @cache
-def _device_for(device_key: tuple[str, str, int]) -> Device:
+def _device_for(device_key: tuple[str, str, int], profile: str) -> Device:
     for _, _, device in _all_devices():
         if (device.platform.name, device.name, device.int_ptr) == device_key:
             context = cl.Context([device])
-            return Device(device, context, cl.CommandQueue(context))
+            return Device(device, context, cl.CommandQueue(context), PROFILES[profile])
     raise DeviceError(f"device {device_key[1]} disappeared")  # pragma: no cover
 
 
 def get_device(spec: str | None = None) -> Device:
-    """The shared :class:`Device` (context, queue, program cache) that ``spec`` selects."""
+    """The shared :class:`Device` (context, queue, program cache, launch profile) that
+    ``spec`` (or ``$BTFCL_DEVICE``) selects."""
     chosen = find_cl_device(spec)
-    return _device_for((chosen.platform.name, chosen.name, chosen.int_ptr))
+    _, profile = resolve_spec(spec)
+    profile = profile or ("cpu" if chosen.type & cl.device_type.CPU else "gpu")
+    return _device_for((chosen.platform.name, chosen.name, chosen.int_ptr), profile)

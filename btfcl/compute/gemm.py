@@ -70,13 +70,14 @@ class Gemm:
     device : Device, optional
         Default: the shared default device (:func:`btfcl.compute.device.get_device`).
     vector_width : int, optional
-        Elements per vector load: 8 on CPUs (AVX2 registers), 4 elsewhere by default.
+        Elements per vector load; default: the device profile's ``gemm_width`` (8 on CPUs,
+        AVX2 registers; 4 on GPUs).
     """
 
     def __init__(self, device: Device | None = None, vector_width: int | None = None,
                  block: tuple[int, int] = (2, 4)):
         self.device = device or get_device()
-        self.vw = vector_width or (8 if self.device.is_cpu else 4)
+        self.vw = vector_width or self.device.profile.gemm_width
         self.tm, self.tn = block
         program = self.device.program("gemm", {"VW": self.vw, "TM": self.tm, "TN": self.tn})
         self._nt = cl.Kernel(program, "gemm_nt")
@@ -88,11 +89,12 @@ class Gemm:
     def upload(self, a: np.ndarray) -> Operand:
         """Keep ``a`` (M, K) or (batch, M, K) on the device for repeated :meth:`nt` calls.
 
-        On CPU devices the buffer uses the (padded) host array in place instead of a copy.
+        Where the profile says so (CPUs), the buffer uses the (padded) host array in place
+        instead of a copy.
         """
         a = _batched(a, "a")
         padded = _padded(a, self.vw)
-        if self.device.is_cpu:
+        if self.device.profile.host_pointer:
             mf = cl.mem_flags
             buffer = cl.Buffer(self.device.context, mf.READ_ONLY | mf.USE_HOST_PTR,
                                hostbuf=padded)
@@ -131,7 +133,7 @@ class Gemm:
             if offsets.shape[2] != k:
                 raise ShapeError(f"nt: offsets of length {offsets.shape[2]} for K = {k}")
         centre = self._buffer(offsets if offsets is not None else np.zeros(self.vw, "f4"))
-        self._nt(self.device.queue, grid, None, a.buffer, b.buffer, c,
+        self.device.launch(self._nt, grid, a.buffer, b.buffer, c,
                  np.int32(m), np.int32(n), np.int32(k), np.int32(k), np.int32(k),
                  np.int32(split), np.int64(m * k), np.int64(n * k), np.int32(splits),
                  np.int32(offsets is not None), centre, np.int32(gram))

@@ -93,7 +93,7 @@ class LevenbergMarquardt:
     def __init__(self, program: str, defines: Mapping[str, object], group: int, groups: int,
                  device: Device | None = None, vector_width: int | None = None):
         self.device = device or get_device()
-        self.vw = vector_width or (16 if self.device.is_cpu else 1)   # 16: twice 8 faster here
+        self.vw = vector_width or self.device.profile.lm_width
         self.samples = group * groups
         built = self.device.program(program, {**defines, "VW": self.vw, "GROUP": group,
                                               "GROUPS": groups})
@@ -199,15 +199,13 @@ class _Columns:
         return [self.buffers[name] for name in names]
 
     def start(self, options: LmOptions, passes: int) -> None:
-        local = (1,) if self.solver.device.is_cpu else None
-        self.solver._start(self.solver.device.queue, (self.width // self.solver.vw,), local,
-                           *self._common(), *self._state(STATE), np.int32(passes),
+        self.solver.device.launch(self.solver._start, (self.width // self.solver.vw,),
+                                  *self._common(), *self._state(STATE), np.int32(passes),
                            np.float32(options.gtol))
 
     def iterate(self, options: LmOptions) -> None:
-        local = (1,) if self.solver.device.is_cpu else None
-        self.solver._iterate(self.solver.device.queue, (self.width // self.solver.vw,), local,
-                             *self._common(), *self._state(STATE),
+        self.solver.device.launch(self.solver._iterate, (self.width // self.solver.vw,),
+                                  *self._common(), *self._state(STATE),
                              np.int32(options.max_iterations),
                              np.int32(options.steps_per_launch), np.float32(options.ftol),
                              np.float32(options.xtol), np.float32(options.gtol))

@@ -136,7 +136,7 @@ class LobeKernels:
 
     def __init__(self, device: Device, lobes: int):
         self.device, self.lobes = device, lobes
-        self.vw = 8 if device.is_cpu else 1
+        self.vw = device.profile.lane_width
         program = device.program("lobes", {"VW": self.vw, **lobe_defines(lobes)})
         self._moments = cl.Kernel(program, "lobe_moments")
         self._error = cl.Kernel(program, "lobe_error")
@@ -152,8 +152,7 @@ class LobeKernels:
         nv, nl, _, n = planar.shape
         out = np.empty((planes, nv, n) if kernel is self._error else (nv, planes, n), np.float32)
         buffer = cl.Buffer(device.context, cl.mem_flags.WRITE_ONLY, size=out.nbytes)
-        local = (1, 1) if device.is_cpu else None
-        kernel(device.queue, (n // self.vw, nv), local, self._input(planar), self._input(lobes),
+        device.launch(kernel, (n // self.vw, nv), self._input(planar), self._input(lobes),
                *extra, self._input(lights), np.int32(nl), np.int32(n), buffer)
         cl.enqueue_copy(device.queue, out, buffer)
         return out.astype(np.float64)

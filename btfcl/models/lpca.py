@@ -244,7 +244,8 @@ class Assigner:
         n = x.shape[1]
         proj = self.gemm.nt(x, self.rows)[0].astype(np.float32)
         squares = cl.Buffer(device.context, mf.READ_WRITE, size=4 * n)
-        self._squares(device.queue, (n,), None, x.buffer, np.int32(x.padded_k), squares)
+        device.launch(self._squares, (n,), x.buffer, np.int32(n), np.int32(x.padded_k),
+                      squares, scalar=True)
 
         def upload(a):
             return cl.Buffer(device.context, mf.READ_ONLY | mf.COPY_HOST_PTR,
@@ -255,8 +256,8 @@ class Assigner:
         coefficients = np.empty((n, self.components), np.float32)
         outputs = [cl.Buffer(device.context, mf.WRITE_ONLY, size=a.nbytes)
                    for a in (cluster, error, coefficients)]
-        self._assign(device.queue, (n,), None, upload(proj), squares, upload(self.mu2),
-                     upload(self.mu_b), *outputs)
+        device.launch(self._assign, (n,), np.int32(n), upload(proj), squares,
+                      upload(self.mu2), upload(self.mu_b), *outputs, scalar=True)
         for array, buffer in zip((cluster, error, coefficients), outputs, strict=True):
             cl.enqueue_copy(device.queue, array, buffer)
         return cluster, error, coefficients

@@ -90,10 +90,9 @@ class _Projection:
         eigen_buffer = cl.Buffer(device.context, mf.WRITE_ONLY, size=eigen.nbytes)
         error_buffer = cl.Buffer(device.context, mf.WRITE_ONLY, size=errors.nbytes)
         data = cl.Buffer(device.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=planar)
-        # on CPUs a work-group of one: PoCL keeps every work-item's private arrays (the
-        # Eigen-Texture accumulators) on one stack, which a large default group overflows
-        local = (1, 1) if device.is_cpu else None
-        self.kernel(device.queue, (n // self.vw, nv), local, data, self.basis, np.int32(nl),
+        # (the CPU profile's work-group of one: PoCL keeps every work-item's private arrays,
+        # the Eigen-Texture accumulators, on one stack, which a large group overflows)
+        device.launch(self.kernel, (n // self.vw, nv), data, self.basis, np.int32(nl),
                     np.int32(n), eigen_buffer, error_buffer)
         cl.enqueue_copy(device.queue, eigen, eigen_buffer)
         cl.enqueue_copy(device.queue, errors, error_buffer)

@@ -87,14 +87,14 @@ def render_views(maps: MaterialMaps, size: int, views: DirectionSet, lights: Dir
     visibility = cl.Buffer(ctx, mf.READ_WRITE, size=nl * g * g * 4)
     out = cl.Buffer(ctx, mf.WRITE_ONLY, size=nl * texels * 3 * 4)
     relief = np.float32(maps.relief)
-    shadow_map(queue, (g * g, nl), None, height, light_buf, relief, visibility)
+    device.launch(shadow_map, (g * g, nl), height, light_buf, relief, visibility, scalar=True)
     slab = np.empty((nl, size, size, 3), dtype=np.float32)
     for v in tqdm(range(nv), desc="rendering views", unit="view", disable=not progress,
                   leave=False):
-        trace_views(queue, (texels,), None, height, params, view_buf, np.int32(v),
-                    np.int32(size), relief, surface)
-        shade(queue, (texels, nl), None, surface, visibility, view_buf, light_buf,
-              np.int32(v), np.int32(size), np.float32(maps.ambient), out)
+        device.launch(trace_views, (texels,), height, params, view_buf, np.int32(v),
+                      np.int32(size), relief, surface, scalar=True)
+        device.launch(shade, (texels, nl), surface, visibility, view_buf, light_buf,
+                      np.int32(v), np.int32(size), np.float32(maps.ambient), out, scalar=True)
         cl.enqueue_copy(queue, slab, out)
         write(v, slab)
 
