@@ -20,6 +20,7 @@ from benchmarks import (
     linear,
     lobes,
     quotes,
+    roofline,
     scene,
     stability,
     sweep,
@@ -29,8 +30,9 @@ from benchmarks.common import machine_lines, peak_rss_gib
 # the GPU check's record (benchmarks/gpu_check.sh), kept by hand and copied into the page
 GPU_RECORD = Path(__file__).resolve().parent.parent / "docs" / "gpu-check.md"
 
-SECTIONS = {"foundation": foundation, "linear": linear, "lobes": lobes, "sweep": sweep,
-            "stability": stability, "scene": scene, "cluster": cluster, "engine": engine}
+SECTIONS = {"foundation": foundation, "roofline": roofline, "linear": linear, "lobes": lobes,
+            "sweep": sweep, "stability": stability, "scene": scene, "cluster": cluster,
+            "engine": engine}
 
 
 def _block(name: str, lines: list[str]) -> str:

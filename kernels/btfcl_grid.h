@@ -8,16 +8,25 @@
 #error "define GRID (samples per side) when building a kernel that includes btfcl_grid.h"
 #endif
 
+// PoCL 3.0 compiles floor, mix and fmin to out-of-line calls, which took half of a small
+// synthesis (shadow_map samples the grid thousands of times per cell); these are inline.
+// floor for |x| < 2^31.
+inline float btfcl_floor(float x) {
+    float t = (float)(int)x;
+    return t > x ? t - 1.0f : t;
+}
+#define BTFCL_MIX(a, b, t) ((a) + ((b) - (a)) * (t))
+
 typedef struct {
     int i0, i1, j0, j1;   // the four neighbours' column and row, wrapped
     float fu, fv;         // bilinear weights of i1 and j1
 } btfcl_bilinear;
 
 inline btfcl_bilinear btfcl_bilinear_at(float2 uv) {
-    uv -= floor(uv);                        // periodic: wrap into [0, 1)
+    uv -= (float2)(btfcl_floor(uv.x), btfcl_floor(uv.y));   // periodic: into [0, 1)
     float x = uv.x * GRID - 0.5f;           // in [-0.5, GRID - 0.5)
     float y = uv.y * GRID - 0.5f;
-    float fx = floor(x), fy = floor(y);
+    float fx = btfcl_floor(x), fy = btfcl_floor(y);
     btfcl_bilinear b;
     b.fu = x - fx;
     b.fv = y - fy;
@@ -34,16 +43,16 @@ inline btfcl_bilinear btfcl_bilinear_at(float2 uv) {
 
 inline float btfcl_grid_sample(__global const float *grid, float2 uv) {
     btfcl_bilinear b = btfcl_bilinear_at(uv);
-    float top = mix(grid[b.j0 * GRID + b.i0], grid[b.j0 * GRID + b.i1], b.fu);
-    float bottom = mix(grid[b.j1 * GRID + b.i0], grid[b.j1 * GRID + b.i1], b.fu);
-    return mix(top, bottom, b.fv);
+    float top = BTFCL_MIX(grid[b.j0 * GRID + b.i0], grid[b.j0 * GRID + b.i1], b.fu);
+    float bottom = BTFCL_MIX(grid[b.j1 * GRID + b.i0], grid[b.j1 * GRID + b.i1], b.fu);
+    return BTFCL_MIX(top, bottom, b.fv);
 }
 
 inline float8 btfcl_grid_sample8(__global const float8 *grid, float2 uv) {
     btfcl_bilinear b = btfcl_bilinear_at(uv);
-    float8 top = mix(grid[b.j0 * GRID + b.i0], grid[b.j0 * GRID + b.i1], b.fu);
-    float8 bottom = mix(grid[b.j1 * GRID + b.i0], grid[b.j1 * GRID + b.i1], b.fu);
-    return mix(top, bottom, b.fv);
+    float8 top = BTFCL_MIX(grid[b.j0 * GRID + b.i0], grid[b.j0 * GRID + b.i1], b.fu);
+    float8 bottom = BTFCL_MIX(grid[b.j1 * GRID + b.i0], grid[b.j1 * GRID + b.i1], b.fu);
+    return BTFCL_MIX(top, bottom, b.fv);
 }
 
 // Unit normal of the height field h(u, v) from central differences one cell apart.

@@ -63,6 +63,7 @@ inline vecf cost_at(const vecf *theta, vecf held, __global const float *y,
         vecf srr = (vecf)(0.0f);
         for (int block = first; block < first + GROUP; block += BLOCK) {
             vecf brr = (vecf)(0.0f), bar = (vecf)(0.0f), baa = (vecf)(0.0f);
+            #pragma unroll 2
             for (int s = block; s < min(block + BLOCK, first + GROUP); ++s) {
                 vecf a, b;
                 model_value(theta, &aux, geometry[s], &a, &b);
@@ -98,8 +99,11 @@ inline vecf normal_equations(const vecf *theta, vecf held, __global const float 
                              __global const float *linear, vecf *jtj, vecf *q) {
     model_aux aux;
     model_prepare(theta, held, &aux);
-    for (int i = 0; i < PACKED; ++i) jtj[i] = (vecf)(0.0f);
-    for (int i = 0; i < P; ++i) q[i] = (vecf)(0.0f);
+    // the sums in arrays of this function, indexed by constants once the loops unroll, so
+    // that they stay in registers instead of going through the caller's memory per sample
+    vecf m[PACKED], g_r[P];
+    for (int i = 0; i < PACKED; ++i) m[i] = (vecf)(0.0f);
+    for (int i = 0; i < P; ++i) g_r[i] = (vecf)(0.0f);
     vecf cost = (vecf)(0.0f);
     for (int first = 0, group = 0; first < samples; first += GROUP, ++group) {
         vecf c = (vecf)(0.0f);
@@ -108,14 +112,17 @@ inline vecf normal_equations(const vecf *theta, vecf held, __global const float 
         vecf saa = (vecf)(0.0f), sag[P];
         for (int i = 0; i < P; ++i) sag[i] = (vecf)(0.0f);
 #endif
+        #pragma unroll 2
         for (int s = first; s < first + GROUP; ++s) {
             vecf a, b, g[P];
             model_jacobian(theta, &aux, geometry[s], c, &a, &b, g);
             vecf r = BTFCL_LOAD(y, ((long)p * samples) + s * VW) - c * a - b;
             cost += r * r;
+            #pragma unroll
             for (int i = 0; i < P; ++i) {
-                q[i] += g[i] * r;
-                for (int j = i; j < P; ++j) jtj[UPPER(i, j)] += g[i] * g[j];
+                g_r[i] += g[i] * r;
+                #pragma unroll
+                for (int j = i; j < P; ++j) m[UPPER(i, j)] += g[i] * g[j];
 #if MODEL_LINEAR
                 sag[i] += a * g[i];
 #endif
@@ -127,9 +134,11 @@ inline vecf normal_equations(const vecf *theta, vecf held, __global const float 
 #if MODEL_LINEAR
         vecf projected = select((vecf)(0.0f), 1.0f / saa, (c > 0.0f) & (saa > TINY));
         for (int i = 0; i < P; ++i)
-            for (int j = i; j < P; ++j) jtj[UPPER(i, j)] -= sag[i] * sag[j] * projected;
+            for (int j = i; j < P; ++j) m[UPPER(i, j)] -= sag[i] * sag[j] * projected;
 #endif
     }
+    for (int i = 0; i < PACKED; ++i) jtj[i] = m[i];
+    for (int i = 0; i < P; ++i) q[i] = g_r[i];
     return cost;
 }
 

@@ -84,7 +84,8 @@ __kernel void shadow_map(__global const float *height, __global const float4 *li
             float clearance = h0 + d * cot_theta
                               - btfcl_grid_sample(height, start + d * heading);
             // clearance / d is the tangent of the angle by which the ray clears the relief
-            lit = fmin(lit, PENUMBRA * clearance / d);
+            float shade = PENUMBRA * clearance / d;
+            lit = shade < lit ? shade : lit;
         }
     }
     visibility[light * GRID * GRID + cell] = clamp(lit, 0.0f, 1.0f);

@@ -246,16 +246,16 @@ class Device:
         return _describe(-1, -1, -1, self.cl_device)
 
     def launch(self, kernel: cl.Kernel, extent: tuple[int, ...], *args,
-               scalar: bool = False) -> None:
-        """Run ``kernel`` over ``extent`` work-items in work-groups of the profile's
+               scalar: bool = False) -> cl.Event:
+        """Enqueue ``kernel`` over ``extent`` work-items in work-groups of the profile's
         ``group`` (``scalar_group`` for a ``scalar`` kernel) along the first axis, that axis
         rounded up to whole groups: every kernel returns early past its own bounds."""
         size = self.profile.scalar_group if scalar else self.profile.group
         if size is None:
-            kernel(self.queue, extent, None, *args)
-            return
+            return kernel(self.queue, extent, None, *args)
         first = -(-extent[0] // size) * size
-        kernel(self.queue, (first, *extent[1:]), (size,) + (1,) * (len(extent) - 1), *args)
+        return kernel(self.queue, (first, *extent[1:]), (size,) + (1,) * (len(extent) - 1),
+                      *args)
 
     def program(self, name: str, defines: Mapping[str, object] | None = None) -> cl.Program:
         """Build ``kernels/<name>.cl`` with ``-D`` options, once per process and option set.

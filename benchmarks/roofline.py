@@ -1,0 +1,290 @@
+"""Roofline: every kernel's floating-point operations and compulsory bytes per call, counted
+from its source, its time on the device (OpenCL profiling events, kernels alone) and so its
+GFLOP/s and GB/s, against this machine's limits measured in the same run: NumPy float32
+GEMM for arithmetic, a large copy for memory bandwidth.
+
+Counting rule: an add, multiply, divide or square root is one operation, a multiply-add two;
+compares, selects and integer work are none. The compulsory bytes are each input read once
+and each output written once; a kernel that re-reads its input from cache moves more.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyopencl as cl
+
+from btfcl.compute.device import Device, get_device
+from btfcl.compute.gemm import Gemm
+from btfcl.compute.lm import LmOptions
+from btfcl.core.directions import ubo2003
+from btfcl.models.fitter import planar_tile
+from btfcl.models.laf import LafSolver
+from btfcl.models.lobe_fit import (
+    LobeKernels,
+    light_geometry,
+    luminance,
+    normalisation,
+    starting_lobes,
+)
+from btfcl.models.lpca import Assigner
+from btfcl.models.pca import _Projection
+from btfcl.synth.render import synthesize
+
+# Operations per evaluation, counted in kernels/btfcl_lobes.h and btfcl_math.h: one lobe's
+# value is the base (5), btfcl_log2 (16), the power's product (1), btfcl_exp2 (17) and the
+# sum (1); its derivatives add 10 (one of them a division).
+LOBE_VALUE = 40
+LOBE_GRADIENT = 50
+LOG_EXP = 16 + 17           # of LOBE_VALUE, the series of btfcl_log2 and btfcl_exp2
+SHADE = 81 + 17 + 12        # btfcl_brdf_cos, the visibility's bilinear sample, the rest
+
+
+def lm_cost_flops(lobes: int) -> int:
+    """Per sample, kernels/lm.h's cost_at of LAF (lm_laf.cl): the model and the closed-form
+    linear coefficient's sums."""
+    return 10 + LOBE_VALUE * lobes
+
+
+def lm_normal_flops(lobes: int) -> int:
+    """Per sample, lm.h's normal_equations of LAF: Jacobian, residual, J^T r, the packed
+    J^T J (P (P + 1) operations) and the linear coefficient's projection sums."""
+    p = 4 * lobes
+    return 8 + LOBE_GRADIENT * lobes + 4 * p + p * (p + 1)
+
+
+@dataclass
+class Row:
+    """One kernel call: what it computes, its counted work and its measured seconds."""
+
+    kernel: str
+    call: str
+    flops: float
+    bytes: float
+    seconds: float
+    note: str = ""
+
+
+class ProfiledDevice(Device):
+    """The default device on a profiling queue, keeping every launch's event by kernel."""
+
+    def __init__(self):
+        base = get_device()
+        queue = cl.CommandQueue(base.context,
+                                properties=cl.command_queue_properties.PROFILING_ENABLE)
+        super().__init__(base.cl_device, base.context, queue, base.profile)
+        self.events: dict[str, list[cl.Event]] = {}
+
+    def launch(self, kernel, extent, *args, scalar: bool = False) -> cl.Event:
+        event = super().launch(kernel, extent, *args, scalar=scalar)
+        self.events.setdefault(kernel.function_name, []).append(event)
+        return event
+
+    def seconds(self, name: str) -> float:
+        """Device seconds of every launch of kernel ``name`` since the last :meth:`reset`."""
+        self.queue.finish()
+        return sum(e.profile.end - e.profile.start for e in self.events.get(name, [])) * 1e-9
+
+    def reset(self) -> None:
+        self.queue.finish()
+        self.events.clear()
+
+
+def _best(run, device: ProfiledDevice, names: tuple[str, ...],
+          repeats: int) -> dict[str, float]:
+    """Per kernel name, the least device seconds of ``repeats`` calls of ``run`` after a
+    warm-up call."""
+    run()
+    best = {name: np.inf for name in names}
+    for _ in range(repeats):
+        device.reset()
+        run()
+        for name in names:
+            best[name] = min(best[name], device.seconds(name))
+    return best
+
+
+def machine_limits(repeats: int) -> tuple[float, float]:
+    """(GFLOP/s of NumPy's float32 GEMM on 2048² matrices, GB/s of a 512 MiB copy into
+    touched memory, read plus write), the best of ``repeats`` runs each."""
+    a = np.random.default_rng(0).standard_normal((2048, 2048), dtype=np.float32)
+    a @ a
+    gemm = min(_wall(lambda: a @ a) for _ in range(repeats))
+    source = np.ones(2**27, np.float32)
+    target = np.zeros_like(source)
+    np.copyto(target, source)
+    copy = min(_wall(lambda: np.copyto(target, source)) for _ in range(repeats))
+    return 2 * 2048**3 / gemm / 1e9, 2 * source.nbytes / copy / 1e9
+
+
+def _wall(run) -> float:
+    start = time.perf_counter()
+    run()
+    return time.perf_counter() - start
+
+
+def _linear_rows(device: ProfiledDevice, quick: bool, repeats: int) -> list[Row]:
+    rng = np.random.default_rng(1)
+    gemm = Gemm(device)
+    rows = []
+    batch, m, k = (2, 81, 8192) if quick else (8, 81, 49152)
+    a = gemm.upload(rng.standard_normal((batch, m, k), dtype=np.float32))
+    best = _best(lambda: gemm.nt(a), device, ("gemm_nt",), repeats)
+    rows.append(Row("gemm_nt", f"{batch} Gram matrices of {m} x {k}",
+                    batch * m * (m + 1) * k, 4 * batch * m * k, best["gemm_nt"],
+                    "upper triangle (PCA's per-view Gram)"))
+    views, lights, texels, components = (4, 81, 1024, 16) if quick else (16, 81, 4096, 16)
+    planar = rng.uniform(0, 1, (views, lights, 3, texels)).astype(np.float32)
+    basis = np.stack([np.linalg.qr(rng.standard_normal((lights, components)))[0]
+                      for _ in range(views)])
+    project = _Projection(gemm, components, basis)
+    best = _best(lambda: project(planar), device, ("pca_project",), repeats)
+    per_pair = lights * (18.75 * components + 27) + 3 + 3 * (3 + 3 * components)
+    rows.append(Row("pca_project", f"{views} views x {texels} texels, {lights} lights, "
+                    f"C = {components}", views * texels * per_pair,
+                    4 * views * texels * (3 * lights + 3 * components + 4),
+                    best["pca_project"]))
+    clusters, components, dims, texels = (8, 8, 2187, 1024) if quick else (32, 8, 19683, 2048)
+    means = rng.standard_normal((clusters, dims)).astype(np.float32)
+    bases = np.stack([np.linalg.qr(rng.standard_normal((dims, components)))[0]
+                      for _ in range(clusters)]).astype(np.float32)
+    assign = Assigner(gemm, means, bases)
+    x = gemm.upload(rng.standard_normal((texels, dims), dtype=np.float32))
+    names = ("gemm_nt", "row_squares", "lpca_assign")
+    best = _best(lambda: assign(x), device, names, repeats)
+    width = clusters * (components + 1)
+    rows += [Row("gemm_nt", f"LPCA projections: {texels} x {dims} on {width} rows",
+                 2 * texels * width * dims, 4 * (texels + width) * dims, best["gemm_nt"]),
+             Row("row_squares", f"{texels} rows of {dims}", 2 * texels * dims,
+                 4 * texels * dims, best["row_squares"]),
+             Row("lpca_assign", f"{texels} texels, {clusters} clusters x {components}",
+                 texels * (clusters * (3 + 3 * components) + components),
+                 4 * texels * (width + 2 + components), best["lpca_assign"])]
+    return rows
+
+
+def _lobe_rows(device: ProfiledDevice, quick: bool, repeats: int) -> list[Row]:
+    lobes, size = 2, 16
+    btf = synthesize("stone", size, ubo2003(), device=device)
+    planar = planar_tile(btf.to_array(), device.profile.lm_width)[..., : size * size]
+    views, lights, _, n = planar.shape
+    rng = np.random.default_rng(2)
+    per_view = np.empty((views, 4 * lobes, n), np.float32)
+    per_view[:, 0::4] = per_view[:, 1::4] = rng.uniform(-0.5, 0.5, (views, lobes, n))
+    per_view[:, 2::4] = rng.uniform(0.3, 1.0, (views, lobes, n))
+    per_view[:, 3::4] = rng.uniform(0.5, 40, (views, lobes, n))
+    kernels = LobeKernels(device, lobes)
+    geometry = light_geometry(btf.lights)
+    colours = rng.uniform(0, 0.5, (2, views, 3, n)).astype(np.float32)
+    best = _best(lambda: (kernels.moments(planar, per_view, geometry),
+                          kernels.errors(planar, per_view, *colours, geometry)),
+                 device, ("lobe_moments", "lobe_error"), repeats)
+    pairs = views * lights * n
+    rows = [Row("lobe_moments", f"{views} x {lights} samples x {n} texels, {lobes} lobes",
+                pairs * (LOBE_VALUE * lobes + 24), 4 * (3 * pairs + views * n * (4 * lobes + 9)),
+                best["lobe_moments"]),
+            Row("lobe_error", f"{views} x {lights} samples x {n} texels, {lobes} lobes",
+                pairs * (LOBE_VALUE * lobes + 21),
+                4 * (3 * pairs + views * n * (4 * lobes + 8)), best["lobe_error"])]
+    fitter = LafSolver(btf.views, btf.lights, lobes, 1, LmOptions(), device)
+    y = luminance(planar).reshape(views * lights, -1)
+    y = y / normalisation(y, fitter.geometry)
+    samples = y.shape[0]
+    start = starting_lobes(y, fitter.geometry, lobes, 0)
+    held = np.zeros(n, np.float32)
+    result = None
+
+    def solve():
+        nonlocal result
+        result = fitter.solver.solve(y, fitter.geometry, held, start, LmOptions())
+
+    repeats = max(repeats, 5)       # lm_start takes milliseconds
+    best = _best(solve, device, ("lm_start", "lm_iterate"), repeats)
+    # with a guess of the linear coefficient lm_start makes one cost pass instead of two:
+    # the difference times one pass of cost_at, the rest is normal_equations
+    guess = np.zeros((n, 1), np.float32)
+    one_pass = _best(lambda: fitter.solver.solve(y, fitter.geometry, held, start,
+                                                 LmOptions(max_iterations=1), guess),
+                     device, ("lm_start",), repeats)["lm_start"]
+    cost_pass = best["lm_start"] - one_pass
+    cost, normal = lm_cost_flops(lobes), lm_normal_flops(lobes)
+    trials = int(result.iterations.sum())
+    call = f"LAF {lobes} lobes, {n} problems of {samples} samples"
+    rows += [Row("lm_start", call, n * samples * (2 * cost + normal), 4 * n * samples,
+                 best["lm_start"], f"two cost passes and the normal equations: "
+                 f"{2 * cost + normal} per sample"),
+             Row("lm_start: cost_at", f"one pass of the {n} x {samples}", n * samples * cost,
+                 4 * n * samples, cost_pass, f"{cost} per sample, {LOG_EXP * lobes} of them in "
+                 f"the log2 / exp2 series, {lobes} divisions (the difference of lm_start with "
+                 "and without a linear guess)"),
+             Row("lm_start: normal_equations", f"one pass of the {n} x {samples}",
+                 n * samples * normal, 4 * n * samples, one_pass - cost_pass,
+                 f"{normal} per sample, {(4 * lobes) * (4 * lobes + 1)} of them J^T J's "
+                 f"multiply-adds, {2 * lobes} divisions"),
+             Row("lm_iterate", f"the same, {trials} trial steps in all",
+                 trials * samples * (cost + normal), 4 * trials * samples, best["lm_iterate"],
+                 f"counted as if every step were kept ({cost + normal} per sample; a rejected "
+                 f"one costs {cost}), so an upper bound")]
+    return rows
+
+
+def _synthesis_rows(device: ProfiledDevice, quick: bool, repeats: int) -> list[Row]:
+    size = 32 if quick else 64
+    directions = ubo2003()
+    best = _best(lambda: synthesize("stone", size, directions, device=device), device,
+                 ("shade",), repeats)
+    pairs = len(directions) ** 2 * size * size
+    return [Row("shade", f"stone {size}², {len(directions)} x {len(directions)} samples",
+                pairs * SHADE, 4 * (3 * pairs + 12 * size * size * len(directions)),
+                best["shade"], "trace_views and shadow_map march data-dependent steps: "
+                "not counted")]
+
+
+def section(quick: bool, pages: Path) -> list[str]:
+    """Markdown lines of the roofline table."""
+    repeats = 2 if quick else 3
+    flops_limit, bytes_limit = machine_limits(repeats)
+    device = ProfiledDevice()
+    rows = (_linear_rows(device, quick, repeats) + _lobe_rows(device, quick, repeats)
+            + _synthesis_rows(device, quick, repeats))
+    ridge = flops_limit / bytes_limit
+    lines = ["## Roofline: every kernel against this machine's limits", "",
+             f"Limits measured in this run: NumPy float32 GEMM (2048²) {flops_limit:.1f} "
+             f"GFLOP/s, a 512 MiB copy {bytes_limit:.1f} GB/s (read + write); the ridge point "
+             f"is {ridge:.1f} FLOP/byte. Operations counted from each kernel's source (an "
+             "add, multiply, divide or square root one, a multiply-add two; compares and "
+             "selects none; `benchmarks/roofline.py`), bytes as each input read and each "
+             "output written once; seconds from OpenCL profiling events (the kernels alone, "
+             f"the best of {repeats} calls), PoCL's CPU device on both cores. *attainable*: "
+             "the roofline's bound at the kernel's intensity, min(GEMM, intensity x copy); "
+             "*share*: achieved over attainable.", "",
+             "| kernel | call | GFLOP | MB | FLOP/byte | ms | GFLOP/s | GB/s | bound | "
+             "attainable GFLOP/s | share | note |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for row in rows:
+        intensity = row.flops / row.bytes
+        attainable = min(flops_limit, intensity * bytes_limit)
+        achieved = row.flops / row.seconds / 1e9
+        bound = "arithmetic" if intensity >= ridge else "memory"
+        lines.append(f"| {row.kernel} | {row.call} | {row.flops / 1e9:.3f} | "
+                     f"{row.bytes / 1e6:.1f} | {intensity:.1f} | {1e3 * row.seconds:.1f} | "
+                     f"{achieved:.1f} | {row.bytes / row.seconds / 1e9:.2f} | {bound} | "
+                     f"{attainable:.1f} | {100 * achieved / attainable:.0f}% | {row.note} |")
+    shares = {row.kernel: row.flops / row.seconds / 1e9 / flops_limit for row in rows}
+    lines += ["", "What bounds the Levenberg-Marquardt kernel: both of its passes are far above "
+              "the ridge point, so memory does not; they reach "
+              f"{100 * shares['lm_start: cost_at']:.0f}% (cost, mostly the log2 / exp2 "
+              f"series) and {100 * shares['lm_start: normal_equations']:.0f}% (normal "
+              "equations, mostly J^T J's multiply-adds) of NumPy's GEMM rate, the goal being "
+              "50%. GEMM issues nothing but fused multiply-adds on registers; these passes "
+              "issue separate multiplies and adds (one operation each), a division per lobe "
+              "and sample in each pass and two more in the Jacobian (a 16-lane division "
+              "occupies the divider for many cycles), and compares, selects and integer "
+              "instructions that count for nothing, on one dependent chain per sample "
+              "(sample loops unrolled by two to overlap two chains). The Cholesky step is "
+              "per problem, not per sample: it is under 1% of the operations. lm_iterate adds "
+              "lanes that idle while others of their vector still run."]
+    return [*lines, ""]
