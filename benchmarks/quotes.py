@@ -113,9 +113,10 @@ def _scipy(found: dict[str, Table]) -> str:
     converged = [number(r["speed-up 2"]) for r in rows]          # every start's
     shares = {r["material"]: number(r["all starts share"]) for r in rows}
     low, high = min(shares, key=shares.get), max(shares, key=shares.get)
-    return (f"btfcl's fit pipeline is {min(speed):.0f} to {max(speed):.0f} times faster per "
-            f"texel, and with every start run to convergence (scipy's protocol) "
-            f"{min(converged):.0f} to {max(converged):.0f} times. The two solvers reach the "
+    return (f"per core, btfcl's fit pipeline is {min(speed):.0f} to {max(speed):.0f} times "
+            f"faster per texel than scipy with the analytic Jacobian, and with every start run "
+            f"to convergence under scipy's stopping rule {min(converged):.0f} to "
+            f"{max(converged):.0f} times. The two solvers reach the "
             f"same or a lower cost than scipy's (within 1e-3) on {shares[low]:.0f}% to "
             f"{shares[high]:.0f}% of the texels depending on the material ({low} lowest, "
             f"{high} highest).")

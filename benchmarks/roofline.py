@@ -159,7 +159,8 @@ def _linear_rows(device: ProfiledDevice, quick: bool, repeats: int) -> list[Row]
     rows += [Row("gemm_nt", f"LPCA projections: {texels} x {dims} on {width} rows",
                  2 * texels * width * dims, 4 * (texels + width) * dims, best["gemm_nt"]),
              Row("row_squares", f"{texels} rows of {dims}", 2 * texels * dims,
-                 4 * texels * dims, best["row_squares"]),
+                 4 * texels * dims, best["row_squares"],
+                 "its input still in cache from the product before it"),
              Row("lpca_assign", f"{texels} texels, {clusters} clusters x {components}",
                  texels * (clusters * (3 + 3 * components) + components),
                  4 * texels * (width + 2 + components), best["lpca_assign"])]
@@ -278,11 +279,12 @@ def section(quick: bool, pages: Path) -> list[str]:
               "the ridge point, so memory does not; they reach "
               f"{100 * shares['lm_start: cost_at']:.0f}% (cost, mostly the log2 / exp2 "
               f"series) and {100 * shares['lm_start: normal_equations']:.0f}% (normal "
-              "equations, mostly J^T J's multiply-adds) of NumPy's GEMM rate, the goal being "
+              "equations: the lobes' derivatives and J^T J's multiply-adds) of NumPy's GEMM "
+              "rate, the goal being "
               "50%. GEMM issues nothing but fused multiply-adds on registers; these passes "
               "issue separate multiplies and adds (one operation each), a division per lobe "
-              "and sample in each pass and two more in the Jacobian (a 16-lane division "
-              "occupies the divider for many cycles), and compares, selects and integer "
+              "and sample in each pass and one more per lobe in the Jacobian (a 16-lane "
+              "division occupies the divider for many cycles), and compares, selects and integer "
               "instructions that count for nothing, on one dependent chain per sample "
               "(sample loops unrolled by two to overlap two chains). The Cholesky step is "
               "per problem, not per sample: it is under 1% of the operations. lm_iterate adds "

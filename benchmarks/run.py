@@ -18,6 +18,7 @@ from benchmarks import (
     engine,
     foundation,
     linear,
+    lm_baseline,
     lobes,
     quotes,
     roofline,
@@ -31,8 +32,8 @@ from benchmarks.common import machine_lines, peak_rss_gib
 GPU_RECORD = Path(__file__).resolve().parent.parent / "docs" / "gpu-check.md"
 
 SECTIONS = {"foundation": foundation, "roofline": roofline, "linear": linear, "lobes": lobes,
-            "sweep": sweep, "stability": stability, "scene": scene, "cluster": cluster,
-            "engine": engine}
+            "lm_baseline": lm_baseline, "sweep": sweep, "stability": stability, "scene": scene,
+            "cluster": cluster, "engine": engine}
 
 
 def _block(name: str, lines: list[str]) -> str:
