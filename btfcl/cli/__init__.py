@@ -53,6 +53,24 @@ class _Location(click.ParamType):
         return path
 
 
+_UNITS = {"": 1, "k": 2**10, "m": 2**20, "g": 2**30, "t": 2**40}
+
+
+def _byte_size(text: str | None) -> int | None:
+    """Bytes of a size such as 512M, 4G or 4GiB (binary units), or a plain count."""
+    if text is None:
+        return None
+    number = text.strip().lower().removesuffix("ib").removesuffix("b")
+    unit = number[-1:] if number[-1:] in _UNITS else ""
+    try:
+        value = float(number[: len(number) - len(unit)])
+    except ValueError:
+        raise click.BadParameter(f"{text!r}: expected a size such as 512M or 4G") from None
+    if value < 0:
+        raise click.BadParameter(f"{text!r}: a size cannot be negative")
+    return int(value * _UNITS[unit])
+
+
 def _tile_shape(text: str | None) -> tuple[int, int] | None:
     if text is None:
         return None
@@ -282,11 +300,15 @@ class _FitCommand(click.Command):
                    "local:N for N worker processes here (docs/cluster.md).")
 @click.option("--mipmaps", is_flag=True,
               help="Add mip levels to the per-texel textures (docs/glsl-runtime.md).")
+@click.option("--memory-budget", default=None, metavar="SIZE",
+              help="Keep a material of at most SIZE (float32) in memory between the passes "
+                   "of a fit that makes two (PCA, LPCA), reading it once (default 0: read "
+                   "each pass).")
 @click.option("--json", "as_json", is_flag=True, help="Print the fit summary as JSON.")
 @click.pass_context
 def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precision: str,
         tile: str | None, mask_nonfinite: bool, cluster: str | None, mipmaps: bool,
-        as_json: bool, **parameters) -> None:
+        memory_budget: str | None, as_json: bool, **parameters) -> None:
     """Fit MODEL to the BTF at SOURCE and write its textures and manifest."""
     from btfcl.cli.summary import format_levels, format_lm
     from btfcl.compute.device import get_device
@@ -307,6 +329,9 @@ def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precisi
                    progress=_progress(ctx), mipmaps=mipmaps, **given)
     if cluster and mask_nonfinite:
         raise click.UsageError("--mask-nonfinite fits in one process; leave out --cluster")
+    if cluster and memory_budget is not None:
+        raise click.UsageError("--memory-budget applies to a fit in this process: a "
+                               "cluster's workers read their own tiles")
     if mipmaps and mask_nonfinite:
         raise click.UsageError("--mipmaps and --mask-nonfinite do not combine yet: fit the "
                                "levels of data without non-finite samples")
@@ -318,6 +343,9 @@ def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precisi
             result, _ = fit_on_cluster(model_name, btf, source, output, client, log=log,
                                        **options)
     else:
+        from btfcl.models.fitter import LocalTiles
+
+        options["executor"] = LocalTiles(_byte_size(memory_budget) or 0)
         if mask_nonfinite:
             from btfcl.models.masked import fit_masked
 

@@ -108,14 +108,49 @@ class TileExecutor(ABC):
         order."""
 
 
+def _held_in_memory(btf: Btf) -> bool:
+    """Whether ``btf``'s values are an array in memory (reading a tile is a copy)."""
+    array = getattr(btf.source, "array", None)
+    return isinstance(array, np.ndarray) and not isinstance(array, np.memmap)
+
+
 class LocalTiles(TileExecutor):
     """The tiles in grid order in this process, read ahead in a background thread; time
-    spent waiting for data counts as the "read" phase."""
+    spent waiting for data counts as the "read" phase.
+
+    A material read from a file or store whose float32 values fit in ``memory_budget``
+    bytes is read once: the first pass keeps its tiles, and later passes over them (PCA's
+    projection after its Gram pass, LPCA's assignment after its training set) take them
+    from memory. By default (0) every pass reads: keeping costs fresh memory, which on
+    virtual machines that hand freed pages back to the host is slower to touch than
+    decoding a local store again (docs/user-guide.md, "Memory").
+    """
+
+    def __init__(self, memory_budget: int = 0):
+        self.memory_budget = memory_budget
+        self._kept: dict[tuple[int, int, int, int], np.ndarray] = {}
+        self._kept_of: Btf | None = None
+
+    def _tiles(self, btf: Btf, grid: list[tuple[slice, slice]]) -> Iterator[Tile]:
+        def key(rows: slice, cols: slice) -> tuple[int, int, int, int]:
+            return rows.start, rows.stop, cols.start, cols.stop
+
+        if self._kept_of is btf and all(key(*tile) in self._kept for tile in grid):
+            for rows, cols in grid:
+                yield Tile(rows.start, cols.start, self._kept[key(rows, cols)])
+            return
+        keep = btf.nbytes <= self.memory_budget and not _held_in_memory(btf)
+        if keep and self._kept_of is not btf:
+            self._kept, self._kept_of = {}, btf
+        for tile in btf.tiles(prefetch=True, grid=grid):
+            if keep:
+                self._kept[key(tile.rows, tile.cols)] = tile.data
+            yield tile
 
     def map(self, run: FitRun, work: TileWork, description: str,
             grid: list[tuple[slice, slice]]) -> Iterator[tuple[slice, slice, object]]:
         btf = run.btf
-        tiles = btf.tiles(prefetch=True, grid=grid)
+        tiles = self._tiles(btf, grid)
         with tqdm(total=len(grid), desc=description, unit="tile",
                   disable=not run.progress, leave=False) as bar:
             while True:
