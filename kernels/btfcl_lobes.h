@@ -19,6 +19,18 @@ inline veci lobes_valid(const vecf *theta) {
     return valid;
 }
 
+// Lanes with a lobe at a bound: some |C_j| within 1e-4 (relative) of C_MAX, or an exponent
+// within 0.1% of EXPONENT_MAX (u >= ln 999; the exponent approaches its bound only as u
+// grows without limit).
+inline veci lobes_at_bound(const vecf *theta) {
+    veci at = (veci)(0);
+    for (int k = 0; k < LOBES; ++k) {
+        for (int j = 0; j < 3; ++j) at |= fabs(theta[4 * k + j]) >= C_MAX * (1.0f - 1e-4f);
+        at |= theta[4 * k + 3] >= 6.9067548f;
+    }
+    return at;
+}
+
 // The exponents n of the lobes of theta, and dn/du.
 inline void lobe_exponents(const vecf *theta, vecf *exponent, vecf *slope) {
     for (int k = 0; k < LOBES; ++k) {

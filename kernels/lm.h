@@ -35,15 +35,17 @@
 #define BLOCK 64                 // samples summed in float before adding to the totals
 #define LAMBDA_START 1e-3f
 #define LAMBDA_MIN 1e-9f
-#define LAMBDA_MAX 1e9f           // beyond this no step lowers the cost: converged
+#define LAMBDA_MAX 1e9f           // beyond this no step lowers the cost: stop
 #define TINY 1e-30f
 
-// status codes (btfcl/lm.py)
+// status codes (btfcl/compute/lm.py)
 #define RUNNING 0
 #define CONVERGED 1
 #define ITERATION_CAP 2
 #define SINGULAR 3
 #define NONFINITE 4
+#define AT_BOUND 5
+#define STALLED 6
 
 // The cost at theta. Per group the coefficient c is found from the residuals shifted by the
 // previous coefficient c0 (linear[g]), which keeps the closed-form cost
@@ -273,8 +275,10 @@ __kernel void lm_start(__global const float *y, __global const float4 *geometry,
 // step lowers the cost by at most ftol (relative), or moves theta by at most xtol
 // (relative, scaled), or leaves a gradient below gtol (small_gradient), or when a rejected
 // step promised at most ftol, or when lambda exceeds LAMBDA_MAX (no step lowers the cost in
-// float32); SINGULAR when the Jacobian is zero (no_information); ITERATION_CAP after
-// max_iterations trial steps.
+// float32); AT_BOUND instead where the step it stops on was rejected for leaving the
+// parameter bounds (model_valid) or the parameters it stops at lie on one
+// (model_at_bound), STALLED where that step's cost was not finite; SINGULAR when the
+// Jacobian is zero (no_information); ITERATION_CAP after max_iterations trial steps.
 __kernel void lm_iterate(__global const float *y, __global const float4 *geometry,
                          __global const float *held, const int samples, const int n,
                          __global float *theta, __global float *linear, __global float *trial,
@@ -307,8 +311,13 @@ __kernel void lm_iterate(__global const float *y, __global const float4 *geometr
             size += d[i] * d[i] * th[i] * th[i];
         }
         vecf trial_cost = cost_at(candidate, k, y, geometry, samples, n, p, linear, trial);
-        veci kept = active & model_valid(candidate) & (trial_cost < c);   // false for NaN
+        veci valid = model_valid(candidate);
+        veci kept = active & valid & (trial_cost < c);   // false for NaN
         veci rejected = active & BTFCL_NOT(kept);
+        // why a rejected step failed, should the lane stop on it
+        veci reason = select(select((veci)(CONVERGED), (veci)(STALLED),
+                                    BTFCL_NOT(isfinite(trial_cost))),
+                             (veci)(AT_BOUND), BTFCL_NOT(valid));
         it += select((veci)(0), (veci)(1), active);
         veci done = kept & ((c - trial_cost <= ftol * c)
                             | (sqrt(moved) <= xtol * (sqrt(size) + xtol)));
@@ -330,8 +339,10 @@ __kernel void lm_iterate(__global const float *y, __global const float4 *geometr
             done |= kept & small_gradient(q, d, c, gtol);
             st = select(st, (veci)(SINGULAR), kept & no_information(m, c));
         }
-        done |= lam > LAMBDA_MAX;
-        st = select(st, (veci)(CONVERGED), active & (st == RUNNING) & done);
+        veci stop = active & (st == RUNNING) & (done | (lam > LAMBDA_MAX));
+        veci outcome = select(select((veci)(CONVERGED), reason, rejected), (veci)(AT_BOUND),
+                              model_at_bound(th));
+        st = select(st, outcome, stop);
         st = select(st, (veci)(ITERATION_CAP), (st == RUNNING) & (it >= max_iterations));
         active = st == RUNNING;
     }

@@ -6,8 +6,9 @@
 #include "btfcl_lobes.h"
 
 #define MODEL_PARAMETERS (4 * LOBES)
-// parameters a step may reach
+// parameters a step may reach, and where they sit at the edge of that range
 #define model_valid lobes_valid
+#define model_at_bound lobes_at_bound
 
 typedef struct { vecf exponent[LOBES], slope[LOBES], diffuse; } model_aux;
 

@@ -6,7 +6,15 @@ import pytest
 
 from btfcl.compute import lm_reference as ref
 from btfcl.compute.device import Device
-from btfcl.compute.lm import CONVERGED, ITERATION_CAP, NONFINITE, LmOptions
+from btfcl.compute.lm import (
+    AT_BOUND,
+    CONVERGED,
+    ITERATION_CAP,
+    NONFINITE,
+    SINGULAR,
+    LmOptions,
+    worst_status,
+)
 from btfcl.core.errors import ShapeError
 from btfcl.models.lobe_fit import light_geometry, lobe_solver, pair_geometry
 from btfcl.models.lobe_reference import LafLuminance, RfLuminance, SlafLuminance
@@ -100,6 +108,56 @@ def test_final_cost_matches_the_float64_reference(rng, model, lobes, device):
     if model != "rf":
         assert result.linear.shape == (40, groups)
         assert np.all(result.linear >= 0)
+
+
+@pytest.mark.parametrize("model", ["laf", "slaf", "rf"])
+def test_states_and_steps_agree_with_the_float64_reference(rng, model, device):
+    geometry, y, held, theta, group, groups = problem(rng, model, 64, 2, noise=0.02)
+    start = perturbed(rng, theta, 0.3)
+    options = LmOptions()                       # the fits' own stopping rules
+    result = solver(model, 2, group, groups, device).solve(
+        y, geometry, held.astype(np.float32), start, options)
+    expected = ref.solve(REFERENCES[model](geometry, held), y.T, start, group, options)
+    # float32 against float64 on the same path: the same state, steps within two; now and
+    # then rounding sends a problem to another local minimum, so the costs agree on most
+    assert np.mean(result.status == expected.status) >= 0.9
+    assert np.mean(np.abs(result.iterations - expected.iterations) <= 2) >= 0.8
+    relative = np.abs(result.cost - expected.cost) / expected.cost
+    assert np.median(relative) < 1e-4 and np.mean(relative <= 1e-3) >= 0.85
+
+
+def test_a_zero_jacobian_is_singular(rng, device):
+    geometry, y, held, theta, group, groups = problem(rng, "laf", 8, 1, noise=0.01)
+    start = theta.copy()
+    start[:, :3] = [0.0, 0.0, -1.0]             # the lobe faces away from every sample
+    result = solver("laf", 1, group, groups, device).solve(
+        y, geometry, held.astype(np.float32), start)
+    expected = ref.solve(REFERENCES["laf"](geometry, held), y.T, start, group)
+    assert np.all(result.status == SINGULAR) and np.all(expected.status == SINGULAR)
+    assert np.all(result.iterations == 0)
+
+
+def test_a_fit_held_at_a_bound_says_so(rng, device):
+    geometry, _, held, _, group, groups = problem(rng, "laf", 8, 1, noise=0.0)
+    # data of a lobe with C_z = 30, beyond C_MAX = 10: the fit ends on the bound
+    truth = np.tile([0.0, 0.0, 30.0, exponent_variable(1.0)], (8, 1))
+    a, b, _ = REFERENCES["laf"](geometry, held).parts(truth)
+    y = (0.1 * a + b).T.astype(np.float32)
+    start = truth.copy()
+    start[:, 2] = 9.5
+    options = LmOptions(max_iterations=200)
+    result = solver("laf", 1, group, groups, device).solve(
+        y, geometry, held.astype(np.float32), start, options)
+    expected = ref.solve(REFERENCES["laf"](geometry, held), y.T, start, group, options)
+    assert np.all(result.status == AT_BOUND) and np.all(expected.status == AT_BOUND)
+    assert np.all(np.abs(result.theta[:, :3]) <= 10.0)
+
+
+def test_the_worst_status_follows_severity():
+    status = np.array([[CONVERGED, ITERATION_CAP, AT_BOUND, SINGULAR],
+                       [CONVERGED, CONVERGED, NONFINITE, ITERATION_CAP]])
+    np.testing.assert_array_equal(worst_status(status, axis=0),
+                                  [CONVERGED, ITERATION_CAP, NONFINITE, SINGULAR])
 
 
 def test_compaction_does_not_change_results(rng, device):

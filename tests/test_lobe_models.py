@@ -5,10 +5,12 @@ import numpy as np
 import pytest
 
 from btfcl import Btf
+from btfcl.compute.lm import STALLED, STATUS_NAMES
 from btfcl.core.directions import ubo2003
 from btfcl.core.errors import BtfclError
 from btfcl.core.metrics import evaluate
-from btfcl.models import fit_model, get_spec, load_model
+from btfcl.models import fit_model, get_spec, load_model, lobe_fit
+from btfcl.models import slaf as slaf_module
 from btfcl.models.lobe_fit import LobeKernels, light_geometry, nonnegative_pair
 from btfcl.models.lobes import lobe_sum, per_view_lobes
 from btfcl.output.model import write_model
@@ -89,7 +91,7 @@ def test_lm_histograms_are_reported(fitted, material):
     report = fitted["rf"][0].manifest["fit"]["lm"]
     assert sum(report["status"].values()) == 25 * 81      # one problem per texel and view
     assert sum(report["iterations"].values()) == 25 * 81
-    assert set(report["status"]) <= {"converged", "iteration cap", "singular", "non-finite"}
+    assert set(report["status"]) <= set(STATUS_NAMES[1:])         # every problem finished
 
 
 def test_moment_and_error_kernels_match_numpy(rng, device):
@@ -155,3 +157,38 @@ def test_bad_parameters_are_refused(material):
         fit_model("rf", material, starts=0)
     with pytest.raises(BtfclError, match="precision must be"):
         fit_model("slaf", material, precision="double")
+
+
+class _Spoiled:
+    """A solver whose solutions have no lobe left (each faces away from every sample) and
+    claim to have stalled, so that the exported textures tell which texels kept them."""
+
+    def __init__(self, solver):
+        self.solver = solver
+
+    def solve(self, *args, **kwargs):
+        result = self.solver.solve(*args, **kwargs)
+        result.theta.reshape(len(result.theta), -1, 4)[:, :, :3] = [0.0, 0.0, -1.0]
+        result.status[:] = STALLED
+        return result
+
+
+@pytest.mark.parametrize(("model", "module"), [("slaf", slaf_module), ("rf", lobe_fit)])
+def test_texels_report_the_state_of_the_solution_they_export(material, monkeypatch, model,
+                                                             module):
+    real = module.lobe_solver
+    monkeypatch.setattr(module, "lobe_solver", lambda *args: _Spoiled(real(*args)))
+    laf = fit_model("laf", material, lobes=2, tile_shape=(3, 5))
+    fitted = fit_model(model, material, lobes=2, tile_shape=(3, 5))
+    lobes = fitted.textures["lobes"]
+    h, w = material.height, material.width
+    faces_away = np.stack([
+        (lobes.layout.get(lobes.arrays, slot, slice(0, h), slice(0, w))[..., :3]
+         == [0.0, 0.0, -1.0]).all(-1) for slot in range(lobes.layout.count)])
+    # per exported solution (SLAF: per texel; RF: per view and texel): its own, or LAF's
+    kept = faces_away.reshape(-1, 2, h, w).all(1)
+    assert kept.any() and not kept.all()            # both kinds of texel occur
+    status = fitted.maps["lm_status"]
+    np.testing.assert_array_equal(status == STALLED, kept.any(0))
+    np.testing.assert_array_equal(status[~kept.any(0)], laf.maps["lm_status"][~kept.any(0)])
+    assert fitted.manifest["fit"]["lm"]["status"]["stalled"] == kept.sum()

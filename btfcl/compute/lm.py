@@ -21,8 +21,26 @@ import pyopencl as cl
 from btfcl.compute.device import Device, get_device
 from btfcl.core.errors import ShapeError
 
-RUNNING, CONVERGED, ITERATION_CAP, SINGULAR, NONFINITE = range(5)
-STATUS_NAMES = ("running", "converged", "iteration cap", "singular", "non-finite")
+RUNNING, CONVERGED, ITERATION_CAP, SINGULAR, NONFINITE, AT_BOUND, STALLED = range(7)
+STATUS_NAMES = ("running", "converged", "iteration cap", "singular", "non-finite",
+                "at a bound", "stalled")
+# the statuses from the best to the worst outcome
+SEVERITY = (RUNNING, CONVERGED, ITERATION_CAP, AT_BOUND, STALLED, SINGULAR, NONFINITE)
+
+
+def worst_status(status: np.ndarray, axis: int) -> np.ndarray:
+    """The worst (by SEVERITY) of the statuses along ``axis``."""
+    rank = np.argsort(SEVERITY)
+    return np.asarray(SEVERITY)[rank[status].max(axis)].astype(status.dtype)
+
+
+def lm_histograms(status: np.ndarray, iterations: np.ndarray) -> dict:
+    """Problems per status name and per count of trial steps."""
+    statuses = np.bincount(status, minlength=len(STATUS_NAMES))
+    steps, counts = np.unique(iterations, return_counts=True)
+    return {"status": {name: int(c) for name, c in zip(STATUS_NAMES, statuses, strict=True)
+                       if c},
+            "iterations": {int(k): int(c) for k, c in zip(steps, counts, strict=True)}}
 COMPACT_BELOW = 0.75       # compact when fewer than this fraction of columns still run
 
 
@@ -62,11 +80,7 @@ class LmResult:
 
     def histograms(self) -> dict:
         """Problems per status name and per iteration count."""
-        statuses = np.bincount(self.status, minlength=len(STATUS_NAMES))
-        steps, counts = np.unique(self.iterations, return_counts=True)
-        return {"status": {name: int(c) for name, c in zip(STATUS_NAMES, statuses, strict=True)
-                           if c},
-                "iterations": {int(k): int(c) for k, c in zip(steps, counts, strict=True)}}
+        return lm_histograms(self.status, self.iterations)
 
 
 # per-problem state planes of the solver: name -> planes (a function of P and G)

@@ -11,11 +11,13 @@ from typing import Protocol
 import numpy as np
 
 from btfcl.compute.lm import (
+    AT_BOUND,
     CONVERGED,
     ITERATION_CAP,
     NONFINITE,
     RUNNING,
     SINGULAR,
+    STALLED,
     LmOptions,
     LmResult,
 )
@@ -38,6 +40,9 @@ class LmModel(Protocol):
 
     def valid(self, theta: np.ndarray) -> np.ndarray:
         """Problems (N,) whose parameters a step may reach."""
+
+    def at_bound(self, theta: np.ndarray) -> np.ndarray:
+        """Problems (N,) whose parameters lie on the edge of that range."""
 
 
 def _optimal_coefficients(model: LmModel, theta: np.ndarray, y: np.ndarray,
@@ -120,7 +125,10 @@ def solve(model: LmModel, y: np.ndarray, theta: np.ndarray, group: int,
         with np.errstate(all="ignore"):
             trial_cost, _ = _evaluate(model.subset(idx), candidate, y[idx], group,
                                       jacobian=False)
-        kept = (trial_cost < cost[idx]) & model.valid(candidate)
+        valid = model.valid(candidate)
+        kept = (trial_cost < cost[idx]) & valid
+        reason = np.where(~valid, AT_BOUND, np.where(np.isfinite(trial_cost), CONVERGED,
+                                                     STALLED))
         iterations[idx] += 1
         done = kept & ((cost[idx] - trial_cost <= options.ftol * cost[idx])
                        | (moved <= options.xtol * (size + options.xtol)))
@@ -139,8 +147,10 @@ def solve(model: LmModel, y: np.ndarray, theta: np.ndarray, group: int,
             scale[keep] = np.maximum(scale[keep], norms)
             done[kept] |= _small_gradient(q[keep], scale[keep], cost[keep], options.gtol)
             status[keep[_no_information(jtj[keep], cost[keep])]] = SINGULAR
-        done |= lam[idx] > LAMBDA_MAX
-        status[idx[done & (status[idx] == RUNNING)]] = CONVERGED
+        stop = (status[idx] == RUNNING) & (done | (lam[idx] > LAMBDA_MAX))
+        outcome = np.where(model.at_bound(theta[idx]), AT_BOUND,
+                           np.where(kept, CONVERGED, reason))
+        status[idx[stop]] = outcome[stop]
         status[(status == RUNNING) & (iterations >= options.max_iterations)] = ITERATION_CAP
     linear = c if model.linear else np.zeros((n, 0))
     return LmResult(theta, linear, cost, iterations, status)

@@ -197,8 +197,8 @@ def fit_model(model: str, btf: Btf, precision: str = "auto",
     report = errors.report(chosen)
     parameters = fitter.parameters()
     run.log(f"{spec.label(parameters)}: eps avg {report['eps_avg']:.5g} ({chosen} "
-            f"{fitter.precision_of}){fitter.note()}")
-    fit = {**report, "seconds": run.timer.rounded(), **fitter.summary(),
+            f"{fitter.precision_of}){fitter.note(chosen)}")
+    fit = {**report, "seconds": run.timer.rounded(), **fitter.summary(chosen),
            "tile_shape": list(run.tile_shape)}
     textures = fitter.textures(chosen)
     if mipmaps:
@@ -210,7 +210,7 @@ def fit_model(model: str, btf: Btf, precision: str = "auto",
                 raise
             run.log(f"{overflow}: all textures stored as float")
             chosen = "float"
-            fit.update(errors.report(chosen))
+            fit.update({**errors.report(chosen), **fitter.summary(chosen)})
             textures = fitter.textures(chosen)
             fit["mip_levels"] = add_levels(spec, fitter, textures, chosen)
         fit["seconds"]["mip_levels"] = round(time.perf_counter() - start, 3)
@@ -218,5 +218,5 @@ def fit_model(model: str, btf: Btf, precision: str = "auto",
                           spec.storage(parameters, btf.shape), fit)
     if mipmaps:
         output.manifest["mip_levels"] = len(fit["mip_levels"])
-    output.maps.update(fitter.maps())
+    output.maps.update(fitter.maps(chosen))
     return output

@@ -242,15 +242,17 @@ class ModelFitter(ABC):
         """The manifest's ``parameters``: the options, unless the model records others."""
         return dict(self.options)
 
-    def summary(self) -> dict:
-        """Model-specific fields of the manifest's ``fit`` summary."""
+    def summary(self, precision: str) -> dict:
+        """Model-specific fields of the manifest's ``fit`` summary, for the textures of
+        ``precision`` (the chosen one)."""
         return {}
 
-    def maps(self) -> dict[str, np.ndarray]:
-        """Per-texel maps (H, W) written beside the textures (``NAME.npy``)."""
+    def maps(self, precision: str) -> dict[str, np.ndarray]:
+        """Per-texel maps (H, W) written beside the textures of ``precision``
+        (``NAME.npy``)."""
         return {}
 
-    def note(self) -> str:
+    def note(self, precision: str) -> str:
         """A clause appended to the fit's log line."""
         return ""
 

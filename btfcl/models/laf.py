@@ -28,6 +28,7 @@ from btfcl.models.lobe_fit import (
     LobeFitter,
     LobeKernels,
     LobeWork,
+    Solved,
     TextureSpec,
     TileFit,
     best_of,
@@ -165,11 +166,12 @@ class LafWork(LobeWork):
     def fit_planar(self, built: LafSolver, planar: np.ndarray, texels: int) -> TileFit:
         laf = built(planar)
         lobes = laf.lobe_slots()
+        solved = Solved(laf.lm.status[:texels], laf.lm.iterations[:texels])
         return TileFit(
             eps={k: e.sum(0) for k, (e, _) in laf.view_errors.items()},
             squares={k: s.sum(0) for k, (_, s) in laf.view_errors.items()},
             slots={k: {"albedo": laf.rho[k].transpose(2, 0, 1), "lobes": lobes} for k in KINDS},
-            lm=[laf.lm.select(slice(0, texels))], status=laf.lm.status)
+            solved=dict.fromkeys(KINDS, solved), status=dict.fromkeys(KINDS, solved.status))
 
 
 class LafFitter(LobeFitter):

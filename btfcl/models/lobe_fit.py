@@ -12,7 +12,13 @@ import numpy as np
 import pyopencl as cl
 
 from btfcl.compute.device import Device
-from btfcl.compute.lm import STATUS_NAMES, LevenbergMarquardt, LmOptions, LmResult
+from btfcl.compute.lm import (
+    STATUS_NAMES,
+    LevenbergMarquardt,
+    LmOptions,
+    LmResult,
+    lm_histograms,
+)
 from btfcl.core.btf import Tile
 from btfcl.core.colorspace import LUMINANCE_WEIGHTS
 from btfcl.core.directions import DirectionSet
@@ -172,17 +178,26 @@ class LobeKernels:
 
 
 @dataclass
+class Solved:
+    """The solver's state of each exported solution: status and trial steps per problem."""
+
+    status: np.ndarray
+    iterations: np.ndarray
+
+
+@dataclass
 class TileFit:
     """One planar tile's fit: per precision kind the per-texel eps sums over (v, l) pairs
-    (n,), squared-error sums (n,) and texture slots {texture: (slots, n, channels)}; the
-    final LM results of its problems, and per texel the status of its problem (n,) (RF: the
-    worst over its views; statuses are ordered by severity)."""
+    (n,), squared-error sums (n,) and texture slots {texture: (slots, n, channels)}; per kind
+    the solver's state of the solutions it exports (LAF's where a texel keeps LAF's) for the
+    tile's ``texels`` texels: of each problem (RF: per view and texel) and per texel (the
+    worst over its problems, :func:`btfcl.compute.lm.worst_status`)."""
 
     eps: dict[str, np.ndarray]
     squares: dict[str, np.ndarray]
     slots: dict[str, dict[str, np.ndarray]]
-    lm: list[LmResult]
-    status: np.ndarray
+    solved: dict[str, Solved]
+    status: dict[str, np.ndarray]
 
 
 @dataclass(frozen=True)
@@ -206,12 +221,13 @@ def merge_histograms(total: dict, counts: dict) -> None:
 
 @dataclass
 class LobeValues:
-    """A tile's values of a lobe model: per precision kind its texture slots {texture:
-    (slots, h w, channels)}, the LM status map (h, w) and the LM histograms."""
+    """A tile's values of a lobe model, per precision kind: its texture slots {texture:
+    (slots, h w, channels)}, the LM status map (h, w) and the LM histograms of the exported
+    solutions."""
 
     slots: dict[str, dict[str, np.ndarray]]
-    status: np.ndarray
-    histograms: dict
+    status: dict[str, np.ndarray]
+    histograms: dict[str, dict]
 
 
 class LobeWork(TileWork):
@@ -232,21 +248,22 @@ class LobeWork(TileWork):
         n = h * w
         with timer.phase("fit"):
             fit = self.fit_planar(self.built(device), planar_tile(tile.data, PLANAR_WIDTH), n)
-        histograms: dict = {}
-        for result in fit.lm:
-            merge_histograms(histograms, result.histograms())
+        histograms = {kind: lm_histograms(fit.solved[kind].status, fit.solved[kind].iterations)
+                      for kind in KINDS}
         slots = {kind: {name: values[:, :n] for name, values in fit.slots[kind].items()}
                  for kind in KINDS}
         errors = {kind: (fit.eps[kind][:n].reshape(h, w), float(fit.squares[kind][:n].sum()))
                   for kind in KINDS}
-        return TilePart(errors, LobeValues(slots, fit.status[:n].reshape(h, w), histograms))
+        status = {kind: fit.status[kind].reshape(h, w) for kind in KINDS}
+        return TilePart(errors, LobeValues(slots, status, histograms))
 
 
 class LobeFitter(ModelFitter):
     """The driver's side of a lobe model, whose tiles its ``work`` (a :class:`LobeWork`)
     fits: the colour textures as each precision would store them (the half and float fits
-    may keep different solutions per texel), the lobe parameters as float, the LM
-    histograms and the per-texel status map (``lm_status``)."""
+    may keep different solutions per texel), the lobe parameters as float, and of the
+    solutions each precision exports the LM histograms and the per-texel status map
+    (``lm_status``)."""
 
     tile_bytes = 4 * FIT_TILE_BYTES
     precision_of = "colours"
@@ -265,18 +282,18 @@ class LobeFitter(ModelFitter):
                                  "resolution")
         self.arrays = {kind: {k: layout.allocate("float") for k, layout in self.layouts.items()}
                        for kind in KINDS}
-        self.status = np.zeros((height, width), np.uint8)
-        self.histograms: dict = {}
+        self.status = {kind: np.zeros((height, width), np.uint8) for kind in KINDS}
+        self.histograms: dict[str, dict] = {kind: {} for kind in KINDS}
         self._largest = 0.0
 
     def tile_work(self) -> LobeWork:
         return self.work(self.run.btf.views, self.run.btf.lights, self.options)
 
     def keep(self, rows: slice, cols: slice, values: LobeValues) -> None:
-        h, w = values.status.shape
-        merge_histograms(self.histograms, values.histograms)
-        self.status[rows, cols] = values.status
+        h, w = values.status["float"].shape
         for kind in KINDS:
+            merge_histograms(self.histograms[kind], values.histograms[kind])
+            self.status[kind][rows, cols] = values.status[kind]
             for texture, slots in values.slots[kind].items():
                 for slot in range(slots.shape[0]):
                     self.layouts[texture].put(self.arrays[kind][texture], slot, rows, cols,
@@ -297,18 +314,19 @@ class LobeFitter(ModelFitter):
                 [stored(a, kind) for a in self.arrays[precision][texture]], spec.content)
         return textures
 
-    def summary(self) -> dict:
-        """The LM histograms, statuses in STATUS_NAMES order and iteration counts ascending
-        (whatever order the tiles came in)."""
-        status = self.histograms.get("status", {})
+    def summary(self, precision: str) -> dict:
+        """The LM histograms of the solutions ``precision`` exports, statuses in STATUS_NAMES
+        order and iteration counts ascending (whatever order the tiles came in)."""
+        histograms = self.histograms[precision]
+        status = histograms.get("status", {})
         return {"lm": {"status": {name: status[name] for name in STATUS_NAMES if name in status},
-                       "iterations": dict(sorted(self.histograms.get("iterations", {}).items()))}}
+                       "iterations": dict(sorted(histograms.get("iterations", {}).items()))}}
 
-    def maps(self) -> dict[str, np.ndarray]:
-        return {"lm_status": self.status}
+    def maps(self, precision: str) -> dict[str, np.ndarray]:
+        return {"lm_status": self.status[precision]}
 
-    def note(self) -> str:
-        status = ", ".join(f"{k} {v}" for k, v in self.summary()["lm"]["status"].items())
+    def note(self, precision: str) -> str:
+        status = ", ".join(f"{k} {v}" for k, v in self.summary(precision)["lm"]["status"].items())
         return f"; LM problems: {status}"
 
 

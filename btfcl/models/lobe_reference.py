@@ -52,6 +52,13 @@ class LobeLuminance:
         c = np.abs(theta.reshape(len(theta), -1, 4)[:, :, :3])
         return (c <= C_MAX).all(axis=(1, 2))
 
+    def at_bound(self, theta: np.ndarray) -> np.ndarray:
+        """``lobes_at_bound``: a |C_j| within 1e-4 of C_MAX, or an exponent within 0.1% of
+        EXPONENT_MAX."""
+        lobes = theta.reshape(len(theta), -1, 4)
+        near_c = (np.abs(lobes[:, :, :3]) >= C_MAX * (1 - 1e-4)).any(axis=(1, 2))
+        return near_c | (lobes[:, :, 3] >= np.log(999.0)).any(axis=1)
+
 
 class LafLuminance(LobeLuminance):
     """``lm_laf.cl``: Y ~ lz (c + sum_k s_k), the diffuse luminance c the linear coefficient."""

@@ -451,14 +451,14 @@ class LpcaFitter(ModelFitter):
     def parameters(self) -> dict:
         return {**self.options, "training_texels": self.training}
 
-    def summary(self) -> dict:
+    def summary(self, precision: str) -> dict:
         height, width = self.run.btf.height, self.run.btf.width
         ids = self.layouts["clusters"].get(self.ids, 0, slice(0, height), slice(0, width))
         return {"status": self.status, "iterations_run": len(self.history),
                 "objective": self.history, "reseeded_clusters": self.reseeds,
                 "cluster_sizes": np.bincount(ids.ravel(), minlength=self.clusters).tolist()}
 
-    def note(self) -> str:
+    def note(self, precision: str) -> str:
         return f", {len(self.history)} iterations, {self.status}"
 
 

@@ -205,7 +205,7 @@ class PcaFitter(ModelFitter):
                                   "entry (v*L+l)*ceil(C/4)+q: alpha_{4q..4q+3}(v, l)"),
         }
 
-    def summary(self) -> dict:
+    def summary(self, precision: str) -> dict:
         return {"eigenvalues": self.eigenvalues.tolist()}
 
 

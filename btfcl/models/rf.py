@@ -17,11 +17,12 @@ from __future__ import annotations
 import numpy as np
 
 from btfcl.compute.device import Device
+from btfcl.compute.lm import worst_status
 from btfcl.core.colorspace import luminance as luminance_of
 from btfcl.core.precision import KINDS
 from btfcl.models import lobe_fit
 from btfcl.models.laf import LafSolver
-from btfcl.models.lobe_fit import LobeFitter, LobeWork, TextureSpec, TileFit
+from btfcl.models.lobe_fit import LobeFitter, LobeWork, Solved, TextureSpec, TileFit
 from btfcl.models.lobes import LobeDecoder, exponent_form, lobe_spec, per_view_lobes
 
 
@@ -60,14 +61,17 @@ class RfWork(LobeWork):
         rho_v = np.maximum(np.divide(excess, q2, out=np.zeros_like(excess), where=q2 > 0), 0)
         candidates = lobe_fit.colour_candidates({"rho_d": rho_d, "rho_v": rho_v})
         laf_lobes = solver_laf.lobes_per_view(laf.theta)                          # (V, 4K, n)
-        fit = TileFit({}, {}, {}, [result.select(np.arange(nv * n) % n < texels)],
-                      result.status.reshape(nv, n).max(0))
+        fit = TileFit({}, {}, {}, {}, {})
         for kind in KINDS:
             d, a = candidates[kind]["rho_d"], candidates[kind]["rho_v"]
             diffuse = np.broadcast_to(d.T, (nv, 3, n))
             eps, squares = solver_laf.kernels.errors(planar, lobes, diffuse, a, solver_laf.lights)
             laf_eps, laf_squares = laf.view_errors[kind]
             use_laf = laf_eps < eps                                             # (V, n)
+            status = np.where(use_laf, laf.lm.status, result.status.reshape(nv, n))
+            steps = np.where(use_laf, laf.lm.iterations, result.iterations.reshape(nv, n))
+            fit.solved[kind] = Solved(status[:, :texels].ravel(), steps[:, :texels].ravel())
+            fit.status[kind] = worst_status(status[:, :texels], axis=0)
             laf_albedo = np.broadcast_to(laf.rho[kind][..., 1].T, (nv, 3, n))
             albedo = np.where(use_laf[:, None], laf_albedo, a)                  # (V, 3, n)
             chosen = np.where(use_laf[:, None], laf_lobes, lobes)               # (V, 4K, n)

@@ -25,6 +25,7 @@ from btfcl.models.laf import storage as laf_storage
 from btfcl.models.lobe_fit import (
     LobeFitter,
     LobeWork,
+    Solved,
     TextureSpec,
     TileFit,
     colour_candidates,
@@ -76,7 +77,7 @@ class SlafWork(LobeWork):
         scale /= norm[None, :, None]
         rho *= norm[:, None, None]
         candidates = colour_candidates({"rho": rho, "scale": scale})
-        fit = TileFit({}, {}, {}, [result.select(slice(0, texels))], result.status)
+        fit = TileFit({}, {}, {}, {}, {})
         slaf_lobes = exponent_form(result.theta).reshape(n, -1, 4).transpose(1, 0, 2)
         for kind in KINDS:
             r, sc = candidates[kind]["rho"], candidates[kind]["scale"]
@@ -86,6 +87,10 @@ class SlafWork(LobeWork):
                                                    solver_laf.lights)
             laf_eps, laf_squares = laf.view_errors[kind]
             use_laf = laf_eps.sum(0) < eps.sum(0)
+            fit.solved[kind] = Solved(
+                np.where(use_laf, laf.lm.status, result.status)[:texels],
+                np.where(use_laf, laf.lm.iterations, result.iterations)[:texels])
+            fit.status[kind] = fit.solved[kind].status
             fit.eps[kind] = np.where(use_laf, laf_eps.sum(0), eps.sum(0))
             fit.squares[kind] = np.where(use_laf, laf_squares.sum(0), squares.sum(0))
             fit.slots[kind] = {
