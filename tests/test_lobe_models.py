@@ -1,12 +1,14 @@
 """LAF, SLAF and RF: fits, export and decoding, the nesting guarantee, the OpenCL moments and
 error kernels against NumPy, and the paper's storage counts."""
 
+import itertools
+
 import numpy as np
 import pytest
 
 from btfcl import Btf
 from btfcl.compute.lm import STALLED, STATUS_NAMES
-from btfcl.core.directions import ubo2003
+from btfcl.core.directions import DirectionSet, ubo2003
 from btfcl.core.errors import BtfclError
 from btfcl.core.metrics import evaluate
 from btfcl.models import fit_model, get_spec, load_model, lobe_fit
@@ -14,6 +16,7 @@ from btfcl.models import slaf as slaf_module
 from btfcl.models.lobe_fit import LobeKernels, light_geometry, nonnegative_pair
 from btfcl.models.lobes import lobe_sum, per_view_lobes
 from btfcl.output.model import write_model
+from btfcl.synth.materials import material_names
 from btfcl.synth.render import synthesize
 from tests.conftest import exponent_variable
 
@@ -192,3 +195,16 @@ def test_texels_report_the_state_of_the_solution_they_export(material, monkeypat
     np.testing.assert_array_equal(status == STALLED, kept.any(0))
     np.testing.assert_array_equal(status[~kept.any(0)], laf.maps["lm_status"][~kept.any(0)])
     assert fitted.manifest["fit"]["lm"]["status"]["stalled"] == kept.sum()
+
+
+@pytest.mark.parametrize("model", LOBE_MODELS)
+def test_more_lobes_never_fit_worse_on_any_texel(model):
+    # K + 1 lobes nest on K: their fit contains K's, so per texel its eps is at most K's
+    every = ubo2003()
+    directions = DirectionSet(every.theta_deg[::4], every.phi_deg[::4])
+    for name in material_names():
+        btf = synthesize(name, 6, directions, directions, seed=1)
+        eps = [fit_model(model, btf, lobes=k, precision="float").maps["eps"] for k in (1, 2, 3)]
+        for fewer, more in itertools.pairwise(eps):
+            assert np.all(more <= fewer * (1 + 1e-6)), name
+        assert eps[2].mean() < eps[0].mean(), name

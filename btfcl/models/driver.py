@@ -219,4 +219,5 @@ def fit_model(model: str, btf: Btf, precision: str = "auto",
     if mipmaps:
         output.manifest["mip_levels"] = len(fit["mip_levels"])
     output.maps.update(fitter.maps(chosen))
+    output.maps["eps"] = errors.eps[chosen].astype(np.float32)   # the paper's eps per texel
     return output

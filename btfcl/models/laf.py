@@ -16,6 +16,7 @@ Cx, Cy, Cz, n).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,6 +26,7 @@ from btfcl.compute.lm import NONFINITE, LmOptions, LmResult
 from btfcl.core.directions import DirectionSet
 from btfcl.core.precision import KINDS
 from btfcl.models.lobe_fit import (
+    NULL_LOBE,
     LobeFitter,
     LobeKernels,
     LobeWork,
@@ -40,6 +42,7 @@ from btfcl.models.lobe_fit import (
     nonnegative_pair,
     normalisation,
     pair_geometry,
+    seed_lobe,
     starting_lobes,
 )
 from btfcl.models.lobes import LobeDecoder, exponent_form, lobe_spec, per_view_lobes
@@ -66,7 +69,8 @@ class LafSolution:
     """LAF on one tile of n texels: lobes theta (n, 4K) (fitted variables), diffuse luminance
     (n,) in units of the normalisation (n,), albedos rho (n, 3, 2) (RGB x (rho_d, rho_s)),
     the LM result, and per precision kind the exported albedos and the per-view error sums
-    (V, n) (eps, squares)."""
+    (V, n) (eps, squares); ``fewer``: the solution of K - 1 lobes it nested on (None for
+    one lobe)."""
 
     theta: np.ndarray
     diffuse: np.ndarray
@@ -74,19 +78,65 @@ class LafSolution:
     rho: dict[str, np.ndarray]
     lm: LmResult
     view_errors: dict[str, tuple[np.ndarray, np.ndarray]]
+    fewer: LafSolution | None = None
+
+    @property
+    def lobes(self) -> int:
+        return self.theta.shape[1] // 4
+
+    def nest(self, fit_from: Callable[[LafSolution], TileFit], groups: int) -> TileFit:
+        """``fit_from(self)`` (a model started from this LAF solution), and per texel the
+        fit from the solution of fewer lobes it nested on (recursively, padded with null
+        lobes after each of ``groups`` runs of lobe slots) where that one's eps is lower:
+        so that SLAF and RF of K lobes never fit worse than of K - 1."""
+        fit = fit_from(self)
+        if self.fewer is None:
+            return fit
+        return fit.or_else(self.fewer.nest(fit_from, groups).padded(groups))
 
     def lobe_slots(self) -> np.ndarray:
         """(K, n, 4) lobes (Cx, Cy, Cz, n)."""
         k = self.theta.shape[1] // 4
         return exponent_form(self.theta).reshape(-1, k, 4).transpose(1, 0, 2)
 
+    def padded(self) -> LafSolution:
+        """The same fit with one more lobe, one that contributes nothing (NULL_LOBE)."""
+        theta = np.concatenate([self.theta, np.tile(NULL_LOBE, (len(self.theta), 1))], axis=1)
+        lm = LmResult(theta, self.lm.linear, self.lm.cost, self.lm.iterations, self.lm.status)
+        return LafSolution(theta, self.diffuse, self.scale, self.rho, lm, self.view_errors)
+
+    def or_else(self, other: LafSolution) -> LafSolution:
+        """Per texel this solution, or ``other`` where other's float eps is lower."""
+        better = other.view_errors["float"][0].sum(0) < self.view_errors["float"][0].sum(0)
+
+        def pick(mine: np.ndarray, theirs: np.ndarray, axis: int = 0) -> np.ndarray:
+            shape = [1] * mine.ndim
+            shape[axis] = len(better)
+            return np.where(better.reshape(shape), theirs, mine)
+
+        lm = LmResult(*(pick(getattr(self.lm, name), getattr(other.lm, name))
+                        for name in ("theta", "linear", "cost", "iterations", "status")))
+        return LafSolution(
+            pick(self.theta, other.theta), pick(self.diffuse, other.diffuse), self.scale,
+            {kind: pick(rho, other.rho[kind]) for kind, rho in self.rho.items()}, lm,
+            {kind: (pick(eps, other.view_errors[kind][0], 1),
+                    pick(squares, other.view_errors[kind][1], 1))
+             for kind, (eps, squares) in self.view_errors.items()})
+
 
 class LafSolver:
-    """Fits LAF to planar tiles of one BTF; the building block of all three lobe models."""
+    """Fits LAF to planar tiles of one BTF; the building block of all three lobe models.
+
+    K > 1 lobes nest on K - 1: the fit of K - 1 lobes (``fewer``) runs first, its solution
+    plus each seed lobe joins the starts, and a texel keeps it (with a null K-th lobe) where
+    its eps is lower, so that K lobes never fit worse than K - 1.
+    """
 
     def __init__(self, views: DirectionSet, lights: DirectionSet, lobes: int, starts: int,
                  options: LmOptions, device: Device):
         self.lobes, self.starts, self.options = lobes, starts, options
+        self.fewer = (LafSolver(views, lights, lobes - 1, starts, options, device)
+                      if lobes > 1 else None)
         nv, nl = len(views), len(lights)
         self.views = views.vectors
         self.geometry = pair_geometry(views, lights)
@@ -99,22 +149,24 @@ class LafSolver:
         self.start_samples = np.arange(0, nv * nl, stride)
         self.start_solver = lobe_solver("lm_laf", lobes, len(self.start_samples), 1, device)
 
-    def luminance_fit(self, y: np.ndarray) -> LmResult:
-        """The LM fit of the lobes to luminance y (S, n): the starts run START_ITERATIONS
-        each on a subset of the samples, and the best of them continues on all samples.
-        Where that start overflows on the other samples (a steep lobe pointing where the
-        subset has no sample), the fit runs again on all samples from start 0, whose lobes
-        are bounded by construction."""
+    def luminance_fit(self, y: np.ndarray, nested: np.ndarray | None = None) -> LmResult:
+        """The LM fit of the lobes to luminance y (S, n): the starts (and with ``nested``, the
+        K - 1 lobes' theta (n, 4 (K - 1)), that plus each of ``starts`` seed lobes) run
+        START_ITERATIONS each on a subset of the samples, and the best of them continues on
+        all samples. Where that start overflows on the other samples (a steep lobe pointing
+        where the subset has no sample), the fit runs again on all samples from start 0,
+        whose lobes are bounded by construction."""
         zeros = np.zeros(y.shape[1], np.float32)
-        if self.starts == 1:
-            return self.solver.solve(y, self.geometry, zeros,
-                                     starting_lobes(y, self.geometry, self.lobes, 0),
-                                     self.options)
+        starts = [starting_lobes(y, self.geometry, self.lobes, j) for j in range(self.starts)]
+        if nested is not None:
+            starts += [np.concatenate([nested, seed_lobe(y, self.geometry, j, 1.0 / self.lobes)],
+                                      axis=1) for j in range(self.starts)]
+        if len(starts) == 1:
+            return self.solver.solve(y, self.geometry, zeros, starts[0], self.options)
         short = LmOptions(**{**self.options.__dict__, "max_iterations": START_ITERATIONS})
         subset, geometry = y[self.start_samples], self.geometry[self.start_samples]
-        best = best_of([self.start_solver.solve(subset, geometry, zeros,
-                                                starting_lobes(y, self.geometry, self.lobes, j),
-                                                short) for j in range(self.starts)])
+        best = best_of([self.start_solver.solve(subset, geometry, zeros, start, short)
+                        for start in starts])
         final = self.solver.solve(y, self.geometry, zeros, best.theta, self.options,
                                   linear=best.linear)
         final.iterations = final.iterations + best.iterations
@@ -126,15 +178,20 @@ class LafSolver:
                 starting_lobes(y_over, self.geometry, self.lobes, 0), self.options))
         return final
 
+    def of_lobes(self, lobes: int) -> LafSolver:
+        """This solver, or the one of ``lobes`` lobes it nests on."""
+        return self if self.lobes == lobes else self.fewer.of_lobes(lobes)
+
     def lobes_per_view(self, theta: np.ndarray) -> np.ndarray:
         """(V, 4K, n) lobes on l in exponent form."""
         return exponent_form(per_view_lobes(theta, self.views)).transpose(0, 2, 1)
 
     def __call__(self, planar: np.ndarray) -> LafSolution:
+        fewer = self.fewer(planar) if self.fewer else None
         nv, nl, _, n = planar.shape
         y = luminance(planar).reshape(nv * nl, n)
         scale = normalisation(y, self.geometry)
-        result = self.luminance_fit(y / scale)
+        result = self.luminance_fit(y / scale, fewer.theta if fewer else None)
         lobes = self.lobes_per_view(result.theta)
         moments = self.kernels.moments(planar, lobes, self.lights).sum(0)      # (9, n)
         q = moments[:3].T[:, None, :]                                           # (n, 1, 3)
@@ -147,7 +204,13 @@ class LafSolver:
             diffuse = np.broadcast_to(r[..., 0].T, (nv, 3, n))
             albedo = np.broadcast_to(r[..., 1].T, (nv, 3, n))
             errors[kind] = self.kernels.errors(planar, lobes, diffuse, albedo, self.lights)
-        return LafSolution(result.theta, result.linear[:, 0], scale, rounded, result, errors)
+        solution = LafSolution(result.theta, result.linear[:, 0], scale, rounded, result,
+                               errors)
+        if fewer is None:
+            return solution
+        merged = solution.or_else(fewer.padded())
+        merged.fewer = fewer
+        return merged
 
     @classmethod
     def for_options(cls, views: DirectionSet, lights: DirectionSet, options: dict,

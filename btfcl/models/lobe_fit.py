@@ -32,7 +32,7 @@ from btfcl.models.fitter import (
     TileWork,
     planar_tile,
 )
-from btfcl.models.lobes import EXPONENT_MAX, lobe_defines
+from btfcl.models.lobes import EXPONENT_MAX, exponent_form, lobe_defines
 from btfcl.output.model import TextureSet
 from btfcl.output.textures import SlotLayout
 
@@ -77,20 +77,26 @@ def normalisation(y: np.ndarray, geometry: np.ndarray) -> np.ndarray:
     return np.where(largest > 0, largest, 1.0).astype(np.float32)
 
 
-def starting_lobes(y: np.ndarray, geometry: np.ndarray, lobes: int, start: int) -> np.ndarray:
-    """Start ``start`` for luminance data y (S, n): theta (n, 4 K), lobe k from seed
-    (start + k) mod 4, each with amplitude peak / K at its peak, where peak is the range of
-    Y / lz above its median."""
+def seed_lobe(y: np.ndarray, geometry: np.ndarray, seed: int, share: float) -> np.ndarray:
+    """Lobe ``seed`` of SEEDS (mod 4) for luminance data y (S, n), theta (n, 4), with
+    amplitude ``share`` times the peak at its peak, where peak is the range of Y / lz above
+    its median."""
     ratio = y / geometry[:, 3:4]
     peak = ratio.max(0) - np.median(ratio, axis=0)
     peak = np.maximum(peak, 1e-6 * np.maximum(np.abs(ratio).max(0), 1e-12))
-    theta = np.empty((y.shape[1], 4 * lobes))
-    for k in range(lobes):
-        direction, n = SEEDS[(start + k) % len(SEEDS)]
-        size = (peak / lobes) ** (1.0 / n)
-        theta[:, 4 * k:4 * k + 3] = size[:, None] * np.array(direction)
-        theta[:, 4 * k + 3] = np.log(n / (EXPONENT_MAX - n))
-    return theta
+    direction, n = SEEDS[seed % len(SEEDS)]
+    size = (peak * share) ** (1.0 / n)
+    lobe = np.empty((y.shape[1], 4))
+    lobe[:, :3] = size[:, None] * np.array(direction)
+    lobe[:, 3] = np.log(n / (EXPONENT_MAX - n))
+    return lobe
+
+
+def starting_lobes(y: np.ndarray, geometry: np.ndarray, lobes: int, start: int) -> np.ndarray:
+    """Start ``start`` for luminance data y (S, n): theta (n, 4 K), lobe k from seed
+    (start + k) mod 4, each with amplitude peak / K (:func:`seed_lobe`)."""
+    return np.concatenate([seed_lobe(y, geometry, start + k, 1.0 / lobes)
+                           for k in range(lobes)], axis=1)
 
 
 def best_of(results: list[LmResult]) -> LmResult:
@@ -177,9 +183,13 @@ class LobeKernels:
         return out[0], out[1]
 
 
+NULL_LOBE = (0.0, 0.0, -1.0, 0.0)   # theta of a lobe facing away from every sample: none
+
+
 @dataclass
 class Solved:
-    """The solver's state of each exported solution: status and trial steps per problem."""
+    """The solver's state of each exported solution: status and trial steps per problem,
+    (texels,) or (V, texels) for RF's problems per view and texel."""
 
     status: np.ndarray
     iterations: np.ndarray
@@ -198,6 +208,37 @@ class TileFit:
     slots: dict[str, dict[str, np.ndarray]]
     solved: dict[str, Solved]
     status: dict[str, np.ndarray]
+
+    def padded(self, groups: int) -> TileFit:
+        """The same fit with a null lobe (NULL_LOBE, exponent form) after each of the
+        ``groups`` runs of lobe slots (RF: one per view; else one)."""
+        null = exponent_form(np.array([NULL_LOBE]))[0]
+        slots = {}
+        for kind, textures in self.slots.items():
+            lobes = textures["lobes"]
+            runs = lobes.reshape(groups, -1, *lobes.shape[1:])
+            extra = np.broadcast_to(null, (groups, 1, *lobes.shape[1:]))
+            slots[kind] = {**textures,
+                           "lobes": np.concatenate([runs, extra], 1).reshape(-1, *lobes.shape[1:])}
+        return TileFit(self.eps, self.squares, slots, self.solved, self.status)
+
+    def or_else(self, other: TileFit) -> TileFit:
+        """Per precision kind and texel this fit, or ``other`` (of as many slots) where
+        other's eps is lower."""
+        fit = TileFit({}, {}, {}, {}, {})
+        for kind in self.eps:
+            better = other.eps[kind] < self.eps[kind]                          # (n,)
+            chosen = better[: self.status[kind].shape[-1]]                      # (texels,)
+            fit.eps[kind] = np.where(better, other.eps[kind], self.eps[kind])
+            fit.squares[kind] = np.where(better, other.squares[kind], self.squares[kind])
+            fit.slots[kind] = {name: np.where(better[None, :, None], other.slots[kind][name],
+                                              values)
+                               for name, values in self.slots[kind].items()}
+            mine, theirs = self.solved[kind], other.solved[kind]
+            fit.solved[kind] = Solved(np.where(chosen, theirs.status, mine.status),
+                                      np.where(chosen, theirs.iterations, mine.iterations))
+            fit.status[kind] = np.where(chosen, other.status[kind], self.status[kind])
+        return fit
 
 
 @dataclass(frozen=True)
@@ -248,7 +289,8 @@ class LobeWork(TileWork):
         n = h * w
         with timer.phase("fit"):
             fit = self.fit_planar(self.built(device), planar_tile(tile.data, PLANAR_WIDTH), n)
-        histograms = {kind: lm_histograms(fit.solved[kind].status, fit.solved[kind].iterations)
+        histograms = {kind: lm_histograms(fit.solved[kind].status.ravel(),
+                                          fit.solved[kind].iterations.ravel())
                       for kind in KINDS}
         slots = {kind: {name: values[:, :n] for name, values in fit.slots[kind].items()}
                  for kind in KINDS}

@@ -40,6 +40,8 @@ def fit_masked(model: str, btf: Btf, passes: int = DEFAULT_PASSES,
             fill = ModelFill(decoded)
         report = evaluate(decoded.btf(), btf, tile_shape=options.get("tile_shape"),
                           ciede2000=False, masked=True)
+    if count.samples:
+        output.maps.pop("eps")         # it measured the filled data, not the finite samples
     output.manifest["fit"].update(
         eps_avg=report.eps_avg, eps_min=report.eps_min, eps_max=report.eps_max,
         rmse=report.rmse,

@@ -38,16 +38,24 @@ class RfWork(LobeWork):
     """RF's fit of one tile, started from LAF."""
 
     def build(self, device: Device) -> tuple:
-        """The LAF solver and RF's own (one problem per texel and view, over the lights)."""
+        """The LAF solver and RF's own for 1 to K lobes (one problem per texel and view, over
+        the lights; the fit nests, LafSolution.nest)."""
         laf = LafSolver.for_options(self.views, self.lights, self.options, device)
-        solver = lobe_fit.lobe_solver("lm_rf", self.options["lobes"], len(self.lights), 1, device)
-        return laf, solver
+        return laf, [lobe_fit.lobe_solver("lm_rf", k, len(self.lights), 1, device)
+                     for k in range(1, self.options["lobes"] + 1)]
 
     def fit_planar(self, built: tuple, planar: np.ndarray, texels: int) -> TileFit:
-        solver_laf, solver = built
-        laf = solver_laf(planar)
+        solver_laf, solvers = built
+        return solver_laf(planar).nest(
+            lambda laf: self.fit_from(solver_laf.of_lobes(laf.lobes), solvers[laf.lobes - 1],
+                                     planar, texels, laf),
+            groups=len(self.views))
+
+    def fit_from(self, solver_laf: LafSolver, solver, planar: np.ndarray, texels: int,
+                 laf) -> TileFit:
+        """RF started from the LAF solution ``laf`` of a planar tile."""
         nv, nl, _, n = planar.shape
-        k = solver_laf.lobes
+        k = laf.lobes
         rho_d = laf.rho["float"][..., 0]                                        # (n, 3)
         y = lobe_fit.luminance(planar) / laf.scale
         y = y.transpose(1, 0, 2).reshape(nl, nv * n)                            # (L, V n)
@@ -70,7 +78,7 @@ class RfWork(LobeWork):
             use_laf = laf_eps < eps                                             # (V, n)
             status = np.where(use_laf, laf.lm.status, result.status.reshape(nv, n))
             steps = np.where(use_laf, laf.lm.iterations, result.iterations.reshape(nv, n))
-            fit.solved[kind] = Solved(status[:, :texels].ravel(), steps[:, :texels].ravel())
+            fit.solved[kind] = Solved(status[:, :texels], steps[:, :texels])
             fit.status[kind] = worst_status(status[:, :texels], axis=0)
             laf_albedo = np.broadcast_to(laf.rho[kind][..., 1].T, (nv, 3, n))
             albedo = np.where(use_laf[:, None], laf_albedo, a)                  # (V, 3, n)

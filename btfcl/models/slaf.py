@@ -47,14 +47,21 @@ class SlafWork(LobeWork):
     """SLAF's fit of one tile, started from LAF."""
 
     def build(self, device: Device) -> tuple:
-        """The LAF solver and SLAF's own."""
+        """The LAF solver and SLAF's own for 1 to K lobes (the fit nests, LafSolution.nest)."""
         laf = LafSolver.for_options(self.views, self.lights, self.options, device)
-        return laf, lobe_solver("lm_slaf", self.options["lobes"], len(self.lights),
-                                len(self.views), device)
+        return laf, [lobe_solver("lm_slaf", k, len(self.lights), len(self.views), device)
+                     for k in range(1, self.options["lobes"] + 1)]
 
     def fit_planar(self, built: tuple, planar: np.ndarray, texels: int) -> TileFit:
-        solver_laf, solver = built
-        laf = solver_laf(planar)
+        solver_laf, solvers = built
+        return solver_laf(planar).nest(
+            lambda laf: self.fit_from(solver_laf.of_lobes(laf.lobes), solvers[laf.lobes - 1],
+                                     planar, texels, laf),
+            groups=1)
+
+    def fit_from(self, solver_laf: LafSolver, solver, planar: np.ndarray, texels: int,
+                 laf) -> TileFit:
+        """SLAF started from the LAF solution ``laf`` of a planar tile."""
         nv, nl, _, n = planar.shape
         y = luminance(planar).reshape(nv * nl, n) / laf.scale
         result = solver.solve(y, solver_laf.geometry, laf.diffuse.astype(np.float32),
