@@ -176,3 +176,23 @@ def test_non_finite_input_stops_the_fit(rng):
     bad = Btf.from_array(data, btf.views, btf.lights)
     with pytest.raises(NonFiniteError, match=r"texel \(row 2, col 3\), view 0, light 1"):
         fit_model("lpca", bad, clusters=2, components=1)
+
+
+def test_the_independent_reference_seeds_as_btfcl_does(rng):
+    """lpca_reference shares no code with lpca: from equal generators its greedy k-means++
+    draws the same seeds, and its k-means from them the same partition."""
+    centres = rng.normal(0, 1, (6, 40))
+    x = centres[rng.integers(0, 6, 300)] + rng.normal(0, 0.4, (300, 40))
+    seed = int(rng.integers(2**31))
+    ours = lpca.seed_centres(x, 6, np.random.default_rng(seed))
+    theirs = lpca_reference.greedy_seeds(x, 6, np.random.default_rng(seed))
+    np.testing.assert_array_equal(ours, theirs)
+    np.testing.assert_array_equal(lpca.kmeans(x, x[ours], lpca.KMEANS_ITERATIONS),
+                                  lpca_reference.kmeans_labels(x, x[theirs]))
+    # and the same initial clusters: the first assignment's error agrees
+    x -= x.mean(axis=0)
+    means, bases = lpca.initial_clusters(x, 6, 3, np.random.default_rng(seed))
+    _, errors, _ = lpca_reference.assign(x, means, bases)
+    _, _, history = lpca_reference.fit(x, 6, 3, rng=np.random.default_rng(seed),
+                                       restarts=lpca.KMEANS_RESTARTS)
+    assert errors.mean() == pytest.approx(history[0], rel=1e-9)
