@@ -78,9 +78,9 @@ def _optimum(found: dict[str, Table]) -> str:
     worst = max(number(r["ratio"]) for r in pca)
     lloyd = [number(r["btfcl / Lloyd"]) for r in lpca]
     return (f"PCA's eps is within {100 * (worst - 1):.1f}% of the float64 SVD optimum on all "
-            f"{len(pca)} synthetic materials; LPCA's training error over the float64 "
-            f"reference of the same algorithm from the same seeding is {min(lloyd):.4f} to "
-            f"{max(lloyd):.4f}.")
+            f"{len(pca)} synthetic materials; LPCA's training error over that of an "
+            f"independent float64 implementation from the same seeds (exact PCA per cluster "
+            f"in every update) is {min(lloyd):.4f} to {max(lloyd):.4f}.")
 
 
 def _growth(found: dict[str, Table]) -> str:

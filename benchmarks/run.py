@@ -20,6 +20,7 @@ from benchmarks import (
     linear,
     lm_baseline,
     lobes,
+    lpca_baseline,
     quotes,
     roofline,
     scene,
@@ -31,9 +32,10 @@ from benchmarks.common import machine_lines, peak_rss_gib
 # the GPU check's record (benchmarks/gpu_check.sh), kept by hand and copied into the page
 GPU_RECORD = Path(__file__).resolve().parent.parent / "docs" / "gpu-check.md"
 
-SECTIONS = {"foundation": foundation, "roofline": roofline, "linear": linear, "lobes": lobes,
-            "lm_baseline": lm_baseline, "sweep": sweep, "stability": stability, "scene": scene,
-            "cluster": cluster, "engine": engine}
+SECTIONS = {"foundation": foundation, "roofline": roofline, "linear": linear,
+            "lpca_baseline": lpca_baseline, "lobes": lobes, "lm_baseline": lm_baseline,
+            "sweep": sweep, "stability": stability, "scene": scene, "cluster": cluster,
+            "engine": engine}
 
 
 def _block(name: str, lines: list[str]) -> str:

@@ -87,7 +87,10 @@ def principal_subspace(centred: np.ndarray, components: int,
     _, singular, vt = np.linalg.svd(centred, full_matrices=False)
     rank = int(np.sum(singular > 1e-12 * max(singular.max(initial=0.0), 1e-300)))
     axes = vt[:min(rank, components)].T
-    fill = previous if previous is not None else np.eye(centred.shape[1])[:, :components]
+    if axes.shape[1] == components:
+        return axes
+    d = centred.shape[1]
+    fill = previous if previous is not None else np.eye(d, min(d, 2 * components))
     for column in fill.T:
         if axes.shape[1] == components:
             break
