@@ -26,13 +26,11 @@ def assign(x: np.ndarray, means: np.ndarray,
            bases: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Cluster (n,), squared error (n,) and coefficients (n, C) of rows x (n, D) for means
     (K, D) and orthonormal bases (K, D, C): the smallest error, the lowest index on ties."""
-    errors = np.empty((len(x), len(means)))
-    coefficients = np.empty((len(means), len(x), bases.shape[2]))
-    for k in range(len(means)):
-        centred = x - means[k]
-        coefficients[k] = centred @ bases[k]
-        residual = centred - coefficients[k] @ bases[k].T
-        errors[:, k] = np.sum(residual * residual, axis=1)
+    # with orthonormal bases the residual's square is |x - mu|^2 - |coefficients|^2
+    distances = squared_distances(x, means)                                   # (n, K)
+    coefficients = (np.matmul(x[None], bases)
+                    - np.matmul(means[:, None, :], bases))                    # (K, n, C)
+    errors = np.maximum(distances - np.sum(coefficients**2, axis=2).T, 0.0)
     cluster = errors.argmin(axis=1)
     rows = np.arange(len(x))
     return cluster, errors[rows, cluster], coefficients[cluster, rows]
