@@ -20,7 +20,7 @@ from btfcl.models.lobe_reference import LafLuminance
 from btfcl.models.lobes import EXPONENT_MAX
 from btfcl.synth.render import synthesize
 
-SETTINGS = (1, 2, 3, 4, 6, 8)        # --starts
+SETTINGS = (1, 2, 3, 4, 8, 16, 32)     # --starts
 DEFAULT = 3
 REFERENCE_STARTS = 32
 LOBES = 2

@@ -19,6 +19,7 @@ from benchmarks import (
     foundation,
     linear,
     lm_baseline,
+    lobe_search,
     lobes,
     lpca_baseline,
     quotes,
@@ -34,6 +35,7 @@ GPU_RECORD = Path(__file__).resolve().parent.parent / "docs" / "gpu-check.md"
 
 SECTIONS = {"foundation": foundation, "roofline": roofline, "linear": linear,
             "lpca_baseline": lpca_baseline, "lobes": lobes, "lm_baseline": lm_baseline,
+            "lobe_search": lobe_search,
             "sweep": sweep, "stability": stability, "scene": scene, "cluster": cluster,
             "engine": engine}
 

@@ -49,6 +49,7 @@ from btfcl.models.lobes import LobeDecoder, exponent_form, lobe_spec, per_view_l
 
 START_ITERATIONS = 8        # LM iterations of each start before the best one continues
 START_SAMPLES = 1 / 3       # about this fraction of the samples ranks the starts
+NESTED_SEEDS = 4            # at most this many new lobes join the K - 1 lobes' solution
 
 
 def storage(parameters: dict, shape: tuple[int, ...]) -> dict:
@@ -160,7 +161,7 @@ class LafSolver:
         starts = [starting_lobes(y, self.geometry, self.lobes, j) for j in range(self.starts)]
         if nested is not None:
             starts += [np.concatenate([nested, seed_lobe(y, self.geometry, j, 1.0 / self.lobes)],
-                                      axis=1) for j in range(self.starts)]
+                                      axis=1) for j in range(min(self.starts, NESTED_SEEDS))]
         if len(starts) == 1:
             return self.solver.solve(y, self.geometry, zeros, starts[0], self.options)
         short = LmOptions(**{**self.options.__dict__, "max_iterations": START_ITERATIONS})

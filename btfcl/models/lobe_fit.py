@@ -77,14 +77,26 @@ def normalisation(y: np.ndarray, geometry: np.ndarray) -> np.ndarray:
     return np.where(largest > 0, largest, 1.0).astype(np.float32)
 
 
+def spread_seed(index: int) -> tuple[tuple[float, float, float], float]:
+    """The ``index``-th lobe (direction, exponent) of a sequence that covers the lobes
+    evenly: unit directions on a golden-angle spiral over the upper hemisphere (z from 0.2),
+    exponents from 1 to 300, log-uniform, by another golden-ratio sequence. The same for
+    every texel, so that a fit does not depend on its tiles."""
+    z = 0.2 + 0.8 * ((index * 0.6180339887) % 1.0)
+    phi = index * 2.399963229728653
+    r = np.sqrt(1.0 - z * z)
+    return (r * np.cos(phi), r * np.sin(phi), z), float(np.exp(((index * 0.7548776662) % 1.0)
+                                                                * np.log(300.0)))
+
+
 def seed_lobe(y: np.ndarray, geometry: np.ndarray, seed: int, share: float) -> np.ndarray:
-    """Lobe ``seed`` of SEEDS (mod 4) for luminance data y (S, n), theta (n, 4), with
-    amplitude ``share`` times the peak at its peak, where peak is the range of Y / lz above
-    its median."""
+    """Lobe ``seed`` for luminance data y (S, n), theta (n, 4): SEEDS[seed] for the first
+    four, :func:`spread_seed` beyond; with amplitude ``share`` times the peak at its peak,
+    where peak is the range of Y / lz above its median."""
     ratio = y / geometry[:, 3:4]
     peak = ratio.max(0) - np.median(ratio, axis=0)
     peak = np.maximum(peak, 1e-6 * np.maximum(np.abs(ratio).max(0), 1e-12))
-    direction, n = SEEDS[seed % len(SEEDS)]
+    direction, n = SEEDS[seed] if seed < len(SEEDS) else spread_seed(seed - len(SEEDS))
     size = (peak * share) ** (1.0 / n)
     lobe = np.empty((y.shape[1], 4))
     lobe[:, :3] = size[:, None] * np.array(direction)
@@ -93,10 +105,15 @@ def seed_lobe(y: np.ndarray, geometry: np.ndarray, seed: int, share: float) -> n
 
 
 def starting_lobes(y: np.ndarray, geometry: np.ndarray, lobes: int, start: int) -> np.ndarray:
-    """Start ``start`` for luminance data y (S, n): theta (n, 4 K), lobe k from seed
-    (start + k) mod 4, each with amplitude peak / K (:func:`seed_lobe`)."""
-    return np.concatenate([seed_lobe(y, geometry, start + k, 1.0 / lobes)
-                           for k in range(lobes)], axis=1)
+    """Start ``start`` for luminance data y (S, n): theta (n, 4 K), each lobe with amplitude
+    peak / K (:func:`seed_lobe`). Starts 0-3 rotate the four SEEDS (lobe k from seed
+    (start + k) mod 4); later ones take the lobes of :func:`spread_seed` in turn."""
+    if start < len(SEEDS):
+        seeds = [(start + k) % len(SEEDS) for k in range(lobes)]
+    else:
+        seeds = [len(SEEDS) + (start - len(SEEDS)) * lobes + k for k in range(lobes)]
+    return np.concatenate([seed_lobe(y, geometry, seed, 1.0 / lobes) for seed in seeds],
+                          axis=1)
 
 
 def best_of(results: list[LmResult]) -> LmResult:
