@@ -37,6 +37,7 @@ from btfcl.models.lobe_fit import (
     colour_candidates,
     light_geometry,
     lm_options,
+    lobe_peak,
     lobe_solver,
     luminance,
     nonnegative_pair,
@@ -158,10 +159,12 @@ class LafSolver:
         where the subset has no sample), the fit runs again on all samples from start 0,
         whose lobes are bounded by construction."""
         zeros = np.zeros(y.shape[1], np.float32)
-        starts = [starting_lobes(y, self.geometry, self.lobes, j) for j in range(self.starts)]
+        peak = lobe_peak(y, self.geometry)
+        starts = [starting_lobes(y, self.geometry, self.lobes, j, peak)
+                  for j in range(self.starts)]
         if nested is not None:
-            starts += [np.concatenate([nested, seed_lobe(y, self.geometry, j, 1.0 / self.lobes)],
-                                      axis=1) for j in range(min(self.starts, NESTED_SEEDS))]
+            starts += [np.concatenate([nested, seed_lobe(peak, j, 1.0 / self.lobes)], axis=1)
+                       for j in range(min(self.starts, NESTED_SEEDS))]
         if len(starts) == 1:
             return self.solver.solve(y, self.geometry, zeros, starts[0], self.options)
         short = LmOptions(**{**self.options.__dict__, "max_iterations": START_ITERATIONS})

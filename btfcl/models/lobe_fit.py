@@ -89,31 +89,38 @@ def spread_seed(index: int) -> tuple[tuple[float, float, float], float]:
                                                                 * np.log(300.0)))
 
 
-def seed_lobe(y: np.ndarray, geometry: np.ndarray, seed: int, share: float) -> np.ndarray:
-    """Lobe ``seed`` for luminance data y (S, n), theta (n, 4): SEEDS[seed] for the first
-    four, :func:`spread_seed` beyond; with amplitude ``share`` times the peak at its peak,
-    where peak is the range of Y / lz above its median."""
+def lobe_peak(y: np.ndarray, geometry: np.ndarray) -> np.ndarray:
+    """Per problem (n,) the range of Y / lz above its median for luminance y (S, n), what the
+    starting lobes' amplitudes follow."""
     ratio = y / geometry[:, 3:4]
     peak = ratio.max(0) - np.median(ratio, axis=0)
-    peak = np.maximum(peak, 1e-6 * np.maximum(np.abs(ratio).max(0), 1e-12))
+    return np.maximum(peak, 1e-6 * np.maximum(np.abs(ratio).max(0), 1e-12))
+
+
+def seed_lobe(peak: np.ndarray, seed: int, share: float) -> np.ndarray:
+    """Lobe ``seed`` (SEEDS[seed] for the first four, :func:`spread_seed` beyond), theta
+    (n, 4), with amplitude ``share`` times the ``peak`` (n,) (:func:`lobe_peak`) at its
+    peak."""
     direction, n = SEEDS[seed] if seed < len(SEEDS) else spread_seed(seed - len(SEEDS))
     size = (peak * share) ** (1.0 / n)
-    lobe = np.empty((y.shape[1], 4))
+    lobe = np.empty((len(peak), 4))
     lobe[:, :3] = size[:, None] * np.array(direction)
     lobe[:, 3] = np.log(n / (EXPONENT_MAX - n))
     return lobe
 
 
-def starting_lobes(y: np.ndarray, geometry: np.ndarray, lobes: int, start: int) -> np.ndarray:
+def starting_lobes(y: np.ndarray, geometry: np.ndarray, lobes: int, start: int,
+                   peak: np.ndarray | None = None) -> np.ndarray:
     """Start ``start`` for luminance data y (S, n): theta (n, 4 K), each lobe with amplitude
-    peak / K (:func:`seed_lobe`). Starts 0-3 rotate the four SEEDS (lobe k from seed
-    (start + k) mod 4); later ones take the lobes of :func:`spread_seed` in turn."""
+    peak / K (:func:`seed_lobe`; ``peak``: :func:`lobe_peak`, computed where not given).
+    Starts 0-3 rotate the four SEEDS (lobe k from seed (start + k) mod 4); later ones take
+    the lobes of :func:`spread_seed` in turn."""
+    peak = lobe_peak(y, geometry) if peak is None else peak
     if start < len(SEEDS):
         seeds = [(start + k) % len(SEEDS) for k in range(lobes)]
     else:
         seeds = [len(SEEDS) + (start - len(SEEDS)) * lobes + k for k in range(lobes)]
-    return np.concatenate([seed_lobe(y, geometry, seed, 1.0 / lobes) for seed in seeds],
-                          axis=1)
+    return np.concatenate([seed_lobe(peak, seed, 1.0 / lobes) for seed in seeds], axis=1)
 
 
 def best_of(results: list[LmResult]) -> LmResult:
