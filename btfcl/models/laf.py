@@ -98,8 +98,7 @@ class LafSolution:
 
     def lobe_slots(self) -> np.ndarray:
         """(K, n, 4) lobes (Cx, Cy, Cz, n)."""
-        k = self.theta.shape[1] // 4
-        return exponent_form(self.theta).reshape(-1, k, 4).transpose(1, 0, 2)
+        return exponent_form(self.theta).reshape(-1, self.lobes, 4).transpose(1, 0, 2)
 
     def padded(self) -> LafSolution:
         """The same fit with one more lobe, one that contributes nothing (NULL_LOBE)."""
@@ -238,7 +237,7 @@ class LafWork(LobeWork):
             eps={k: e.sum(0) for k, (e, _) in laf.view_errors.items()},
             squares={k: s.sum(0) for k, (_, s) in laf.view_errors.items()},
             slots={k: {"albedo": laf.rho[k].transpose(2, 0, 1), "lobes": lobes} for k in KINDS},
-            solved=dict.fromkeys(KINDS, solved), status=dict.fromkeys(KINDS, solved.status))
+            solved=dict.fromkeys(KINDS, solved))
 
 
 class LafFitter(LobeFitter):

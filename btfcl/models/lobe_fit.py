@@ -18,6 +18,7 @@ from btfcl.compute.lm import (
     LmOptions,
     LmResult,
     lm_histograms,
+    worst_status,
 )
 from btfcl.core.btf import Tile
 from btfcl.core.colorspace import LUMINANCE_WEIGHTS
@@ -218,20 +219,23 @@ class Solved:
     status: np.ndarray
     iterations: np.ndarray
 
+    @property
+    def per_texel(self) -> np.ndarray:
+        """The state of each texel (texels,): the worst over its problems."""
+        return worst_status(self.status.reshape(-1, self.status.shape[-1]), axis=0)
+
 
 @dataclass
 class TileFit:
     """One planar tile's fit: per precision kind the per-texel eps sums over (v, l) pairs
     (n,), squared-error sums (n,) and texture slots {texture: (slots, n, channels)}; per kind
     the solver's state of the solutions it exports (LAF's where a texel keeps LAF's) for the
-    tile's ``texels`` texels: of each problem (RF: per view and texel) and per texel (the
-    worst over its problems, :func:`btfcl.compute.lm.worst_status`)."""
+    tile's ``texels`` texels, per problem (RF: per view and texel)."""
 
     eps: dict[str, np.ndarray]
     squares: dict[str, np.ndarray]
     slots: dict[str, dict[str, np.ndarray]]
     solved: dict[str, Solved]
-    status: dict[str, np.ndarray]
 
     def padded(self, groups: int) -> TileFit:
         """The same fit with a null lobe (NULL_LOBE, exponent form) after each of the
@@ -244,15 +248,15 @@ class TileFit:
             extra = np.broadcast_to(null, (groups, 1, *lobes.shape[1:]))
             slots[kind] = {**textures,
                            "lobes": np.concatenate([runs, extra], 1).reshape(-1, *lobes.shape[1:])}
-        return TileFit(self.eps, self.squares, slots, self.solved, self.status)
+        return TileFit(self.eps, self.squares, slots, self.solved)
 
     def or_else(self, other: TileFit) -> TileFit:
         """Per precision kind and texel this fit, or ``other`` (of as many slots) where
         other's eps is lower."""
-        fit = TileFit({}, {}, {}, {}, {})
+        fit = TileFit({}, {}, {}, {})
         for kind in self.eps:
             better = other.eps[kind] < self.eps[kind]                          # (n,)
-            chosen = better[: self.status[kind].shape[-1]]                      # (texels,)
+            chosen = better[: self.solved[kind].status.shape[-1]]              # (texels,)
             fit.eps[kind] = np.where(better, other.eps[kind], self.eps[kind])
             fit.squares[kind] = np.where(better, other.squares[kind], self.squares[kind])
             fit.slots[kind] = {name: np.where(better[None, :, None], other.slots[kind][name],
@@ -261,7 +265,6 @@ class TileFit:
             mine, theirs = self.solved[kind], other.solved[kind]
             fit.solved[kind] = Solved(np.where(chosen, theirs.status, mine.status),
                                       np.where(chosen, theirs.iterations, mine.iterations))
-            fit.status[kind] = np.where(chosen, other.status[kind], self.status[kind])
         return fit
 
 
@@ -320,7 +323,7 @@ class LobeWork(TileWork):
                  for kind in KINDS}
         errors = {kind: (fit.eps[kind][:n].reshape(h, w), float(fit.squares[kind][:n].sum()))
                   for kind in KINDS}
-        status = {kind: fit.status[kind].reshape(h, w) for kind in KINDS}
+        status = {kind: fit.solved[kind].per_texel.reshape(h, w) for kind in KINDS}
         return TilePart(errors, LobeValues(slots, status, histograms))
 
 

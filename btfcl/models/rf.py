@@ -17,7 +17,6 @@ from __future__ import annotations
 import numpy as np
 
 from btfcl.compute.device import Device
-from btfcl.compute.lm import worst_status
 from btfcl.core.colorspace import luminance as luminance_of
 from btfcl.core.precision import KINDS
 from btfcl.models import lobe_fit
@@ -69,7 +68,7 @@ class RfWork(LobeWork):
         rho_v = np.maximum(np.divide(excess, q2, out=np.zeros_like(excess), where=q2 > 0), 0)
         candidates = lobe_fit.colour_candidates({"rho_d": rho_d, "rho_v": rho_v})
         laf_lobes = solver_laf.lobes_per_view(laf.theta)                          # (V, 4K, n)
-        fit = TileFit({}, {}, {}, {}, {})
+        fit = TileFit({}, {}, {}, {})
         for kind in KINDS:
             d, a = candidates[kind]["rho_d"], candidates[kind]["rho_v"]
             diffuse = np.broadcast_to(d.T, (nv, 3, n))
@@ -79,7 +78,6 @@ class RfWork(LobeWork):
             status = np.where(use_laf, laf.lm.status, result.status.reshape(nv, n))
             steps = np.where(use_laf, laf.lm.iterations, result.iterations.reshape(nv, n))
             fit.solved[kind] = Solved(status[:, :texels], steps[:, :texels])
-            fit.status[kind] = worst_status(status[:, :texels], axis=0)
             laf_albedo = np.broadcast_to(laf.rho[kind][..., 1].T, (nv, 3, n))
             albedo = np.where(use_laf[:, None], laf_albedo, a)                  # (V, 3, n)
             chosen = np.where(use_laf[:, None], laf_lobes, lobes)               # (V, 4K, n)

@@ -84,7 +84,7 @@ class SlafWork(LobeWork):
         scale /= norm[None, :, None]
         rho *= norm[:, None, None]
         candidates = colour_candidates({"rho": rho, "scale": scale})
-        fit = TileFit({}, {}, {}, {}, {})
+        fit = TileFit({}, {}, {}, {})
         slaf_lobes = exponent_form(result.theta).reshape(n, -1, 4).transpose(1, 0, 2)
         for kind in KINDS:
             r, sc = candidates[kind]["rho"], candidates[kind]["scale"]
@@ -97,7 +97,6 @@ class SlafWork(LobeWork):
             fit.solved[kind] = Solved(
                 np.where(use_laf, laf.lm.status, result.status)[:texels],
                 np.where(use_laf, laf.lm.iterations, result.iterations)[:texels])
-            fit.status[kind] = fit.solved[kind].status
             fit.eps[kind] = np.where(use_laf, laf_eps.sum(0), eps.sum(0))
             fit.squares[kind] = np.where(use_laf, laf_squares.sum(0), squares.sum(0))
             fit.slots[kind] = {
