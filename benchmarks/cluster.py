@@ -6,6 +6,7 @@ model on a local cluster against the same jobs one after another."""
 from __future__ import annotations
 
 import json
+import math
 import pickle
 import tempfile
 from pathlib import Path
@@ -19,6 +20,9 @@ from btfcl.synth.materials import material_names
 
 ONE_UNIT = {"POCL_MAX_PTHREAD_COUNT": "1"}      # a PoCL device of one compute unit
 FITS = {"laf": {"lobes": 2}, "pca": {"components": 16}}
+# runs of each configuration, the best counting: PCA's minute-long runs vary by half from
+# run to run on these virtual machines (fresh memory), LAF's long ones by a few per cent
+REPEATS = {"laf": 1, "pca": 3}
 PAPER = {"laf": {"lobes": 2}, "slaf": {"lobes": 2}, "rf": {"lobes": 2},
          "pca": {"components": 16}, "lpca": {"clusters": 32, "components": 8}}
 
@@ -46,16 +50,24 @@ def _scaling(size: int, store: str) -> list[str]:
              "starting the local cluster (`--cluster local:N`: N worker processes of one "
              "thread, each PoCL device of one compute unit). *1 unit* is the single process "
              "with `POCL_MAX_PTHREAD_COUNT=1` (the same core count as one worker); *2 units* "
-             "is the single process on both cores.", "",
+             "is the single process on both cores. Each time is the best of "
+             f"{REPEATS['pca']} runs for PCA, alternating with the other configurations "
+             f"(fresh memory makes its runs vary by half here), of {REPEATS['laf']} for "
+             "LAF.", "",
              "| model | 1 unit s | 2 units s | 1 worker s | 2 workers s | 1 worker / 1 unit "
              "| 2 workers speed-up over 1 |", "|---|---|---|---|---|---|---|"]
     with tempfile.TemporaryDirectory() as scratch:
         for model, options in FITS.items():
             flags = ["fit", store, "--model", model, *fit_flags(model, options), "-o"]
-            alone = run_measured([*flags, f"{scratch}/{model}-1u"], ONE_UNIT).seconds
-            both = run_measured([*flags, f"{scratch}/{model}-2u"]).seconds
-            one, two = (run_measured([*flags, f"{scratch}/{model}-{n}w", "--cluster",
-                                      f"local:{n}"]).seconds for n in (1, 2))
+            runs = {"1u": ([*flags, f"{scratch}/{model}-1u"], ONE_UNIT),
+                    "2u": ([*flags, f"{scratch}/{model}-2u"], None),
+                    **{f"{n}w": ([*flags, f"{scratch}/{model}-{n}w", "--cluster",
+                                  f"local:{n}"], None) for n in (1, 2)}}
+            best = {name: math.inf for name in runs}
+            for _ in range(REPEATS[model]):          # the runs alternate, the best counts
+                for name, (command, env) in runs.items():
+                    best[name] = min(best[name], run_measured(command, env).seconds)
+            alone, both, one, two = (best[name] for name in ("1u", "2u", "1w", "2w"))
             lines.append(f"| {model.upper()} | {alone:.1f} | {both:.1f} | {one:.1f} | "
                          f"{two:.1f} | {one / alone:.2f} | {one / two:.2f} |")
     return [*lines, ""]

@@ -242,6 +242,8 @@ def test_tasks_shrink_to_single_tiles_as_a_pass_goes_on():
     assert [len(run) for run in runs] == [6, 5, 4, 3, 2, 1, 1, 1, 1]
     assert [tile for run in runs for tile in run] == list(range(24))
     assert guided_runs(list(range(3)), workers=8) == [[0], [1], [2]]
+    capped = guided_runs(list(range(24)), workers=1, longest=4)
+    assert [len(run) for run in capped] == [4, 4, 4, 4, 4, 2, 1, 1]
 
 
 def _page_faults_of_buffers(count: int = 200) -> int:

@@ -12,7 +12,9 @@ import os
 import pickle
 import shutil
 import uuid
+from collections import deque
 from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +24,8 @@ from btfcl.core.digest import digest_of
 from btfcl.core.directions import DirectionSet
 from btfcl.io.store import is_url, read_store
 from btfcl.models.fitter import FitRun, TileExecutor, TileWork
+
+PENDING_WRITES = 4      # finished tiles that may wait for their checkpoint file at once
 
 
 def fingerprint(value, digest=None) -> str:
@@ -63,6 +67,18 @@ def store_identity(path: Path | str) -> str:
     return digest_of({"store": str(path), "files": entries})
 
 
+def _keep(kept: Path, result: object) -> None:
+    """Write ``result`` to ``kept`` through a partial file, renamed when complete."""
+    partial = kept.with_name(f".{kept.name}.{uuid.uuid4().hex[:8]}")
+    try:      # streamed to the file: no copy of a large result in memory first
+        with partial.open("wb") as file:
+            pickle.dump(result, file, protocol=pickle.HIGHEST_PROTOCOL)
+        os.replace(partial, kept)
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise
+
+
 def checkpoint_folder(output: Path) -> Path:
     """Where the finished tiles of a fit of ``output`` are kept."""
     return output.with_name(f".{output.name}.checkpoint")
@@ -92,18 +108,19 @@ class Checkpoint(TileExecutor):
                 yield rows, cols, result
             else:
                 remaining.append((rows, cols))
-        for rows, cols, result in self.inner.map(run, work, description, remaining):
-            kept = folder / f"{rows.start}-{cols.start}.pickle"
-            partial = kept.with_name(f".{kept.name}.{uuid.uuid4().hex[:8]}")
-            try:      # streamed to the file: no copy of a large result in memory first
-                with partial.open("wb") as file:
-                    pickle.dump(result, file, protocol=pickle.HIGHEST_PROTOCOL)
-                os.replace(partial, kept)
-            except BaseException:
-                partial.unlink(missing_ok=True)
-                raise
-            self.computed += 1
-            yield rows, cols, result
+        # a background thread writes the tiles while the fit goes on; at most
+        # PENDING_WRITES results wait for it, so that memory stays bounded
+        with ThreadPoolExecutor(max_workers=1) as writer:
+            pending: deque[Future] = deque()
+            for rows, cols, result in self.inner.map(run, work, description, remaining):
+                while len(pending) >= PENDING_WRITES:
+                    pending.popleft().result()
+                pending.append(writer.submit(_keep, folder / f"{rows.start}-{cols.start}.pickle",
+                                             result))
+                self.computed += 1
+                yield rows, cols, result
+            for write in pending:
+                write.result()
 
     def remove(self) -> None:
         """Forget every kept tile (the output they were for is written)."""

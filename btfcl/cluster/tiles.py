@@ -19,6 +19,9 @@ from btfcl.io.store import read_store
 from btfcl.models.fitter import FitRun, TileExecutor, TileWork, Timer, check_tile
 
 SHARE_OF_REMAINING = 2     # a task takes 1 / (this x workers) of the tiles still unassigned
+# a task holds its tiles' results until it ends: runs of at most this many bytes of input
+# keep a worker's memory bounded and send results back while the pass goes on
+RUN_BYTES = 512 * 2**20
 
 
 @lru_cache(maxsize=8)
@@ -52,12 +55,14 @@ def run_tiles(work: TileWork, source: str, bounds: list[tuple[int, int, int, int
         raise type(error)(f"worker {distributed.get_worker().address}: {error}") from None
 
 
-def guided_runs(grid: list, workers: int) -> list[list]:
+def guided_runs(grid: list, workers: int, longest: int | None = None) -> list[list]:
     """``grid`` cut into runs of consecutive items, each 1 / (2 x ``workers``) of those left
-    (rounded up): long runs first, then shorter ones down to single items."""
+    (rounded up) and at most ``longest``: long runs first, then shorter ones down to single
+    items."""
     runs, start = [], 0
     while start < len(grid):
         size = -(-(len(grid) - start) // (SHARE_OF_REMAINING * max(1, workers)))
+        size = min(size, longest or size)
         runs.append(grid[start:start + size])
         start += size
     return runs
@@ -81,10 +86,14 @@ class ClusterTiles(TileExecutor):
     def map(self, run: FitRun, work: TileWork, description: str,
             grid: list[tuple[slice, slice]]) -> Iterator[tuple[slice, slice, object]]:
         shared = self.client.scatter(work, broadcast=True, hash=False)
+        nv, nl = run.btf.shape[:2]
+        tile_bytes = nv * nl * run.tile_shape[0] * run.tile_shape[1] * 3 * 4
+        runs = guided_runs(grid, len(self.client.scheduler_info()["workers"]),
+                           longest=max(1, RUN_BYTES // tile_bytes))
         futures = {self.client.submit(run_tiles, shared, self.source,
                                       [(r.start, r.stop, c.start, c.stop) for r, c in tiles],
                                       run.tile_shape, pure=False): tiles
-                   for tiles in guided_runs(grid, len(self.client.scheduler_info()["workers"]))}
+                   for tiles in runs}
         with tqdm(total=len(grid), desc=description, unit="tile", disable=not run.progress,
                   leave=False) as bar:
             for future, results in distributed.as_completed(futures, with_results=True):

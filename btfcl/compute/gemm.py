@@ -14,6 +14,7 @@ import pyopencl as cl
 
 from btfcl.compute.device import Device, get_device
 from btfcl.core.errors import ShapeError
+from btfcl.core.memory import ALIGNMENT, aligned_empty
 
 SPLIT = 1024      # default shared-axis chunk of one float32 partial sum in ``nt``
 
@@ -27,25 +28,15 @@ def _batched(x: np.ndarray, name: str) -> np.ndarray:
     return x
 
 
-ALIGNMENT = 64       # bytes; kernels read vectors through aligned pointer casts
-
-
-def _aligned_zeros(shape: tuple[int, ...]) -> np.ndarray:
-    """A zeroed float32 array whose data starts on an ALIGNMENT-byte boundary."""
-    count = int(np.prod(shape))
-    raw = np.zeros(count + ALIGNMENT // 4, dtype=np.float32)
-    start = (-raw.ctypes.data % ALIGNMENT) // 4
-    return raw[start:start + count].reshape(shape)
-
-
 def _padded(x: np.ndarray, width: int) -> np.ndarray:
     """An aligned float32 array with the last axis zero-padded to a multiple of ``width``
     (``x`` itself when it already is one)."""
     extra = -x.shape[-1] % width
     if extra == 0 and x.flags.c_contiguous and x.ctypes.data % ALIGNMENT == 0:
         return x
-    padded = _aligned_zeros((*x.shape[:-1], x.shape[-1] + extra))
+    padded = aligned_empty((*x.shape[:-1], x.shape[-1] + extra))
     padded[..., : x.shape[-1]] = x
+    padded[..., x.shape[-1]:] = 0
     return padded
 
 

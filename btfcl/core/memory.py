@@ -7,15 +7,20 @@ times its decoding. :func:`reuse_freed_memory` makes glibc take large blocks fro
 too and keep up to ``KEEP_BYTES`` of freed memory, so the next tile reuses the last one's
 pages. The bound holds per allocator arena (threads may have their own), so a process can
 keep somewhat more. It changes the allocator of the whole process, so the library never
-calls it on import; nothing happens where the C library is not glibc."""
+calls it on import; nothing happens where the C library is not glibc. Within the library,
+a large temporary made for every tile is kept for the next one (:class:`Scratch`)."""
 
 from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import threading
+
+import numpy as np
 
 M_TRIM_THRESHOLD, M_MMAP_MAX = -1, -4      # glibc's mallopt parameters
 KEEP_BYTES = 2**30                         # freed memory kept at the top of the heap
+ALIGNMENT = 64       # bytes; kernels read vectors through aligned pointer casts
 
 
 def reuse_freed_memory() -> None:
@@ -27,3 +32,32 @@ def reuse_freed_memory() -> None:
         libc.mallopt(M_TRIM_THRESHOLD, KEEP_BYTES)
     except (OSError, AttributeError):
         pass
+
+
+def aligned_empty(shape: tuple[int, ...], dtype: type[np.generic] = np.float32) -> np.ndarray:
+    """An uninitialised array whose data starts on an ALIGNMENT-byte boundary (an OpenCL
+    buffer may use it in place)."""
+    itemsize = np.dtype(dtype).itemsize
+    count = int(np.prod(shape))
+    raw = np.empty(count + ALIGNMENT // itemsize, dtype=dtype)
+    start = (-raw.ctypes.data % ALIGNMENT) // itemsize
+    return raw[start:start + count].reshape(shape)
+
+
+class Scratch:
+    """Aligned arrays reused from call to call, one per name and thread: a temporary made for
+    every tile (a planar copy) is written into the last one's pages, not fresh ones. An array
+    stays valid until the same thread asks for the same name again."""
+
+    def __init__(self):
+        self._local = threading.local()
+
+    def array(self, name: str, shape: tuple[int, ...],
+              dtype: type[np.generic] = np.float32) -> np.ndarray:
+        """The thread's array ``name`` of ``shape`` and ``dtype`` (contents undefined)."""
+        arrays = self._local.__dict__.setdefault("arrays", {})
+        array = arrays.get(name)
+        if array is None or array.shape != tuple(shape) or array.dtype != dtype:
+            arrays.pop(name, None)           # freed before its successor is made
+            array = arrays[name] = aligned_empty(tuple(shape), dtype)
+        return array

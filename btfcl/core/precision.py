@@ -31,10 +31,16 @@ def largest_magnitude(*arrays: np.ndarray) -> float:
 
 def stored(values: np.ndarray, precision: str) -> np.ndarray:
     """``values`` as stored in a texture of ``precision``; half floats saturate at
-    +-HALF_MAX instead of overflowing to infinity."""
-    if precision == "half":
-        values = np.clip(values, -HALF_MAX, HALF_MAX)
-    return np.asarray(values).astype(DTYPES[precision])
+    +-HALF_MAX instead of overflowing to infinity. The only array as large as ``values`` it
+    makes is the result (the clip, where one is needed, goes slice by slice)."""
+    values = np.asarray(values)
+    out = np.empty(values.shape, DTYPES[precision])
+    if precision == "half" and not largest_magnitude(values) <= HALF_MAX:
+        for index in np.ndindex(values.shape[:1]):    # NaN stays NaN, as np.clip leaves it
+            out[index] = np.clip(values[index], -HALF_MAX, HALF_MAX)
+        return out
+    out[...] = values
+    return out
 
 
 def data_values(values: np.ndarray, half: bool, where: str) -> np.ndarray:

@@ -17,6 +17,8 @@ from pathlib import Path
 import numpy as np
 from numcodecs import Blosc
 
+from btfcl.core.memory import aligned_empty
+
 READ_THREADS = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") \
     else os.cpu_count() or 1
 
@@ -76,8 +78,8 @@ class ChunkReader:
             self._start()
         nv, nl = self.shape[:2]
         cr, cc = self.chunk_shape[2:4]
-        out = np.empty((nv, nl, rows.stop - rows.start, cols.stop - cols.start, 3),
-                       np.float32)
+        # aligned: the Gram pass's products then read the tile in place
+        out = aligned_empty((nv, nl, rows.stop - rows.start, cols.stop - cols.start, 3))
         jobs = [self.pool.submit(self._chunk, out, v, i, j, rows, cols)
                 for v in range(nv)
                 for i in range(rows.start // cr, (rows.stop - 1) // cr + 1)

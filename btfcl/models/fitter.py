@@ -18,6 +18,7 @@ from tqdm import tqdm
 from btfcl.compute.device import Device, get_device
 from btfcl.core.btf import Btf, Tile
 from btfcl.core.masking import count_masked
+from btfcl.core.memory import Scratch, aligned_empty
 from btfcl.core.metrics import NonFiniteError, check_finite
 from btfcl.output.model import TextureSet
 
@@ -56,7 +57,13 @@ class TileWork(ABC):
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
         state.pop("_built", None)
+        state.pop("_scratch", None)
         return state
+
+    @property
+    def scratch(self) -> Scratch:
+        """Arrays this work reuses from tile to tile in this process (one set per thread)."""
+        return self.__dict__.setdefault("_scratch", Scratch())
 
     def built(self, device: Device):
         """What :meth:`build` made for ``device``, built on first use in this process."""
@@ -257,13 +264,16 @@ class ModelFitter(ABC):
         return ""
 
 
-def planar_tile(tile: np.ndarray, width: int) -> np.ndarray:
+def planar_tile(tile: np.ndarray, width: int, scratch: Scratch | None = None) -> np.ndarray:
     """Planar copy (V, L, 3, n) of a tile (V, L, h, w, 3), the layout the kernels vectorise
-    over texels in; n is the texel count rounded up to ``width``, with zero padding."""
+    over texels in; n is the texel count rounded up to ``width``, with zero padding. With
+    ``scratch``, the copy is that thread's array "planar", reused from the last tile."""
     nv, nl, h, w, _ = tile.shape
     n = -(-(h * w) // width) * width
-    planar = np.zeros((nv, nl, 3, n), dtype=np.float32)
+    shape = (nv, nl, 3, n)
+    planar = scratch.array("planar", shape) if scratch else aligned_empty(shape)
     planar[..., : h * w] = tile.reshape(nv, nl, h * w, 3).transpose(0, 1, 3, 2)
+    planar[..., h * w:] = 0
     return planar
 
 

@@ -315,7 +315,8 @@ class LobeWork(TileWork):
         h, w = tile.data.shape[2:4]
         n = h * w
         with timer.phase("fit"):
-            fit = self.fit_planar(self.built(device), planar_tile(tile.data, PLANAR_WIDTH), n)
+            planar = planar_tile(tile.data, PLANAR_WIDTH, self.scratch)
+            fit = self.fit_planar(self.built(device), planar, n)
         histograms = {kind: lm_histograms(fit.solved[kind].status.ravel(),
                                           fit.solved[kind].iterations.ravel())
                       for kind in KINDS}

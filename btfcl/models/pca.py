@@ -89,7 +89,9 @@ class _Projection:
         errors = np.empty((4, nv, n), np.float32)
         eigen_buffer = cl.Buffer(device.context, mf.WRITE_ONLY, size=eigen.nbytes)
         error_buffer = cl.Buffer(device.context, mf.WRITE_ONLY, size=errors.nbytes)
-        data = cl.Buffer(device.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=planar)
+        # where the profile says so (CPUs), the kernel reads the (aligned) tile in place
+        host = mf.USE_HOST_PTR if device.profile.host_pointer else mf.COPY_HOST_PTR
+        data = cl.Buffer(device.context, mf.READ_ONLY | host, hostbuf=planar)
         # (the CPU profile's work-group of one: PoCL keeps every work-item's private arrays,
         # the Eigen-Texture accumulators, on one stack, which a large group overflows)
         device.launch(self.kernel, (n // self.vw, nv), data, self.basis, np.int32(nl),
@@ -142,7 +144,7 @@ class ProjectionWork(TileWork):
         project = self.built(device)
         h, w = tile.data.shape[2:4]
         with timer.phase("projection"):
-            textures, residuals = project(planar_tile(tile.data, project.vw))
+            textures, residuals = project(planar_tile(tile.data, project.vw, self.scratch))
         errors = {kind: (residuals[kind][0][: h * w].reshape(h, w),
                          float(residuals[kind][1][: h * w].sum())) for kind in KINDS}
         return TilePart(errors, planar_images(textures, h, w))

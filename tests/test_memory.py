@@ -1,0 +1,60 @@
+"""Reused and aligned arrays (btfcl.core.memory), the planar copies made in them, and half
+textures converted without a temporary as large as the data."""
+
+import threading
+
+import numpy as np
+import pytest
+
+from btfcl.core.memory import ALIGNMENT, Scratch, aligned_empty
+from btfcl.core.precision import HALF_MAX, stored
+from btfcl.models.fitter import planar_tile
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float16, np.float64, np.uint32])
+def test_aligned_arrays_start_on_the_boundary(dtype):
+    for shape in [(1,), (3, 5), (2, 7, 11)]:
+        array = aligned_empty(shape, dtype)
+        assert array.shape == shape and array.dtype == dtype
+        assert array.ctypes.data % ALIGNMENT == 0 and array.flags.c_contiguous
+
+
+def test_scratch_reuses_an_array_per_name_shape_and_thread():
+    scratch = Scratch()
+    first = scratch.array("planar", (4, 8))
+    assert scratch.array("planar", (4, 8)) is first
+    assert scratch.array("other", (4, 8)) is not first
+    assert scratch.array("planar", (4, 8), np.float64).dtype == np.float64
+    again = scratch.array("planar", (2, 8))
+    assert again.shape == (2, 8) and scratch.array("planar", (2, 8)) is again
+    elsewhere = []
+    thread = threading.Thread(target=lambda: elsewhere.append(scratch.array("planar", (2, 8))))
+    thread.start()
+    thread.join()
+    assert elsewhere[0] is not again
+
+
+def test_planar_copies_in_a_reused_array_are_padded_with_zeros(rng):
+    scratch = Scratch()
+    tile = rng.random((2, 3, 4, 5, 3), dtype=np.float32)
+    expected = planar_tile(tile, 8)
+    assert expected.shape == (2, 3, 3, 24)
+    np.testing.assert_array_equal(expected[..., :20],
+                                  tile.reshape(2, 3, 20, 3).transpose(0, 1, 3, 2))
+    assert not expected[..., 20:].any()
+    scratch.array("planar", expected.shape)[...] = np.nan     # a previous tile's values
+    reused = planar_tile(tile, 8, scratch)
+    assert reused is scratch.array("planar", expected.shape)
+    np.testing.assert_array_equal(reused, expected)
+
+
+def test_half_textures_saturate_only_where_values_leave_the_range():
+    values = np.array([[1e6, -1e6, np.nan], [np.inf, -np.inf, 1.5]], np.float32)
+    np.testing.assert_array_equal(stored(values, "half"),
+                                  np.array([[HALF_MAX, -HALF_MAX, np.nan],
+                                            [HALF_MAX, -HALF_MAX, 1.5]], np.float16))
+    assert stored(np.float32(7e5), "half") == np.float16(HALF_MAX)
+    within = np.linspace(-HALF_MAX, HALF_MAX, 101, dtype=np.float32).reshape(101, 1)
+    np.testing.assert_array_equal(stored(within, "half"), within.astype(np.float16))
+    np.testing.assert_array_equal(stored(values, "float"), values)
+    assert stored(values, "float").dtype == np.float32
