@@ -11,7 +11,7 @@ import pickle
 import tempfile
 from pathlib import Path
 
-from benchmarks.common import fit_flags, run_measured
+from benchmarks.common import PAPER_OPTIONS, fit_flags, run_measured
 from btfcl.cluster.connect import connect
 from btfcl.cluster.tiles import ClusterTiles
 from btfcl.io import open_btf
@@ -23,8 +23,6 @@ FITS = {"laf": {"lobes": 2}, "pca": {"components": 16}}
 # runs of each configuration, the best counting: PCA's minute-long runs vary by half from
 # run to run on these virtual machines (fresh memory), LAF's long ones by a few per cent
 REPEATS = {"laf": 1, "pca": 3}
-PAPER = {"laf": {"lobes": 2}, "slaf": {"lobes": 2}, "rf": {"lobes": 2},
-         "pca": {"components": 16}, "lpca": {"clusters": 32, "components": 8}}
 
 
 class Counting(ClusterTiles):
@@ -122,7 +120,7 @@ def _traffic(size: int, store: str) -> list[str]:
     btf = open_btf(store)
     measured = []
     with connect("local:2") as client:
-        for model, options in PAPER.items():
+        for model, options in PAPER_OPTIONS.items():
             counting = Counting(client, store)
             output = fit_model(model, btf, executor=counting, **options)
             tiles = len(btf.tile_grid(output.manifest["fit"]["tile_shape"]))
@@ -148,7 +146,7 @@ def _batch(size: int) -> list[str]:
             store = folder / f"{material}.zarr"
             run_measured(["synth", material, "-o", str(store), "--size", str(size)])
             for model in specs():
-                options = ", ".join(f"{k} = {v}" for k, v in PAPER[model].items())
+                options = ", ".join(f"{k} = {v}" for k, v in PAPER_OPTIONS[model].items())
                 jobs.append(f'[[jobs]]\nsource = "{store}"\nmodel = "{model}"\n'
                             f"options = {{ {options} }}\n")
         jobs_file = folder / "jobs.toml"

@@ -16,6 +16,10 @@ from typing import NamedTuple
 from btfcl.compute.device import get_device
 from btfcl.models import get_spec
 
+# every model's options at the paper's settings (its Table 1)
+PAPER_OPTIONS = {"laf": {"lobes": 2}, "slaf": {"lobes": 2}, "rf": {"lobes": 2},
+                 "pca": {"components": 16}, "lpca": {"clusters": 32, "components": 8}}
+
 
 def fit_flags(model: str, options: dict) -> list[str]:
     """The ``btfcl fit`` flags that give ``model`` the ``options`` (flags from its spec)."""

@@ -27,6 +27,7 @@ from benchmarks import (
     scene,
     stability,
     sweep,
+    tails,
 )
 from benchmarks.common import machine_lines, peak_rss_gib
 
@@ -36,8 +37,8 @@ GPU_RECORD = Path(__file__).resolve().parent.parent / "docs" / "gpu-check.md"
 SECTIONS = {"foundation": foundation, "roofline": roofline, "linear": linear,
             "lpca_baseline": lpca_baseline, "lobes": lobes, "lm_baseline": lm_baseline,
             "lobe_search": lobe_search,
-            "sweep": sweep, "stability": stability, "scene": scene, "cluster": cluster,
-            "engine": engine}
+            "tails": tails, "sweep": sweep, "stability": stability, "scene": scene,
+            "cluster": cluster, "engine": engine}
 
 
 def _block(name: str, lines: list[str]) -> str:

@@ -5,7 +5,7 @@ import pytest
 from btfcl import Btf
 from btfcl.core import metrics as metrics_module
 from btfcl.core.errors import ShapeError
-from btfcl.core.metrics import NonFiniteError, evaluate
+from btfcl.core.metrics import TAIL_BINS_PER_OCTAVE, ErrorTail, NonFiniteError, evaluate
 from tests.conftest import random_btf, random_directions
 
 
@@ -17,7 +17,8 @@ def perturbed(btf: Btf, rng, scale=0.05) -> Btf:
 def reference_errors(candidate: np.ndarray, reference: np.ndarray) -> dict:
     """The measures written out directly on whole float64 arrays."""
     c, r = candidate.astype(np.float64), reference.astype(np.float64)
-    eps = np.linalg.norm(c - r, axis=-1).mean(axis=(0, 1))
+    norms = np.linalg.norm(c - r, axis=-1)
+    eps = norms.mean(axis=(0, 1))
     rmse = np.sqrt(np.mean((c - r) ** 2))
     y = r @ np.array([0.2126, 0.7152, 0.0722])
     scale = 1 / np.quantile(y, 0.999)
@@ -28,7 +29,11 @@ def reference_errors(candidate: np.ndarray, reference: np.ndarray) -> dict:
         return colour.XYZ_to_Lab(xyz, illuminant=srgb.whitepoint)
 
     delta = colour.delta_E(lab(r), lab(c), method="CIE 2000").mean()
-    return {"eps": eps, "rmse": rmse, "psnr": 20 * np.log10(r.max() / rmse), "de": delta}
+    return {"eps": eps, "rmse": rmse, "psnr": 20 * np.log10(r.max() / rmse), "de": delta,
+            "tail": np.quantile(norms, 0.999, method="inverted_cdf"), "max": norms.max()}
+
+
+BIN = 2.0 ** (1 / TAIL_BINS_PER_OCTAVE)      # the tail's bins: a quantile within one
 
 
 def test_against_direct_computation(rng):
@@ -45,6 +50,24 @@ def test_against_direct_computation(rng):
     assert report.psnr_db == pytest.approx(expected["psnr"], rel=1e-6)
     assert report.ciede2000_mean == pytest.approx(expected["de"], rel=1e-6)
     assert report.samples == 4 * 5 * 11 * 13 * 3
+    assert report.error_max == pytest.approx(expected["max"], rel=1e-6)
+    assert expected["tail"] * (1 - 1e-6) <= report.error_tail <= expected["tail"] * BIN
+    assert report.to_dict()["sample_error_p999"] == report.error_tail
+
+
+@pytest.mark.parametrize("q", [0.5, 0.9, 0.999, 1.0])
+def test_the_error_tail_bounds_each_quantile_within_one_bin(rng, q):
+    errors = rng.lognormal(-3, 2, 100_000)
+    errors[:50] = 0.0                                  # exact zeros count in the lowest bin
+    tail = ErrorTail()
+    for part in np.array_split(errors, 7):
+        tail.add(part)
+    exact = np.quantile(errors, q, method="inverted_cdf")
+    assert exact <= tail.quantile(q) <= exact * BIN
+    assert tail.maximum == errors.max() and ErrorTail().quantile(q) == 0.0
+    huge = ErrorTail()
+    huge.add(np.array([1e-30, 1e30]))                  # beyond the bins at both ends
+    assert huge.quantile(1.0) == 1e30 and huge.quantile(0.5) <= 2.0 ** -40
 
 
 def test_identical_inputs_give_zero_error(rng):

@@ -31,6 +31,9 @@ SAMPLE_CAP = 2**22
 EVALUATION_TILE_BYTES = 32 * 2**20   # float32 bytes per tile; float64 work arrays are larger
 LUMINANCE_QUANTILE = 0.999
 CIEDE_BLOCK = 2**18         # colour pairs converted and compared at a time
+TAIL_QUANTILE = 0.999       # the per-sample error's tail reported beside its maximum
+TAIL_BINS_PER_OCTAVE = 64   # its histogram's bins: 2^(1/64), 1.1% wide
+TAIL_OCTAVES = 40           # bins from 2^-40 to 2^40 (below: the first bin, zero included)
 
 
 class NonFiniteError(BtfclError):
@@ -49,6 +52,8 @@ class ErrorReport:
     luminance_scale: float | None  # factor applied before CIEDE2000
     samples: int                 # values compared (V * L * H * W * 3)
     ciede2000_samples: int
+    error_tail: float            # TAIL_QUANTILE of the per-sample RGB error norm (to 1.1%)
+    error_max: float             # the largest per-sample RGB error norm
 
     @property
     def eps_avg(self) -> float:
@@ -71,6 +76,7 @@ class ErrorReport:
             "peak": self.peak, "ciede2000_mean": self.ciede2000_mean,
             "luminance_scale": self.luminance_scale, "samples": self.samples,
             "ciede2000_samples": self.ciede2000_samples,
+            "sample_error_p999": self.error_tail, "sample_error_max": self.error_max,
             "texels": int(self.eps_map.size),
         }
 
@@ -79,6 +85,7 @@ class ErrorReport:
         rows = [
             ("eps avg / min / max", f"{self.eps_avg:.6g} / {self.eps_min:.6g} / "
                                     f"{self.eps_max:.6g}"),
+            ("sample error 99.9% / max", f"{self.error_tail:.6g} / {self.error_max:.6g}"),
             ("RMSE", f"{self.rmse:.6g}"),
             ("PSNR", "inf (identical)" if not math.isfinite(self.psnr_db)
              else f"{self.psnr_db:.2f} dB (peak {self.peak:.4g})"),
@@ -116,17 +123,57 @@ def check_finite(tile: np.ndarray, rows: slice, cols: slice, what: str,
         )
 
 
-def error_sums(difference: np.ndarray, pair_axes) -> tuple[np.ndarray, float]:
-    """The parts of the paper's eps for candidate - reference ``difference`` (RGB last): the
-    sums of the RGB error norm over ``pair_axes`` (the (view, light) pairs), per texel, and
-    the sum of all squared differences; squares in ``difference``'s precision (float64 where
-    float32 ones overflow), sums in float64."""
+def error_norms(difference: np.ndarray) -> tuple[np.ndarray, float]:
+    """The RGB error norm of each sample of candidate - reference ``difference`` (RGB last)
+    and the sum of all squared differences; squares in ``difference``'s precision (float64
+    where float32 ones overflow), their sum in float64."""
     squared = np.einsum("...c,...c->...", difference, difference)
     total = float(squared.sum(dtype=np.float64))
     if not math.isfinite(total):          # float32 squares overflowed: take them in float64
         squared = np.einsum("...c,...c->...", difference, difference, dtype=np.float64)
         total = float(squared.sum())
-    return np.sqrt(squared, out=squared).sum(axis=pair_axes, dtype=np.float64), total
+    return np.sqrt(squared, out=squared), total
+
+
+def error_sums(difference: np.ndarray, pair_axes) -> tuple[np.ndarray, float]:
+    """The parts of the paper's eps for candidate - reference ``difference`` (RGB last): the
+    sums of the RGB error norm over ``pair_axes`` (the (view, light) pairs), per texel, and
+    the sum of all squared differences (:func:`error_norms`), sums in float64."""
+    norms, total = error_norms(difference)
+    return norms.sum(axis=pair_axes, dtype=np.float64), total
+
+
+class ErrorTail:
+    """Counts of per-sample errors on geometric bins 2^(1/TAIL_BINS_PER_OCTAVE) wide, and
+    their exact maximum: a quantile is read as its bin's upper edge, at most one bin (1.1%)
+    above the exact value, without keeping the samples."""
+
+    def __init__(self):
+        self.counts = np.zeros(2 * TAIL_OCTAVES * TAIL_BINS_PER_OCTAVE + 1, np.int64)
+        self.maximum = 0.0
+
+    def add(self, errors: np.ndarray) -> None:
+        """Count ``errors`` (finite, >= 0, any shape)."""
+        if not errors.size:
+            return
+        with np.errstate(divide="ignore"):                   # log2(0) = -inf: bin 0
+            position = np.floor(np.log2(errors.ravel()) * TAIL_BINS_PER_OCTAVE)
+        bins = np.clip(position + TAIL_OCTAVES * TAIL_BINS_PER_OCTAVE + 1, 0,
+                       len(self.counts) - 1).astype(np.int64)
+        self.counts += np.bincount(bins, minlength=len(self.counts))
+        self.maximum = max(self.maximum, float(errors.max()))
+
+    def quantile(self, q: float) -> float:
+        """An upper bound within one bin of the ``q`` quantile of the errors counted (0 when
+        none were)."""
+        total = int(self.counts.sum())
+        if total == 0:
+            return 0.0
+        index = int(np.searchsorted(np.cumsum(self.counts), q * total))
+        if index == len(self.counts) - 1:                     # the open-ended top bin
+            return self.maximum
+        edge = 2.0 ** ((index - TAIL_OCTAVES * TAIL_BINS_PER_OCTAVE) / TAIL_BINS_PER_OCTAVE)
+        return min(edge, self.maximum)
 
 
 def _stride(btf: Btf, cap: int) -> int:
@@ -180,6 +227,7 @@ def evaluate(candidate: Btf, reference: Btf, tile_shape: tuple[int, int] | None 
     # the luminance scale comes from the same sample's reference values
     sampled_ref: list[np.ndarray] = []
     sampled_cand: list[np.ndarray] = []
+    tail = ErrorTail()
     grid = reference.tile_grid(tile_shape)
     for rows, cols in tqdm(grid, desc="evaluating", unit="tile", disable=not progress,
                            leave=False):
@@ -199,7 +247,9 @@ def evaluate(candidate: Btf, reference: Btf, tile_shape: tuple[int, int] | None 
             valid = None
         counts = (np.full(ref.shape[2:4], ref.shape[0] * ref.shape[1]) if valid is None
                   else valid.sum(axis=(0, 1)))
-        eps_sum, squared_sum = error_sums(cand - ref, (0, 1))
+        norms, squared_sum = error_norms(cand - ref)
+        tail.add(norms if valid is None else norms[valid])
+        eps_sum = norms.sum(axis=(0, 1), dtype=np.float64)
         eps_map[rows, cols] = eps_sum / np.maximum(counts, 1)
         squared += squared_sum
         compared += int(counts.sum())
@@ -227,4 +277,5 @@ def evaluate(candidate: Btf, reference: Btf, tile_shape: tuple[int, int] | None 
         eps_map=eps_map, rmse=rmse, psnr_db=psnr, peak=peak,
         ciede2000_mean=delta_mean,
         luminance_scale=scale, samples=samples, ciede2000_samples=delta_count,
+        error_tail=tail.quantile(TAIL_QUANTILE), error_max=tail.maximum,
     )
