@@ -12,20 +12,21 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.common import PAPER_OPTIONS
 from btfcl.core.directions import ubo2003
 from btfcl.glsl.host import PlaneView, RuntimeModel, standalone_context
 from btfcl.glsl.lights import Light
+from btfcl.glsl.source import ANISOTROPY
 from btfcl.models import fit_model, specs
 from btfcl.output.model import write_model
 from btfcl.synth.render import synthesize
 
-PAPER = {"laf": {"lobes": 2}, "slaf": {"lobes": 2}, "rf": {"lobes": 2},
-         "pca": {"components": 16}, "lpca": {"clusters": 32, "components": 8}}
 GRAZING = PlaneView(camera=(0.0, -3.2, 0.45), target=(0.0, 0.6, 0.0), tiles=8.0, extent=2.0)
 SUN = [Light((0.3, 0.5, 0.8), intensity=1.0)]
 SUPERSAMPLE = 4                      # 4 x 4 = 16 samples per pixel in the reference
 LIGHT_COUNTS = (1, 2, 4, 8)
 FILTERS = ("nearest", "bilinear", "magnified", "mipmap", "trilinear")
+TAPS = (1, 2, 3, 4)          # the mipmap filter's taps at most, in the trade-off table
 
 
 def _lights(count: int) -> list[Light]:
@@ -36,25 +37,35 @@ def _lights(count: int) -> list[Light]:
 
 
 def _filter_rows(label: str, runtime: RuntimeModel, pixels: tuple[int, int], frames: int,
-                 data_range: float) -> list[str]:
-    """A table row per filter: errors, frame time, and both against nearest texels."""
+                 data_range: float) -> tuple[list[str], str]:
+    """A table row per filter: errors, frame time, and both against nearest texels; and a
+    row of the mipmap filter's far error and frame time over nearest texels' per number of
+    taps at most."""
     width, height = pixels
     big = runtime.render_view(GRAZING, SUN, (width * SUPERSAMPLE, height * SUPERSAMPLE))
     reference = big.reshape(height, SUPERSAMPLE, width, SUPERSAMPLE, 4).mean(axis=(1, 3))
     covered = reference[..., 3] == 1.0            # pixels the plane covers entirely
     far = covered.copy()
     far[height // 2:] = False                     # the upper half: the far, minified plane
+
+    def measured(filtering: str, taps: int = ANISOTROPY) -> tuple[np.ndarray, float]:
+        image = runtime.render_view(GRAZING, SUN, pixels, filtering, taps)
+        error = np.abs(image[..., :3] - reference[..., :3]).mean(axis=-1) / data_range
+        return error, runtime.view_seconds(GRAZING, SUN, pixels, filtering, frames, taps)
+
     rows, nearest = [], None
     for filtering in FILTERS:
-        image = runtime.render_view(GRAZING, SUN, pixels, filtering)
-        error = np.abs(image[..., :3] - reference[..., :3]).mean(axis=-1) / data_range
-        seconds = runtime.view_seconds(GRAZING, SUN, pixels, filtering, frames)
+        error, seconds = measured(filtering)
         far_error = error[far].mean()
         nearest = nearest or (far_error, seconds)
         rows.append(f"| {label} | {filtering} | {error[covered].mean():.4f} | "
                     f"{far_error:.4f} | {far_error / nearest[0]:.2f} | {seconds * 1e3:.1f} | "
                     f"{seconds / nearest[1]:.2f} |")
-    return rows
+    cells = []
+    for taps in TAPS:
+        error, seconds = measured("mipmap", taps)
+        cells.append(f"{error[far].mean() / nearest[0]:.2f} / {seconds / nearest[1]:.2f}")
+    return rows, f"| {label} | " + " | ".join(cells) + " |"
 
 
 def _level_row(label: str, manifest: dict) -> str:
@@ -73,10 +84,10 @@ def section(quick: bool, pages: Path) -> list[str]:
     data = synthesize("stone", size, ubo2003(), seed=0)
     data_range = float(data.to_array().max())
     ctx = standalone_context()
-    filters, lights, levels = [], [], []
+    filters, lights, levels, taps = [], [], [], []
     with tempfile.TemporaryDirectory() as scratch, ExitStack() as owned:
         owned.callback(ctx.release)
-        for model, options in PAPER.items():
+        for model, options in PAPER_OPTIONS.items():
             folder = Path(scratch) / model
             output = fit_model(model, data, mipmaps=True, **options)
             write_model(output, folder)
@@ -84,7 +95,9 @@ def section(quick: bool, pages: Path) -> list[str]:
             levels.append(_level_row(label, output.manifest))
             runtime = RuntimeModel(ctx, folder)
             try:
-                filters += _filter_rows(label, runtime, pixels, frames, data_range)
+                rows, tap_row = _filter_rows(label, runtime, pixels, frames, data_range)
+                filters += rows
+                taps.append(tap_row)
                 times = [runtime.view_seconds(GRAZING, _lights(n), pixels, frames=frames)
                          for n in LIGHT_COUNTS]
             finally:
@@ -116,6 +129,13 @@ def section(quick: bool, pages: Path) -> list[str]:
         "texel, *mipmap* takes the nearest texel and *trilinear* blends four (`btfcl fit "
         "--mipmaps`, `mesh_fragment_source(filtering=...)`; docs/glsl-runtime.md, "
         "\"Filtering\").", "",
+        "The mipmap filter's taps at most (`mesh_fragment_source(anisotropy=N)`; 4 by "
+        "default, above): its far error and its frame time, each over nearest texels', for "
+        "the same view; fewer taps cover longer stretches of the footprint each, at coarser "
+        "levels.", "",
+        "| model | " + " | ".join(f"{n} tap{'s' if n > 1 else ''}: far error / frame x "
+                                 "nearest" for n in TAPS) + " |",
+        "|---" * (len(TAPS) + 1) + "|", *taps, "",
         "Mip levels of those fits (`fit_model(..., mipmaps=True)`): how they are made "
         "(*filtered*: area-filtered textures, exact for a model linear in them; *projected*: "
         "the area-filtered data assigned and projected on level 0's clusters; *refitted*: "

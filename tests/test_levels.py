@@ -146,7 +146,8 @@ def test_mipmap_filtering_at_half_size_shows_level_one(fitted, model):
 @pytest.mark.parametrize("model", list(MODELS))
 def test_mipmap_taps_average_the_footprint(fitted, model):
     """The unit square of 12 x 8 texels on a target of 2 x 12 pixels: a pixel covers 4 x 1
-    texels, so the mip filters average 4 taps along u, each a texel of level 0; on 2 x 6
+    texels, so the mip filters average 4 taps along u, each a texel of level 0 (with at most
+    2 taps, 2 taps, each the level-1 texel covering its 2 x 2 half); on 2 x 6
     pixels (4 x 2 texels) 2 taps, each the level-1 texel covering its 2 x 2 half; on 4 x 16
     pixels (2 x 0.75 texels, under a texel across) 2 taps of level 0; as the reference of
     those texels at the pixel's view (tap counts chosen so that no tap lies on a texel
@@ -157,7 +158,8 @@ def test_mipmap_taps_average_the_footprint(fitted, model):
     runtime = RuntimeModel(context(), folder / model)
     lights = [Light((0.2, -0.4, 0.9), "directional", intensity=1.2)]
     camera = (0.3, -0.6, 1.4)
-    for pixels, taps, level in (((2, 12), 4, 0), ((2, 6), 2, 1), ((4, 16), 2, 0)):
+    for pixels, anisotropy, taps, level in (((2, 12), 4, 4, 0), ((2, 12), 2, 2, 1),
+                                            ((2, 6), 4, 2, 1), ((4, 16), 4, 2, 0)):
         decoder = load_model(folder / model, level)
         centres = pixel_uv(*pixels).reshape(-1, 2)
         position = np.c_[centres, np.zeros(len(centres))]
@@ -167,9 +169,9 @@ def test_mipmap_taps_average_the_footprint(fitted, model):
         expected = expected.reshape(pixels[1], pixels[0], 3)
         scale = max(float(data.to_array().max()), float(np.abs(expected).max()))
         for filtering in ("mipmap", "trilinear"):
-            got = runtime.render_plane(camera, lights, pixels, filtering)
+            got = runtime.render_plane(camera, lights, pixels, filtering, anisotropy)
             assert np.abs(got - expected).max() <= render_tolerance(model, scale), \
-                (filtering, pixels)
+                (filtering, pixels, anisotropy)
     runtime.release()
 
 

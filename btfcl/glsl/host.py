@@ -16,7 +16,13 @@ from btfcl.core.precision import DTYPES
 from btfcl.glsl.filtering import bilinear_corners, texel_of
 from btfcl.glsl.gl_levels import write_levels
 from btfcl.glsl.lights import Light
-from btfcl.glsl.source import fragment_source, mesh_fragment_source, samplers, scalar_values
+from btfcl.glsl.source import (
+    ANISOTROPY,
+    fragment_source,
+    mesh_fragment_source,
+    samplers,
+    scalar_values,
+)
 from btfcl.models.decoder import FittedModel
 from btfcl.output.model import mip_levels, read_manifest, read_textures
 
@@ -262,34 +268,37 @@ class RuntimeModel:
 
     def render_plane(self, camera: Vector, lights: list[Light],
                      pixels: tuple[int, int] | None = None,
-                     filtering: str = "nearest") -> np.ndarray:
+                     filtering: str = "nearest", anisotropy: int = ANISOTROPY) -> np.ndarray:
         """The material on the unit square of the plane z = 0 (point (u, v, 0) at uv, normal
         +z, u along +x) seen from the world position ``camera`` and lit by ``lights``,
-        through :func:`btfcl.glsl.source.mesh_fragment_source` with ``filtering``, into an
+        through :func:`btfcl.glsl.source.mesh_fragment_source` with ``filtering`` (and the
+        level filters' taps at most, ``anisotropy``), into an
         image of ``pixels`` (W, H; default the material's size, a pixel per texel centre):
         float32 (H, W, 3), rows top to bottom like the material (uv: :func:`pixel_uv`)."""
         pixels = pixels or (self.width, self.height)
-        return self._draw_plane(UNIT_SQUARE, camera, lights, pixels, filtering,
-                                tiles=1.0)[..., :3]
+        return self._draw_plane(UNIT_SQUARE, camera, lights, pixels, filtering, tiles=1.0,
+                                anisotropy=anisotropy)[..., :3]
 
     def render_view(self, view: PlaneView, lights: list[Light], pixels: tuple[int, int],
-                    filtering: str = "nearest") -> np.ndarray:
+                    filtering: str = "nearest", anisotropy: int = ANISOTROPY) -> np.ndarray:
         """The material tiled over the plane of ``view``, seen in perspective and lit by
         ``lights``: float32 (H, W, 4) for ``pixels`` (W, H), rows top to bottom, alpha 1
-        where the plane covers the pixel and 0 elsewhere."""
+        where the plane covers the pixel and 0 elsewhere. ``anisotropy``: the level filters'
+        taps at most (:func:`btfcl.glsl.source.mesh_fragment_source`)."""
         return self._draw_plane(view.uniforms(pixels), view.camera, lights, pixels, filtering,
-                                view.tiles)
+                                view.tiles, anisotropy=anisotropy)
 
     def view_seconds(self, view: PlaneView, lights: list[Light], pixels: tuple[int, int],
-                     filtering: str = "nearest", frames: int = 5) -> float:
+                     filtering: str = "nearest", frames: int = 5,
+                     anisotropy: int = ANISOTROPY) -> float:
         """Mean wall-clock seconds of one frame of :meth:`render_view`: ``frames`` frames
         after a warm-up frame, the context finished before the clock stops."""
         return self._draw_plane(view.uniforms(pixels), view.camera, lights, pixels, filtering,
-                                view.tiles, frames)
+                                view.tiles, frames, anisotropy)
 
     def _draw_plane(self, placement: dict, camera: Vector, lights: list[Light],
                     pixels: tuple[int, int], filtering: str, tiles: float,
-                    frames: int = 0) -> np.ndarray | float:
+                    frames: int = 0, anisotropy: int = ANISOTROPY) -> np.ndarray | float:
         """Draw a square of the plane z = 0 (``placement``: PLANE_VERTEX_SHADER's uniforms)
         through the mesh shader into a W x H float target: its RGBA image (H, W, 4), rows
         top to bottom, or with ``frames`` the mean seconds of a frame."""
@@ -297,7 +306,8 @@ class RuntimeModel:
             raise BtfclError("a lit render needs at least one light")
         width, height = pixels
         shader = mesh_fragment_source(self.manifest, "330", max_lights=len(lights),
-                                      library=self.library, filtering=filtering)
+                                      library=self.library, filtering=filtering,
+                                      anisotropy=anisotropy)
         with self._pass(PLANE_VERTEX_SHADER, shader, pixels) as (program, quad, framebuffer):
             values = {"btf_camera": (*map(float, camera), 1.0),
                       "btf_uv_scale_offset": (float(tiles), float(tiles), 0.0, 0.0),

@@ -194,6 +194,7 @@ def fragment_source(manifest: dict, target: str = "330",
 
 FILTERS = ("nearest", "bilinear", "magnified", "mipmap", "trilinear")
 LEVEL_FILTERS = ("mipmap", "trilinear")      # filters that read the mip levels
+ANISOTROPY = 4                               # the level filters' taps at most, by default
 MESH_INPUTS = (("vec3", "world_position"), ("vec3", "world_normal"),
                ("vec4", "world_tangent"), ("vec2", "mesh_uv"))
 
@@ -241,7 +242,7 @@ def _shading(manifest: dict, p: str, filtering: str, anisotropy: int) -> tuple[s
 
 def mesh_fragment_source(manifest: dict, target: str = "330", max_lights: int = 8,
                          library: str | None = None, srgb: bool = False,
-                         filtering: str = "nearest", anisotropy: int = 4) -> str:
+                         filtering: str = "nearest", anisotropy: int = ANISOTROPY) -> str:
     """A complete fragment shader for the material on a mesh, a template for engines: the
     vertex stage passes the world-space position, normal and glTF tangent and the mesh's uv
     (inputs ``btf_world_position``, ``btf_world_normal``, ``btf_world_tangent``,
