@@ -186,6 +186,29 @@ def test_projection_kernel_matches_numpy_including_half_rounding(rng, device):
                                    atol=1e-7 * np.abs(x).max() ** 2)
 
 
+def test_projection_reads_unaligned_and_aligned_tiles_alike(rng, device):
+    """A planar tile the kernel may read in place (aligned) and one it must copy first (an
+    address 4 bytes past the alignment) give the same Eigen-Textures and errors."""
+    from btfcl.compute.gemm import Gemm
+    from btfcl.core.memory import ALIGNMENT, aligned_empty
+
+    nv, nl, n, c = 2, 9, 32, 3
+    values = rng.normal(size=(nv, nl, 3, n)).astype(np.float32)
+    aligned = aligned_empty(values.shape)
+    aligned[...] = values
+    raw = aligned_empty((values.size + ALIGNMENT,))
+    unaligned = raw[1:1 + values.size].reshape(values.shape)
+    unaligned[...] = values
+    assert unaligned.ctypes.data % ALIGNMENT == 4
+    basis = np.stack([np.linalg.qr(rng.normal(size=(nl, c)))[0] for _ in range(nv)])
+    project = pca._Projection(Gemm(device), c, basis)
+    (first, first_errors), (second, second_errors) = project(aligned), project(unaligned)
+    np.testing.assert_array_equal(first, second)
+    for kind in first_errors:
+        for a, b in zip(first_errors[kind], second_errors[kind], strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
 def test_half_export_of_values_beyond_the_half_range_is_refused(rng):
     btf = low_rank_btf(rng)
     big = Btf.from_array(btf.to_array() * 1e5, btf.views, btf.lights)
