@@ -86,8 +86,7 @@ class ClusterTiles(TileExecutor):
     def map(self, run: FitRun, work: TileWork, description: str,
             grid: list[tuple[slice, slice]]) -> Iterator[tuple[slice, slice, object]]:
         shared = self.client.scatter(work, broadcast=True, hash=False)
-        nv, nl = run.btf.shape[:2]
-        tile_bytes = nv * nl * run.tile_shape[0] * run.tile_shape[1] * 3 * 4
+        tile_bytes = run.btf.texel_bytes * run.tile_shape[0] * run.tile_shape[1]
         runs = guided_runs(grid, len(self.client.scheduler_info()["workers"]),
                            longest=max(1, RUN_BYTES // tile_bytes))
         futures = {self.client.submit(run_tiles, shared, self.source,

@@ -14,7 +14,7 @@ import pyopencl as cl
 
 from btfcl.compute.device import Device, get_device
 from btfcl.core.errors import ShapeError
-from btfcl.core.memory import ALIGNMENT, aligned_empty
+from btfcl.core.memory import aligned_empty, is_aligned
 
 SPLIT = 1024      # default shared-axis chunk of one float32 partial sum in ``nt``
 
@@ -32,7 +32,7 @@ def _padded(x: np.ndarray, width: int) -> np.ndarray:
     """An aligned float32 array with the last axis zero-padded to a multiple of ``width``
     (``x`` itself when it already is one)."""
     extra = -x.shape[-1] % width
-    if extra == 0 and x.flags.c_contiguous and x.ctypes.data % ALIGNMENT == 0:
+    if extra == 0 and is_aligned(x):
         return x
     padded = aligned_empty((*x.shape[:-1], x.shape[-1] + extra))
     padded[..., : x.shape[-1]] = x

@@ -136,6 +136,11 @@ class Btf:
         """Size of the whole BTF as float32."""
         return int(np.prod(self.shape)) * 4
 
+    @property
+    def texel_bytes(self) -> int:
+        """Bytes of one texel's samples (all view and light pairs, RGB) as float32."""
+        return self.shape[0] * self.shape[1] * 3 * 4
+
     def read(self, rows: slice, cols: slice) -> np.ndarray:
         """Values of a texel rectangle, float32 array of shape (V, L, h, w, 3)."""
         data = self.source.read(rows, cols)
@@ -146,8 +151,7 @@ class Btf:
 
     def default_tile_shape(self, budget_bytes: int = DEFAULT_TILE_BYTES) -> tuple[int, int]:
         """(rows, cols) of tiles that fit ``budget_bytes`` as float32, aligned to chunks."""
-        per_texel = self.shape[0] * self.shape[1] * 3 * 4
-        texels = max(1, budget_bytes // per_texel)
+        texels = max(1, budget_bytes // self.texel_bytes)
         chunks = getattr(self.source, "chunks", None)
         if chunks:
             chunk_rows, chunk_cols = chunks

@@ -44,6 +44,12 @@ def aligned_empty(shape: tuple[int, ...], dtype: type[np.generic] = np.float32) 
     return raw[start:start + count].reshape(shape)
 
 
+def is_aligned(array: np.ndarray) -> bool:
+    """Whether ``array`` is C-contiguous and starts on an ALIGNMENT-byte boundary (a kernel
+    may read it in place)."""
+    return array.flags.c_contiguous and array.ctypes.data % ALIGNMENT == 0
+
+
 class Scratch:
     """Aligned arrays reused from call to call, one per name and thread: a temporary made for
     every tile (a planar copy) is written into the last one's pages, not fresh ones. An array

@@ -26,7 +26,7 @@ from btfcl.compute.device import Device
 from btfcl.compute.gemm import Gemm
 from btfcl.core.btf import Tile
 from btfcl.core.errors import BtfclError
-from btfcl.core.memory import ALIGNMENT
+from btfcl.core.memory import is_aligned
 from btfcl.core.precision import KINDS, largest_magnitude, stored
 from btfcl.models.decoder import FittedModel
 from btfcl.models.fitter import (
@@ -92,8 +92,7 @@ class _Projection:
         error_buffer = cl.Buffer(device.context, mf.WRITE_ONLY, size=errors.nbytes)
         # where the profile says so (CPUs), the kernel reads an aligned tile in place (its
         # vector loads need the alignment); others are copied to a buffer of the device's
-        in_place = (device.profile.host_pointer and planar.flags.c_contiguous
-                    and planar.ctypes.data % ALIGNMENT == 0)
+        in_place = device.profile.host_pointer and is_aligned(planar)
         host = mf.USE_HOST_PTR if in_place else mf.COPY_HOST_PTR
         data = cl.Buffer(device.context, mf.READ_ONLY | host, hostbuf=planar)
         # (the CPU profile's work-group of one: PoCL keeps every work-item's private arrays,
