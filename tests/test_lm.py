@@ -92,7 +92,8 @@ def test_recovers_known_parameters(rng, model, device):
 
 @pytest.mark.parametrize(("model", "lobes"), [("laf", 1), ("laf", 2), ("slaf", 2), ("rf", 2)])
 def test_final_cost_matches_the_float64_reference(rng, model, lobes, device):
-    geometry, y, held, theta, group, groups = problem(rng, model, 40, lobes, noise=0.02)
+    # enough problems that the shares below sit many standard deviations from their bounds
+    geometry, y, held, theta, group, groups = problem(rng, model, 256, lobes, noise=0.02)
     start = perturbed(rng, theta, 0.2)
     # tolerances below float32 resolution: both run to their minimum, not to where a
     # tolerance happens to stop them on a flat valley floor
@@ -106,13 +107,15 @@ def test_final_cost_matches_the_float64_reference(rng, model, lobes, device):
     assert np.median(np.abs(relative)) < 1e-4
     assert np.mean(relative <= 1e-3) >= 0.9
     if model != "rf":
-        assert result.linear.shape == (40, groups)
+        assert result.linear.shape == (256, groups)
         assert np.all(result.linear >= 0)
 
 
 @pytest.mark.parametrize("model", ["laf", "slaf", "rf"])
 def test_states_and_steps_agree_with_the_float64_reference(rng, model, device):
-    geometry, y, held, theta, group, groups = problem(rng, model, 64, 2, noise=0.02)
+    # 512 problems: over 40 seeds each share below stayed 5 or more standard deviations
+    # above its bound (at 64 problems, 1% of seeds fell under one)
+    geometry, y, held, theta, group, groups = problem(rng, model, 512, 2, noise=0.02)
     start = perturbed(rng, theta, 0.3)
     options = LmOptions()                       # the fits' own stopping rules
     result = solver(model, 2, group, groups, device).solve(
