@@ -16,7 +16,7 @@ import pytest
 from click.testing import CliRunner
 
 from btfcl.cli import main
-from btfcl.cluster.checkpoint import checkpoint_folder
+from btfcl.cluster.checkpoint import SUFFIX, checkpoint_folder
 from btfcl.cluster.connect import ClusterError, connect
 from btfcl.cluster.fit import fit_on_cluster
 from btfcl.cluster.tiles import ClusterTiles, guided_runs
@@ -126,7 +126,7 @@ def test_a_stopped_fit_resumes_from_its_checkpoint(store, client, tmp_path, monk
     with pytest.raises(Stop):
         fit_on_cluster("laf", btf, store, output, client, tile_shape=(2, 8), **SMALL["laf"])
     assert not output.exists()
-    assert len(list(checkpoint_folder(output).rglob("*.pickle"))) == 2
+    assert len(list(checkpoint_folder(output).rglob(f"*{SUFFIX}"))) == 2
     monkeypatch.setattr(ClusterTiles, "map", original)
     result, counts = fit_on_cluster("laf", btf, store, output, client, tile_shape=(2, 8),
                                     **SMALL["laf"])
@@ -308,19 +308,21 @@ def test_a_bonn_file_is_converted_on_the_workers_by_tiles(client, tmp_path, rng,
 def test_a_client_stopped_by_sigterm_resumes_with_the_same_command(store, tmp_path):
     output = tmp_path / "rf"
     command = [sys.executable, "-m", "btfcl.cli", "fit", str(store), "--model", "rf",
-               "--lobes", "1", "--starts", "1", "--iterations", "10", "--tile", "1x4",
-               "-o", str(output), "--cluster", "local:1"]            # 16 tiles
+               "--lobes", "1", "--starts", "1", "--iterations", "10", "--tile", "1x1",
+               "-o", str(output), "--cluster", "local:1"]
+    # 64 tiles: after the first few are kept, the rest take over a second here, so the signal
+    # comes while the fit runs even on a loaded machine
     checkpoint = checkpoint_folder(output)
     process = subprocess.Popen(command, cwd=tmp_path, stdout=subprocess.DEVNULL,
                                stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and len(list(checkpoint.rglob("*.pickle"))) < 2:
+    while time.monotonic() < deadline and len(list(checkpoint.rglob(f"*{SUFFIX}"))) < 2:
         time.sleep(0.05)
     process.send_signal(signal.SIGTERM)
     assert process.wait(timeout=60) != 0
-    kept = len(list(checkpoint.rglob("*.pickle")))
-    assert not output.exists() and 2 <= kept < 16
+    kept = len(list(checkpoint.rglob(f"*{SUFFIX}")))
+    assert not output.exists() and 2 <= kept < 64
     done = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
-    assert f"checkpoint: {kept} tiles restored, {16 - kept} fitted" in done.stderr
+    assert f"checkpoint: {kept} tiles restored, {64 - kept} fitted" in done.stderr
     assert not checkpoint.exists() and read_manifest(output)["model"] == "rf"

@@ -1,6 +1,9 @@
 """Reused and aligned arrays (btfcl.core.memory), the planar copies made in them, and half
 textures converted without a temporary as large as the data."""
 
+import platform
+import subprocess
+import sys
 import threading
 
 import numpy as np
@@ -58,3 +61,40 @@ def test_half_textures_saturate_only_where_values_leave_the_range():
     np.testing.assert_array_equal(stored(within, "half"), within.astype(np.float16))
     np.testing.assert_array_equal(stored(values, "float"), values)
     assert stored(values, "float").dtype == np.float32
+
+
+REUSE_PROBE = """
+import resource, sys
+from concurrent.futures import ThreadPoolExecutor
+import numpy as np
+from btfcl.core.memory import reuse_freed_memory
+if sys.argv[1] == "reuse":
+    reuse_freed_memory()
+def tile():                 # a 40 MiB tile, made and touched
+    start = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    data = np.ones(10 * 2**20, np.float32)
+    return data, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - start
+faults = []
+with ThreadPoolExecutor(max_workers=1) as reader:     # reads the next tile ahead
+    current, _ = reader.submit(tile).result()
+    for _ in range(6):
+        following = reader.submit(tile)
+        current, count = following.result()           # the last tile is freed here
+        faults.append(count)
+print(sum(faults[2:]))
+"""
+
+
+@pytest.mark.skipif(platform.system() != "Linux" or platform.libc_ver()[0] != "glibc",
+                    reason="reuse_freed_memory tunes glibc's allocator, on Linux only")
+def test_threads_reuse_freed_tiles_once_asked():
+    # a process of its own: the allocator's settings hold for the whole process
+    def later_faults(mode: str) -> int:
+        done = subprocess.run([sys.executable, "-c", REUSE_PROBE, mode], capture_output=True,
+                              text=True, check=True)
+        return int(done.stdout)
+
+    # glibc's default: a read-ahead thread's tile comes in fresh pages, a fault per page or
+    # at least one per 2 MiB huge page; reused, the last four tiles take fewer than one's
+    huge_pages = 40 * 2**20 // 2**21
+    assert later_faults("reuse") < huge_pages and later_faults("default") >= 4 * huge_pages

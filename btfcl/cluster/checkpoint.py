@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import pickle
 import shutil
 import uuid
 from collections import deque
@@ -20,12 +19,15 @@ from pathlib import Path
 import numpy as np
 import zarr
 
+from btfcl.core import direct_file
 from btfcl.core.digest import digest_of
 from btfcl.core.directions import DirectionSet
+from btfcl.core.errors import FormatError
 from btfcl.io.store import is_url, read_store
 from btfcl.models.fitter import FitRun, TileExecutor, TileWork
 
 PENDING_WRITES = 4      # finished tiles that may wait for their checkpoint file at once
+SUFFIX = ".tile"        # a kept tile's file (btfcl.core.direct_file)
 
 
 def fingerprint(value, digest=None) -> str:
@@ -68,11 +70,11 @@ def store_identity(path: Path | str) -> str:
 
 
 def _keep(kept: Path, result: object) -> None:
-    """Write ``result`` to ``kept`` through a partial file, renamed when complete."""
+    """Write ``result`` to ``kept`` through a partial file, renamed when complete; past the
+    page cache (a kept tile is read again only by a resumed run)."""
     partial = kept.with_name(f".{kept.name}.{uuid.uuid4().hex[:8]}")
-    try:      # streamed to the file: no copy of a large result in memory first
-        with partial.open("wb") as file:
-            pickle.dump(result, file, protocol=pickle.HIGHEST_PROTOCOL)
+    try:
+        direct_file.dump(result, partial)
         os.replace(partial, kept)
     except BaseException:
         partial.unlink(missing_ok=True)
@@ -98,16 +100,19 @@ class Checkpoint(TileExecutor):
         folder = self.folder / digest_of({**self.identity, "pass": description,
                                           "work": fingerprint(work)})
         folder.mkdir(parents=True, exist_ok=True)
+
+        def kept(rows: slice, cols: slice) -> Path:
+            return folder / f"{rows.start}-{cols.start}{SUFFIX}"
+
         remaining = []
         for rows, cols in grid:
-            kept = folder / f"{rows.start}-{cols.start}.pickle"
-            if kept.exists():
-                self.restored += 1
-                with kept.open("rb") as file:
-                    result = pickle.load(file)
-                yield rows, cols, result
-            else:
+            try:
+                result = direct_file.load(kept(rows, cols))
+            except (FileNotFoundError, FormatError):     # not kept, or damaged: fit again
                 remaining.append((rows, cols))
+                continue
+            self.restored += 1
+            yield rows, cols, result
         # a background thread writes the tiles while the fit goes on; at most
         # PENDING_WRITES results wait for it, so that memory stays bounded
         with ThreadPoolExecutor(max_workers=1) as writer:
@@ -115,8 +120,7 @@ class Checkpoint(TileExecutor):
             for rows, cols, result in self.inner.map(run, work, description, remaining):
                 while len(pending) >= PENDING_WRITES:
                     pending.popleft().result()
-                pending.append(writer.submit(_keep, folder / f"{rows.start}-{cols.start}.pickle",
-                                             result))
+                pending.append(writer.submit(_keep, kept(rows, cols), result))
                 self.computed += 1
                 yield rows, cols, result
             for write in pending:

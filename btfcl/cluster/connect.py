@@ -62,10 +62,12 @@ def _client(address: str, timeout: float) -> distributed.Client:
         if workers < 1:
             raise ClusterError(f"--cluster {address}: a local cluster needs at least 1 worker")
         # one PoCL compute unit a worker, so N workers share the cores instead of each
-        # starting a thread per core
+        # starting a thread per core; one allocator arena from the start (the plugin's
+        # reuse_freed_memory comes after the worker's first threads have their own)
         cluster = module.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                       dashboard_address=":0", silence_logs=logging.ERROR,
-                                      env={"POCL_MAX_PTHREAD_COUNT": "1"})
+                                      env={"POCL_MAX_PTHREAD_COUNT": "1",
+                                           "MALLOC_ARENA_MAX": "1"})
         return module.Client(cluster, timeout=timeout)
     try:
         return module.Client(address, timeout=timeout)

@@ -5,10 +5,10 @@ a virtual machine whose freed pages go back to the host, touching fresh pages ra
 0.06-0.2 GiB/s here against 3-7 GiB/s for reused ones, so reading a store tile took ten
 times its decoding. :func:`reuse_freed_memory` makes glibc take large blocks from its heap
 too and keep up to ``KEEP_BYTES`` of freed memory, so the next tile reuses the last one's
-pages. The bound holds per allocator arena (threads may have their own), so a process can
-keep somewhat more. It changes the allocator of the whole process, so the library never
-calls it on import; nothing happens where the C library is not glibc. Within the library,
-a large temporary made for every tile is kept for the next one (:class:`Scratch`)."""
+pages, and serves every thread from one arena. It changes the allocator of the whole
+process, so the library never calls it on import; nothing happens where the C library is
+not glibc. Within the library, a large temporary made for every tile is kept for the next
+one (:class:`Scratch`)."""
 
 from __future__ import annotations
 
@@ -18,16 +18,19 @@ import threading
 
 import numpy as np
 
-M_TRIM_THRESHOLD, M_MMAP_MAX = -1, -4      # glibc's mallopt parameters
+M_TRIM_THRESHOLD, M_MMAP_MAX, M_ARENA_MAX = -1, -4, -8      # glibc's mallopt parameters
 KEEP_BYTES = 2**30                         # freed memory kept at the top of the heap
 ALIGNMENT = 64       # bytes; kernels read vectors through aligned pointer casts
 
 
 def reuse_freed_memory() -> None:
-    """Serve large allocations from the heap (no mmap) and keep freed memory up to
-    ``KEEP_BYTES`` for reuse."""
+    """Serve large allocations from the heap (no mmap), from one arena for every thread, and
+    keep freed memory up to ``KEEP_BYTES`` for reuse. One arena: another thread's arena
+    grows in heaps of at most 64 MiB and unmaps a heap as soon as it is empty, whatever the
+    trim threshold, so a tile read by a read-ahead thread came in fresh pages each time."""
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        libc.mallopt(M_ARENA_MAX, 1)
         libc.mallopt(M_MMAP_MAX, 0)
         libc.mallopt(M_TRIM_THRESHOLD, KEEP_BYTES)
     except (OSError, AttributeError):

@@ -1,0 +1,164 @@
+"""Python values kept in files written past the page cache (``O_DIRECT`` where the system and
+the file system allow it, plain writes elsewhere), for data written once and read back
+rarely, such as a checkpoint's finished tiles. A buffered write fills the page cache with
+fresh pages; on a virtual machine whose free memory goes back to the host, each such page
+is a fault the host serves: writing 1 GiB took 12.7 s here after 20 s idle, against 0.7 s
+with ``O_DIRECT`` (``dd bs=16M count=64``, with and without ``oflag=direct``).
+
+A file holds a value pickled with protocol 5, its arrays' memory out of band: a header
+(magic, segment count, segment sizes), then the pickle stream and each array's bytes, every
+segment starting on a ``BLOCK`` boundary, as direct I/O requires. The segments go through a
+page-aligned staging buffer per thread, so the arrays themselves need no alignment."""
+
+from __future__ import annotations
+
+import errno
+import io
+import mmap
+import os
+import pickle
+import struct
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from btfcl.core.errors import FormatError
+
+MAGIC = b"BTFCLDF1"
+BLOCK = 4096                 # bytes; direct I/O's alignment of offsets, sizes and memory
+STAGING_BYTES = 8 * 2**20    # the staging buffer, a multiple of BLOCK
+MAX_SEGMENTS = 2**20         # more in a header means the file is damaged
+_staging = threading.local()
+
+
+def _padded(size: int) -> int:
+    return -(-size // BLOCK) * BLOCK
+
+
+def _staging_buffer() -> mmap.mmap:
+    """The thread's page-aligned staging buffer, reused from file to file."""
+    if not hasattr(_staging, "buffer"):
+        _staging.buffer = mmap.mmap(-1, STAGING_BYTES)
+    return _staging.buffer
+
+
+def _segments(value) -> list[memoryview]:
+    """The pickle stream of ``value`` and the raw bytes of its out-of-band buffers."""
+    buffers: list[pickle.PickleBuffer] = []
+    stream = pickle.dumps(value, protocol=5, buffer_callback=buffers.append)
+    return [memoryview(stream), *(buffer.raw() for buffer in buffers)]
+
+
+def _write_blocks(fd: int, header: bytes, segments: list[memoryview]) -> None:
+    """Write the header and segments, each padded to BLOCK, through the staging buffer."""
+    staging = _staging_buffer()
+    view = memoryview(staging)
+    filled = 0
+
+    def flush(size: int) -> None:
+        written = 0
+        while written < size:
+            written += os.write(fd, view[written:size])
+
+    for segment in [memoryview(header), *segments]:
+        offset = 0
+        while offset < segment.nbytes:
+            count = min(segment.nbytes - offset, STAGING_BYTES - filled)
+            view[filled:filled + count] = segment[offset:offset + count]
+            filled += count
+            offset += count
+            if filled == STAGING_BYTES:
+                flush(filled)
+                filled = 0
+        end = _padded(filled)                 # the next segment starts on a block boundary
+        view[filled:end] = bytes(end - filled)
+        filled = end
+        if filled == STAGING_BYTES:
+            flush(filled)
+            filled = 0
+    flush(filled)
+
+
+def _attempts(path: Path, flags: int) -> Iterator[tuple[int, bool]]:
+    """(descriptor, direct) of ``path``: opened with ``O_DIRECT``, then, if the caller asks for
+    another (the file system refused direct I/O), a plain one; each is closed after use."""
+    direct = getattr(os, "O_DIRECT", 0)
+    for extra in ([direct, 0] if direct else [0]):
+        try:
+            fd = os.open(path, flags | extra, 0o644)
+        except OSError as error:
+            if extra and error.errno == errno.EINVAL:     # e.g. tmpfs: no direct I/O
+                continue
+            raise
+        try:
+            yield fd, bool(extra)
+        finally:
+            os.close(fd)
+
+
+def dump(value, path: Path) -> None:
+    """Write ``value`` to ``path`` (replacing it), past the page cache where possible."""
+    segments = _segments(value)
+    header = MAGIC + struct.pack(f"<Q{len(segments)}Q", len(segments),
+                                 *(segment.nbytes for segment in segments))
+    for fd, direct in _attempts(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC):
+        try:
+            _write_blocks(fd, header, segments)
+            return
+        except OSError as error:
+            if not (direct and error.errno == errno.EINVAL):
+                raise
+
+
+def _aligned_bytes(size: int) -> np.ndarray:
+    """An uninitialised uint8 array of ``size`` rounded up to BLOCK, starting on a BLOCK
+    boundary (a direct read's destination)."""
+    raw = np.empty(_padded(size) + BLOCK, dtype=np.uint8)
+    start = -raw.ctypes.data % BLOCK
+    return raw[start:start + _padded(size)]
+
+
+def _read_at(file: io.FileIO, offset: int, size: int) -> np.ndarray:
+    """Up to ``size`` bytes at ``offset`` (a multiple of BLOCK) of ``file``: fewer at its end."""
+    buffer = _aligned_bytes(size)
+    file.seek(offset)
+    got = 0
+    while got < size and (count := file.readinto(memoryview(buffer)[got:])):
+        got += count
+    return buffer[:min(got, size)]
+
+
+def _read_segments(file: io.FileIO, path: Path) -> list[np.ndarray]:
+    """The segments of the file :func:`dump` wrote, the pickle stream first."""
+    length = os.fstat(file.fileno()).st_size
+    first = _read_at(file, 0, BLOCK)
+    if first[:len(MAGIC)].tobytes() != MAGIC or first.size < len(MAGIC) + 8:
+        raise FormatError(f"{path}: not a btfcl direct file")
+    (count,) = struct.unpack("<Q", first[len(MAGIC):len(MAGIC) + 8].tobytes())
+    header_size = len(MAGIC) + 8 + 8 * count
+    if count > MAX_SEGMENTS or header_size > length:
+        raise FormatError(f"{path}: damaged header")
+    header = first if header_size <= first.size else _read_at(file, 0, header_size)
+    sizes = struct.unpack(f"<{count}Q", header[len(MAGIC) + 8:header_size].tobytes())
+    segments, offset = [], _padded(header_size)
+    for size in sizes:
+        if offset + size > length:
+            raise FormatError(f"{path}: truncated")
+        segments.append(_read_at(file, offset, size))
+        offset += _padded(size)
+    return segments
+
+
+def load(path: Path):
+    """The value :func:`dump` wrote to ``path``, read past the page cache where possible; a
+    FormatError names a damaged file."""
+    for fd, direct in _attempts(path, os.O_RDONLY):
+        try:
+            segments = _read_segments(io.FileIO(fd, closefd=False), path)
+            break
+        except OSError as error:
+            if not (direct and error.errno == errno.EINVAL):
+                raise
+    return pickle.loads(segments[0].tobytes(), buffers=segments[1:])
