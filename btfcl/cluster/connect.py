@@ -17,11 +17,13 @@ from btfcl.core.memory import reuse_freed_memory
 
 INSTALL_HINT = "--cluster needs Dask: pip install 'btfcl[cluster]'"
 try:
+    import dask
     import distributed
 except ModuleNotFoundError:       # the optional "cluster" extra
     raise BtfclError(INSTALL_HINT) from None
 
 CONNECT_SECONDS = 30          # to reach a scheduler, or to start a local cluster
+WORKER_ENVIRON = {"MALLOC_ARENA_MAX": "1"}   # a local worker's environment from its start
 _LOCAL = re.compile(r"^local(?::(\d+))?$")
 
 
@@ -62,12 +64,16 @@ def _client(address: str, timeout: float) -> distributed.Client:
         if workers < 1:
             raise ClusterError(f"--cluster {address}: a local cluster needs at least 1 worker")
         # one PoCL compute unit a worker, so N workers share the cores instead of each
-        # starting a thread per core; one allocator arena from the start (the plugin's
-        # reuse_freed_memory comes after the worker's first threads have their own)
-        cluster = module.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                      dashboard_address=":0", silence_logs=logging.ERROR,
-                                      env={"POCL_MAX_PTHREAD_COUNT": "1",
-                                           "MALLOC_ARENA_MAX": "1"})
+        # starting a thread per core; one allocator arena, set before the process starts
+        # (glibc fixes the number of arenas when a thread first needs its own, before the
+        # plugin's reuse_freed_memory runs)
+        environ = {**dask.config.get("distributed.nanny.pre-spawn-environ", {}),
+                   **WORKER_ENVIRON}
+        with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
+            cluster = module.LocalCluster(n_workers=workers, threads_per_worker=1,
+                                          processes=True, dashboard_address=":0",
+                                          silence_logs=logging.ERROR,
+                                          env={"POCL_MAX_PTHREAD_COUNT": "1"})
         return module.Client(cluster, timeout=timeout)
     try:
         return module.Client(address, timeout=timeout)

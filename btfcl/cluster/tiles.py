@@ -22,6 +22,10 @@ SHARE_OF_REMAINING = 2     # a task takes 1 / (this x workers) of the tiles stil
 # a task holds its tiles' results until it ends: runs of at most this many bytes of input
 # keep a worker's memory bounded and send results back while the pass goes on
 RUN_BYTES = 512 * 2**20
+# runs submitted but not yet taken by the client, per worker: one running, one queued, so a
+# worker never waits for work, and results wait neither in the client's memory nor in a
+# worker's while the client is busy (memory that keeps being reused, not fresh pages)
+RUNS_AHEAD = 2
 
 
 @lru_cache(maxsize=8)
@@ -77,7 +81,8 @@ class ClusterTiles(TileExecutor):
     chunked store at ``source`` (a path or URL all of them reach). A task fits a run of
     consecutive tiles, so that its worker reads a tile while it fits the one before; the
     runs shrink as the pass goes on (guided self-scheduling: each takes 1 / (2 x workers)
-    of the tiles left), so that the workers finish together, on runs of one tile."""
+    of the tiles left), so that the workers finish together, on runs of one tile. At most
+    ``RUNS_AHEAD`` runs per worker are submitted and not yet taken by the client."""
 
     def __init__(self, client: distributed.Client, source: str):
         self.client, self.source = client, source
@@ -87,17 +92,28 @@ class ClusterTiles(TileExecutor):
             grid: list[tuple[slice, slice]]) -> Iterator[tuple[slice, slice, object]]:
         shared = self.client.scatter(work, broadcast=True, hash=False)
         tile_bytes = run.btf.texel_bytes * run.tile_shape[0] * run.tile_shape[1]
-        runs = guided_runs(grid, len(self.client.scheduler_info()["workers"]),
-                           longest=max(1, RUN_BYTES // tile_bytes))
-        futures = {self.client.submit(run_tiles, shared, self.source,
-                                      [(r.start, r.stop, c.start, c.stop) for r, c in tiles],
-                                      run.tile_shape, pure=False): tiles
-                   for tiles in runs}
+        workers = len(self.client.scheduler_info()["workers"])
+        runs = iter(guided_runs(grid, workers, longest=max(1, RUN_BYTES // tile_bytes)))
+        futures: dict[distributed.Future, list] = {}
+        completed = distributed.as_completed(with_results=True)
+
+        def submit_next() -> None:
+            tiles = next(runs, None)
+            if tiles is not None:
+                bounds = [(r.start, r.stop, c.start, c.stop) for r, c in tiles]
+                future = self.client.submit(run_tiles, shared, self.source, bounds,
+                                            run.tile_shape, pure=False)
+                futures[future] = tiles
+                completed.add(future)
+
+        for _ in range(RUNS_AHEAD * max(1, workers)):
+            submit_next()
         with tqdm(total=len(grid), desc=description, unit="tile", disable=not run.progress,
                   leave=False) as bar:
-            for future, results in distributed.as_completed(futures, with_results=True):
-                for (rows, cols), (result, seconds) in zip(futures.pop(future), results,
-                                                           strict=True):
+            for future, results in completed:
+                tiles = futures.pop(future)
+                submit_next()
+                for (rows, cols), (result, seconds) in zip(tiles, results, strict=True):
                     for phase, spent in seconds.items():
                         run.timer.seconds[phase] = run.timer.seconds.get(phase, 0.0) + spent
                     bar.update()
