@@ -133,10 +133,11 @@ def solve(model: LmModel, y: np.ndarray, theta: np.ndarray, group: int,
         done = kept & ((cost[idx] - trial_cost <= options.ftol * cost[idx])
                        | (moved <= options.xtol * (size + options.xtol)))
         done |= ~kept & (promised <= options.ftol * cost[idx])
-        with np.errstate(all="ignore"):
+        with np.errstate(all="ignore"):      # a rejected step's gain may be huge: unused
             gain = 2 * (cost[idx] - trial_cost) / np.maximum(promised, 1e-30) - 1
             shrink = np.maximum(1 / 3, 1 - gain**3)
-        lam[idx] = np.where(kept, np.maximum(lam[idx] * shrink, LAMBDA_MIN), lam[idx] * nu[idx])
+            lam[idx] = np.where(kept, np.maximum(lam[idx] * shrink, LAMBDA_MIN),
+                                lam[idx] * nu[idx])
         nu[idx] = np.where(kept, 2.0, nu[idx] * 2)
         keep = idx[kept]
         if len(keep):
