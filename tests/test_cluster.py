@@ -112,7 +112,9 @@ class Stop(Exception):
     """Stands for Ctrl-C in the middle of a fit."""
 
 
-def test_a_stopped_fit_resumes_from_its_checkpoint(store, client, tmp_path, monkeypatch):
+@pytest.mark.parametrize("damaged", [False, True])
+def test_a_stopped_fit_resumes_from_its_checkpoint(store, client, tmp_path, monkeypatch,
+                                                   damaged):
     btf, output = open_btf(store), tmp_path / "laf"
     original = ClusterTiles.map
 
@@ -126,11 +128,15 @@ def test_a_stopped_fit_resumes_from_its_checkpoint(store, client, tmp_path, monk
     with pytest.raises(Stop):
         fit_on_cluster("laf", btf, store, output, client, tile_shape=(2, 8), **SMALL["laf"])
     assert not output.exists()
-    assert len(list(checkpoint_folder(output).rglob(f"*{SUFFIX}"))) == 2
+    kept = sorted(checkpoint_folder(output).rglob(f"*{SUFFIX}"))
+    assert len(kept) == 2
+    if damaged:                                  # a damaged kept tile is fitted again
+        kept[0].write_bytes(kept[0].read_bytes()[:100])
     monkeypatch.setattr(ClusterTiles, "map", original)
     result, counts = fit_on_cluster("laf", btf, store, output, client, tile_shape=(2, 8),
                                     **SMALL["laf"])
-    assert counts == {"restored": 2, "computed": 2}
+    assert counts == ({"restored": 1, "computed": 3} if damaged else
+                      {"restored": 2, "computed": 2})
     assert not checkpoint_folder(output).exists()
     alone = fit_model("laf", btf, tile_shape=(2, 8), **SMALL["laf"])
     for name, arrays in textures(alone).items():

@@ -50,7 +50,7 @@ def test_a_file_system_without_direct_io_gets_plain_writes(rng, tmp_path, monkey
         opened.append(bool(flags & direct) if direct else False)
         return real_open(path, flags & ~direct if direct else flags, mode)
 
-    def write(fd, data):                        # a direct descriptor is refused, as on tmpfs
+    def write(fd, data):         # a file system that opens direct descriptors, then refuses
         if opened[-1]:
             raise OSError(errno.EINVAL, "Invalid argument")
         return real_write(fd, data)
@@ -59,20 +59,25 @@ def test_a_file_system_without_direct_io_gets_plain_writes(rng, tmp_path, monkey
     monkeypatch.setattr(os, "write", write)
     written = value(rng)
     direct_file.dump(written, tmp_path / "b.tile")
-    assert opened[-1] is False
+    assert opened == ([True, False] if direct else [False])
     monkeypatch.undo()
     assert_same(direct_file.load(tmp_path / "b.tile"), written)
 
 
-@pytest.mark.parametrize("damage", ["magic", "truncated", "header"])
+@pytest.mark.parametrize("damage", ["magic", "truncated", "header", "no segments", "stream"])
 def test_damaged_files_are_named(rng, tmp_path, damage):
     path = tmp_path / "c.tile"
     direct_file.dump(value(rng), path)
     data = bytearray(path.read_bytes())
+    count = slice(len(direct_file.MAGIC), len(direct_file.MAGIC) + 8)
     if damage == "magic":
         data[:4] = b"XXXX"
     elif damage == "header":
-        data[len(direct_file.MAGIC):len(direct_file.MAGIC) + 8] = (2**40).to_bytes(8, "little")
+        data[count] = (2**40).to_bytes(8, "little")
+    elif damage == "no segments":
+        data[count] = bytes(8)
+    elif damage == "stream":                   # the pickle stream, the first segment
+        data[direct_file.BLOCK:direct_file.BLOCK + 64] = bytes(64)
     else:
         data = data[:len(data) // 2]
     path.write_bytes(bytes(data))

@@ -1,6 +1,7 @@
 """Reused and aligned arrays (btfcl.core.memory), the planar copies made in them, and half
 textures converted without a temporary as large as the data."""
 
+import os
 import platform
 import subprocess
 import sys
@@ -88,10 +89,13 @@ print(sum(faults[2:]))
 @pytest.mark.skipif(platform.system() != "Linux" or platform.libc_ver()[0] != "glibc",
                     reason="reuse_freed_memory tunes glibc's allocator, on Linux only")
 def test_threads_reuse_freed_tiles_once_asked():
-    # a process of its own: the allocator's settings hold for the whole process
+    # a process of its own: the allocator's settings hold for the whole process; without
+    # glibc's MALLOC_ variables (a local cluster's nanny sets them in this one's environment)
+    environ = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+
     def later_faults(mode: str) -> int:
         done = subprocess.run([sys.executable, "-c", REUSE_PROBE, mode], capture_output=True,
-                              text=True, check=True)
+                              text=True, check=True, env=environ)
         return int(done.stdout)
 
     # glibc's default: a read-ahead thread's tile comes in fresh pages, a fault per page or

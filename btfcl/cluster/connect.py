@@ -66,7 +66,8 @@ def _client(address: str, timeout: float) -> distributed.Client:
         # one PoCL compute unit a worker, so N workers share the cores instead of each
         # starting a thread per core; one allocator arena, set before the process starts
         # (glibc fixes the number of arenas when a thread first needs its own, before the
-        # plugin's reuse_freed_memory runs)
+        # plugin's reuse_freed_memory runs); the nanny also sets these variables in this
+        # process's environment, so that they reach any process it starts later
         environ = {**dask.config.get("distributed.nanny.pre-spawn-environ", {}),
                    **WORKER_ENVIRON}
         with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):

@@ -22,9 +22,9 @@ SHARE_OF_REMAINING = 2     # a task takes 1 / (this x workers) of the tiles stil
 # a task holds its tiles' results until it ends: runs of at most this many bytes of input
 # keep a worker's memory bounded and send results back while the pass goes on
 RUN_BYTES = 512 * 2**20
-# runs submitted but not yet taken by the client, per worker: one running, one queued, so a
-# worker never waits for work, and results wait neither in the client's memory nor in a
-# worker's while the client is busy (memory that keeps being reused, not fresh pages)
+# runs submitted but not yet taken by the client, per worker thread: one running, one queued,
+# so a worker never waits for work, while the results the client holds stay bounded (its
+# memory is then reused from run to run, not fresh pages)
 RUNS_AHEAD = 2
 
 
@@ -82,7 +82,7 @@ class ClusterTiles(TileExecutor):
     consecutive tiles, so that its worker reads a tile while it fits the one before; the
     runs shrink as the pass goes on (guided self-scheduling: each takes 1 / (2 x workers)
     of the tiles left), so that the workers finish together, on runs of one tile. At most
-    ``RUNS_AHEAD`` runs per worker are submitted and not yet taken by the client."""
+    ``RUNS_AHEAD`` runs per worker thread are submitted and not yet taken by the client."""
 
     def __init__(self, client: distributed.Client, source: str):
         self.client, self.source = client, source
@@ -92,10 +92,10 @@ class ClusterTiles(TileExecutor):
             grid: list[tuple[slice, slice]]) -> Iterator[tuple[slice, slice, object]]:
         shared = self.client.scatter(work, broadcast=True, hash=False)
         tile_bytes = run.btf.texel_bytes * run.tile_shape[0] * run.tile_shape[1]
-        workers = len(self.client.scheduler_info()["workers"])
-        runs = iter(guided_runs(grid, workers, longest=max(1, RUN_BYTES // tile_bytes)))
+        threads = sum(self.client.nthreads().values())
+        runs = iter(guided_runs(grid, threads, longest=max(1, RUN_BYTES // tile_bytes)))
         futures: dict[distributed.Future, list] = {}
-        completed = distributed.as_completed(with_results=True)
+        completed = distributed.as_completed(loop=self.client.loop, with_results=True)
 
         def submit_next() -> None:
             tiles = next(runs, None)
@@ -106,7 +106,7 @@ class ClusterTiles(TileExecutor):
                 futures[future] = tiles
                 completed.add(future)
 
-        for _ in range(RUNS_AHEAD * max(1, workers)):
+        for _ in range(RUNS_AHEAD * max(1, threads)):
             submit_next()
         with tqdm(total=len(grid), desc=description, unit="tile", disable=not run.progress,
                   leave=False) as bar:

@@ -2,13 +2,14 @@
 the file system allow it, plain writes elsewhere), for data written once and read back
 rarely, such as a checkpoint's finished tiles. A buffered write fills the page cache with
 fresh pages; on a virtual machine whose free memory goes back to the host, each such page
-is a fault the host serves: writing 1 GiB took 12.7 s here after 20 s idle, against 0.7 s
-with ``O_DIRECT`` (``dd bs=16M count=64``, with and without ``oflag=direct``).
+is a fault the host serves (docs/cluster.md gives the cost measured on the development
+machine).
 
 A file holds a value pickled with protocol 5, its arrays' memory out of band: a header
 (magic, segment count, segment sizes), then the pickle stream and each array's bytes, every
-segment starting on a ``BLOCK`` boundary, as direct I/O requires. The segments go through a
-page-aligned staging buffer per thread, so the arrays themselves need no alignment."""
+segment starting on a ``BLOCK`` boundary, as direct I/O requires. The segments go through
+one page-aligned staging buffer, reused by every write (one at a time), so the arrays
+themselves need no alignment."""
 
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ import pickle
 import struct
 import threading
 from collections.abc import Iterator
+from contextlib import closing
 from pathlib import Path
 
 import numpy as np
@@ -29,8 +31,10 @@ from btfcl.core.errors import FormatError
 MAGIC = b"BTFCLDF1"
 BLOCK = 4096                 # bytes; direct I/O's alignment of offsets, sizes and memory
 STAGING_BYTES = 8 * 2**20    # the staging buffer, a multiple of BLOCK
-MAX_SEGMENTS = 2**20         # more in a header means the file is damaged
-_staging = threading.local()
+MAX_SEGMENTS = 2**20         # the most a file holds; more in a header means it is damaged
+_BINARY = getattr(os, "O_BINARY", 0)    # Windows: no newline translation
+_staging: list[mmap.mmap] = []
+_staging_lock = threading.Lock()
 
 
 def _padded(size: int) -> int:
@@ -38,10 +42,10 @@ def _padded(size: int) -> int:
 
 
 def _staging_buffer() -> mmap.mmap:
-    """The thread's page-aligned staging buffer, reused from file to file."""
-    if not hasattr(_staging, "buffer"):
-        _staging.buffer = mmap.mmap(-1, STAGING_BYTES)
-    return _staging.buffer
+    """The page-aligned staging buffer (hold ``_staging_lock``), made once per process."""
+    if not _staging:
+        _staging.append(mmap.mmap(-1, STAGING_BYTES))
+    return _staging[0]
 
 
 def _segments(value) -> list[memoryview]:
@@ -83,11 +87,12 @@ def _write_blocks(fd: int, header: bytes, segments: list[memoryview]) -> None:
 
 def _attempts(path: Path, flags: int) -> Iterator[tuple[int, bool]]:
     """(descriptor, direct) of ``path``: opened with ``O_DIRECT``, then, if the caller asks for
-    another (the file system refused direct I/O), a plain one; each is closed after use."""
+    another (the file system refused direct I/O), a plain one; each is closed after use (the
+    caller closes the generator)."""
     direct = getattr(os, "O_DIRECT", 0)
     for extra in ([direct, 0] if direct else [0]):
         try:
-            fd = os.open(path, flags | extra, 0o644)
+            fd = os.open(path, flags | extra | _BINARY, 0o644)
         except OSError as error:
             if extra and error.errno == errno.EINVAL:     # e.g. tmpfs: no direct I/O
                 continue
@@ -101,15 +106,20 @@ def _attempts(path: Path, flags: int) -> Iterator[tuple[int, bool]]:
 def dump(value, path: Path) -> None:
     """Write ``value`` to ``path`` (replacing it), past the page cache where possible."""
     segments = _segments(value)
+    if len(segments) > MAX_SEGMENTS:
+        raise ValueError(f"{path}: {len(segments) - 1} arrays exceed a file's "
+                         f"{MAX_SEGMENTS - 1}")
     header = MAGIC + struct.pack(f"<Q{len(segments)}Q", len(segments),
                                  *(segment.nbytes for segment in segments))
-    for fd, direct in _attempts(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC):
-        try:
-            _write_blocks(fd, header, segments)
-            return
-        except OSError as error:
-            if not (direct and error.errno == errno.EINVAL):
-                raise
+    flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC
+    with _staging_lock, closing(_attempts(path, flags)) as attempts:
+        for fd, direct in attempts:
+            try:
+                _write_blocks(fd, header, segments)
+                return
+            except OSError as error:
+                if not (direct and error.errno == errno.EINVAL):
+                    raise
 
 
 def _aligned_bytes(size: int) -> np.ndarray:
@@ -138,15 +148,18 @@ def _read_segments(file: io.FileIO, path: Path) -> list[np.ndarray]:
         raise FormatError(f"{path}: not a btfcl direct file")
     (count,) = struct.unpack("<Q", first[len(MAGIC):len(MAGIC) + 8].tobytes())
     header_size = len(MAGIC) + 8 + 8 * count
-    if count > MAX_SEGMENTS or header_size > length:
+    if not 1 <= count <= MAX_SEGMENTS or header_size > length:
         raise FormatError(f"{path}: damaged header")
     header = first if header_size <= first.size else _read_at(file, 0, header_size)
     sizes = struct.unpack(f"<{count}Q", header[len(MAGIC) + 8:header_size].tobytes())
+    if _padded(header_size) + sum(_padded(size) for size in sizes) > length:
+        raise FormatError(f"{path}: truncated")
     segments, offset = [], _padded(header_size)
     for size in sizes:
-        if offset + size > length:
+        segment = _read_at(file, offset, size) if size else np.empty(0, np.uint8)
+        if segment.size < size:
             raise FormatError(f"{path}: truncated")
-        segments.append(_read_at(file, offset, size))
+        segments.append(segment)
         offset += _padded(size)
     return segments
 
@@ -154,11 +167,15 @@ def _read_segments(file: io.FileIO, path: Path) -> list[np.ndarray]:
 def load(path: Path):
     """The value :func:`dump` wrote to ``path``, read past the page cache where possible; a
     FormatError names a damaged file."""
-    for fd, direct in _attempts(path, os.O_RDONLY):
-        try:
-            segments = _read_segments(io.FileIO(fd, closefd=False), path)
-            break
-        except OSError as error:
-            if not (direct and error.errno == errno.EINVAL):
-                raise
-    return pickle.loads(segments[0].tobytes(), buffers=segments[1:])
+    with closing(_attempts(path, os.O_RDONLY)) as attempts:
+        for fd, direct in attempts:
+            try:
+                segments = _read_segments(io.FileIO(fd, closefd=False), path)
+                break
+            except OSError as error:
+                if not (direct and error.errno == errno.EINVAL):
+                    raise
+    try:
+        return pickle.loads(segments[0].tobytes(), buffers=segments[1:])
+    except Exception as error:     # a damaged stream fails in many ways: name the file
+        raise FormatError(f"{path}: damaged contents ({type(error).__name__})") from None

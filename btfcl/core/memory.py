@@ -24,10 +24,12 @@ ALIGNMENT = 64       # bytes; kernels read vectors through aligned pointer casts
 
 
 def reuse_freed_memory() -> None:
-    """Serve large allocations from the heap (no mmap), from one arena for every thread, and
-    keep freed memory up to ``KEEP_BYTES`` for reuse. One arena: another thread's arena
-    grows in heaps of at most 64 MiB and unmaps a heap as soon as it is empty, whatever the
-    trim threshold, so a tile read by a read-ahead thread came in fresh pages each time."""
+    """Serve large allocations from the heap (no mmap), from one arena for every thread made
+    from now on (glibc fixes the number of arenas when a thread first needs its own, so call
+    it before starting threads), and keep freed memory up to ``KEEP_BYTES`` for reuse. One
+    arena: another thread's arena grows in heaps of at most 64 MiB and unmaps a heap as soon
+    as it is empty, whatever the trim threshold, so a read-ahead thread's tiles would come in
+    fresh pages each time."""
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
         libc.mallopt(M_ARENA_MAX, 1)
