@@ -21,6 +21,8 @@ def test_aligned_arrays_start_on_the_boundary(dtype):
         array = aligned_empty(shape, dtype)
         assert array.shape == shape and array.dtype == dtype
         assert array.ctypes.data % ALIGNMENT == 0 and array.flags.c_contiguous
+        page = aligned_empty(shape, dtype, 4096)
+        assert page.shape == shape and page.ctypes.data % 4096 == 0
 
 
 def test_scratch_reuses_an_array_per_name_shape_and_thread():

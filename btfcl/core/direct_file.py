@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from btfcl.core.errors import FormatError
+from btfcl.core.memory import aligned_empty
 
 MAGIC = b"BTFCLDF1"
 BLOCK = 4096                 # bytes; direct I/O's alignment of offsets, sizes and memory
@@ -66,22 +67,18 @@ def _write_blocks(fd: int, header: bytes, segments: list[memoryview]) -> None:
         while written < size:
             written += os.write(fd, view[written:size])
 
+    zeros = memoryview(bytes(BLOCK))          # each segment padded to a block boundary
     for segment in [memoryview(header), *segments]:
-        offset = 0
-        while offset < segment.nbytes:
-            count = min(segment.nbytes - offset, STAGING_BYTES - filled)
-            view[filled:filled + count] = segment[offset:offset + count]
-            filled += count
-            offset += count
-            if filled == STAGING_BYTES:
-                flush(filled)
-                filled = 0
-        end = _padded(filled)                 # the next segment starts on a block boundary
-        view[filled:end] = bytes(end - filled)
-        filled = end
-        if filled == STAGING_BYTES:
-            flush(filled)
-            filled = 0
+        for piece in (segment, zeros[:_padded(segment.nbytes) - segment.nbytes]):
+            offset = 0
+            while offset < piece.nbytes:
+                count = min(piece.nbytes - offset, STAGING_BYTES - filled)
+                view[filled:filled + count] = piece[offset:offset + count]
+                filled += count
+                offset += count
+                if filled == STAGING_BYTES:
+                    flush(filled)
+                    filled = 0
     flush(filled)
 
 
@@ -122,17 +119,9 @@ def dump(value, path: Path) -> None:
                     raise
 
 
-def _aligned_bytes(size: int) -> np.ndarray:
-    """An uninitialised uint8 array of ``size`` rounded up to BLOCK, starting on a BLOCK
-    boundary (a direct read's destination)."""
-    raw = np.empty(_padded(size) + BLOCK, dtype=np.uint8)
-    start = -raw.ctypes.data % BLOCK
-    return raw[start:start + _padded(size)]
-
-
 def _read_at(file: io.FileIO, offset: int, size: int) -> np.ndarray:
     """Up to ``size`` bytes at ``offset`` (a multiple of BLOCK) of ``file``: fewer at its end."""
-    buffer = _aligned_bytes(size)
+    buffer = aligned_empty((_padded(size),), np.uint8, BLOCK)    # a direct read's target
     file.seek(offset)
     got = 0
     while got < size and (count := file.readinto(memoryview(buffer)[got:])):

@@ -39,13 +39,14 @@ def reuse_freed_memory() -> None:
         pass
 
 
-def aligned_empty(shape: tuple[int, ...], dtype: type[np.generic] = np.float32) -> np.ndarray:
-    """An uninitialised array whose data starts on an ALIGNMENT-byte boundary (an OpenCL
-    buffer may use it in place)."""
+def aligned_empty(shape: tuple[int, ...], dtype: type[np.generic] = np.float32,
+                  alignment: int = ALIGNMENT) -> np.ndarray:
+    """An uninitialised array whose data starts on an ``alignment``-byte boundary (by default
+    one an OpenCL buffer may use in place; a multiple of the item size)."""
     itemsize = np.dtype(dtype).itemsize
     count = int(np.prod(shape))
-    raw = np.empty(count + ALIGNMENT // itemsize, dtype=dtype)
-    start = (-raw.ctypes.data % ALIGNMENT) // itemsize
+    raw = np.empty(count + alignment // itemsize, dtype=dtype)
+    start = (-raw.ctypes.data % alignment) // itemsize
     return raw[start:start + count].reshape(shape)
 
 
