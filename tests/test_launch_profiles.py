@@ -19,7 +19,7 @@ def test_profile_suffixes_choose_the_launch_profile(monkeypatch):
     monkeypatch.delenv(opencl.DEVICE_ENV, raising=False)
     default = opencl.get_device()
     gpu = opencl.get_device("@gpu")
-    assert default.profile is opencl.PROFILES["cpu"] and gpu.profile is opencl.PROFILES["gpu"]
+    assert default.profile.name == "cpu" and gpu.profile is opencl.PROFILES["gpu"]
     assert gpu is opencl.get_device(" 0 @GPU") and gpu.cl_device == default.cl_device
     assert opencl.get_device("0@cpu") is default
     monkeypatch.setenv(opencl.DEVICE_ENV, "@gpu")
@@ -28,6 +28,32 @@ def test_profile_suffixes_choose_the_launch_profile(monkeypatch):
     assert opencl.get_device("@gpu") is gpu
     with pytest.raises(DeviceError, match=r"unknown launch profile 'tpu' .* choose @cpu or @gpu"):
         opencl.get_device("0@tpu")
+
+
+class _FakeDevice:
+    def __init__(self, version: str, native: int):
+        self.version, self.native_vector_width_float = version, native
+
+
+@pytest.mark.parametrize(("version", "native", "lanes"), [
+    ("OpenCL 3.0 PoCL HSTR: pthread-x86_64-unknown-linux-gnu-znver3", 16, 8),   # AVX-512 host
+    ("OpenCL 3.0 PoCL HSTR: pthread-x86_64-unknown-linux-gnu-znver4", 16, 16),
+    ("OpenCL 3.0 PoCL HSTR: pthread-x86_64-unknown-linux-gnu-skylake-avx512", 16, 16),
+    ("OpenCL 3.0 PoCL HSTR: pthread-x86_64-unknown-linux-gnu-haswell", 8, 8),
+    ("OpenCL 3.0 PoCL HSTR: pthread-aarch64-unknown-linux-gnu-neoverse-n1", 4, 4),
+    ("OpenCL 3.0 (Build 0)", 16, 16),                     # another vendor: its native width
+])
+def test_lm_width_follows_the_vector_registers_kernels_are_compiled_for(version, native, lanes):
+    assert opencl.compiled_float_lanes(_FakeDevice(version, native)) == lanes
+
+
+def test_the_cpu_profile_uses_the_compiled_lanes(monkeypatch):
+    monkeypatch.delenv(opencl.DEVICE_ENV, raising=False)
+    device = opencl.get_device()
+    if not device.cl_device.type & opencl.cl.device_type.CPU:
+        pytest.skip("the default device is not a CPU")
+    lanes = max(4, opencl.compiled_float_lanes(device.cl_device))
+    assert device.profile.lm_width == min(opencl.PROFILES["cpu"].lm_width, lanes)
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,7 @@ from btfcl.core.errors import DeviceError
 def test_default_device_is_pocl_cpu():
     device = opencl.get_device()
     assert "portable computing language" in device.cl_device.platform.name.lower()
-    assert device.profile is opencl.PROFILES["cpu"]
+    assert device.profile.name == "cpu"
     assert opencl.get_device() is device          # one context per process and device
 
 

@@ -13,9 +13,10 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import warnings
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cache
 from pathlib import Path
 
@@ -77,13 +78,36 @@ class LaunchProfile:
 
 PROFILES = {
     # CPUs: each work-item computes a vector of problems (PoCL does not vectorise loops
-    # across work-items), one work-item per group keeps PoCL's per-group stack small
+    # across work-items), one work-item per group keeps PoCL's per-group stack small; the
+    # LM width drops to the compiled vector registers' lanes (compiled_float_lanes)
     "cpu": LaunchProfile("cpu", lm_width=16, lane_width=8, gemm_width=8, group=1,
                          scalar_group=None, host_pointer=True),
     # GPUs: a scalar work-item per problem, 64 to a group (two warps, one wavefront)
     "gpu": LaunchProfile("gpu", lm_width=1, lane_width=1, gemm_width=4, group=64,
                          scalar_group=64, host_pointer=False),
 }
+
+
+# CPUs PoCL compiles for with 512-bit vector registers (the "cpu" part of its HSTR)
+AVX512_CPUS = re.compile(r"avx512|knl|knm|cannonlake|icelake|tigerlake|cooperlake|cascadelake|"
+                         r"sapphirerapids|graniterapids|emeraldrapids|alderlake-avx512|"
+                         r"rocketlake|znver[4-9]")
+
+
+def compiled_float_lanes(device: cl.Device) -> int:
+    """Float lanes of the vector registers a CPU device's kernels are compiled for.
+
+    PoCL names its target CPU in the device version (``HSTR: pthread-<triple>-<cpu>``), which
+    may lack vector units the host has: its LLVM may not know the host, and then compiles for
+    an older relative (an AVX-512 host taken as ``znver3``, an AVX2 target). Wider vectors
+    than the target has are split by the compiler, and LLVM 14 crashes on 16-lane compares
+    split that way, so the "cpu" profile's Levenberg-Marquardt width follows this.
+    """
+    native = int(device.native_vector_width_float)
+    target = re.search(r"HSTR: \S*-(\S+)", device.version)
+    if target is None:
+        return native
+    return min(native, 16 if AVX512_CPUS.search(target.group(1)) else 8)
 
 
 def split_profile(spec: str | None) -> tuple[str | None, str | None]:
@@ -298,7 +322,11 @@ def _device_for(device_key: tuple[str, str, int], profile: str) -> Device:
     for _, _, device in _all_devices():
         if (device.platform.name, device.name, device.int_ptr) == device_key:
             context = cl.Context([device])
-            return Device(device, context, cl.CommandQueue(context), PROFILES[profile])
+            chosen = PROFILES[profile]
+            if profile == "cpu":
+                chosen = replace(chosen, lm_width=min(chosen.lm_width,
+                                                      max(4, compiled_float_lanes(device))))
+            return Device(device, context, cl.CommandQueue(context), chosen)
     raise DeviceError(f"device {device_key[1]} disappeared")  # pragma: no cover
 
 
