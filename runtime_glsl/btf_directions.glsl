@@ -3,8 +3,8 @@
 // Conventions (btfcl DESIGN.md): directions are unit vectors in the texel's local frame
 // (z = surface normal, x along u, y along v, pointing away from the surface). A direction
 // between measured ones is blended from the three measured directions of its triangle on
-// the parabolic disc, found through a lookup texture (triangle id per cell) with analytic
-// barycentric weights, exactly as btfcl's reference decoder does.
+// the parabolic disc, found through a lookup texture (candidate triangles per cell) with
+// analytic barycentric weights, exactly as btfcl's reference decoder does.
 #ifndef BTF_DIRECTIONS_GLSL
 #define BTF_DIRECTIONS_GLSL
 
@@ -55,26 +55,69 @@ vec3 btf_closest_point_weights(vec2 p, vec2 a, vec2 b, vec2 c) {
     return weights;
 }
 
+// Candidates a lookup cell lists at most (most list one to eight; the loop stops at the first
+// that holds the point), and the flag of a cell's last candidate. With
+// BTF_FIRST_CANDIDATE_ONLY (btfcl's shader-cost counter) only the first is tested.
+#define BTF_MAX_CANDIDATES 64
+const uint BTF_LAST_CANDIDATE = 0x8000u;
+
+// Entry k of a lookup texture's candidate lists, stored row by row after its R x R cells.
+uint btf_lookup_entry(usampler2D lut, int r, int k) {
+    return texelFetch(lut, ivec2(k % r, r + k / r), 0).r;
+}
+
+// Test candidate triangle t (an entry of `triangles`) for point p: it replaces the best so
+// far (its squared distance `best`, 0 inside, and its weights and points) if nearer.
+void btf_test_candidate(sampler2DArray triangles, vec2 p, int t, inout float best,
+                        inout int chosen, inout vec3 weights, inout vec2 a, inout vec2 b,
+                        inout vec2 c) {
+    vec4 ab = btf_table_fetch(triangles, 3 * t);
+    vec2 tc = btf_table_fetch(triangles, 3 * t + 1).xy;
+    vec3 w = btf_barycentric(p, ab.xy, ab.zw, tc);
+    float distance = 0.0;
+    if (min(w.x, min(w.y, w.z)) < 0.0) {
+        w = btf_closest_point_weights(p, ab.xy, ab.zw, tc);
+        vec2 q = w.x * ab.xy + w.y * ab.zw + w.z * tc - p;
+        distance = dot(q, q);
+    }
+    if (distance < best) {
+        best = distance;
+        chosen = t;
+        weights = w;
+        a = ab.xy;
+        b = ab.zw;
+        c = tc;
+    }
+}
+
 // The three measured directions to blend for `dir`, their weights (non-negative, sum 1)
-// and their points a, b, c on the parabolic disc. `lut`: triangle id per cell of the
-// parabolic disc [-1, 1]^2 (nearest cell); `triangles`: per triangle t the table entries 3t
-// (A.xy, B.xy), 3t + 1 (C.xy), 3t + 2 (the indices). Matches btfcl's
-// Triangulation.lookup_weights: the cell's triangle, or its closest point.
+// and their points a, b, c on the parabolic disc. `lut`: R x R cells over the parabolic disc
+// [-1, 1]^2 (nearest cell), each the index of its list of candidate triangles, then the
+// lists; `triangles`: per triangle t the table entries 3t (A.xy, B.xy), 3t + 1 (C.xy),
+// 3t + 2 (the indices). The first candidate containing the point wins, or else the one whose
+// closest point is nearest: the containing triangle inside the hull, the nearest hull point
+// outside. Matches btfcl's lookup_weights.
 void btf_direction_triangle(usampler2D lut, sampler2DArray triangles, vec3 dir,
                             out ivec3 ids, out vec3 weights, out vec2 a, out vec2 b,
                             out vec2 c) {
     vec2 p = btf_parabolic(dir);
-    ivec2 cells = textureSize(lut, 0);
-    ivec2 cell = clamp(ivec2(floor((p + 1.0) * 0.5 * vec2(cells))), ivec2(0), cells - 1);
-    int t = int(texelFetch(lut, cell, 0).r);
-    vec4 ab = btf_table_fetch(triangles, 3 * t);
-    a = ab.xy;
-    b = ab.zw;
-    c = btf_table_fetch(triangles, 3 * t + 1).xy;
-    ids = ivec3(btf_table_fetch(triangles, 3 * t + 2).xyz + 0.5);
-    weights = btf_barycentric(p, a, b, c);
-    if (min(weights.x, min(weights.y, weights.z)) < 0.0)
-        weights = btf_closest_point_weights(p, a, b, c);
+    int r = textureSize(lut, 0).x;
+    ivec2 cell = clamp(ivec2(floor((p + 1.0) * 0.5 * float(r))), ivec2(0), ivec2(r - 1));
+    int first = int(texelFetch(lut, cell, 0).r);
+    float best = 1e30;
+    int chosen = 0;
+#ifdef BTF_FIRST_CANDIDATE_ONLY
+    btf_test_candidate(triangles, p, int(btf_lookup_entry(lut, r, first) &
+                       (BTF_LAST_CANDIDATE - 1u)), best, chosen, weights, a, b, c);
+#else
+    for (int i = 0; i < BTF_MAX_CANDIDATES; ++i) {
+        uint entry = btf_lookup_entry(lut, r, first + i);
+        btf_test_candidate(triangles, p, int(entry & (BTF_LAST_CANDIDATE - 1u)), best, chosen,
+                           weights, a, b, c);
+        if (best == 0.0 || (entry & BTF_LAST_CANDIDATE) != 0u) break;
+    }
+#endif
+    ids = ivec3(btf_table_fetch(triangles, 3 * chosen + 2).xyz + 0.5);
 }
 
 // The three measured directions to blend for `dir` and their weights.

@@ -4,7 +4,14 @@ from scipy.spatial import Delaunay
 
 from btfcl.core.directions import DirectionSet, ubo2003, ubo2014
 from btfcl.core.errors import DirectionError
-from btfcl.core.interpolation import Triangulation, parabolic
+from btfcl.core.interpolation import (
+    LAST,
+    MAX_CANDIDATES,
+    CandidateLookup,
+    Triangulation,
+    lookup_cells,
+    parabolic,
+)
 from tests.conftest import random_directions
 
 
@@ -129,41 +136,68 @@ def test_duplicates_single_and_collinear_sets():
         DirectionSet([10.0, 20.0], [0.0, 0.0]).triangulation  # noqa: B018
 
 
-def test_lookup_table_agrees_with_an_independent_point_location():
-    tri = ubo2014().triangulation
-    lut = tri.lookup
-    r = lut.shape[0]
-    centres = (np.arange(r) + 0.5) / r * 2.0 - 1.0
-    gx, gy = np.meshgrid(centres, centres)
-    points = np.stack([gx.ravel(), gy.ravel()], axis=1)
-    inside = Delaunay(tri.points).find_simplex(points) >= 0
-    ids = lut.ravel()
-    a, b, c = (tri.points[tri.triangles[ids[inside]]][:, k] for k in range(3))
-    q = points[inside]
-
-    def cross(u, v):
-        return u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
-
-    for u, v in ((a, b), (b, c), (c, a)):   # counter-clockwise: the centre is left of each edge
-        assert np.all(cross(v - u, q - u) >= -1e-12)
-    # outside the hull every cell names a triangle that owns a hull edge
-    _, owners, _ = tri.hull_edges
-    assert set(ids[~inside]) <= set(owners.tolist())
-
-
-def test_lookup_weights_match_exact_weights_up_to_a_cell(rng):
+def test_lookup_cells_list_the_triangles_an_independent_point_location_finds(rng):
+    """Every point of a cell inside the hull lies in one of the cell's candidates, by scipy's
+    own point location; outside the hull the candidates are hull-edge triangles."""
     for directions in sets(rng):
         tri = directions.triangulation
-        queries = random_unit_vectors(rng, 4000)
+        lookup = tri.lookup
+        r = lookup.resolution
+        points = rng.uniform(-1, 1, size=(200000, 2))
+        cells = lookup_cells(points, r)
+        found = Delaunay(tri.points[np.unique(tri.triangles)]).find_simplex(points) >= 0
+        corners = tri.points[tri.triangles]
+        held = np.zeros(len(points), bool)
+        listed = np.zeros(len(points), np.int64)
+        position = lookup.first[cells[:, 1], cells[:, 0]]
+        going = np.ones(len(points), bool)
+        while going.any():
+            entry = lookup.entries[position[going]]
+            a, b, c = (corners[entry & (LAST - 1)][:, k] for k in range(3))
+            e1, e2, d = b - a, c - a, points[going] - a
+            det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+            wb = (d[:, 0] * e2[:, 1] - d[:, 1] * e2[:, 0]) / det
+            wc = (e1[:, 0] * d[:, 1] - e1[:, 1] * d[:, 0]) / det
+            held[going] |= np.minimum(np.minimum(wb, wc), 1 - wb - wc) >= -1e-9
+            listed[going] += 1
+            position[going] += 1
+            going[going] = (entry & LAST) == 0
+        assert held[found].all()
+        assert listed.max() <= lookup.longest <= MAX_CANDIDATES
+        assert lookup.nbytes <= 64 * 2**10          # KiB, not the 1 MiB of 512^2 cells
+
+
+def test_lookup_weights_equal_the_exact_weights(rng):
+    """The lookup procedure is exact: the blend of the located point, for random queries
+    over the sphere (below the horizon too), equals point location's to rounding."""
+    for directions in sets(rng):
+        tri = directions.triangulation
+        queries = random_unit_vectors(rng, 20000)
         idx, w = tri.lookup_weights(queries)
-        assert np.all(w >= 0) and np.allclose(w.sum(axis=1), 1.0)
+        assert np.all(w >= -1e-12) and np.allclose(w.sum(axis=1), 1.0)
         exact_idx, exact_w = tri.vertex_weights(queries)
         blended = np.einsum("mk,mkd->md", w, tri.points[idx])
         exact = np.einsum("mk,mkd->md", exact_w, tri.points[exact_idx])
-        distance = np.linalg.norm(blended - exact, axis=1)
-        cell = 2.0 / tri.lookup.shape[0]
-        assert np.all(distance <= np.sqrt(2) * cell)
-        assert np.mean(distance < 1e-12) > 0.95     # most queries: identical blends
+        np.testing.assert_allclose(blended, exact, atol=1e-12)
+        # inside the hull both name the same directions with the same weights
+        inside = exact_w.min(axis=1) > 1e-6
+        assert inside.mean() > 0.2                  # about a quarter of the sphere
+        order, exact_order = np.argsort(idx, axis=1), np.argsort(exact_idx, axis=1)
+        np.testing.assert_array_equal(np.take_along_axis(idx, order, 1)[inside],
+                                      np.take_along_axis(exact_idx, exact_order, 1)[inside])
+        np.testing.assert_allclose(np.take_along_axis(w, order, 1)[inside],
+                                   np.take_along_axis(exact_w, exact_order, 1)[inside],
+                                   atol=1e-9)
+
+
+def test_the_lookup_texture_round_trips_and_stays_16_bit(rng):
+    for directions in sets(rng):
+        lookup = directions.triangulation.lookup
+        texture = lookup.texture()
+        assert texture.dtype == np.uint16 and texture.shape[1] == lookup.resolution
+        again = CandidateLookup.from_texture(texture)
+        np.testing.assert_array_equal(again.first, lookup.first)
+        np.testing.assert_array_equal(again.entries[: len(lookup.entries)], lookup.entries)
 
 
 def separated_directions(rng, count: int, degrees: float = 2.0):

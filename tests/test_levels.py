@@ -187,20 +187,20 @@ def test_level_sources_compile_for_every_target(fitted, tmp_path, model, target)
         fragment_source(manifest, target, level=3)
 
 
-@pytest.mark.parametrize(("edit", "message"), [
-    (lambda m: m["textures"]["albedo"].pop("levels"), "2 mip levels expected"),
-    (lambda m: m["textures"]["albedo"].update(levels=3), "2 mip levels expected"),
-    (lambda m: m["textures"]["lookup_views"].update(levels=[[["x.exr"]]]),
+@pytest.mark.parametrize(("model", "edit", "message"), [
+    ("laf", lambda m: m["textures"]["albedo"].pop("levels"), "2 mip levels expected"),
+    ("laf", lambda m: m["textures"]["albedo"].update(levels=3), "2 mip levels expected"),
+    ("rf", lambda m: m["textures"]["lookup_views"].update(levels=[[["x.exr"]]]),
      "0 mip levels expected"),
-    (lambda m: m.update(mip_levels="two"), "mip_levels must be a whole number"),
-    (lambda m: m.update(mip_levels=3), "0 to 2 mip levels"),
+    ("laf", lambda m: m.update(mip_levels="two"), "mip_levels must be a whole number"),
+    ("laf", lambda m: m.update(mip_levels=3), "0 to 2 mip levels"),
 ])
-def test_a_manifest_with_wrong_levels_is_refused(fitted, tmp_path, edit, message):
+def test_a_manifest_with_wrong_levels_is_refused(fitted, tmp_path, model, edit, message):
     import json
     import shutil
 
-    folder = tmp_path / "laf"
-    shutil.copytree(fitted[0] / "laf", folder)
+    folder = tmp_path / model
+    shutil.copytree(fitted[0] / model, folder)
     manifest = json.loads((folder / "manifest.json").read_text())
     edit(manifest)
     (folder / "manifest.json").write_text(json.dumps(manifest))

@@ -87,23 +87,12 @@ def test_half_precision_is_chosen_when_it_costs_under_one_percent(rng, tmp_path)
 
 
 def inside_a_triangle(rng, triangulation) -> np.ndarray:
-    """A unit direction whose parabolic projection has weights >= 0.1 in some triangle that
-    also holds the centre of the lookup texture's cell there, so the cell names the triangle
-    (a sliver triangle's inner points can lie in a cell whose centre is outside it)."""
-    from btfcl.core.interpolation import LOOKUP_RESOLUTION
-
-    cell = 2.0 / LOOKUP_RESOLUTION                    # a cell's side on the disc's [-1, 1]^2
-    for _ in range(10000):
-        corners = triangulation.points[triangulation.triangles[
-            rng.integers(len(triangulation.triangles))]]
-        p = (0.1 + 0.7 * rng.dirichlet(np.ones(3))) @ corners
-        centre = (np.floor((p + 1) / cell) + 0.5) * cell - 1
-        # barycentric weights of the centre: solve centre = a + s (b - a) + t (c - a)
-        s, t = np.linalg.solve((corners[1:] - corners[0]).T, centre - corners[0])
-        if min(s, t, 1 - s - t) > 1e-6:
-            r2 = p @ p                                # invert (x, y) / (1 + z)
-            return np.array([2 * p[0], 2 * p[1], 1 - r2]) / (1 + r2)
-    raise AssertionError("no triangle holds a point with its lookup cell's centre")
+    """A unit direction whose parabolic projection has weights >= 0.1 in some triangle."""
+    corners = triangulation.points[triangulation.triangles[
+        rng.integers(len(triangulation.triangles))]]
+    p = (0.1 + 0.7 * rng.dirichlet(np.ones(3))) @ corners
+    r2 = p @ p                                        # invert (x, y) / (1 + z)
+    return np.array([2 * p[0], 2 * p[1], 1 - r2]) / (1 + r2)
 
 
 def test_render_interpolates_between_measured_directions(rng, tmp_path):
@@ -116,9 +105,8 @@ def test_render_interpolates_between_measured_directions(rng, tmp_path):
     # (weights of ~1e-7 on its neighbours), the same bound as inside a triangle below
     np.testing.assert_allclose(model.render(model.views.vectors[v], model.lights.vectors[li]),
                                measured[v, li], atol=1e-5)
-    # directions inside a triangle (barycentric weights >= 0.1) that also holds their lookup
-    # cell's centre: the blend is the exact barycentric one, up to the stored float32 vertex
-    # coordinates
+    # directions inside a triangle (barycentric weights >= 0.1): the blend is the exact
+    # barycentric one, up to the stored float32 vertex coordinates
     for _ in range(5):
         view, light = (inside_a_triangle(rng, d.triangulation)
                        for d in (model.views, model.lights))

@@ -60,9 +60,9 @@ def test_pca_fetches_follow_the_runtime(manifests, components):
     shader_tools()
     cost = shader_cost(manifests[f"pca{components}"])
     quads = math.ceil(components / 4)
-    # 2 directions x (lookup cell + 3 triangle entries); per view vertex: the mean, 3 light
-    # weights per quad of components and one Eigen-Texture fetch per component
-    assert cost.per_light_tex == 8 + 3 * (1 + 3 * quads + components)
+    # 2 directions x (lookup cell, its first candidate, 3 triangle entries); per view vertex:
+    # the mean, 3 light weights per quad of components and one Eigen-Texture per component
+    assert cost.per_light_tex == 10 + 3 * (1 + 3 * quads + components)
     assert cost.tex(lights=2) == 2 * cost.per_light_tex + cost.fixed_tex
 
 
@@ -71,7 +71,7 @@ def test_lpca_fetches_follow_the_runtime(manifests):
     cost = shader_cost(manifests["lpca4"])
     # direction lookups, the cluster index, one weight slot, 9 (view, light) bases per
     # component and for the mean
-    assert cost.per_light_tex == 8 + 1 + 1 + 9 * 5
+    assert cost.per_light_tex == 10 + 1 + 1 + 9 * 5
 
 
 def test_missing_tools_are_named(manifests, monkeypatch):

@@ -67,8 +67,8 @@ def test_the_export_lists_every_texture_with_its_bytes(exported):
         assert material["uniforms"]["btf_size"] == [manifest["width"], manifest["height"]]
         for sampler in material["samplers"]:
             for array in sampler["arrays"]:
-                channels = 1 if array["format"] == "r32ui" else 4
-                item = 2 if array["format"] == "rgba16f" else 4
+                channels = 1 if array["format"] in ("r32ui", "r16ui") else 4
+                item = 2 if array["format"] in ("rgba16f", "r16ui") else 4
                 size = (exported["export"] / array["file"]).stat().st_size
                 assert size == array["width"] * array["height"] * array["layers"] * channels * item
         for file in material["shaders"].values():
@@ -79,7 +79,7 @@ def test_the_texture_files_hold_the_textures_row_by_row(exported):
     from btfcl.output.model import read_manifest, read_textures
 
     index = json.loads((exported["export"] / INDEX).read_text())
-    dtypes = {"rgba16f": "<f2", "rgba32f": "<f4", "r32ui": "<u4"}
+    dtypes = {"rgba16f": "<f2", "rgba32f": "<f4", "r32ui": "<u4", "r16ui": "<u2"}
     for material in index["materials"]:
         output = exported["outputs"][material["name"]]
         textures = read_textures(output, read_manifest(output))

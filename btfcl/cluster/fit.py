@@ -6,7 +6,6 @@ the output until the output is written (:mod:`btfcl.cluster.checkpoint`)."""
 from __future__ import annotations
 
 import shutil
-from collections.abc import Callable
 from pathlib import Path
 
 from btfcl.cluster.checkpoint import Checkpoint, checkpoint_folder, store_identity
@@ -29,16 +28,14 @@ def scratch_store(output: Path) -> Path:
 
 
 def fit_on_cluster(model: str, btf: Btf, source: Path | str, output: Path,
-                   client: distributed.Client, log=None,
-                   finish: Callable[[ModelOutput], ModelOutput] = lambda output: output,
-                   **options) -> tuple[ModelOutput, dict]:
+                   client: distributed.Client, log=None, **options) -> tuple[ModelOutput, dict]:
     """Fit ``model`` to ``btf`` (opened from ``source``) with every pass's tiles on the
     workers of ``client``, write the output to ``output``, and return it with the
     checkpoint's counts ({"restored": tiles kept from an earlier run, "computed": tiles
     fitted by this one}). A store is read where it is; another format is first converted
     into a store beside ``output`` (on the workers where the format allows,
-    :mod:`btfcl.cluster.convert`), removed when the fit ends. ``finish`` may change the
-    output before it is written; ``options`` are :func:`btfcl.models.fit_model`'s."""
+    :mod:`btfcl.cluster.convert`), removed when the fit ends. ``options`` are
+    :func:`btfcl.models.fit_model`'s."""
     converted = None
     kind = describe_format(source)
     if kind != "store":
@@ -61,7 +58,7 @@ def fit_on_cluster(model: str, btf: Btf, source: Path | str, output: Path,
                     "model_files": model_digest(model)}
         checkpoint = Checkpoint(ClusterTiles(client, str(store)), checkpoint_folder(output),
                                 identity)
-        result = finish(fit_model(model, btf, executor=checkpoint, log=log, **options))
+        result = fit_model(model, btf, executor=checkpoint, log=log, **options)
         write_model(result, output)
         checkpoint.remove()
         if log and checkpoint.restored:

@@ -5,16 +5,18 @@ triangulated once (Delaunay), and a query direction is blended from the three ve
 triangle that contains its projection. A query outside the convex hull uses the nearest point
 of the hull. Directions below the horizon are projected onto the horizon circle first.
 
-Two procedures give the weights. :meth:`Triangulation.locate` is exact. The *lookup*
-procedure, :meth:`Triangulation.lookup_weights`, is what the decoder and the GLSL runtime
-share: a lookup texture over the disc gives a triangle per cell (the triangle containing the
-cell centre; outside the hull, the triangle of the hull edge nearest to it), and the query is
-blended at the closest point of that triangle. Both agree wherever the cell's triangle contains
-the query; elsewhere they differ by less than a cell (2 / LOOKUP_RESOLUTION on the disc).
+Two procedures give the same weights. :meth:`Triangulation.locate` tests every triangle. The
+*lookup* procedure, :meth:`Triangulation.lookup_weights`, is what the decoder and the GLSL
+runtime share (:class:`CandidateLookup`): a grid over the disc lists per cell the triangles
+that can be nearest to a point in it; the query takes the first candidate that contains it,
+or else the candidate whose closest point is nearest. Both give the containing triangle inside
+the hull and the nearest hull point outside it, exactly at every grid resolution; the
+resolution only trades the grid's bytes against the candidates a cell lists.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
@@ -22,7 +24,10 @@ from scipy.spatial import Delaunay, QhullError
 
 from btfcl.core.errors import DirectionError
 
-LOOKUP_RESOLUTION = 512
+MAX_CANDIDATES = 64         # triangles a lookup cell may list (btf_directions.glsl's loop)
+CANDIDATES = 8              # the lists' length sought, unless a vertex has more triangles
+RESOLUTIONS = tuple(2 ** k for k in range(8))   # grid sides tried, 1 to 128 cells
+LAST = 0x8000               # flag of a cell's last candidate in the lookup texture
 _INSIDE_TOLERANCE = 1e-9
 _QUERY_CHUNK = 4096
 
@@ -42,20 +47,11 @@ def parabolic(vectors: np.ndarray) -> np.ndarray:
     return np.where(z >= 0, xy / (1.0 + np.maximum(z, 0.0)), horizon)
 
 
-def _grid(points: np.ndarray, resolution: int) -> np.ndarray:
-    """Points (..., 2) of [-1, 1]^2 in the units of an R x R grid over it."""
-    return (points + 1.0) * 0.5 * resolution
-
-
 def lookup_cells(points: np.ndarray, resolution: int) -> np.ndarray:
     """(column, row) of the cell of an R x R grid over [-1, 1]^2 holding each of points
-    (M, 2), clamped to the grid: shape (M, 2) (``btf_direction_triangle`` in GLSL)."""
-    return np.clip(np.floor(_grid(points, resolution)).astype(np.int64), 0, resolution - 1)
-
-
-def cell_centres(cells: np.ndarray, resolution: int) -> np.ndarray:
-    """The points on the disc at the centres of cells (..., 2) given as (column, row)."""
-    return (cells + 0.5) / resolution * 2.0 - 1.0
+    (M, 2), clamped to the grid: shape (M, 2) (as ``btf_direction_triangle`` in GLSL)."""
+    cells = np.floor((points + 1.0) * 0.5 * resolution).astype(np.int64)
+    return np.clip(cells, 0, resolution - 1)
 
 
 def _barycentric(points: np.ndarray, corners: np.ndarray) -> np.ndarray:
@@ -168,39 +164,32 @@ class Triangulation:
         return edges[boundary], owner[boundary], column[boundary]
 
     @cached_property
-    def lookup(self) -> np.ndarray:
-        """Triangle id, shape (R, R), of each cell of a grid over [-1, 1]^2.
-
-        Row index follows y, column index follows x. A cell holds the triangle containing its
-        centre, or outside the hull the triangle owning the hull edge nearest to the centre.
-        """
-        r = LOOKUP_RESOLUTION
-        if self.degenerate:
-            return np.zeros((r, r), dtype=np.int64)
-        lookup = np.full((r, r), -1, dtype=np.int64)
+    def lookup(self) -> CandidateLookup:
+        """The candidate lookup of the fewest bytes whose cells list at most CANDIDATES
+        triangles, or as many as a vertex has where that is more (every cell around the
+        vertex lists them all, at any resolution); where no grid side in RESOLUTIONS keeps
+        to that, the one with the shortest lists (:class:`CandidateLookup`)."""
         corners = self.points[self.triangles]
-        # the cells each triangle's bounding box touches, tested at their centres
-        low = lookup_cells(corners.min(axis=1), r)
-        high = np.clip(np.ceil(_grid(corners.max(axis=1), r)).astype(np.int64), 0, r - 1)
-        for t in range(len(corners)):
-            cols = np.arange(low[t, 0], high[t, 0] + 1)
-            rows = np.arange(low[t, 1], high[t, 1] + 1)
-            grid = np.stack(np.meshgrid(cols, rows), axis=-1)
-            w = _barycentric(cell_centres(grid, r), corners[t])
-            inside = w.min(axis=-1) >= -_INSIDE_TOLERANCE
-            block = lookup[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
-            block[inside] = t
-        outside = np.argwhere(lookup < 0)
-        if len(outside):
-            centres = cell_centres(outside[:, ::-1], r)
-            lookup[outside[:, 0], outside[:, 1]] = self._nearest_on_hull(centres)[0]
-        lookup.setflags(write=False)
-        return lookup
+        if self.degenerate:
+            return CandidateLookup(1, np.zeros((1, 1), np.int64), np.full(1, LAST, np.int64))
+        target = max(CANDIDATES, int(np.bincount(self.triangles.ravel()).max()))
 
-    def _cells(self, points: np.ndarray) -> np.ndarray:
-        """Lookup-texture triangle of points (M, 2) on the disc (nearest-cell sampling)."""
-        cells = lookup_cells(points, LOOKUP_RESOLUTION)
-        return self.lookup[cells[:, 1], cells[:, 0]]
+        def worse(lookup: CandidateLookup) -> tuple[int, int]:
+            return max(lookup.longest, target), lookup.nbytes
+
+        best = None
+        for resolution in RESOLUTIONS:
+            if best is not None and best.longest <= target and \
+                    2 * resolution ** 2 >= best.nbytes:
+                break              # the grid alone would outweigh the best lookup so far
+            lookup = CandidateLookup.build(corners, resolution)
+            if best is None or worse(lookup) < worse(best):
+                best = lookup
+        if best.longest > MAX_CANDIDATES:
+            raise DirectionError(f"the triangulation's lookup cells list {best.longest} "
+                                 f"triangles at {best.resolution} cells a side, more than the "
+                                 f"{MAX_CANDIDATES} the runtime takes")
+        return best
 
     def _contains(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Containing triangle (or -1) and weights of points (M, 2), testing every triangle."""
@@ -250,11 +239,7 @@ class Triangulation:
             weights = np.zeros((len(points), 3))
             weights[:, 0] = 1.0
             return np.zeros(len(points), dtype=np.int64), weights
-        ids = self._cells(points)
-        weights = _barycentric(points, self.points[self.triangles[ids]])
-        missed = weights.min(axis=1) < -_INSIDE_TOLERANCE
-        if missed.any():
-            ids[missed], weights[missed] = self._contains(points[missed])
+        ids, weights = self._contains(points)
         outside = ids < 0
         if outside.any():
             ids[outside], weights[outside] = self._nearest_on_hull(points[outside])
@@ -275,14 +260,134 @@ class Triangulation:
                               vectors)
 
 
-def lookup_weights(lookup: np.ndarray, corners: np.ndarray, vertices: np.ndarray,
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """z of the cross product of 2-vectors (..., 2), broadcast."""
+    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+
+def _segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance of points (..., 2) to the segments a-b (..., 2), broadcast."""
+    ab = b - a
+    t = np.sum((points - a) * ab, axis=-1) / np.maximum(np.sum(ab * ab, axis=-1), 1e-300)
+    return np.linalg.norm(a + np.clip(t, 0.0, 1.0)[..., None] * ab - points, axis=-1)
+
+
+def _point_triangle_distance(points: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """Distance of points (..., 2) to the triangles (..., 3, 2), broadcast; 0 inside."""
+    a, b, c = corners[..., 0, :], corners[..., 1, :], corners[..., 2, :]
+    sides = [_cross(v - u, points - u) for u, v in ((a, b), (b, c), (c, a))]
+    inside = np.all([side >= 0 for side in sides], axis=0) | \
+        np.all([side <= 0 for side in sides], axis=0)
+    edges = np.minimum(np.minimum(_segment_distance(points, a, b),
+                                  _segment_distance(points, b, c)), _segment_distance(points, c, a))
+    return np.where(inside, 0.0, edges)
+
+
+def _overlaps(low: np.ndarray, high: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """Whether boxes [low, high] (N, 2) and triangles (T, 3, 2) overlap: (N, T), by the
+    separating axes x, y and the triangles' edge normals."""
+    v = corners[None]
+    result = ((v[..., 0].max(2) >= low[:, None, 0]) & (v[..., 0].min(2) <= high[:, None, 0])
+              & (v[..., 1].max(2) >= low[:, None, 1]) & (v[..., 1].min(2) <= high[:, None, 1]))
+    box = np.stack([low, np.stack([high[:, 0], low[:, 1]], -1), high,
+                    np.stack([low[:, 0], high[:, 1]], -1)], axis=1)          # (N, 4, 2)
+    for i in range(3):
+        a, b, c = corners[:, i], corners[:, (i + 1) % 3], corners[:, (i + 2) % 3]
+        normal = np.stack([a[:, 1] - b[:, 1], b[:, 0] - a[:, 0]], axis=-1)   # (T, 2)
+        side = np.sum(normal * (c - a), axis=-1)                             # triangle's side
+        along = np.einsum("nkd,td->ntk", box, normal) - np.sum(normal * a, axis=-1)[:, None]
+        result &= ~np.where(side >= 0, along.max(axis=2) < 0, along.min(axis=2) > 0)
+    return result
+
+
+@dataclass(frozen=True)
+class CandidateLookup:
+    """The lookup grid: R x R cells over [-1, 1]^2 of the parabolic disc (row = y, column =
+    x), each listing the triangles that can be nearest to one of its points, nearest to the
+    cell's centre first.
+
+    ``first`` (R, R): the index in ``entries`` of each cell's first candidate; ``entries``
+    (K,): triangle ids, LAST added to the last of each cell's list. Cells with equal lists
+    share them. Cell C lists every triangle within min over triangles T of (the largest
+    distance from C to T) of C, which holds each point's nearest triangle; a cell inside the
+    hull lists the triangles it overlaps.
+    """
+
+    resolution: int
+    first: np.ndarray
+    entries: np.ndarray
+
+    @classmethod
+    def build(cls, corners: np.ndarray, resolution: int) -> CandidateLookup:
+        """The lookup of triangles ``corners`` (T, 3, 2) at ``resolution`` cells a side."""
+        lists: dict[tuple[int, ...], int] = {}
+        entries: list[int] = []
+        first = np.zeros(resolution * resolution, np.int64)
+        side = 2.0 / resolution
+        cells = np.arange(resolution * resolution)
+        for start in range(0, len(cells), 256):
+            rows, cols = np.divmod(cells[start:start + 256], resolution)
+            low = np.stack([cols, rows], axis=-1) * side - 1.0
+            high = low + side
+            box = np.stack([low, np.stack([high[:, 0], low[:, 1]], -1), high,
+                            np.stack([low[:, 0], high[:, 1]], -1)], axis=1)
+            corner_distance = _point_triangle_distance(box[:, :, None], corners[None, None])
+            vertex_gap = np.maximum(np.maximum(low[:, None, None] - corners[None],
+                                               corners[None] - high[:, None, None]), 0.0)
+            distance = np.minimum(corner_distance.min(axis=1),
+                                  np.linalg.norm(vertex_gap, axis=-1).min(axis=2))
+            distance[_overlaps(low, high, corners)] = 0.0
+            farthest = corner_distance.max(axis=1)                           # (n, T)
+            inside = corner_distance.min(axis=2).max(axis=1) == 0.0          # in the hull
+            bound = np.where(inside, 0.0, farthest.min(axis=1))
+            centre = _point_triangle_distance((low + high)[:, None] / 2, corners[None])
+            for k, cell in enumerate(range(start, start + len(rows))):
+                listed = np.nonzero(distance[k] <= bound[k] + 1e-12)[0]
+                key = tuple(listed[np.lexsort((listed, centre[k, listed]))].tolist())
+                if key not in lists:
+                    lists[key] = len(entries)
+                    entries += [*key[:-1], key[-1] | LAST]
+                first[cell] = lists[key]
+        return cls(resolution, first.reshape(resolution, resolution),
+                   np.array(entries, np.int64))
+
+    @property
+    def longest(self) -> int:
+        """Candidates of the longest list."""
+        ends = np.nonzero(self.entries & LAST)[0]
+        return int(np.diff(ends, prepend=-1).max())
+
+    def texture(self) -> np.ndarray:
+        """The lookup texture (rows, R): rows 0 to R - 1 ``first``, then ``entries`` row by
+        row, uint16 where every value fits (uint32 otherwise)."""
+        r = self.resolution
+        flat = np.zeros(r * (r + -(-len(self.entries) // r)), np.int64)
+        flat[: r * r] = self.first.ravel()
+        flat[r * r: r * r + len(self.entries)] = self.entries
+        return flat.reshape(-1, r).astype(np.uint16 if flat.max() < 2**16 else np.uint32)
+
+    @property
+    def nbytes(self) -> int:
+        return self.texture().nbytes
+
+    @classmethod
+    def from_texture(cls, texture: np.ndarray) -> CandidateLookup:
+        """Inverse of :meth:`texture` (trailing zero entries are kept; they are never read)."""
+        r = texture.shape[1]
+        values = texture.astype(np.int64)
+        return cls(r, values[:r], values[r:].ravel())
+
+
+def lookup_weights(lookup: CandidateLookup, corners: np.ndarray, vertices: np.ndarray,
                    vectors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Blend weights by the lookup procedure, from its stored tables.
+    """Blend weights by the lookup procedure (``btf_direction_triangle`` in GLSL): the first
+    of the query's cell's candidates that contains it, or the candidate whose closest point
+    is nearest (the first on ties).
 
     Parameters
     ----------
-    lookup : ndarray of shape (R, R)
-        Triangle id per cell of [-1, 1]^2 on the parabolic disc (row = y, column = x).
+    lookup : CandidateLookup
+        The candidate lists of the cells of [-1, 1]^2 on the parabolic disc.
     corners : ndarray of shape (T, 3, 2)
         The triangles' vertices on the disc.
     vertices : ndarray of shape (T, 3)
@@ -296,18 +401,34 @@ def lookup_weights(lookup: np.ndarray, corners: np.ndarray, vertices: np.ndarray
     triangle (a set of one direction) gives (1, 0, 0), as in ``btf_directions.glsl``.
     """
     points = parabolic(np.asarray(vectors, dtype=np.float64).reshape(-1, 3))
-    cells = lookup_cells(points, lookup.shape[0])
-    ids = lookup[cells[:, 1], cells[:, 0]].astype(np.int64)
-    chosen = np.asarray(corners, dtype=np.float64)[ids]
-    e1, e2 = chosen[:, 1] - chosen[:, 0], chosen[:, 2] - chosen[:, 0]
-    degenerate = np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]) < 1e-12
+    corners = np.asarray(corners, dtype=np.float64)
+    cells = lookup_cells(points, lookup.resolution)
+    entry = lookup.first[cells[:, 1], cells[:, 0]]
+    ids = np.zeros(len(points), np.int64)
     weights = np.zeros((len(points), 3))
-    weights[degenerate, 0] = 1.0
-    valid = ~degenerate
-    weights[valid] = _barycentric(points[valid], chosen[valid])
-    outside = valid & (weights.min(axis=1) < 0.0)
-    if outside.any():
-        weights[outside] = _closest_point_weights(points[outside], chosen[outside])
+    best = np.full(len(points), np.inf)
+    active = np.arange(len(points))
+    for step in range(MAX_CANDIDATES):
+        listed = lookup.entries[entry[active] + step]
+        triangle = listed & (LAST - 1)
+        chosen = corners[triangle]
+        e1, e2 = chosen[:, 1] - chosen[:, 0], chosen[:, 2] - chosen[:, 0]
+        degenerate = np.abs(_cross(e1, e2)) < 1e-12
+        w = np.zeros((len(active), 3))
+        w[degenerate, 0] = 1.0
+        w[~degenerate] = _barycentric(points[active][~degenerate], chosen[~degenerate])
+        distance = np.zeros(len(active))
+        outside = ~degenerate & (w.min(axis=1) < 0.0)
+        if outside.any():
+            w[outside] = _closest_point_weights(points[active][outside], chosen[outside])
+            nearest = np.einsum("mk,mkd->md", w[outside], chosen[outside])
+            distance[outside] = np.sum((nearest - points[active][outside]) ** 2, axis=1)
+        better = distance < best[active]
+        ids[active[better]], weights[active[better]] = triangle[better], w[better]
+        best[active[better]] = distance[better]
+        active = active[(best[active] > 0.0) & (listed & LAST == 0)]
+        if not len(active):
+            break
     return np.asarray(vertices)[ids], weights
 
 

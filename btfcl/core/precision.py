@@ -7,9 +7,13 @@ import numpy as np
 
 from btfcl.core.errors import BtfclError
 
-# texture precision -> element type (uint: integer textures such as cluster ids)
+# texture precision -> element type (uint, uint16: integer textures such as cluster ids and
+# direction lookups)
 DTYPES: dict[str, type[np.generic]] = {"half": np.float16, "float": np.float32,
-                                       "uint": np.uint32}
+                                       "uint": np.uint32, "uint16": np.uint16}
+# what an EXR file holds a texture of each precision in, where that differs (EXR has no
+# 16-bit integers; its 32-bit ones keep them exact)
+FILE_DTYPES: dict[str, type[np.generic]] = {"uint16": np.uint32}
 CHOOSABLE = ("auto", "half", "float")   # what a fit's ``precision`` may ask for
 KINDS = ("half", "float")               # the precisions a fit compares for "auto"
 HALF_MAX = 65504.0                      # the largest half float

@@ -10,8 +10,10 @@ elimination), repeated until no loop is left. In the optimised module every imag
 fetch or gather counts as one TEX and every arithmetic, comparison, logic, conversion or
 extended (``GLSL.std.450``) instruction as one ALU, vectors counting once; loads, stores,
 swizzles, composites and control flow are free. Both sides of every branch count (the cost
-when no interpolation weight is zero). Fixed cost = cost(1 light) - per light; per light =
-cost(2 lights) - cost(1 light).
+when no interpolation weight is zero). A direction lookup counts its cell's first candidate
+triangle (``BTF_FIRST_CANDIDATE_ONLY``), the one a query inside the hull usually stops at;
+each further candidate a query tests adds 3 TEX and its barycentric test. Fixed cost =
+cost(1 light) - per light; per light = cost(2 lights) - cost(1 light).
 """
 
 from __future__ import annotations
@@ -69,7 +71,7 @@ def counting_source(manifest: dict, lights: int) -> str:
     constant sizes and unrolled loops."""
     code = snippets(manifest["model"]).replace("for (", "[[unroll]] for (")
     lines = ["#version 450", "#extension GL_EXT_control_flow_attributes : require",
-             defines(manifest), code]
+             "#define BTF_FIRST_CANDIDATE_ONLY", defines(manifest), code]
     lines += [s.declaration(f"layout(set = 0, binding = {binding}) ")
               for binding, s in enumerate(samplers(manifest))]
     lines += [_constant(s, manifest) for s in scalars(manifest)]

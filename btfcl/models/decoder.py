@@ -11,7 +11,7 @@ import numpy as np
 
 from btfcl.core.btf import Btf
 from btfcl.core.directions import DirectionSet
-from btfcl.core.interpolation import lookup_weights
+from btfcl.core.interpolation import CandidateLookup, lookup_weights
 from btfcl.output.model import TextureSet, direction_texture_names
 
 
@@ -27,13 +27,13 @@ class FittedModel(ABC):
         self.textures = textures
         self.views = DirectionSet.from_dict(manifest["views"])
         self.lights = DirectionSet.from_dict(manifest["lights"])
-        self._lookups: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._lookups: dict[str, tuple[CandidateLookup, np.ndarray, np.ndarray]] = {}
         self.height = int(manifest["height"])
         self.width = int(manifest["width"])
         self.parameters = manifest["parameters"]
 
-    def lookup(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(lookup (R, R), corners (T, 3, 2), vertices (T, 3)) of the ``views`` or ``lights``:
+    def lookup(self, name: str) -> tuple[CandidateLookup, np.ndarray, np.ndarray]:
+        """(lookup, corners (T, 3, 2), vertices (T, 3)) of the ``views`` or ``lights``:
         from the output's lookup textures, or for an output that leaves them out (its
         runtime never looks them up) from the stored triangulation."""
         if name not in self._lookups:
@@ -88,10 +88,10 @@ class FittedModel(ABC):
 
 
 def _stored_lookup(textures: dict[str, TextureSet],
-                   name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(lookup (R, R), corners (T, 3, 2), vertices (T, 3)) from an output's textures."""
+                   name: str) -> tuple[CandidateLookup, np.ndarray, np.ndarray]:
+    """(lookup, corners (T, 3, 2), vertices (T, 3)) from an output's textures."""
     lookup_name, triangles_name = direction_texture_names(name)
-    lookup = textures[lookup_name].arrays[0][0, :, :, 0]
+    lookup = CandidateLookup.from_texture(textures[lookup_name].arrays[0][0, :, :, 0])
     table = textures[triangles_name]
     entries = table.layout.unpack(table.arrays[0]).astype(np.float64).reshape(-1, 3, 4)
     corners = np.stack([entries[:, 0, :2], entries[:, 0, 2:], entries[:, 1, :2]], axis=1)

@@ -61,10 +61,12 @@ class ErrorAccumulator:
 
 def model_output(btf: Btf, model: str, parameters: dict, textures: dict[str, TextureSet],
                  paper_storage: dict, fit: dict) -> ModelOutput:
-    """A fit's output: its textures plus both direction sets' lookup textures, and the
-    manifest fields every model writes (storage counted over all textures)."""
-    textures = {**textures, **direction_textures("views", btf.views),
-                **direction_textures("lights", btf.lights)}
+    """A fit's output: its textures plus the lookup textures of the direction sets its
+    runtime looks up (none for LAF, the views for SLAF and RF), and the manifest fields
+    every model writes (storage counted over all textures)."""
+    sets = {"views": btf.views, "lights": btf.lights}
+    for name in get_spec(model).glsl.directions:
+        textures = {**textures, **direction_textures(name, sets[name])}
     manifest = {
         "model": model, "parameters": parameters,
         "height": btf.height, "width": btf.width,

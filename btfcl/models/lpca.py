@@ -359,7 +359,9 @@ class LpcaFitter(ModelFitter):
         self.layouts = {"clusters": SlotLayout.plan(1, height, width, 1),
                         "weights": SlotLayout.plan(math.ceil(self.components / 4), height,
                                                    width, 4)}
-        self.ids = self.layouts["clusters"].allocate("uint")
+        # cluster ids in 16 bits where they fit
+        self.id_precision = "uint16" if self.clusters <= 2**16 else "uint"
+        self.ids = self.layouts["clusters"].allocate(self.id_precision)
         self.weights = self.layouts["weights"].allocate("float")
 
     def _training_set(self, rng: np.random.Generator) -> np.ndarray:
@@ -437,7 +439,7 @@ class LpcaFitter(ModelFitter):
                                  self.bases.transpose(0, 2, 1)], axis=1)    # (K, C+1, D)
         table = TableLayout.plan(self.clusters * (self.components + 1) * nv * nl, 3)
         return {
-            "clusters": TextureSet(self.layouts["clusters"], "uint", self.ids,
+            "clusters": TextureSet(self.layouts["clusters"], self.id_precision, self.ids,
                                    "cluster id of each texel"),
             "weights": TextureSet(self.layouts["weights"], precision,
                                   [stored(a, precision) for a in self.weights],

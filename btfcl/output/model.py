@@ -1,7 +1,9 @@
 """A fitted model's output folder: EXR textures, ``manifest.json`` and per-texel maps.
 
-Every output holds, beside the model's own textures, the lookup textures of both direction
-sets (DESIGN.md): ``lookup_<set>`` (triangle id per cell of the parabolic disc, uint) and
+Beside the model's own textures, an output holds the lookup textures of the direction sets
+its runtime looks up (the spec's ``glsl.directions``; DESIGN.md): ``lookup_<set>`` (the
+candidate lookup, :class:`btfcl.core.interpolation.CandidateLookup`: R x R cells over the
+parabolic disc, then the candidate lists; uint16, or uint where a value needs more) and
 ``triangles_<set>`` (per triangle three RGBA entries: vertex A and B on the disc, vertex C and
 0, 0, and the three direction indices and 0). Per-texel maps that are not textures (the lobe
 models' ``lm_status``: the Levenberg-Marquardt status of each texel) are ``NAME.npy`` files
@@ -33,7 +35,7 @@ from btfcl.output.textures import (
 
 MANIFEST = "manifest.json"
 SCHEMA = "btfcl-model"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2          # 2: candidate lookups (version 1: a 512^2 triangle id per cell)
 
 
 @dataclass
@@ -89,9 +91,9 @@ def direction_textures(name: str, directions: DirectionSet) -> dict[str, Texture
     """The lookup and triangle textures of a direction set (``name``: views or lights)."""
     lookup_name, triangles_name = direction_texture_names(name)
     tri = directions.triangulation
-    lut = tri.lookup.astype(np.uint32)
-    r = lut.shape[0]
-    lookup_layout = SlotLayout(1, r, r, 1, 1, 1, 1, 1)
+    lut = tri.lookup.texture()
+    rows, r = lut.shape
+    lookup_layout = SlotLayout(1, rows, r, 1, 1, 1, 1, 1)
     corners = tri.points[tri.triangles]                            # (T, 3, 2)
     entries = np.zeros((len(tri.triangles), 3, 4))
     entries[:, 0] = np.concatenate([corners[:, 0], corners[:, 1]], axis=1)
@@ -100,8 +102,11 @@ def direction_textures(name: str, directions: DirectionSet) -> dict[str, Texture
     table = TableLayout.plan(3 * len(tri.triangles), 4)
     return {
         lookup_name: TextureSet(
-            lookup_layout, "uint", [lut[None, :, :, None]],
-            "triangle id of each cell of the parabolic disc [-1, 1]^2; row = y, column = x"),
+            lookup_layout, "uint16" if lut.dtype == np.uint16 else "uint",
+            [lut[None, :, :, None]],
+            f"rows 0 to {r - 1}: per cell of the parabolic disc [-1, 1]^2 (row = y, column = "
+            "x) the index of its candidate list; then the lists, row by row (triangle ids, "
+            "0x8000 added to a list's last)"),
         triangles_name: TextureSet(
             table, "float", [table.pack(entries.reshape(-1, 4), "float")],
             "entry 3t: (ax, ay, bx, by); 3t+1: (cx, cy, 0, 0); 3t+2: direction indices"),
@@ -189,7 +194,7 @@ def read_manifest(path: str | Path) -> dict:
     version = manifest.get("schema_version")
     if version != SCHEMA_VERSION:
         raise FormatError(f"{file}: schema version {version!r} is not supported (this btfcl "
-                          f"reads version {SCHEMA_VERSION})")
+                          f"reads version {SCHEMA_VERSION}; fit the material again)")
     for key in ("model", "parameters", "height", "width", "views", "lights", "textures"):
         if key not in manifest:
             raise FormatError(f"{file}: missing key {key!r}")

@@ -26,7 +26,7 @@ import numpy as np
 import OpenEXR
 
 from btfcl.core.errors import BtfclError, FormatError
-from btfcl.core.precision import DTYPES
+from btfcl.core.precision import DTYPES, FILE_DTYPES
 
 MAX_SIZE = 1024        # GL_MAX_TEXTURE_SIZE guaranteed by OpenGL 3.3 and OpenGL ES 3.0
 MAX_LAYERS = 256       # GL_MAX_ARRAY_TEXTURE_LAYERS guaranteed by both
@@ -187,9 +187,10 @@ def write_layers(folder: Path, name: str, layers: np.ndarray, precision: str) ->
     """Write each layer (rows, cols, channels) of one texture array as an EXR file."""
     files = []
     channels = layers.shape[-1]
+    dtype = FILE_DTYPES.get(precision, DTYPES[precision])
     for index, layer in enumerate(layers):
         file = f"{name}_{index:03d}.exr"
-        pixels = {CHANNELS[c]: np.ascontiguousarray(layer[..., c], DTYPES[precision])
+        pixels = {CHANNELS[c]: np.ascontiguousarray(layer[..., c], dtype)
                   for c in range(channels)}
         # uncompressed: model textures are noise-like, ZIP saved 20% at 16x the write time
         header = {"compression": OpenEXR.NO_COMPRESSION, "type": OpenEXR.scanlineimage}
@@ -239,4 +240,8 @@ def read_layers(folder: Path, files: list[str], channels: int, precision: str,
     shapes = {layer.shape for layer in layers}
     if len(shapes) != 1:
         raise FormatError(f"{folder}: texture layers {files} differ in size: {sorted(shapes)}")
-    return np.stack(layers).astype(DTYPES[precision], copy=False)
+    stacked = np.stack(layers)
+    if stacked.dtype.kind == "u" and stacked.size and \
+            stacked.max() > np.iinfo(DTYPES[precision]).max:
+        raise FormatError(f"{folder}: texture layers {files} hold values beyond {precision}")
+    return stacked.astype(DTYPES[precision], copy=False)

@@ -40,10 +40,8 @@ from btfcl.models.registry import model_digest
 from btfcl.output.levels import level_count
 from btfcl.output.model import (
     ModelOutput,
-    direction_texture_names,
     read_manifest,
     read_textures,
-    storage_summary,
     write_model,
 )
 from btfcl.scene import auto
@@ -267,10 +265,8 @@ class SceneBuild:
 
     def _fit(self, btf: Btf, model: str, options: dict, quiet: bool = False,
              mipmaps: bool = False) -> ModelOutput:
-        return runtime_only(fit_model(model, btf, device=self.device,
-                                      log=None if quiet else self.log,
-                                      progress=self.progress and not quiet, mipmaps=mipmaps,
-                                      **options))
+        return fit_model(model, btf, device=self.device, log=None if quiet else self.log,
+                         progress=self.progress and not quiet, mipmaps=mipmaps, **options)
 
     def _fit_on_cluster(self, plan: MaterialPlan, data: Btf) -> None:
         """The material's fit with its tiles on the cluster's workers, which read the scene's
@@ -282,7 +278,7 @@ class SceneBuild:
         if not store.exists():
             save_btf(data, store)
         fit_on_cluster(plan.model, data, store, self.cache.path("fits", plan.fit_key),
-                       self.cluster, finish=runtime_only, device=self.device, log=self.log,
+                       self.cluster, device=self.device, log=self.log,
                        progress=self.progress, mipmaps=plan.levelled, **plan.options)
 
     def _shader_operations(self, manifest: dict) -> int:
@@ -460,20 +456,6 @@ class SceneBuild:
                 "mip_level_bytes": storage.get("mip_level_bytes", 0),
                 "fit_seconds": round(sum(fit["seconds"].values()), 3),
                 "trials": [t.to_dict() for t in plan.trials], "left_out": plan.left_out}
-
-
-def runtime_only(output: ModelOutput) -> ModelOutput:
-    """A fit's output without the direction textures its runtime never looks up (LAF's
-    both, SLAF's and RF's light lookup), storage recounted."""
-    sampled = get_spec(output.manifest["model"]).glsl.directions
-    unused = {name for directions in ("views", "lights") if directions not in sampled
-              for name in direction_texture_names(directions)}
-    textures = {name: texture for name, texture in output.textures.items()
-                if name not in unused}
-    manifest = dict(output.manifest)
-    texels = int(manifest["height"]) * int(manifest["width"])
-    manifest["storage"] = {**manifest["storage"], **storage_summary(textures, texels)}
-    return ModelOutput(manifest, textures, output.maps)
 
 
 def _check_output(output: Path) -> None:

@@ -51,14 +51,14 @@ def scene_directions(usage: Directions) -> np.ndarray | None:
 
 
 def used_indices(directions: DirectionSet, usage: Directions) -> np.ndarray:
-    """Sorted indices of the measured directions a scene's directions are blended from."""
+    """Sorted indices of the measured directions a scene's directions are blended from: the
+    vertices of the triangles the runtime's lookup finds (the exact triangles; of the two
+    around a direction on an edge, the one the lookup takes)."""
     queries = scene_directions(usage)
     if queries is None:
         return np.arange(len(directions))
-    tri = directions.triangulation
-    exact, _ = tri.vertex_weights(queries)
-    lookup, _ = tri.lookup_weights(queries)
-    return np.unique(np.concatenate([exact.ravel(), lookup.ravel()]))
+    vertices, _ = directions.triangulation.lookup_weights(queries)
+    return np.unique(vertices)
 
 
 def restricted(directions: DirectionSet, keep: np.ndarray) -> DirectionSet:

@@ -12,7 +12,9 @@ const FORMATS = {
   rgba32f: { array: Float32Array, format: THREE.RGBAFormat, type: THREE.FloatType,
              internal: 'RGBA32F' },
   r32ui: { array: Uint32Array, format: THREE.RedIntegerFormat, type: THREE.UnsignedIntType,
-           internal: 'R32UI' },
+           internal: 'R32UI', channels: 1 },
+  r16ui: { array: Uint16Array, format: THREE.RedIntegerFormat, type: THREE.UnsignedShortType,
+           internal: 'R16UI', channels: 1 },
 };
 
 // World-space position, normal and glTF tangent for btfcl's mesh shader (uniformly scaled
@@ -80,7 +82,7 @@ async function loadLevel(base, entry, kind, channels) {
 async function loadArray(base, entry, samplerType) {
   const kind = FORMATS[entry.format];
   if (!kind) throw new Error(`${entry.file}: unknown texture format ${entry.format}`);
-  const channels = entry.format === 'r32ui' ? 1 : 4;
+  const channels = kind.channels || 4;
   const levels = await Promise.all([entry, ...(entry.levels || [])].map(
     (level) => loadLevel(base, { ...level, layers: entry.layers }, kind, channels)));
   const { data } = levels[0];
