@@ -152,6 +152,17 @@ def test_fit_then_info_eval_and_show_the_output(material, tmp_path, model, optio
     assert json.loads(output)["eps_avg"] == pytest.approx(summary["eps_avg"], rel=1e-5)
     code, output = run("info", out, "--no-stats")
     assert code == 0 and f"model       {model}" in output and "per texel" in output
+    code, output = run("info", out, "--no-stats", "--json")
+    listed = json.loads(output)
+    textures, storage = listed["texture_bytes"], listed["manifest"]["storage"]
+    assert set(textures) == set(listed["manifest"]["textures"])
+    # GPU bytes are the storage the manifest counts; files hold at least as many (headers,
+    # 16-bit lookups in EXR's 32-bit integers)
+    assert sum(t["uploaded_bytes"] for t in textures.values()) == storage["stored_bytes"]
+    assert all(t["file_bytes"] >= t["uploaded_bytes"] for t in textures.values())
+    total = [line.split() for line in run("info", out, "--no-stats")[1].splitlines()
+             if line.split()[:1] == ["total"]]
+    assert int(total[0][2]) == storage["stored_bytes"]
     code, output = run("show", out, "--view", "0", "--light", "5", "-o", tmp_path / "m.png")
     assert code == 0
 

@@ -234,3 +234,24 @@ def test_half_storage_refuses_values_beyond_the_half_range(rng, tmp_path, name):
     with pytest.raises(BtfclError, match=r"values up to 100000 exceed the half-float range"):
         save_btf(Btf.from_array(data, btf.views, btf.lights), tmp_path / name, half=True)
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("model", ["laf", "slaf", "rf", "pca", "lpca"])
+def test_outputs_hold_only_the_textures_their_runtime_samples(rng, model):
+    """Every texture of an output is a sampler of its model's GLSL host code, and the other
+    way round: LAF holds no direction lookups, SLAF and RF the views' only."""
+    from btfcl.glsl.source import samplers
+    from btfcl.models.driver import fit_model
+
+    options = {"laf": {"lobes": 1, "iterations": 3}, "slaf": {"lobes": 1, "iterations": 3},
+               "rf": {"lobes": 1, "iterations": 3}, "pca": {"components": 2},
+               "lpca": {"clusters": 2, "components": 1, "training_texels": 0}}[model]
+    output = fit_model(model, random_btf(rng), **options)
+    manifest = {**output.manifest, "textures": {
+        name: {"files": [[""]] * len(t.arrays)} for name, t in output.textures.items()}}
+    assert set(output.textures) == {s.texture for s in samplers(manifest)}
+    lookups = {name for name in output.textures if name.startswith("lookup_")}
+    assert lookups == {"laf": set(), "slaf": {"lookup_views"}, "rf": {"lookup_views"},
+                       "pca": {"lookup_views", "lookup_lights"},
+                       "lpca": {"lookup_views", "lookup_lights"}}[model]
+    assert all(output.textures[name].precision == "uint16" for name in lookups)

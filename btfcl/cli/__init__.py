@@ -166,23 +166,32 @@ def synth(ctx: click.Context, name: str, output: Path, size: int, directions: st
 @click.pass_context
 def info(ctx: click.Context, path: Path, as_json: bool, no_stats: bool) -> None:
     """Describe a BTF or a fitted model: format, sizes, direction sets, value range."""
-    from btfcl.cli.summary import describe, format_description, format_model
+    from btfcl.cli.summary import (
+        describe,
+        format_description,
+        format_model,
+        format_texture_bytes,
+    )
     from btfcl.io import describe_format
     from btfcl.models import open_btf_or_model
-    from btfcl.output.model import read_manifest
+    from btfcl.output.model import read_manifest, texture_bytes
 
     manifest = read_manifest(path) if describe_format(path) == "model" else None
+    textures = texture_bytes(path, manifest) if manifest is not None else None
     description = describe(open_btf_or_model(path, progress=_progress(ctx)), not no_stats,
                            _progress(ctx))
     description["path"] = str(path)
     if as_json:
         if manifest is not None:
             description["manifest"] = manifest
+            description["texture_bytes"] = textures
         click.echo(json.dumps(description, indent=2))
         return
     click.echo(f"path        {path}")
     if manifest is not None:
         click.echo(format_model(manifest))
+        click.echo(format_texture_bytes(textures, int(manifest["height"]) *
+                                        int(manifest["width"])))
     click.echo(format_description(description))
 
 

@@ -123,6 +123,25 @@ def format_model(manifest: dict) -> str:
     return "\n".join(lines)
 
 
+def format_texture_bytes(textures: dict[str, dict], texels: int) -> str:
+    """A table of a model output's textures (:func:`btfcl.output.model.texture_bytes`): bytes
+    uploaded to the GPU and in files, in all and per texel of the material."""
+    rows = [("texture", "precision", "layers", "GPU bytes", "per texel", "file bytes",
+             "per texel")]
+    for name, t in [*textures.items(), ("total", {
+            "precision": "", "layers": sum(t["layers"] for t in textures.values()),
+            "uploaded_bytes": sum(t["uploaded_bytes"] for t in textures.values()),
+            "file_bytes": sum(t["file_bytes"] for t in textures.values())})]:
+        rows.append((name, t["precision"], str(t["layers"]), str(t["uploaded_bytes"]),
+                     f"{t['uploaded_bytes'] / texels:.1f}", str(t["file_bytes"]),
+                     f"{t['file_bytes'] / texels:.1f}"))
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
+    return "\n".join("  " + "  ".join(cell.ljust(w) if i < 2 else cell.rjust(w)
+                                      for i, (cell, w) in enumerate(zip(row, widths,
+                                                                        strict=True)))
+                     for row in rows)
+
+
 def format_levels(levels: list[dict], storage: dict) -> str:
     """A line for a fit's mip levels (the manifest's ``fit.mip_levels``): how many, down to
     which size, how they were made and their bytes."""

@@ -13,6 +13,7 @@ listed under the manifest's ``maps``.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -122,6 +123,26 @@ def storage_summary(textures: dict[str, TextureSet], texels: int) -> dict:
     return {"stored_bytes": total, "stored_bytes_per_texel": total / texels,
             "mip_level_bytes": levels, "mip_level_share": levels / levelled if levels else 0.0,
             "textures": {name: t.nbytes for name, t in textures.items()}}
+
+
+def texture_bytes(path: str | Path, manifest: dict) -> dict[str, dict]:
+    """Per texture of the output at ``path``: its precision, its layers (all arrays and
+    levels), the bytes uploaded to the GPU (its texels in the precision's format, RGB as 3
+    channels, mip levels and atlas padding included) and the bytes of its EXR files."""
+    path = Path(path)
+    result = {}
+    for name, entry in manifest["textures"].items():
+        layout = layout_from_dict(entry["layout"])
+        listed = [entry["files"], *entry.get("levels", [])]
+        shapes = [level_layout(layout, k) if k else layout for k in range(len(listed))]
+        texels = sum(math.prod(shape.array_shape(a)) for shape in shapes
+                     for a in range(layout.arrays))
+        files = [listed_file(path, file, path / MANIFEST)
+                 for level in listed for array in level for file in array]
+        result[name] = {"precision": entry["precision"], "layers": len(files),
+                        "uploaded_bytes": texels * np.dtype(DTYPES[entry["precision"]]).itemsize,
+                        "file_bytes": sum(file.stat().st_size for file in files)}
+    return result
 
 
 def _listed_files(manifest: dict) -> set[str] | None:
