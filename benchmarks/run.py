@@ -22,6 +22,7 @@ from benchmarks import (
     lobe_search,
     lobes,
     lpca_baseline,
+    memory,
     quotes,
     roofline,
     scene,
@@ -37,7 +38,8 @@ GPU_RECORD = Path(__file__).resolve().parent.parent / "docs" / "gpu-check.md"
 SECTIONS = {"foundation": foundation, "roofline": roofline, "linear": linear,
             "lpca_baseline": lpca_baseline, "lobes": lobes, "lm_baseline": lm_baseline,
             "lobe_search": lobe_search,
-            "tails": tails, "sweep": sweep, "stability": stability, "scene": scene,
+            "tails": tails, "memory": memory, "sweep": sweep, "stability": stability,
+            "scene": scene,
             "cluster": cluster, "engine": engine}
 
 
