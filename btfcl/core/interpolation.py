@@ -269,7 +269,7 @@ def _segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.nd
     """Distance of points (..., 2) to the segments a-b (..., 2), broadcast."""
     ab = b - a
     t = np.sum((points - a) * ab, axis=-1) / np.maximum(np.sum(ab * ab, axis=-1), 1e-300)
-    return np.linalg.norm(a + np.clip(t, 0.0, 1.0)[..., None] * ab - points, axis=-1)
+    return np.sqrt(np.sum((a + np.clip(t, 0.0, 1.0)[..., None] * ab - points) ** 2, axis=-1))
 
 
 def _point_triangle_distance(points: np.ndarray, corners: np.ndarray) -> np.ndarray:
@@ -324,18 +324,24 @@ class CandidateLookup:
         entries: list[int] = []
         first = np.zeros(resolution * resolution, np.int64)
         side = 2.0 / resolution
+        # distances of the grid's (R + 1)^2 corner points to every triangle, shared by cells
+        ticks = np.arange(resolution + 1) * side - 1.0
+        grid = np.stack(np.meshgrid(ticks, ticks), axis=-1).reshape(-1, 2)    # row = y
+        grid_distance = np.concatenate([
+            _point_triangle_distance(grid[i:i + 1024, None], corners[None])
+            for i in range(0, len(grid), 1024)])                              # ((R+1)^2, T)
         cells = np.arange(resolution * resolution)
         for start in range(0, len(cells), 256):
             rows, cols = np.divmod(cells[start:start + 256], resolution)
             low = np.stack([cols, rows], axis=-1) * side - 1.0
             high = low + side
-            box = np.stack([low, np.stack([high[:, 0], low[:, 1]], -1), high,
-                            np.stack([low[:, 0], high[:, 1]], -1)], axis=1)
-            corner_distance = _point_triangle_distance(box[:, :, None], corners[None, None])
+            at = rows * (resolution + 1) + cols
+            corner_distance = grid_distance[np.stack([at, at + 1, at + resolution + 2,
+                                                      at + resolution + 1], axis=1)]
             vertex_gap = np.maximum(np.maximum(low[:, None, None] - corners[None],
                                                corners[None] - high[:, None, None]), 0.0)
             distance = np.minimum(corner_distance.min(axis=1),
-                                  np.linalg.norm(vertex_gap, axis=-1).min(axis=2))
+                                  np.sqrt(np.sum(vertex_gap ** 2, axis=-1)).min(axis=2))
             distance[_overlaps(low, high, corners)] = 0.0
             farthest = corner_distance.max(axis=1)                           # (n, T)
             inside = corner_distance.min(axis=2).max(axis=1) == 0.0          # in the hull
