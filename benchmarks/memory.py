@@ -1,5 +1,6 @@
 """Texture memory per texel at the paper's settings (its Table 2, extended): the bytes each
-model's output takes on the GPU at 32² and 64² texels for each precision a fit can store, at
+model's output takes on the GPU at 32² and 64² texels for each precision its fit can store
+(``kinds``: 8-bit, half, float for PCA; half, float for the others), at
 256² from the same textures laid out at that size, and the eps at each, against the paper's
 bytes and the goals (256² within 1.25x of the paper, 64² within 2x)."""
 
@@ -15,7 +16,6 @@ from btfcl.models import fit_model, specs
 from btfcl.scene.auto import bytes_at
 from btfcl.synth.render import synthesize
 
-PRECISIONS = ("half", "float")
 LARGE = 256                        # the paper's texture size
 GOALS = {LARGE: 1.25, 64: 2.0}     # most bytes per texel, as multiples of the paper's
 
@@ -50,7 +50,8 @@ def section(quick: bool, pages: Path) -> list[str]:
              "lookups the runtime samples included; RGB as three channels) over the texels. "
              f"{LARGE}²: the {medium}² fit's textures laid out at {LARGE}² texels "
              "(`btfcl.scene.auto.bytes_at`: per-texel images scale, tables and lookups do not); "
-             "its eps is not measured here. *x paper*: over the paper's Table 2 bytes; goals: "
+             "its eps is not measured here. snorm8: signed normalised 8-bit Eigen-Textures "
+             "(PCA). *x paper*: over the paper's Table 2 bytes; goals: "
              f"{LARGE}² within {GOALS[LARGE]}x, 64² within {GOALS[64]}x. Lobe parameters are "
              "float at every precision (their exponents need it, [models](models.md)).", "",
              f"| model | paper bytes | precision | eps {small}² | bytes {small}² | eps {medium}² "
@@ -63,7 +64,7 @@ def section(quick: bool, pages: Path) -> list[str]:
         paper = spec.storage(spec.check_options(options),
                              (81, 81, LARGE, LARGE, 3))["paper_bytes_per_texel"]
         label = model.upper() + spec.label(options)[len(model):]
-        for precision in PRECISIONS:
+        for precision in spec.fitter.kinds:
             row = _row(model, options, precision, data, paper)
             if isinstance(row, str):
                 lines.append(f"| {label} | {paper:.1f} | {precision} | {row} |")

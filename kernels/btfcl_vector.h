@@ -96,6 +96,14 @@ inline float btfcl_hsum(vecf v) {
 #endif
 }
 
+// x stored as a signed normalised 8-bit code of a texture whose value 1 stands for `scale`
+// and read back: rint(x / scale * 127), clamped to +-127, times scale / 127 (0 where scale is
+// 0). Matches btfcl.core.precision.snorm_codes / snorm_values.
+inline vecf btfcl_round_snorm8(vecf x, float scale) {
+    if (scale <= 0.0f) return (vecf)(0.0f);
+    return clamp(rint(x * (127.0f / scale)), -127.0f, 127.0f) * (scale / 127.0f);
+}
+
 // Round to the nearest half float (ties to even) and back without the fp16 extension: keep
 // 10 of float's 23 mantissa bits; below 2^-14, where half floats are subnormal, round to a
 // multiple of 2^-24 (adding and subtracting 1.5 * 2^23 rounds to an integer); from 65520 on

@@ -5,24 +5,28 @@
 //   mean     m    = (1 / L) sum_l X[l]
 //   textures E[c] = sum_l alpha[l][c] (X[l] - m)                  (the Eigen-Textures)
 //   error         = sum_l || X[l] - (m + sum_c alpha[l][c] E[c]) ||_RGB,  and its square sum,
-// once with m and E as computed and once rounded to half floats, as they would be exported.
+// once with m and E as computed, once rounded to half floats and once stored as signed
+// normalised 8-bit codes (scale[v][0] for m, scale[v][1 + c] for E[c]), as they would be
+// exported.
 //
 // Layouts (n texels per channel plane, a multiple of VW):
-//   data  [V][L][3][n]      alpha [V][L][C]      eigen (out) [V][C][3][n]
-//   errors (out) [4][V][n]: float eps, float squares, half eps, half squares
+//   data  [V][L][3][n]      alpha [V][L][C]      scale [V][C + 1]      eigen (out) [V][C][3][n]
+//   errors (out) [6][V][n]: float eps, float squares, half eps, half squares, 8-bit eps,
+//                           8-bit squares
 // Build options: VW (btfcl_vector.h), COMPONENTS (a multiple of 4; the host pads alpha with
 // zero columns).
 #include "btfcl_vector.h"
 
 __kernel void pca_project(__global const float *data, __global const float *alpha,
-                          const int lights, const int n, __global float *eigen,
-                          __global float *errors) {
+                          __global const float *scale, const int lights, const int n,
+                          __global float *eigen, __global float *errors) {
     const int t = get_global_id(0) * VW;
     const int v = get_global_id(1);
     const int views = get_global_size(1);
     if (t >= n) return;
     __global const float *x = data + (long)v * lights * 3 * n;
     __global const float *a = alpha + v * lights * COMPONENTS;
+    __global const float *sc = scale + v * (COMPONENTS + 1);
     const float inverse = 1.0f / lights;
     vecf m[3], e[COMPONENTS][3];
     for (int ch = 0; ch < 3; ++ch) {
@@ -43,35 +47,44 @@ __kernel void pca_project(__global const float *data, __global const float *alph
         for (int j = 0; j < 4; ++j)
             for (int ch = 0; ch < 3; ++ch) e[c0 + j][ch] = acc[j][ch];
     }
-    vecf mh[3], eh[COMPONENTS][3];
+    vecf mh[3], eh[COMPONENTS][3], mb[3], eb[COMPONENTS][3];
     for (int ch = 0; ch < 3; ++ch) {
         mh[ch] = btfcl_round_half(m[ch]);
+        mb[ch] = btfcl_round_snorm8(m[ch], sc[0]);
         for (int c = 0; c < COMPONENTS; ++c) {
             eh[c][ch] = btfcl_round_half(e[c][ch]);
+            eb[c][ch] = btfcl_round_snorm8(e[c][ch], sc[1 + c]);
             BTFCL_STORE(eigen, ((v * COMPONENTS + c) * 3 + ch) * (long)n + t, e[c][ch]);
         }
     }
     vecf eps = (vecf)(0.0f), sq = (vecf)(0.0f), eps_h = (vecf)(0.0f), sq_h = (vecf)(0.0f);
+    vecf eps_b = (vecf)(0.0f), sq_b = (vecf)(0.0f);
     for (int l = 0; l < lights; ++l) {
-        vecf d2 = (vecf)(0.0f), dh2 = (vecf)(0.0f);
+        vecf d2 = (vecf)(0.0f), dh2 = (vecf)(0.0f), db2 = (vecf)(0.0f);
         for (int ch = 0; ch < 3; ++ch) {
-            vecf model = m[ch], model_h = mh[ch];
+            vecf model = m[ch], model_h = mh[ch], model_b = mb[ch];
             for (int c = 0; c < COMPONENTS; ++c) {
                 model += a[l * COMPONENTS + c] * e[c][ch];
                 model_h += a[l * COMPONENTS + c] * eh[c][ch];
+                model_b += a[l * COMPONENTS + c] * eb[c][ch];
             }
             vecf value = BTFCL_LOAD(x, (l * 3 + ch) * n + t);
             d2 += (model - value) * (model - value);
             dh2 += (model_h - value) * (model_h - value);
+            db2 += (model_b - value) * (model_b - value);
         }
         eps += sqrt(d2);
         sq += d2;
         eps_h += sqrt(dh2);
         sq_h += dh2;
+        eps_b += sqrt(db2);
+        sq_b += db2;
     }
     const long plane = (long)views * n;
     BTFCL_STORE(errors, v * (long)n + t, eps);
     BTFCL_STORE(errors, plane + v * (long)n + t, sq);
     BTFCL_STORE(errors, 2 * plane + v * (long)n + t, eps_h);
     BTFCL_STORE(errors, 3 * plane + v * (long)n + t, sq_h);
+    BTFCL_STORE(errors, 4 * plane + v * (long)n + t, eps_b);
+    BTFCL_STORE(errors, 5 * plane + v * (long)n + t, sq_b);
 }

@@ -16,7 +16,7 @@ from btfcl.output.levels import check_levels, halve, level_count
 from btfcl.output.model import read_manifest, write_model
 from btfcl.synth.render import synthesize
 
-MODELS = {"pca": {"components": 5}, "lpca": {"clusters": 4, "components": 3,
+MODELS = {"pca": {"components": 5, "precision": "half"}, "lpca": {"clusters": 4, "components": 3,
                                              "training_texels": 0, "iterations": 6},
           "laf": {"lobes": 2, "starts": 1, "iterations": 20},
           "slaf": {"lobes": 1, "starts": 1, "iterations": 15},
@@ -218,13 +218,13 @@ def test_levels_beyond_half_precision_turn_an_auto_fit_to_float(fitted, monkeypa
 
     def overflowing(spec, fitter, textures, precision):
         asked.append(precision)
-        if precision == "half":
+        if precision != "float":
             raise driver.LevelOverflow("mip level 1 holds values beyond half precision")
         return original(spec, fitter, textures, precision)
 
     monkeypatch.setattr(driver, "add_levels", overflowing)
     output = fit_model("pca", data, components=2, mipmaps=True)
-    assert asked == ["half", "float"]                 # auto chose half for level 0 first
+    assert asked[0] != "float" and asked[1:] == ["float"]   # auto's level-0 choice first
     assert output.manifest["fit"]["precision"] == "float"
     assert output.textures["eigen"].precision == "float"
     assert len(output.textures["eigen"].levels) == 2

@@ -158,23 +158,35 @@ def test_bad_parameters(rng):
     assert output.manifest["fit"]["eps_max"] < 1e-6
 
 
-def test_projection_kernel_matches_numpy_including_half_rounding(rng, device):
-    """pca_project against NumPy: Eigen-Textures, and errors with float and half-rounded
-    textures (the kernel's float16 rounding must equal numpy's, subnormals included)."""
+def test_projection_kernel_matches_numpy_including_half_and_8_bit_rounding(rng, device):
+    """pca_project against NumPy: Eigen-Textures, and errors with float, half-rounded and
+    8-bit textures (the kernel's float16 rounding must equal numpy's, subnormals included;
+    its 8-bit codes btfcl.core.precision.snorm_codes, values beyond the scale clamped)."""
     from btfcl.compute.gemm import Gemm
+    from btfcl.core.precision import snorm_codes, snorm_values
 
     nv, nl, n, c = 3, 7, 24, 5
     scale = 10.0 ** rng.uniform(-6, 3, (nv, nl, 3, n))      # subnormal to large halves
     planar = (rng.normal(size=(nv, nl, 3, n)) * scale).astype(np.float32)
     basis = np.stack([np.linalg.qr(rng.normal(size=(nl, c)))[0] for _ in range(nv)])
-    textures, residuals = pca._Projection(Gemm(device), c, basis)(planar)
     x = planar.astype(np.float64)
     mean = x.mean(axis=1)
     expected = np.einsum("vlc,vlkn->vckn", basis, x - mean[:, None])
+    # 8-bit scales: the largest |value| of each slot, halved for some (those clamp), and a 0
+    scales = np.concatenate([np.abs(mean).max(axis=(1, 2))[:, None],
+                             np.abs(expected).max(axis=(2, 3))], axis=1)
+    scales *= rng.choice([1.0, 0.5], size=scales.shape)
+    scales[0, 2] = 0.0
+    textures, residuals = pca._Projection(Gemm(device), c, basis, scales)(planar)
     np.testing.assert_allclose(textures, expected, rtol=1e-4, atol=1e-4 * np.abs(x).max())
-    for kind, (m, e) in {"float": (mean, textures.astype(np.float64)),
+    computed = textures.astype(np.float64)
+    eight = (snorm_values(snorm_codes(mean, scales[:, :1, None])) * scales[:, :1, None],
+             snorm_values(snorm_codes(computed, scales[:, 1:, None, None]))
+             * scales[:, 1:, None, None])
+    for kind, (m, e) in {"float": (mean, computed),
                          "half": (mean.astype(np.float32).astype(np.float16),
-                                  textures.astype(np.float16))}.items():
+                                  textures.astype(np.float16)),
+                         "snorm8": eight}.items():
         model = m.astype(np.float64)[:, None] + np.einsum("vlc,vckn->vlkn", basis,
                                                           e.astype(np.float64))
         error = np.sqrt(np.sum((model - x) ** 2, axis=2))   # (V, L, n)
@@ -183,6 +195,25 @@ def test_projection_kernel_matches_numpy_including_half_rounding(rng, device):
                                    atol=1e-5 * np.abs(x).max())
         np.testing.assert_allclose(squared, (error ** 2).sum(axis=(0, 1)), rtol=4e-3,
                                    atol=1e-7 * np.abs(x).max() ** 2)
+
+
+def test_8_bit_textures_decode_as_the_fit_measured(rng, tmp_path):
+    """snorm8: codes of at most 127 in size, the decoder's eps (the weight table carrying
+    each slot's scale) equal to the fit's, above float's but within 2x of it on this
+    low-rank material (+25% here: its noise is small beside the steps of 127 codes)."""
+    from btfcl.core.metrics import evaluate
+
+    btf = low_rank_btf(rng, noise=1e-2)
+    output = fit_model("pca", btf, components=3, precision="snorm8")
+    fit = output.manifest["fit"]
+    assert fit["precision"] == "snorm8" and output.textures["eigen"].arrays[0].dtype == np.int8
+    assert np.abs(output.textures["eigen"].arrays[0]).max() <= 127
+    assert fit["as_float"]["eps_avg"] < fit["eps_avg"] < 2 * fit["as_float"]["eps_avg"]
+    write_model(output, tmp_path / "m")
+    report = evaluate(load_model(tmp_path / "m").btf(), btf, ciede2000=False)
+    assert report.eps_avg == pytest.approx(fit["eps_avg"], rel=1e-4)
+    with pytest.raises(BtfclError, match="stores half, float textures, not snorm8"):
+        fit_model("laf", btf, lobes=1, iterations=2, precision="snorm8")
 
 
 def test_projection_reads_unaligned_and_aligned_tiles_alike(rng, device):
@@ -200,7 +231,7 @@ def test_projection_reads_unaligned_and_aligned_tiles_alike(rng, device):
     unaligned[...] = values
     assert unaligned.ctypes.data % ALIGNMENT == 4
     basis = np.stack([np.linalg.qr(rng.normal(size=(nl, c)))[0] for _ in range(nv)])
-    project = pca._Projection(Gemm(device), c, basis)
+    project = pca._Projection(Gemm(device), c, basis, np.ones((nv, c + 1)))
     (first, first_errors), (second, second_errors) = project(aligned), project(unaligned)
     np.testing.assert_array_equal(first, second)
     for kind in first_errors:

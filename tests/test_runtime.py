@@ -25,6 +25,7 @@ def outputs(tmp_path_factory):
     wide = synthesize("stone", 7, ubo2014(), seed=1)
     wide = Btf.from_array(wide.to_array()[:, :, :, :5], wide.views, wide.lights)
     write_model(fit_model("pca", square, components=6), folder / "pca")
+    write_model(fit_model("pca", square, components=6, precision="snorm8"), folder / "pca8")
     write_model(fit_model("lpca", square, clusters=5, components=3, training_texels=0,
                           iterations=8), folder / "lpca")
     write_model(fit_model("pca", wide, components=5), folder / "pca_ubo2014")
@@ -40,7 +41,8 @@ def outputs(tmp_path_factory):
         write_model(fit_model("pca", square, components=6), folder / "pca_arrays")
     finally:
         textures.MAX_SIZE, textures.MAX_LAYERS = saved
-    return {"pca": folder / "pca", "lpca": folder / "lpca", "data": square,
+    return {"pca": folder / "pca", "pca8": folder / "pca8", "lpca": folder / "lpca",
+            "data": square,
             "pca_ubo2014": folder / "pca_ubo2014", "lpca_ubo2014": folder / "lpca_ubo2014",
             "wide": wide, "pca_arrays": folder / "pca_arrays",
             **{name: folder / name for name in ("laf", "slaf", "rf", "rf_ubo2014")}}
@@ -182,7 +184,8 @@ def unit(v):
 
 
 @pytest.mark.parametrize(("model", "data"), [
-    ("pca", "data"), ("lpca", "data"), ("pca_ubo2014", "wide"), ("lpca_ubo2014", "wide"),
+    ("pca", "data"), ("pca8", "data"), ("lpca", "data"), ("pca_ubo2014", "wide"),
+    ("lpca_ubo2014", "wide"),
     ("pca_arrays", "data"), ("laf", "data"), ("slaf", "data"), ("rf", "data"),
     ("rf_ubo2014", "wide")])
 def test_gpu_rendering_matches_the_reference_decoder(outputs, model, data, rng):
@@ -205,7 +208,8 @@ def test_gpu_rendering_matches_the_reference_decoder(outputs, model, data, rng):
         got = runtime.render(view, light)
         assert got.shape == expected.shape == (decoder.height, decoder.width, 3)
         scale = max(data_range, float(np.abs(expected).max()))
-        assert np.abs(got - expected).max() <= render_tolerance(model.split("_")[0], scale)
+        kind = model.split("_")[0].removesuffix("8")
+        assert np.abs(got - expected).max() <= render_tolerance(kind, scale)
     below = runtime.render(d.vectors[5], unit([0.5, 0.5, -0.2]))
     assert np.all(below == 0)
     runtime.release()

@@ -27,7 +27,8 @@ MODELS = {"laf": {"lobes": 2, "starts": 1, "iterations": 20},
           "slaf": {"lobes": 2, "starts": 1, "iterations": 20},
           "rf": {"lobes": 2, "starts": 1, "iterations": 20},
           "pca": {"components": 6},
-          "lpca": {"clusters": 5, "components": 3, "training_texels": 0, "iterations": 8}}
+          "lpca": {"clusters": 5, "components": 3, "training_texels": 0, "iterations": 8},
+          "pca8": {"components": 6, "precision": "snorm8"}}        # 8-bit Eigen-Textures
 TOLERANCE = 2e-3          # of the data range: the runtime's goal
 
 
@@ -36,9 +37,10 @@ def fitted(tmp_path_factory):
     folder = tmp_path_factory.mktemp("web")
     data = synthesize("leather", 12, ubo2003(), seed=4)
     outputs = {}
-    for model, options in MODELS.items():
-        outputs[model] = folder / model
-        write_model(fit_model(model, data, mipmaps=True, **options), outputs[model])
+    for name, options in MODELS.items():
+        outputs[name] = folder / name
+        write_model(fit_model(name.removesuffix("8"), data, mipmaps=True, **options),
+                    outputs[name])
     return {"data": data, "outputs": outputs, "export": folder / "export"}
 
 
@@ -68,7 +70,7 @@ def test_the_export_lists_every_texture_with_its_bytes(exported):
         for sampler in material["samplers"]:
             for array in sampler["arrays"]:
                 channels = 1 if array["format"] in ("r32ui", "r16ui") else 4
-                item = 2 if array["format"] in ("rgba16f", "r16ui") else 4
+                item = {"rgba16f": 2, "r16ui": 2, "rgba8snorm": 1}.get(array["format"], 4)
                 size = (exported["export"] / array["file"]).stat().st_size
                 assert size == array["width"] * array["height"] * array["layers"] * channels * item
         for file in material["shaders"].values():
@@ -79,7 +81,8 @@ def test_the_texture_files_hold_the_textures_row_by_row(exported):
     from btfcl.output.model import read_manifest, read_textures
 
     index = json.loads((exported["export"] / INDEX).read_text())
-    dtypes = {"rgba16f": "<f2", "rgba32f": "<f4", "r32ui": "<u4", "r16ui": "<u2"}
+    dtypes = {"rgba16f": "<f2", "rgba32f": "<f4", "r32ui": "<u4", "r16ui": "<u2",
+              "rgba8snorm": "i1"}
     for material in index["materials"]:
         output = exported["outputs"][material["name"]]
         textures = read_textures(output, read_manifest(output))
@@ -90,8 +93,8 @@ def test_the_texture_files_hold_the_textures_row_by_row(exported):
                 raw = raw.reshape(entry["layers"], entry["height"], entry["width"], -1)
                 channels = array.shape[-1]
                 np.testing.assert_array_equal(raw[..., :channels], array[..., :channels])
-                if raw.shape[-1] == 4 and channels < 4:
-                    assert np.all(raw[..., channels:] == 1)              # padded alpha
+                if raw.shape[-1] == 4 and channels < 4:                  # padded alpha 1
+                    assert np.all(raw[..., channels:] == (127 if raw.dtype == np.int8 else 1))
 
 
 def test_the_command_exports_outputs_and_refuses_clashing_names(fitted, tmp_path):

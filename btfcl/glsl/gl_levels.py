@@ -1,7 +1,9 @@
 """Mip levels for moderngl textures: moderngl 5 allocates and writes level 0 only, so the
 levels of a model's textures (:mod:`btfcl.output.levels`) are uploaded with the OpenGL 3.3
 calls themselves, loaded through the context's own function loader (glcontext's
-``load_opengl_function``, held by moderngl 5.13 as ``ctx.mglo._context``)."""
+``load_opengl_function``, held by moderngl 5.13 as ``ctx.mglo._context``). The same calls
+write level 0 of signed normalised textures, which moderngl 5 allocates as unsigned
+normalised ones (its "ni1" data go to an RGB8 texture, negative codes clamped to 0)."""
 
 from __future__ import annotations
 
@@ -26,8 +28,10 @@ FORMATS = {
     ("u4", 4): (0x8D70, 0x8D99),
     ("u2", 1): (0x8234, 0x8D94), ("u2", 2): (0x823A, 0x8228), ("u2", 3): (0x8D77, 0x8D98),
     ("u2", 4): (0x8D76, 0x8D99),
+    # int8 data are signed normalised textures (snorm8): RGB8_SNORM, RGBA8_SNORM
+    ("i1", 3): (0x8F96, 0x1907), ("i1", 4): (0x8F97, 0x1908),
 }
-TYPES = {"f2": 0x140B, "f4": 0x1406, "u4": 0x1405, "u2": 0x1403}
+TYPES = {"f2": 0x140B, "f4": 0x1406, "u4": 0x1405, "u2": 0x1403, "i1": 0x1400}
 
 _uint, _int, _ptr = ctypes.c_uint, ctypes.c_int, ctypes.c_void_p
 SIGNATURES = {
@@ -46,10 +50,11 @@ def _functions(loader) -> dict:
             for name, arguments in SIGNATURES.items()}
 
 
-def write_levels(ctx, texture, levels: list[np.ndarray]) -> None:
-    """Upload ``levels`` (level 1, 2, ...; each (layers, rows, cols, channels) for a texture
-    array, (1, rows, cols, channels) for a 2D texture) as the mip levels of the moderngl
-    ``texture`` (level 0 already written), and sample it by nearest level."""
+def write_levels(ctx, texture, levels: list[np.ndarray], first: int = 1) -> None:
+    """Upload ``levels`` (level ``first``, ``first`` + 1, ...; each (layers, rows, cols,
+    channels) for a texture array, (1, rows, cols, channels) for a 2D texture) as the mip
+    levels of the moderngl ``texture`` (the levels before ``first`` already written), in
+    the format FORMATS gives their data type, and sample it by nearest level."""
     loader = getattr(getattr(ctx.mglo, "_context", None), "load_opengl_function", None)
     if loader is None:
         raise BtfclError("this moderngl context has no OpenGL function loader to upload mip "
@@ -62,7 +67,7 @@ def write_levels(ctx, texture, levels: list[np.ndarray]) -> None:
     gl["glGetIntegerv"](binding, ctypes.byref(previous))
     gl["glBindTexture"](target, texture.glo)
     gl["glPixelStorei"](GL_UNPACK_ALIGNMENT, 1)
-    for level, data in enumerate(levels, start=1):
+    for level, data in enumerate(levels, start=first):
         data = np.ascontiguousarray(data)
         kind = f"{data.dtype.kind}{data.dtype.itemsize}"
         internal, pixel_format = FORMATS[kind, data.shape[-1]]
@@ -74,6 +79,6 @@ def write_levels(ctx, texture, levels: list[np.ndarray]) -> None:
         else:
             gl["glTexImage2D"](target, level, internal, cols, rows, 0, pixel_format,
                                TYPES[kind], pointer)
-    gl["glTexParameteri"](target, GL_TEXTURE_MAX_LEVEL, len(levels))
+    gl["glTexParameteri"](target, GL_TEXTURE_MAX_LEVEL, first + len(levels) - 1)
     gl["glTexParameteri"](target, GL_TEXTURE_MIN_FILTER, GL_NEAREST_MIPMAP_NEAREST)
     gl["glBindTexture"](target, previous.value)

@@ -109,7 +109,10 @@ def standalone_context():
 
 
 def _gl_dtype(precision: str) -> str:
-    """moderngl's data type of a texture of ``precision`` ("f2", "f4", "u4")."""
+    """moderngl's data type of a texture of ``precision`` ("f2", "f4", "u2", "u4"; "ni1",
+    signed normalised bytes, for snorm8)."""
+    if precision == "snorm8":
+        return "ni1"
     dtype = np.dtype(DTYPES[precision])
     return f"{dtype.kind}{dtype.itemsize}"
 
@@ -185,8 +188,11 @@ class RuntimeModel:
                     gl_texture = ctx.texture_array((cols, rows, layers), channels,
                                                    array.tobytes(), dtype=dtype)
                 gl_texture.filter = (moderngl.NEAREST, moderngl.NEAREST)
-                if texture.levels:
-                    write_levels(ctx, gl_texture, [level[a] for level in texture.levels])
+                levels = [level[a] for level in texture.levels]
+                if texture.precision == "snorm8":      # moderngl's "ni1" is not signed
+                    write_levels(ctx, gl_texture, [array, *levels], first=0)
+                elif levels:
+                    write_levels(ctx, gl_texture, levels)
                 uploaded.append(gl_texture)
             self.textures[sampler.texture] = uploaded
         self.program = ctx.program(vertex_shader=VERTEX_SHADER,

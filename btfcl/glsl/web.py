@@ -1,7 +1,7 @@
 """A browser-friendly export of fitted models for WebGL2 hosts (``btfcl web``; the three.js
 example in ``examples/web``): every texture array as one raw little-endian file (RGBA
-float16 or float32, RGB padded with alpha 1; R uint32 or uint16 for lookup and cluster
-textures),
+float16 or float32, or signed normalised int8, RGB padded with alpha 1; R uint32 or uint16
+for lookup and cluster textures),
 ``materials.json`` listing them with their sizes and formats (and each mip level's file),
 each material's GLSL ES 3.0
 fragment shaders (on a mesh, with a light list, and the quad probe that renders texel by
@@ -26,7 +26,9 @@ WEB_VERSION = 1
 INDEX = "materials.json"
 NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9._-]*$")     # safe in a URL path and on disk
 FORMATS = {"half": ("rgba16f", np.float16), "float": ("rgba32f", np.float32),
-           "uint": ("r32ui", np.uint32), "uint16": ("r16ui", np.uint16)}
+           "uint": ("r32ui", np.uint32), "uint16": ("r16ui", np.uint16),
+           "snorm8": ("rgba8snorm", np.int8)}
+OPAQUE = {"half": 1, "float": 1, "snorm8": 127}       # the alpha RGB textures are padded with
 
 
 def _web_folder(path: Path) -> Accepts | None:
@@ -45,7 +47,7 @@ def _pixels(array: np.ndarray, precision: str) -> np.ndarray:
     """One texture array (layers, rows, cols, channels) as the export stores it."""
     if precision in ("uint", "uint16"):
         return np.ascontiguousarray(array[..., :1], FORMATS[precision][1])
-    rgba = np.ones((*array.shape[:3], 4), FORMATS[precision][1])
+    rgba = np.full((*array.shape[:3], 4), OPAQUE[precision], FORMATS[precision][1])
     rgba[..., :array.shape[-1]] = array
     return rgba
 

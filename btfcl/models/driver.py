@@ -13,7 +13,7 @@ import numpy as np
 from btfcl.compute.device import Device
 from btfcl.core.btf import Btf
 from btfcl.core.errors import BtfclError
-from btfcl.core.precision import HALF_MAX, KINDS, check_precision, choose_precision, stored
+from btfcl.core.precision import HALF_MAX, KINDS, check_precision, choose_precision
 from btfcl.core.resample import area_filtered
 from btfcl.models.fitter import FitRun, ModelFitter, TileErrors, TileExecutor
 from btfcl.models.registry import get_spec
@@ -30,11 +30,11 @@ class ErrorAccumulator:
     accumulated tile by tile in any order (sums are taken in grid order), so the fit can
     choose the precision."""
 
-    def __init__(self, height: int, width: int, pairs: int):
+    def __init__(self, height: int, width: int, pairs: int, kinds: tuple[str, ...] = KINDS):
         self.pairs = pairs
-        self.eps = {k: np.zeros((height, width)) for k in KINDS}
-        self.squared: dict[str, dict[tuple[int, int], float]] = {k: {} for k in KINDS}
-        self.values = dict.fromkeys(KINDS, 0)
+        self.eps = {k: np.zeros((height, width)) for k in kinds}
+        self.squared: dict[str, dict[tuple[int, int], float]] = {k: {} for k in kinds}
+        self.values = dict.fromkeys(kinds, 0)
 
     def add(self, rows: slice, cols: slice, errors: TileErrors) -> None:
         """Record the errors of texels (rows, cols)."""
@@ -54,9 +54,10 @@ class ErrorAccumulator:
         return {k: float(e.mean()) for k, e in self.eps.items()}
 
     def report(self, precision: str) -> dict:
-        """The fit's error summary for the manifest: the exported model's, and both."""
+        """The fit's error summary for the manifest: the exported model's, and that of every
+        precision measured (``as_half``, ``as_float``, ``as_snorm8``)."""
         return {**self.summary(precision), "precision": precision,
-                "as_half": self.summary("half"), "as_float": self.summary("float")}
+                **{f"as_{kind}": self.summary(kind) for kind in self.eps}}
 
 
 def model_output(btf: Btf, model: str, parameters: dict, textures: dict[str, TextureSet],
@@ -85,7 +86,7 @@ def main_pass(spec: ModelSpec, fitter: ModelFitter, description: str = "") -> Er
     run = fitter.run
     fitter.prepare()
     nv, nl, height, width, _ = run.btf.shape
-    errors = ErrorAccumulator(height, width, nv * nl)
+    errors = ErrorAccumulator(height, width, nv * nl, fitter.kinds)
     description = description or fitter.main_pass or spec.name.upper()
     for rows, cols, part in run.map_tiles(fitter.tile_work(), description):
         fitter.keep(rows, cols, part.values)
@@ -124,10 +125,11 @@ def add_levels(spec: ModelSpec, fitter: ModelFitter, textures: dict[str, Texture
         values = fitter.textures("float")
         for name in per_texel:
             arrays = values[name].arrays
-            for _ in range(count):
+            for k in range(1, count + 1):
                 arrays = [halve(a) for a in arrays]
-                textures[name].levels.append([stored(a, textures[name].precision)
-                                              for a in arrays])
+                textures[name].levels.append(fitter.level_slots(
+                    name, arrays, level_layout(textures[name].layout, k),
+                    textures[name].precision))
         summaries = [{"level": k, "height": height >> k, "width": width >> k,
                       "rule": "filtered"} for k in range(1, count + 1)]
         for summary in summaries:
@@ -168,9 +170,9 @@ def fit_model(model: str, btf: Btf, precision: str = "auto",
 
     Parameters
     ----------
-    precision : {"auto", "half", "float"}
-        Precision of the textures the model lets choose; "auto" takes half floats unless they
-        raise eps by more than 1%.
+    precision : {"auto", "snorm8", "half", "float"}
+        Precision of the textures the model lets choose ("snorm8": signed normalised 8-bit,
+        PCA only); "auto" takes the one of fewest bytes that raises eps by at most 1%.
     tile_shape : (rows, cols), optional
         Texel tile; the result does not depend on it beyond float32 rounding.
     device : Device, optional

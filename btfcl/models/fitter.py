@@ -20,7 +20,9 @@ from btfcl.core.btf import Btf, Tile
 from btfcl.core.masking import count_masked
 from btfcl.core.memory import Scratch, aligned_empty
 from btfcl.core.metrics import NonFiniteError, check_finite
+from btfcl.core.precision import KINDS, stored
 from btfcl.output.model import TextureSet
+from btfcl.output.textures import SlotLayout
 
 FIT_TILE_BYTES = 64 * 2**20     # float32 bytes of input per fitting tile, by default
 
@@ -205,7 +207,9 @@ class ModelFitter(ABC):
 
     Attributes a model may override: ``tile_bytes`` (float32 input bytes per tile by
     default), ``main_pass`` (the progress bar of the main pass, default the model's name),
-    ``precision_of`` (what the chosen precision applies to, for the log) and ``mip_rule``,
+    ``precision_of`` (what the chosen precision applies to, for the log), ``kinds`` (the
+    precisions the main pass measures the error of, fewest bytes first, "float" last:
+    :data:`btfcl.core.precision.KINDS` by default) and ``mip_rule``,
     how the fit's mip levels are made (:func:`btfcl.models.driver.add_levels`): "filtered"
     (the per-texel textures area-filtered, exact for a model linear in them), "refitted"
     (each level fitted to the area-filtered data by :meth:`level_fitter`) or "projected"
@@ -215,6 +219,7 @@ class ModelFitter(ABC):
     tile_bytes: int = FIT_TILE_BYTES
     main_pass: str = ""
     precision_of: str = "textures"
+    kinds: tuple[str, ...] = KINDS
     mip_rule: str = "refitted"
 
     def __init__(self, run: FitRun, options: dict):
@@ -238,6 +243,12 @@ class ModelFitter(ABC):
     @abstractmethod
     def largest(self) -> float:
         """The largest magnitude among the values whose precision is chosen."""
+
+    def level_slots(self, name: str, arrays: list[np.ndarray], layout: SlotLayout,
+                    precision: str) -> list[np.ndarray]:
+        """A filtered mip level of per-texel texture ``name`` (its float ``arrays``, placed
+        by the level's ``layout``) as a texture of ``precision`` stores it."""
+        return [stored(a, precision) for a in arrays]
 
     def level_fitter(self, run: FitRun) -> ModelFitter:
         """The fitter of a mip level, ``run`` over its area-filtered data: by default a new

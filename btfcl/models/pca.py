@@ -12,7 +12,12 @@ layout (V, L, RGB, texels), which lets the error kernel vectorise over texels.
 
 Textures: ``eigen`` slots (RGB), slot ``v * (C + 1)`` the mean image of view v and slot
 ``v * (C + 1) + c`` (c >= 1) Eigen-Texture c; ``weights`` table (RGBA), entry
-``(v * L + l) * ceil(C / 4) + q`` holding alpha_{4q..4q+3}(v, l).
+``(v * L + l) * ceil((C + 1) / 4) + q`` holding w_{4q..4q+3}(v, l): w_0 the mean image's
+weight, w_c = alpha_c(v, l) times Eigen-Texture c's scale. Stored as half or float, every
+scale is 1; stored as ``snorm8`` (signed normalised 8-bit codes), slot s's texel k / 127
+stands for k / 127 of its scale: the largest |m_v| for a mean image, 4 times the RMS of
+Eigen-Texture c over the texels (from its eigenvalue) for the others, values beyond clamped;
+the error pass measures the model as stored each way.
 """
 
 from __future__ import annotations
@@ -27,7 +32,7 @@ from btfcl.compute.gemm import Gemm
 from btfcl.core.btf import Tile
 from btfcl.core.errors import BtfclError
 from btfcl.core.memory import is_aligned
-from btfcl.core.precision import KINDS, largest_magnitude, stored
+from btfcl.core.precision import largest_magnitude, snorm_codes, snorm_values, stored
 from btfcl.models.decoder import FittedModel
 from btfcl.models.fitter import (
     FitRun,
@@ -43,6 +48,8 @@ from btfcl.output.model import TextureSet
 from btfcl.output.textures import SlotLayout, TableLayout
 
 GRAM_SPLIT = 512     # fastest measured here for 81 x 81 Gram matrices (2x split 2048)
+SIGMAS = 4.0         # an 8-bit Eigen-Texture spans this many RMS (the least eps measured here)
+KINDS = ("snorm8", "half", "float")     # the precisions the error pass measures
 
 
 def storage(parameters: dict, shape: tuple[int, ...]) -> dict:
@@ -62,15 +69,16 @@ def check(options: dict, shape: tuple[int, ...]) -> None:
 def _layouts(components: int, views: int, lights: int, height: int,
              width: int) -> tuple[SlotLayout, TableLayout]:
     slots = SlotLayout.plan(views * (components + 1), height, width, 3)
-    table = TableLayout.plan(views * lights * math.ceil(components / 4), 4)
+    table = TableLayout.plan(views * lights * math.ceil((components + 1) / 4), 4)
     return slots, table
 
 
 class _Projection:
     """``pca_project`` (kernels/pca.cl): Eigen-Textures of a planar tile, and per texel the
-    error of the float and of the half-rounded model."""
+    error of the model stored as float, as half and as 8-bit codes of ``scales`` (V, C + 1:
+    the mean image's, then each Eigen-Texture's)."""
 
-    def __init__(self, gemm: Gemm, components: int, basis: np.ndarray):
+    def __init__(self, gemm: Gemm, components: int, basis: np.ndarray, scales: np.ndarray):
         self.device, self.vw, self.components = gemm.device, gemm.vw, components
         self.padded = -(-components // 4) * 4
         program = self.device.program("pca", {"VW": self.vw, "COMPONENTS": self.padded})
@@ -80,14 +88,18 @@ class _Projection:
         mf = cl.mem_flags
         self.basis = cl.Buffer(self.device.context, mf.READ_ONLY | mf.COPY_HOST_PTR,
                                hostbuf=padded)
+        padded_scales = np.zeros((basis.shape[0], self.padded + 1), dtype=np.float32)
+        padded_scales[:, :components + 1] = scales
+        self.scales = cl.Buffer(self.device.context, mf.READ_ONLY | mf.COPY_HOST_PTR,
+                                hostbuf=padded_scales)
 
     def __call__(self, planar: np.ndarray) -> tuple[np.ndarray, dict]:
-        """Eigen-Textures (V, C, 3, n) and {"float" | "half": (eps summed over (v, l) per
-        texel (n,), squared errors summed per texel (n,))}."""
+        """Eigen-Textures (V, C, 3, n) and {"float" | "half" | "snorm8": (eps summed over
+        (v, l) per texel (n,), squared errors summed per texel (n,))}."""
         device, mf = self.device, cl.mem_flags
         nv, nl, _, n = planar.shape
         eigen = np.empty((nv, self.padded, 3, n), np.float32)
-        errors = np.empty((4, nv, n), np.float32)
+        errors = np.empty((6, nv, n), np.float32)
         eigen_buffer = cl.Buffer(device.context, mf.WRITE_ONLY, size=eigen.nbytes)
         error_buffer = cl.Buffer(device.context, mf.WRITE_ONLY, size=errors.nbytes)
         # where the profile says so (CPUs), the kernel reads an aligned tile in place (its
@@ -97,12 +109,13 @@ class _Projection:
         data = cl.Buffer(device.context, mf.READ_ONLY | host, hostbuf=planar)
         # (the CPU profile's work-group of one: PoCL keeps every work-item's private arrays,
         # the Eigen-Texture accumulators, on one stack, which a large group overflows)
-        device.launch(self.kernel, (n // self.vw, nv), data, self.basis, np.int32(nl),
-                    np.int32(n), eigen_buffer, error_buffer)
+        device.launch(self.kernel, (n // self.vw, nv), data, self.basis, self.scales,
+                      np.int32(nl), np.int32(n), eigen_buffer, error_buffer)
         cl.enqueue_copy(device.queue, eigen, eigen_buffer)
         cl.enqueue_copy(device.queue, errors, error_buffer)
         sums = errors.sum(axis=1, dtype=np.float64)
-        residuals = {"float": (sums[0], sums[1]), "half": (sums[2], sums[3])}
+        residuals = {"float": (sums[0], sums[1]), "half": (sums[2], sums[3]),
+                     "snorm8": (sums[4], sums[5])}
         return eigen[:, : self.components], residuals
 
 
@@ -135,13 +148,13 @@ class GramWork(TileWork):
 
 class ProjectionWork(TileWork):
     """A tile's Eigen-Textures (V, C, h, w, 3) on the basis alpha (V, L, C), and its errors
-    as float and as half-rounded model."""
+    as float, half and 8-bit model (8-bit ``scales`` (V, C + 1))."""
 
-    def __init__(self, basis: np.ndarray):
-        self.basis = basis
+    def __init__(self, basis: np.ndarray, scales: np.ndarray):
+        self.basis, self.scales = basis, scales
 
     def build(self, device: Device) -> _Projection:
-        return _Projection(Gemm(device), self.basis.shape[2], self.basis)
+        return _Projection(Gemm(device), self.basis.shape[2], self.basis, self.scales)
 
     def __call__(self, tile: Tile, device: Device, timer: Timer) -> TilePart:
         project = self.built(device)
@@ -159,6 +172,7 @@ class PcaFitter(ModelFitter):
 
     main_pass = "PCA 2/2 projection"
     mip_rule = "filtered"
+    kinds = KINDS
 
     def __init__(self, run: FitRun, options: dict):
         super().__init__(run, options)
@@ -185,9 +199,15 @@ class PcaFitter(ModelFitter):
                 self.slots.put(self.eigen, v * self.stride, rows, cols, mean[v])
         with self.run.timer.phase("eigen"):
             self.eigenvalues, self.basis = leading_eigenvectors(gram, self.components)
+        _, _, height, width, _ = self.run.btf.shape
+        self.scales = np.zeros((nv, self.stride))
+        everywhere = slice(0, height), slice(0, width)
+        self.scales[:, 0] = [np.abs(self.slots.get(self.eigen, v * self.stride, *everywhere)).max()
+                             for v in range(nv)]
+        self.scales[:, 1:] = SIGMAS * np.sqrt(self.eigenvalues / (height * width * 3))
 
     def tile_work(self) -> ProjectionWork:
-        return ProjectionWork(self.basis)
+        return ProjectionWork(self.basis, self.scales)
 
     def keep(self, rows: slice, cols: slice, values: np.ndarray) -> None:
         for v in range(values.shape[0]):
@@ -197,21 +217,49 @@ class PcaFitter(ModelFitter):
     def largest(self) -> float:
         return largest_magnitude(*self.eigen)
 
+    def slot_scales(self, precision: str) -> np.ndarray:
+        """The value 1 of each slot (V, C + 1) in textures of ``precision``."""
+        return self.scales if precision == "snorm8" else np.ones_like(self.scales)
+
+    def stored_slots(self, arrays: list[np.ndarray], layout: SlotLayout,
+                     precision: str) -> list[np.ndarray]:
+        """Eigen slots ``arrays`` (float, in ``layout``: level 0's or a mip level's) as a
+        texture of ``precision`` stores them."""
+        if precision != "snorm8":
+            return [stored(a, precision) for a in arrays]
+        codes = layout.allocate(precision)
+        everywhere = slice(0, layout.height), slice(0, layout.width)
+        for slot, scale in enumerate(self.scales.ravel()):
+            layout.put(codes, slot, *everywhere,
+                       snorm_codes(layout.get(arrays, slot, *everywhere), scale))
+        return codes
+
     def textures(self, precision: str) -> dict[str, TextureSet]:
         nv, nl = self.run.btf.shape[:2]
         table = self.table
         weights = np.zeros((nv, nl, table.entries // (nv * nl) * 4))
-        weights[:, :, :self.components] = self.basis
+        scales = self.slot_scales(precision)
+        weights[:, :, 0] = scales[:, None, 0]
+        weights[:, :, 1:self.stride] = self.basis * scales[:, None, 1:]
         return {
             "eigen": TextureSet(self.slots, precision,
-                                [stored(a, precision) for a in self.eigen],
+                                self.stored_slots(self.eigen, self.slots, precision),
                                 "slot v*(C+1): mean image of view v; v*(C+1)+c: Eigen-Texture c"),
             "weights": TextureSet(table, "float", [table.pack(weights.reshape(-1, 4), "float")],
-                                  "entry (v*L+l)*ceil(C/4)+q: alpha_{4q..4q+3}(v, l)"),
+                                  "entry (v*L+l)*ceil((C+1)/4)+q: w_{4q..4q+3}(v, l); w_0 the "
+                                  "mean image's, w_c alpha_c(v, l) times Eigen-Texture c's "
+                                  "scale"),
         }
 
+    def level_slots(self, name: str, arrays: list[np.ndarray], layout: SlotLayout,
+                    precision: str) -> list[np.ndarray]:
+        return self.stored_slots(arrays, layout, precision)
+
     def summary(self, precision: str) -> dict:
-        return {"eigenvalues": self.eigenvalues.tolist()}
+        summary = {"eigenvalues": self.eigenvalues.tolist()}
+        if precision == "snorm8":
+            summary["scales"] = self.scales.tolist()
+        return summary
 
 
 class PcaModel(FittedModel):
@@ -222,10 +270,11 @@ class PcaModel(FittedModel):
         self.components = int(self.parameters["components"])
         eigen = self.textures["eigen"]
         self._slots, self._eigen = eigen.layout, eigen.arrays
+        self._precision = eigen.precision
         table = self.textures["weights"]
         weights = table.layout.unpack(table.arrays[0]).reshape(
             len(self.views), len(self.lights), -1)
-        self._weights = weights[:, :, :self.components].astype(np.float64)
+        self._weights = weights[:, :, :self.components + 1].astype(np.float64)
 
     def decode(self, rows: slice, cols: slice, views: np.ndarray,
                lights: np.ndarray) -> np.ndarray:
@@ -235,9 +284,10 @@ class PcaModel(FittedModel):
         for v in np.unique(views):
             pick = np.nonzero(views == v)[0]
             images = np.stack([self._slots.get(self._eigen, v * stride + c, rows, cols)
-                               for c in range(stride)]).astype(np.float64)  # (C+1, h, w, 3)
-            alpha = self._weights[v, lights[pick]]                          # (p, C)
-            out[pick] = images[0] + np.einsum("pc,chwk->phwk", alpha, images[1:])
+                               for c in range(stride)])                     # (C+1, h, w, 3)
+            images = snorm_values(images) if self._precision == "snorm8" \
+                else images.astype(np.float64)
+            out[pick] = np.einsum("pc,chwk->phwk", self._weights[v, lights[pick]], images)
         return out
 
 

@@ -15,6 +15,8 @@ const FORMATS = {
            internal: 'R32UI', channels: 1 },
   r16ui: { array: Uint16Array, format: THREE.RedIntegerFormat, type: THREE.UnsignedShortType,
            internal: 'R16UI', channels: 1 },
+  rgba8snorm: { array: Int8Array, format: THREE.RGBAFormat, type: THREE.ByteType,
+                internal: 'RGBA8_SNORM' },
 };
 
 // World-space position, normal and glTF tangent for btfcl's mesh shader (uniformly scaled
