@@ -70,12 +70,14 @@ def test_results_do_not_depend_on_the_tile_size(rng):
                                rtol=2e-3, atol=1e-4)
 
 
-def test_half_precision_is_chosen_when_it_costs_under_one_percent(rng, tmp_path):
+def test_auto_takes_the_fewest_bytes_that_cost_under_one_percent(rng, tmp_path):
     btf = low_rank_btf(rng, noise=1e-2)
     auto = fit_model("pca", btf, components=2)
-    assert auto.manifest["fit"]["precision"] == "half"
-    assert auto.manifest["fit"]["as_half"]["eps_avg"] <= \
-        1.01 * auto.manifest["fit"]["as_float"]["eps_avg"]
+    fit = auto.manifest["fit"]
+    within = {kind: fit[f"as_{kind}"]["eps_avg"] <= 1.01 * fit["as_float"]["eps_avg"]
+              for kind in ("snorm8", "half")}
+    assert within["half"]               # this noise hides half rounding; 8-bit codes not always
+    assert fit["precision"] == ("snorm8" if within["snorm8"] else "half")
     # an almost exact model: half rounding would dominate the error, so float is kept
     exact = fit_model("pca", low_rank_btf(rng, rank=2, noise=0.0), components=2)
     assert exact.manifest["fit"]["precision"] == "float"
