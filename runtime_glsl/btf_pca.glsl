@@ -1,5 +1,5 @@
-// btfcl runtime: per-view PCA (Sattler et al. 2003), BTF(x, v, l) ~ w_0(v) m_v(x) + sum_c
-// w_c(v, l) E_c(x, v), blended over the 3 x 3 neighbouring measured (view, light) pairs.
+// btfcl runtime: per-view PCA (Sattler et al. 2003), BTF(x, v, l) ~ m_v(x) + sum_c
+// alpha_c(v, l) E_c(x, v), blended over the 3 x 3 neighbouring measured (view, light) pairs.
 // Needs btf_texture.glsl and btf_directions.glsl.
 #ifndef BTF_PCA_GLSL
 #define BTF_PCA_GLSL
@@ -35,8 +35,8 @@ vec3 btf_pca_fetch(sampler2DArray eigen[BTF_PCA_ARRAYS], ivec3 extent, ivec2 siz
 
 // Linear RGB of the PCA model at texture coordinate `uv` for unit local directions `view`
 // and `light`, cosine included (do not multiply by n . l again), from mip level `level`; 0
-// for light.z <= 0. Slot c of view v is weighted by table entry w_c(v, l): the mean image's
-// weight (its scale) for c = 0, alpha_c(v, l) times the Eigen-Texture's scale otherwise, so
+// for light.z <= 0. `weights` holds per view v a block of 1 + L ceil(C/4) entries: the scale
+// of its mean image, then per light the alpha_c(v, l) times the Eigen-Textures' scales, so
 // half, float and signed normalised 8-bit textures are read alike.
 // eigen/weights: the output's "eigen" and "weights" textures; *_lut / *_triangles: its
 // lookup and triangle textures; size: material (W, H) at level 0; components: C; lights: L.
@@ -54,20 +54,23 @@ vec3 btf_pca_level(sampler2DArray eigen[BTF_PCA_ARRAYS], sampler2DArray weights,
     ivec2 at = btf_level_size(size, level);
     ivec2 texel = btf_texel(uv, at);
     ivec3 extent = textureSize(eigen[0], level);
-    int quads = (components + 4) / 4;       // C + 1 weights: the mean image's, then alpha's
+    int quads = (components + 3) / 4;
     vec3 result = vec3(0.0);
     for (int a = 0; a < 3; ++a) {
         if (vw[a] != 0.0) {
             int first = vi[a] * (components + 1);
-            vec3 value = vec3(0.0);
+            int block = vi[a] * (lights * quads + 1);     // the view's entries of `weights`
+            // the light weights sum to 1, so the blended mean is the view's mean
+            vec3 value = btf_table_fetch(weights, block).x *
+                         btf_pca_fetch(eigen, extent, at, first, texel, level);
             for (int q = 0; q < quads; ++q) {
-                vec4 w = vec4(0.0);
+                vec4 alpha = vec4(0.0);
                 for (int b = 0; b < 3; ++b)
-                    w += lw[b] * btf_table_fetch(weights, (vi[a] * lights + li[b]) * quads + q);
+                    alpha += lw[b] * btf_table_fetch(weights, block + 1 + li[b] * quads + q);
                 for (int j = 0; j < 4; ++j)
-                    if (4 * q + j <= components)
-                        value += w[j] * btf_pca_fetch(eigen, extent, at, first + 4 * q + j,
-                                                      texel, level);
+                    if (4 * q + j < components)
+                        value += alpha[j] * btf_pca_fetch(eigen, extent, at,
+                                                          first + 1 + 4 * q + j, texel, level);
             }
             result += vw[a] * value;
         }

@@ -59,11 +59,11 @@ def test_lafortune_cost_is_linear_in_lobes(manifests):
 def test_pca_fetches_follow_the_runtime(manifests, components):
     shader_tools()
     cost = shader_cost(manifests[f"pca{components}"])
-    quads = math.ceil((components + 1) / 4)
+    quads = math.ceil(components / 4)
     # 2 directions x (lookup cell, its first candidate, 3 triangle entries); per view vertex:
-    # 3 light weights per quad of the mean's and the components' weights, the mean and one
+    # the mean image and its scale, 3 light weights per quad of components and one
     # Eigen-Texture per component
-    assert cost.per_light_tex == 10 + 3 * (3 * quads + 1 + components)
+    assert cost.per_light_tex == 10 + 3 * (2 + 3 * quads + components)
     assert cost.tex(lights=2) == 2 * cost.per_light_tex + cost.fixed_tex
 
 

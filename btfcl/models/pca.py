@@ -11,10 +11,11 @@ the float and the half-rounded model (``kernels/pca.cl``). Tiles are handled in 
 layout (V, L, RGB, texels), which lets the error kernel vectorise over texels.
 
 Textures: ``eigen`` slots (RGB), slot ``v * (C + 1)`` the mean image of view v and slot
-``v * (C + 1) + c`` (c >= 1) Eigen-Texture c; ``weights`` table (RGBA), entry
-``(v * L + l) * ceil((C + 1) / 4) + q`` holding w_{4q..4q+3}(v, l): w_0 the mean image's
-weight, w_c = alpha_c(v, l) times Eigen-Texture c's scale. Stored as half or float, every
-scale is 1; stored as ``snorm8`` (signed normalised 8-bit codes), slot s's texel k / 127
+``v * (C + 1) + c`` (c >= 1) Eigen-Texture c; ``weights`` table (RGBA), per view v a block of
+1 + L ceil(C / 4) entries from ``v * (L * ceil(C / 4) + 1)``: (the scale of its mean image,
+0, 0, 0), then entry ``1 + l * ceil(C / 4) + q`` of the block holding alpha_{4q..4q+3}(v, l)
+(components counted from 0) times those Eigen-Textures' scales. Stored as half or float,
+every scale is 1; stored as ``snorm8`` (signed normalised 8-bit codes), a slot's code k
 stands for k / 127 of its scale: the largest |m_v| for a mean image, 4 times the RMS of
 Eigen-Texture c over the texels (from its eigenvalue) for the others, values beyond clamped;
 the error pass measures the model as stored each way.
@@ -69,7 +70,7 @@ def check(options: dict, shape: tuple[int, ...]) -> None:
 def _layouts(components: int, views: int, lights: int, height: int,
              width: int) -> tuple[SlotLayout, TableLayout]:
     slots = SlotLayout.plan(views * (components + 1), height, width, 3)
-    table = TableLayout.plan(views * lights * math.ceil((components + 1) / 4), 4)
+    table = TableLayout.plan(views * (lights * math.ceil(components / 4) + 1), 4)
     return slots, table
 
 
@@ -237,18 +238,22 @@ class PcaFitter(ModelFitter):
     def textures(self, precision: str) -> dict[str, TextureSet]:
         nv, nl = self.run.btf.shape[:2]
         table = self.table
-        weights = np.zeros((nv, nl, table.entries // (nv * nl) * 4))
+        quads = math.ceil(self.components / 4)
         scales = self.slot_scales(precision)
-        weights[:, :, 0] = scales[:, None, 0]
-        weights[:, :, 1:self.stride] = self.basis * scales[:, None, 1:]
+        blocks = np.zeros((nv, 1 + nl * quads, 4))        # per view: mean scale, alpha
+        blocks[:, 0, 0] = scales[:, 0]
+        alpha = np.zeros((nv, nl, quads * 4))
+        alpha[:, :, :self.components] = self.basis * scales[:, None, 1:]
+        blocks[:, 1:] = alpha.reshape(nv, nl * quads, 4)
+        entries = blocks.reshape(-1, 4)
         return {
             "eigen": TextureSet(self.slots, precision,
                                 self.stored_slots(self.eigen, self.slots, precision),
                                 "slot v*(C+1): mean image of view v; v*(C+1)+c: Eigen-Texture c"),
-            "weights": TextureSet(table, "float", [table.pack(weights.reshape(-1, 4), "float")],
-                                  "entry (v*L+l)*ceil((C+1)/4)+q: w_{4q..4q+3}(v, l); w_0 the "
-                                  "mean image's, w_c alpha_c(v, l) times Eigen-Texture c's "
-                                  "scale"),
+            "weights": TextureSet(table, "float", [table.pack(entries, "float")],
+                                  "per view v from entry v*(L*ceil(C/4)+1): its mean image's "
+                                  "scale, then entry 1+l*ceil(C/4)+q: alpha_{4q..4q+3}(v, l) "
+                                  "times those Eigen-Textures' scales"),
         }
 
     def level_slots(self, name: str, arrays: list[np.ndarray], layout: SlotLayout,
@@ -272,9 +277,11 @@ class PcaModel(FittedModel):
         self._slots, self._eigen = eigen.layout, eigen.arrays
         self._precision = eigen.precision
         table = self.textures["weights"]
-        weights = table.layout.unpack(table.arrays[0]).reshape(
-            len(self.views), len(self.lights), -1)
-        self._weights = weights[:, :, :self.components + 1].astype(np.float64)
+        nv, nl = len(self.views), len(self.lights)
+        blocks = table.layout.unpack(table.arrays[0]).astype(np.float64).reshape(nv, -1, 4)
+        alpha = blocks[:, 1:].reshape(nv, nl, -1)[:, :, :self.components]
+        mean = np.broadcast_to(blocks[:, :1, :1], (nv, nl, 1))
+        self._weights = np.concatenate([mean, alpha], axis=2)        # (V, L, C + 1)
 
     def decode(self, rows: slice, cols: slice, views: np.ndarray,
                lights: np.ndarray) -> np.ndarray:
