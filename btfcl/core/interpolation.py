@@ -172,6 +172,9 @@ class Triangulation:
         corners = self.points[self.triangles]
         if self.degenerate:
             return CandidateLookup(1, np.zeros((1, 1), np.int64), np.full(1, LAST, np.int64))
+        if len(self.triangles) >= LAST:
+            raise DirectionError(f"{len(self.triangles)} triangles: the lookup texture holds "
+                                 f"ids below {LAST}")
         target = max(CANDIDATES, int(np.bincount(self.triangles.ravel()).max()))
 
         def worse(lookup: CandidateLookup) -> tuple[int, int]:

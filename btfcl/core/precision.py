@@ -103,9 +103,7 @@ def choose_precision(requested: str, eps: dict[str, float], fits_half: bool) -> 
                          f"{HALF_MAX:g}); use --precision float or auto")
     if requested != "auto":
         return requested
-    for kind in eps:
-        within = eps[kind] <= (1 + HALF_TOLERANCE) * eps["float"] + 1e-12
-        if kind == "float" or (within and (fits_half or kind != "half")):
-            return kind
-    return "float"
+    limit = (1 + HALF_TOLERANCE) * eps["float"] + 1e-12
+    return next(kind for kind in eps if kind == "float" or
+                (eps[kind] <= limit and (fits_half or kind != "half")))
 

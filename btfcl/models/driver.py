@@ -66,8 +66,9 @@ def model_output(btf: Btf, model: str, parameters: dict, textures: dict[str, Tex
     runtime looks up (none for LAF, the views for SLAF and RF), and the manifest fields
     every model writes (storage counted over all textures)."""
     sets = {"views": btf.views, "lights": btf.lights}
+    textures = dict(textures)
     for name in get_spec(model).glsl.directions:
-        textures = {**textures, **direction_textures(name, sets[name])}
+        textures.update(direction_textures(name, sets[name]))
     manifest = {
         "model": model, "parameters": parameters,
         "height": btf.height, "width": btf.width,
@@ -128,8 +129,7 @@ def add_levels(spec: ModelSpec, fitter: ModelFitter, textures: dict[str, Texture
             for k in range(1, count + 1):
                 arrays = [halve(a) for a in arrays]
                 textures[name].levels.append(fitter.level_slots(
-                    name, arrays, level_layout(textures[name].layout, k),
-                    textures[name].precision))
+                    arrays, level_layout(textures[name].layout, k), textures[name].precision))
         summaries = [{"level": k, "height": height >> k, "width": width >> k,
                       "rule": "filtered"} for k in range(1, count + 1)]
         for summary in summaries:

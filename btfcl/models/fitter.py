@@ -244,10 +244,10 @@ class ModelFitter(ABC):
     def largest(self) -> float:
         """The largest magnitude among the values whose precision is chosen."""
 
-    def level_slots(self, name: str, arrays: list[np.ndarray], layout: SlotLayout,
+    def level_slots(self, arrays: list[np.ndarray], layout: SlotLayout,
                     precision: str) -> list[np.ndarray]:
-        """A filtered mip level of per-texel texture ``name`` (its float ``arrays``, placed
-        by the level's ``layout``) as a texture of ``precision`` stores it."""
+        """A filtered mip level of a per-texel texture (its float ``arrays``, placed by the
+        level's ``layout``) as a texture of ``precision`` stores it."""
         return [stored(a, precision) for a in arrays]
 
     def level_fitter(self, run: FitRun) -> ModelFitter:

@@ -256,7 +256,7 @@ class PcaFitter(ModelFitter):
                                   "times those Eigen-Textures' scales"),
         }
 
-    def level_slots(self, name: str, arrays: list[np.ndarray], layout: SlotLayout,
+    def level_slots(self, arrays: list[np.ndarray], layout: SlotLayout,
                     precision: str) -> list[np.ndarray]:
         return self.stored_slots(arrays, layout, precision)
 
