@@ -13,7 +13,7 @@ from btfcl.core.errors import BtfclError
 from btfcl.core.metrics import evaluate
 from btfcl.models import fit_model, get_spec, load_model, lobe_fit
 from btfcl.models import slaf as slaf_module
-from btfcl.models.lobe_fit import LobeKernels, light_geometry, nonnegative_pair
+from btfcl.models.lobe_fit import LOBE_PRECISION, LobeKernels, light_geometry, nonnegative_pair
 from btfcl.models.lobes import lobe_sum, per_view_lobes
 from btfcl.output.model import write_model
 from btfcl.synth.materials import material_names
@@ -55,7 +55,9 @@ def test_decoding_the_export_gives_the_fit_error(fitted, material):
     for output, path in fitted.values():
         report = evaluate(load_model(path).btf(), material, ciede2000=False)
         assert report.eps_avg == pytest.approx(output.manifest["fit"]["eps_avg"], rel=1e-5)
-        assert output.textures["lobes"].precision == "float"      # never half (DESIGN.md)
+        chosen = output.manifest["fit"]["precision"]
+        assert output.textures["albedo"].precision == chosen
+        assert output.textures["lobes"].precision == LOBE_PRECISION[chosen]
 
 
 def test_nested_models_never_fit_worse_than_laf(fitted, material):

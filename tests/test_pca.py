@@ -214,8 +214,10 @@ def test_8_bit_textures_decode_as_the_fit_measured(rng, tmp_path):
     write_model(output, tmp_path / "m")
     report = evaluate(load_model(tmp_path / "m").btf(), btf, ciede2000=False)
     assert report.eps_avg == pytest.approx(fit["eps_avg"], rel=1e-4)
-    with pytest.raises(BtfclError, match="stores half, float textures, not snorm8"):
+    with pytest.raises(BtfclError, match="stores rgb9e5, half, float textures, not snorm8"):
         fit_model("laf", btf, lobes=1, iterations=2, precision="snorm8")
+    with pytest.raises(BtfclError, match="stores snorm8, half, float textures, not rgb9e5"):
+        fit_model("pca", btf, components=2, precision="rgb9e5")
 
 
 def test_projection_reads_unaligned_and_aligned_tiles_alike(rng, device):

@@ -31,9 +31,11 @@ def outputs(tmp_path_factory):
     write_model(fit_model("pca", wide, components=5), folder / "pca_ubo2014")
     write_model(fit_model("lpca", wide, clusters=3, components=6, training_texels=0, iterations=5),
                 folder / "lpca_ubo2014")
-    for name in ("laf", "slaf", "rf"):
-        write_model(fit_model(name, square, lobes=2, starts=1, iterations=20), folder / name)
-    write_model(fit_model("rf", wide, lobes=1, starts=1, iterations=10), folder / "rf_ubo2014")
+    for name in ("laf", "slaf", "rf"):          # shared-exponent colours, half-float lobes
+        write_model(fit_model(name, square, lobes=2, starts=1, iterations=20,
+                              precision="rgb9e5"), folder / name)
+    write_model(fit_model("rf", wide, lobes=1, starts=1, iterations=10, precision="float"),
+                folder / "rf_ubo2014")
     saved = textures.MAX_SIZE, textures.MAX_LAYERS
     # 81 x 7 slots of 12 x 12 texels, 16 per 48 x 48 layer, 12 layers an array: 3 arrays
     textures.MAX_SIZE, textures.MAX_LAYERS = 48, 12

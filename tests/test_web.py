@@ -23,12 +23,16 @@ from btfcl.synth.render import synthesize
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples" / "web"))
 import browser  # examples/web/browser.py
 
-MODELS = {"laf": {"lobes": 2, "starts": 1, "iterations": 20},
-          "slaf": {"lobes": 2, "starts": 1, "iterations": 20},
-          "rf": {"lobes": 2, "starts": 1, "iterations": 20},
+MODELS = {"laf": {"lobes": 2, "starts": 1, "iterations": 20, "precision": "rgb9e5"},
+          "slaf": {"lobes": 2, "starts": 1, "iterations": 20, "precision": "rgb9e5"},
+          "rf": {"lobes": 2, "starts": 1, "iterations": 20, "precision": "float"},
           "pca": {"components": 6},
           "lpca": {"clusters": 5, "components": 3, "training_texels": 0, "iterations": 8},
-          "pca8": {"components": 6, "precision": "snorm8"}}        # 8-bit Eigen-Textures
+          "pca8": {"components": 6, "precision": "snorm8"},          # 8-bit Eigen-Textures
+          # shared-exponent albedos uploaded as RGB9_E5 (with mip levels they go as half)
+          "rf9": {"lobes": 2, "starts": 1, "iterations": 20, "precision": "rgb9e5",
+                  "mipmaps": False}}
+LEVELLED = [name for name, options in MODELS.items() if options.get("mipmaps", True)]
 TOLERANCE = 2e-3          # of the data range: the runtime's goal
 
 
@@ -39,7 +43,7 @@ def fitted(tmp_path_factory):
     outputs = {}
     for name, options in MODELS.items():
         outputs[name] = folder / name
-        write_model(fit_model(name.removesuffix("8"), data, mipmaps=True, **options),
+        write_model(fit_model(name.rstrip("89"), data, **{"mipmaps": True, **options}),
                     outputs[name])
     return {"data": data, "outputs": outputs, "export": folder / "export"}
 
@@ -64,12 +68,16 @@ def page(exported):
 def test_the_export_lists_every_texture_with_its_bytes(exported):
     index = json.loads((exported["export"] / INDEX).read_text())
     assert [m["name"] for m in index["materials"]] == list(MODELS)
+    formats = {(m["name"], s["uniform"]): s["arrays"][0]["format"]
+               for m in index["materials"] for s in m["samplers"]}
+    assert formats["rf9", "btf_albedo"] == "rgb9e5"          # no levels: RGB9_E5 words
+    assert formats["laf", "btf_albedo"] == "rgba16f"         # levels: three.js wants RGBA
     for material in index["materials"]:
         manifest = load_model(exported["outputs"][material["name"]]).manifest
         assert material["uniforms"]["btf_size"] == [manifest["width"], manifest["height"]]
         for sampler in material["samplers"]:
             for array in sampler["arrays"]:
-                channels = 1 if array["format"] in ("r32ui", "r16ui") else 4
+                channels = 1 if array["format"] in ("r32ui", "r16ui", "rgb9e5") else 4
                 item = {"rgba16f": 2, "r16ui": 2, "rgba8snorm": 1}.get(array["format"], 4)
                 size = (exported["export"] / array["file"]).stat().st_size
                 assert size == array["width"] * array["height"] * array["layers"] * channels * item
@@ -82,7 +90,7 @@ def test_the_texture_files_hold_the_textures_row_by_row(exported):
 
     index = json.loads((exported["export"] / INDEX).read_text())
     dtypes = {"rgba16f": "<f2", "rgba32f": "<f4", "r32ui": "<u4", "r16ui": "<u2",
-              "rgba8snorm": "i1"}
+              "rgba8snorm": "i1", "rgb9e5": "<u4"}
     for material in index["materials"]:
         output = exported["outputs"][material["name"]]
         textures = read_textures(output, read_manifest(output))
@@ -91,6 +99,10 @@ def test_the_texture_files_hold_the_textures_row_by_row(exported):
             for entry, array in zip(sampler["arrays"], texture.arrays, strict=True):
                 raw = np.fromfile(exported["export"] / entry["file"], dtypes[entry["format"]])
                 raw = raw.reshape(entry["layers"], entry["height"], entry["width"], -1)
+                if entry["format"] == "rgb9e5":        # mantissas of 9 bits, 5-bit exponent
+                    words = raw[..., 0].astype(np.int64)
+                    raw = np.stack([(words >> shift) & 511 for shift in (0, 9, 18)], -1) \
+                        * 2.0 ** ((words >> 27) - 24)[..., None]
                 channels = array.shape[-1]
                 np.testing.assert_array_equal(raw[..., :channels], array[..., :channels])
                 if raw.shape[-1] == 4 and channels < 4:                  # padded alpha 1
@@ -173,7 +185,7 @@ def test_three_js_meshes_are_lit_as_the_reference(page, exported, model):
     assert np.abs(got - expected).max() <= TOLERANCE * data_range
 
 
-@pytest.mark.parametrize("model", list(MODELS))
+@pytest.mark.parametrize("model", LEVELLED)
 def test_three_js_uploads_the_mip_levels_the_mesh_shader_blends(page, exported, model):
     """On a target of one pixel per texel of level 1, the export's trilinear mesh shader
     shows level 1 (btf_lod is 1): three.js uploaded the levels where the runtime reads them."""

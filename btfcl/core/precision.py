@@ -1,5 +1,5 @@
 """Storage precisions of fitted textures: their NumPy types, half-float rounding, signed
-normalised 8-bit codes, and the rule that chooses among them."""
+normalised 8-bit codes, shared-exponent RGB (RGB9E5), and the rule that chooses among them."""
 
 from __future__ import annotations
 
@@ -9,18 +9,22 @@ from btfcl.core.errors import BtfclError
 
 # texture precision -> element type (uint, uint16: integer textures such as cluster ids and
 # direction lookups; snorm8: signed normalised 8-bit codes, k standing for k / 127 of the
-# texture's scale)
+# texture's scale; rgb9e5: RGB in GL's shared-exponent format, 4 bytes a texel on the GPU,
+# held in memory and in EXR files as the half floats it decodes to, which are exact)
 DTYPES: dict[str, type[np.generic]] = {"half": np.float16, "float": np.float32,
                                        "uint": np.uint32, "uint16": np.uint16,
-                                       "snorm8": np.int8}
+                                       "snorm8": np.int8, "rgb9e5": np.float16}
 # what an EXR file holds a texture of each precision in, where that differs (EXR has no
 # 8- or 16-bit integers; its 32-bit integers and its half floats keep them exact)
 FILE_DTYPES: dict[str, type[np.generic]] = {"uint16": np.uint32, "snorm8": np.float16}
-CHOOSABLE = ("auto", "snorm8", "half", "float")   # what a fit's ``precision`` may ask for
+CHOOSABLE = ("auto", "snorm8", "rgb9e5", "half", "float")   # what a fit may ask for
 KINDS = ("half", "float")               # the precisions a fit compares for "auto" by default
 SNORM_MAX = 127                         # the largest signed normalised 8-bit code
 HALF_MAX = 65504.0                      # the largest half float
+RGB9E5_MANTISSA, RGB9E5_BIAS = 9, 15    # bits of each channel's mantissa, exponent bias
+RGB9E5_MAX = 65408.0                    # the largest RGB9E5 channel: 511/512 * 2^16
 HALF_TOLERANCE = 0.01                   # "auto" takes half when eps grows by at most 1%
+HALF_RANGED = ("half", "rgb9e5")        # precisions that saturate at about HALF_MAX
 
 
 def check_precision(precision: str) -> None:
@@ -45,6 +49,48 @@ def snorm_values(codes: np.ndarray) -> np.ndarray:
     return np.maximum(np.asarray(codes, np.float64) / SNORM_MAX, -1.0)
 
 
+def texel_bytes(precision: str, channels: int) -> int:
+    """Bytes one texel of ``channels`` channels takes on the GPU in ``precision``."""
+    if precision == "rgb9e5":
+        if channels != 3:
+            raise BtfclError(f"rgb9e5 textures hold RGB, not {channels} channels")
+        return 4
+    return np.dtype(DTYPES[precision]).itemsize * channels
+
+
+def _rgb9e5_exponents(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The clamped channels (..., 3) and each texel's biased shared exponent (..., 1), by
+    the OpenGL 4.6 specification's encoding (section 8.5.2)."""
+    clamped = np.clip(np.nan_to_num(np.asarray(rgb, np.float64), nan=0.0), 0, RGB9E5_MAX)
+    largest = clamped.max(-1, keepdims=True)
+    floor_log2 = np.frexp(largest)[1] - 1                      # floor(log2(x)) for x > 0
+    exponent = np.maximum(-RGB9E5_BIAS - 1, np.where(largest > 0, floor_log2, -99)) \
+        + 1 + RGB9E5_BIAS
+    step = np.ldexp(1.0, exponent - RGB9E5_BIAS - RGB9E5_MANTISSA)
+    exponent = exponent + (np.floor(largest / step + 0.5) == 2**RGB9E5_MANTISSA)
+    return clamped, exponent
+
+
+def rgb9e5_values(rgb: np.ndarray) -> np.ndarray:
+    """What a GPU samples from ``rgb`` (..., 3) stored as RGB9E5: each channel clamped to
+    [0, RGB9E5_MAX] (NaN to 0) and rounded to a 9-bit mantissa of the texel's shared
+    exponent; float64."""
+    clamped, exponent = _rgb9e5_exponents(rgb)
+    step = np.ldexp(1.0, exponent - RGB9E5_BIAS - RGB9E5_MANTISSA)
+    return np.floor(clamped / step + 0.5) * step
+
+
+def rgb9e5_words(rgb: np.ndarray) -> np.ndarray:
+    """``rgb`` (..., 3) packed as GL_UNSIGNED_INT_5_9_9_9_REV words (..., 1), uint32: red in
+    bits 0-8, green 9-17, blue 18-26, the exponent 27-31."""
+    clamped, exponent = _rgb9e5_exponents(rgb)
+    step = np.ldexp(1.0, exponent - RGB9E5_BIAS - RGB9E5_MANTISSA)
+    mantissas = np.floor(clamped / step + 0.5).astype(np.uint32)
+    shifts = np.array([0, 9, 18], np.uint32)
+    words = (mantissas << shifts).sum(-1, keepdims=True, dtype=np.uint32)
+    return words | (exponent.astype(np.uint32) << np.uint32(27))
+
+
 def largest_magnitude(*arrays: np.ndarray) -> float:
     """The largest absolute value in ``arrays``, from their extremes: no temporary array as
     large as theirs (empty arrays count 0)."""
@@ -54,10 +100,15 @@ def largest_magnitude(*arrays: np.ndarray) -> float:
 
 def stored(values: np.ndarray, precision: str) -> np.ndarray:
     """``values`` as stored in a texture of ``precision``; half floats saturate at
-    +-HALF_MAX instead of overflowing to infinity. The only array as large as ``values`` it
-    makes is the result (the clip, where one is needed, goes slice by slice)."""
+    +-HALF_MAX instead of overflowing to infinity; rgb9e5 rounds RGB triples (the last
+    axis) as :func:`rgb9e5_values`. The only array as large as ``values`` it makes is the
+    result (the clip, where one is needed, goes slice by slice)."""
     values = np.asarray(values)
     out = np.empty(values.shape, DTYPES[precision])
+    if precision == "rgb9e5":
+        for index in np.ndindex(values.shape[:1]):
+            out[index] = rgb9e5_values(values[index])
+        return out
     if precision == "half" and not largest_magnitude(values) <= HALF_MAX:
         for index in np.ndindex(values.shape[:1]):    # NaN stays NaN, as np.clip leaves it
             out[index] = np.clip(values[index], -HALF_MAX, HALF_MAX)
@@ -81,29 +132,29 @@ def data_values(values: np.ndarray, half: bool, where: str) -> np.ndarray:
 
 def as_stored(values: np.ndarray, precision: str,
               dtype: type[np.floating] = np.float64) -> np.ndarray:
-    """``values`` rounded to ``precision`` (half or float) and back to ``dtype``: what a
-    decoder reads from the texture."""
+    """``values`` rounded to ``precision`` (rgb9e5, half or float) and back to ``dtype``:
+    what a decoder reads from the texture."""
     return stored(values, precision).astype(dtype)
 
 
 def choose_precision(requested: str, eps: dict[str, float], fits_half: bool) -> str:
     """``requested``, or for "auto" the first of the compared precisions (the keys of
     ``eps``, fewest bytes first, "float" last) whose mean eps is at most HALF_TOLERANCE above
-    float's, half only where every value fits a half float. ``eps`` holds the mean eps of
-    the model stored in each precision the fit compares.
+    float's, half and rgb9e5 only where every value fits a half float. ``eps`` holds the
+    mean eps of the model stored in each precision the fit compares.
 
-    BtfclError when half is requested for values beyond the half-float range, or a
-    precision the model does not store.
+    BtfclError when half or rgb9e5 is requested for values beyond the half-float range, or
+    a precision the model does not store.
     """
     check_precision(requested)
     if requested not in (*eps, "auto"):
         raise BtfclError(f"this model stores {', '.join(eps)} textures, not {requested}")
-    if requested == "half" and not fits_half:
+    if requested in HALF_RANGED and not fits_half:
         raise BtfclError(f"the model's values exceed the half-float range (|x| > "
                          f"{HALF_MAX:g}); use --precision float or auto")
     if requested != "auto":
         return requested
     limit = (1 + HALF_TOLERANCE) * eps["float"] + 1e-12
     return next(kind for kind in eps if kind == "float" or
-                (eps[kind] <= limit and (fits_half or kind != "half")))
+                (eps[kind] <= limit and (fits_half or kind not in HALF_RANGED)))
 

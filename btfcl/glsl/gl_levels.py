@@ -3,7 +3,8 @@ levels of a model's textures (:mod:`btfcl.output.levels`) are uploaded with the 
 calls themselves, loaded through the context's own function loader (glcontext's
 ``load_opengl_function``, held by moderngl 5.13 as ``ctx.mglo._context``). The same calls
 write level 0 of signed normalised textures, which moderngl 5 allocates as unsigned
-normalised ones (its "ni1" data go to an RGB8 texture, negative codes clamped to 0)."""
+normalised ones (its "ni1" data go to an RGB8 texture, negative codes clamped to 0), and of
+shared-exponent RGB (rgb9e5) textures, a format moderngl 5 does not have."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import ctypes
 import numpy as np
 
 from btfcl.core.errors import BtfclError
+from btfcl.core.precision import rgb9e5_words
 
 GL_TEXTURE_2D, GL_TEXTURE_2D_ARRAY = 0x0DE1, 0x8C1A
 GL_TEXTURE_MAX_LEVEL, GL_TEXTURE_MIN_FILTER = 0x813D, 0x2801
@@ -32,6 +34,8 @@ FORMATS = {
     ("i1", 3): (0x8F96, 0x1907), ("i1", 4): (0x8F97, 0x1908),
 }
 TYPES = {"f2": 0x140B, "f4": 0x1406, "u4": 0x1405, "u2": 0x1403, "i1": 0x1400}
+# precisions uploaded as packed words: (internal format, pixel format, pixel type, packing)
+PACKED = {"rgb9e5": (0x8C3D, 0x1907, 0x8C3E, rgb9e5_words)}   # RGB9_E5, RGB, 5_9_9_9_REV
 
 _uint, _int, _ptr = ctypes.c_uint, ctypes.c_int, ctypes.c_void_p
 SIGNATURES = {
@@ -50,11 +54,13 @@ def _functions(loader) -> dict:
             for name, arguments in SIGNATURES.items()}
 
 
-def write_levels(ctx, texture, levels: list[np.ndarray], first: int = 1) -> None:
+def write_levels(ctx, texture, levels: list[np.ndarray], first: int = 1,
+                 precision: str = "") -> None:
     """Upload ``levels`` (level ``first``, ``first`` + 1, ...; each (layers, rows, cols,
     channels) for a texture array, (1, rows, cols, channels) for a 2D texture) as the mip
     levels of the moderngl ``texture`` (the levels before ``first`` already written), in
-    the format FORMATS gives their data type, and sample it by nearest level."""
+    the format FORMATS gives their data type (PACKED's for a ``precision`` it lists), and
+    sample it by nearest level."""
     loader = getattr(getattr(ctx.mglo, "_context", None), "load_opengl_function", None)
     if loader is None:
         raise BtfclError("this moderngl context has no OpenGL function loader to upload mip "
@@ -68,17 +74,21 @@ def write_levels(ctx, texture, levels: list[np.ndarray], first: int = 1) -> None
     gl["glBindTexture"](target, texture.glo)
     gl["glPixelStorei"](GL_UNPACK_ALIGNMENT, 1)
     for level, data in enumerate(levels, start=first):
-        data = np.ascontiguousarray(data)
-        kind = f"{data.dtype.kind}{data.dtype.itemsize}"
-        internal, pixel_format = FORMATS[kind, data.shape[-1]]
+        if precision in PACKED:
+            internal, pixel_format, pixel_type, pack = PACKED[precision]
+            data = np.ascontiguousarray(pack(data))
+        else:
+            data = np.ascontiguousarray(data)
+            kind = f"{data.dtype.kind}{data.dtype.itemsize}"
+            (internal, pixel_format), pixel_type = FORMATS[kind, data.shape[-1]], TYPES[kind]
         layers, rows, cols, _ = data.shape
         pointer = data.ctypes.data_as(_ptr)
         if array:
             gl["glTexImage3D"](target, level, internal, cols, rows, layers, 0, pixel_format,
-                               TYPES[kind], pointer)
+                               pixel_type, pointer)
         else:
             gl["glTexImage2D"](target, level, internal, cols, rows, 0, pixel_format,
-                               TYPES[kind], pointer)
+                               pixel_type, pointer)
     gl["glTexParameteri"](target, GL_TEXTURE_MAX_LEVEL, first + len(levels) - 1)
     gl["glTexParameteri"](target, GL_TEXTURE_MIN_FILTER, GL_NEAREST_MIPMAP_NEAREST)
     gl["glBindTexture"](target, previous.value)

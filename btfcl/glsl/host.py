@@ -108,9 +108,14 @@ def standalone_context():
         ) from None
 
 
+# precisions whose level 0 gl_levels writes in their own format: moderngl 5 allocates
+# snorm8 as unsigned bytes and has no shared-exponent RGB (rgb9e5, allocated as half here)
+FORMATS_OF_OUR_OWN = ("snorm8", "rgb9e5")
+
+
 def _gl_dtype(precision: str) -> str:
     """moderngl's data type of a texture of ``precision`` ("f2", "f4", "u2", "u4"; "ni1",
-    signed normalised bytes, for snorm8)."""
+    signed normalised bytes, for snorm8), the one it is allocated with."""
     if precision == "snorm8":
         return "ni1"
     dtype = np.dtype(DTYPES[precision])
@@ -189,8 +194,9 @@ class RuntimeModel:
                                                    array.tobytes(), dtype=dtype)
                 gl_texture.filter = (moderngl.NEAREST, moderngl.NEAREST)
                 levels = [level[a] for level in texture.levels]
-                if texture.precision == "snorm8":      # moderngl's "ni1" is not signed
-                    write_levels(ctx, gl_texture, [array, *levels], first=0)
+                if texture.precision in FORMATS_OF_OUR_OWN:
+                    write_levels(ctx, gl_texture, [array, *levels], first=0,
+                                 precision=texture.precision)
                 elif levels:
                     write_levels(ctx, gl_texture, levels)
                 uploaded.append(gl_texture)

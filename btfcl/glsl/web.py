@@ -1,7 +1,8 @@
 """A browser-friendly export of fitted models for WebGL2 hosts (``btfcl web``; the three.js
 example in ``examples/web``): every texture array as one raw little-endian file (RGBA
-float16 or float32, or signed normalised int8, RGB padded with alpha 1; R uint32 or uint16
-for lookup and cluster textures),
+float16 or float32, or signed normalised int8, RGB padded with alpha 1; RGB9E5 words,
+uint32, for rgb9e5 textures without mip levels; R uint32 or uint16 for lookup and cluster
+textures),
 ``materials.json`` listing them with their sizes and formats (and each mip level's file),
 each material's GLSL ES 3.0
 fragment shaders (on a mesh, with a light list, and the quad probe that renders texel by
@@ -18,8 +19,9 @@ import numpy as np
 
 from btfcl.core.atomic import Accepts, atomic_output, read_json_object, register_folder_kind
 from btfcl.core.errors import BtfclError
+from btfcl.core.precision import rgb9e5_words
 from btfcl.glsl.source import fragment_source, mesh_fragment_source, samplers, scalar_values
-from btfcl.output.model import mip_levels, read_manifest, read_textures
+from btfcl.output.model import TextureSet, mip_levels, read_manifest, read_textures
 
 WEB_FORMAT = "btfcl-web"
 WEB_VERSION = 1
@@ -27,7 +29,7 @@ INDEX = "materials.json"
 NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9._-]*$")     # safe in a URL path and on disk
 FORMATS = {"half": ("rgba16f", np.float16), "float": ("rgba32f", np.float32),
            "uint": ("r32ui", np.uint32), "uint16": ("r16ui", np.uint16),
-           "snorm8": ("rgba8snorm", np.int8)}
+           "snorm8": ("rgba8snorm", np.int8), "rgb9e5": ("rgb9e5", np.uint32)}
 OPAQUE = {"half": 1, "float": 1, "snorm8": 127}       # the alpha RGB textures are padded with
 
 
@@ -47,9 +49,18 @@ def _pixels(array: np.ndarray, precision: str) -> np.ndarray:
     """One texture array (layers, rows, cols, channels) as the export stores it."""
     if precision in ("uint", "uint16"):
         return np.ascontiguousarray(array[..., :1], FORMATS[precision][1])
+    if precision == "rgb9e5":
+        return rgb9e5_words(array)
     rgba = np.full((*array.shape[:3], 4), OPAQUE[precision], FORMATS[precision][1])
     rgba[..., :array.shape[-1]] = array
     return rgba
+
+
+def _web_precision(texture: TextureSet) -> str:
+    """The precision a texture is exported in: its own, but half floats (the same values)
+    for an rgb9e5 texture with mip levels, since three.js uploads the levels of an array
+    texture only from RGBA data."""
+    return "half" if texture.precision == "rgb9e5" and texture.levels else texture.precision
 
 
 def _write(folder: Path, file: str, array: np.ndarray, precision: str) -> dict:
@@ -70,13 +81,13 @@ def _material(name: str, output: Path, folder: Path, max_lights: int, filtering:
     entry_samplers = []
     for sampler in samplers(manifest):
         texture = textures[sampler.texture]
+        precision = _web_precision(texture)
         arrays = []
         for index, array in enumerate(texture.arrays):
             stem = f"{name}/{sampler.texture}_{index}"
-            entry = {**_write(folder, f"{stem}.bin", array, texture.precision),
-                     "format": FORMATS[texture.precision][0]}
-            entry["levels"] = [_write(folder, f"{stem}_level{k}.bin", levels[index],
-                                      texture.precision)
+            entry = {**_write(folder, f"{stem}.bin", array, precision),
+                     "format": FORMATS[precision][0]}
+            entry["levels"] = [_write(folder, f"{stem}_level{k}.bin", levels[index], precision)
                                for k, levels in enumerate(texture.levels, start=1)]
             arrays.append(entry)
         entry_samplers.append({"uniform": sampler.uniform, "type": sampler.glsl_type,

@@ -13,7 +13,13 @@ import numpy as np
 from btfcl.compute.device import Device
 from btfcl.core.btf import Btf
 from btfcl.core.errors import BtfclError
-from btfcl.core.precision import HALF_MAX, KINDS, check_precision, choose_precision
+from btfcl.core.precision import (
+    HALF_MAX,
+    HALF_RANGED,
+    KINDS,
+    check_precision,
+    choose_precision,
+)
 from btfcl.core.resample import area_filtered
 from btfcl.models.fitter import FitRun, ModelFitter, TileErrors, TileExecutor
 from btfcl.models.registry import get_spec
@@ -145,9 +151,9 @@ def add_levels(spec: ModelSpec, fitter: ModelFitter, textures: dict[str, Texture
                            run.log)
         level = fitter.level_fitter(level_run)
         errors = main_pass(spec, level, f"{spec.name.upper()} mip level {k}/{count}")
-        if precision == "half" and level.largest() >= HALF_MAX:
+        if precision in HALF_RANGED and level.largest() >= HALF_MAX:
             raise LevelOverflow(f"mip level {k} of the {spec.name} fit holds values beyond "
-                                f"half precision's {HALF_MAX}; choose float textures")
+                                f"{precision} precision's {HALF_MAX}; choose float textures")
         fitted = level.textures(precision)
         for name in per_texel:
             textures[name].levels.append(repacked(fitted[name], k, textures[name].layout))
@@ -170,9 +176,10 @@ def fit_model(model: str, btf: Btf, precision: str = "auto",
 
     Parameters
     ----------
-    precision : {"auto", "snorm8", "half", "float"}
+    precision : {"auto", "snorm8", "rgb9e5", "half", "float"}
         Precision of the textures the model lets choose ("snorm8": signed normalised 8-bit,
-        PCA only); "auto" takes the one of fewest bytes that raises eps by at most 1%.
+        PCA only; "rgb9e5": shared-exponent RGB colours and half-float lobes, lobe models
+        only); "auto" takes the one of fewest bytes that raises eps by at most 1%.
     tile_shape : (rows, cols), optional
         Texel tile; the result does not depend on it beyond float32 rounding.
     device : Device, optional

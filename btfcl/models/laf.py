@@ -9,8 +9,8 @@ with RGB albedos rho_d, rho_s. The lobes are fitted on luminance by Levenberg-Ma
 starting lobes; the RGB albedos then follow by non-negative linear least squares.
 :class:`LafSolver` is the building block SLAF and RF start from.
 
-Textures: ``albedo`` (2 RGB slots: rho_d, rho_s) and ``lobes`` (K RGBA slots, float:
-Cx, Cy, Cz, n).
+Textures: ``albedo`` (2 RGB slots: rho_d, rho_s) and ``lobes`` (K RGBA slots: Cx, Cy, Cz,
+n; half floats for the rgb9e5 and half precisions, float for float).
 """
 
 from __future__ import annotations
@@ -24,8 +24,11 @@ import numpy as np
 from btfcl.compute.device import Device
 from btfcl.compute.lm import NONFINITE, LmOptions, LmResult
 from btfcl.core.directions import DirectionSet
-from btfcl.core.precision import KINDS
+from btfcl.core.precision import as_stored
 from btfcl.models.lobe_fit import (
+    LOBE_KINDS,
+    LOBE_PRECISION,
+    LOBE_TEXTURE_PRECISIONS,
     NULL_LOBE,
     LobeFitter,
     LobeKernels,
@@ -66,6 +69,11 @@ def lobe_textures(lobes: int) -> dict[str, TextureSpec]:
             "lobes": TextureSpec(lobes, 4, False, "slot k: lobe k (Cx, Cy, Cz, n)")}
 
 
+def theta_slots(theta: np.ndarray) -> np.ndarray:
+    """Lobe slots (K, n, 4) (Cx, Cy, Cz, n) of fitted variables theta (n, 4K)."""
+    return exponent_form(theta).reshape(len(theta), -1, 4).transpose(1, 0, 2)
+
+
 @dataclass
 class LafSolution:
     """LAF on one tile of n texels: lobes theta (n, 4K) (fitted variables), diffuse luminance
@@ -96,9 +104,10 @@ class LafSolution:
             return fit
         return fit.or_else(self.fewer.nest(fit_from, groups).padded(groups))
 
-    def lobe_slots(self) -> np.ndarray:
-        """(K, n, 4) lobes (Cx, Cy, Cz, n)."""
-        return exponent_form(self.theta).reshape(-1, self.lobes, 4).transpose(1, 0, 2)
+    def lobe_slots(self, kind: str) -> np.ndarray:
+        """(K, n, 4) lobes (Cx, Cy, Cz, n) as the ``lobes`` texture of precision kind
+        ``kind`` stores them."""
+        return as_stored(theta_slots(self.theta), LOBE_PRECISION[kind])
 
     def padded(self) -> LafSolution:
         """The same fit with one more lobe, one that contributes nothing (NULL_LOBE)."""
@@ -185,28 +194,42 @@ class LafSolver:
         """This solver, or the one of ``lobes`` lobes it nests on."""
         return self if self.lobes == lobes else self.fewer.of_lobes(lobes)
 
+    def view_lobes(self, slots: np.ndarray) -> np.ndarray:
+        """(V, 4K, n) lobes on l in exponent form, of lobe slots (K, n, 4)."""
+        flat = slots.transpose(1, 0, 2).reshape(slots.shape[1], -1)             # (n, 4K)
+        return per_view_lobes(flat, self.views).transpose(0, 2, 1)
+
     def lobes_per_view(self, theta: np.ndarray) -> np.ndarray:
-        """(V, 4K, n) lobes on l in exponent form."""
-        return exponent_form(per_view_lobes(theta, self.views)).transpose(0, 2, 1)
+        """(V, 4K, n) lobes on l in exponent form, of fitted variables theta (n, 4K)."""
+        return self.view_lobes(theta_slots(theta))
+
+    def albedos(self, planar: np.ndarray, lobes: np.ndarray) -> np.ndarray:
+        """The non-negative least-squares RGB albedos (n, 3, 2) (rho_d, rho_s) of planar data
+        (V, L, 3, n) for per-view lobes (V, 4K, n)."""
+        moments = self.kernels.moments(planar, lobes, self.lights).sum(0)      # (9, n)
+        q = moments[:3].T[:, None, :]                                           # (n, 1, 3)
+        m = np.stack([moments[3:6].T, moments[6:9].T], axis=-1)                 # (n, 3, 2)
+        return nonnegative_pair(q, m)
 
     def __call__(self, planar: np.ndarray) -> LafSolution:
+        """LAF fitted to a planar tile (V, L, 3, n), the albedos of each precision kind
+        solved for its stored lobes."""
         fewer = self.fewer(planar) if self.fewer else None
         nv, nl, _, n = planar.shape
         y = luminance(planar).reshape(nv * nl, n)
         scale = normalisation(y, self.geometry)
         result = self.luminance_fit(y / scale, fewer.theta if fewer else None)
-        lobes = self.lobes_per_view(result.theta)
-        moments = self.kernels.moments(planar, lobes, self.lights).sum(0)      # (9, n)
-        q = moments[:3].T[:, None, :]                                           # (n, 1, 3)
-        m = np.stack([moments[3:6].T, moments[6:9].T], axis=-1)                 # (n, 3, 2)
-        rho = nonnegative_pair(q, m)
-        candidates = colour_candidates({"rho": rho})
-        rounded = {kind: candidates[kind]["rho"] for kind in KINDS}
+        slots = theta_slots(result.theta)
+        lobes = {p: self.view_lobes(as_stored(slots, p)) for p in LOBE_TEXTURE_PRECISIONS}
+        candidates = colour_candidates(
+            {p: {"rho": self.albedos(planar, lobes[p]).transpose(0, 2, 1)} for p in lobes})
+        rounded = {kind: candidates[kind]["rho"].transpose(0, 2, 1) for kind in LOBE_KINDS}
         errors = {}
         for kind, r in rounded.items():
             diffuse = np.broadcast_to(r[..., 0].T, (nv, 3, n))
             albedo = np.broadcast_to(r[..., 1].T, (nv, 3, n))
-            errors[kind] = self.kernels.errors(planar, lobes, diffuse, albedo, self.lights)
+            errors[kind] = self.kernels.errors(planar, lobes[LOBE_PRECISION[kind]], diffuse,
+                                               albedo, self.lights)
         solution = LafSolution(result.theta, result.linear[:, 0], scale, rounded, result,
                                errors)
         if fewer is None:
@@ -231,13 +254,13 @@ class LafWork(LobeWork):
 
     def fit_planar(self, built: LafSolver, planar: np.ndarray, texels: int) -> TileFit:
         laf = built(planar)
-        lobes = laf.lobe_slots()
         solved = Solved(laf.lm.status[:texels], laf.lm.iterations[:texels])
         return TileFit(
             eps={k: e.sum(0) for k, (e, _) in laf.view_errors.items()},
             squares={k: s.sum(0) for k, (_, s) in laf.view_errors.items()},
-            slots={k: {"albedo": laf.rho[k].transpose(2, 0, 1), "lobes": lobes} for k in KINDS},
-            solved=dict.fromkeys(KINDS, solved))
+            slots={k: {"albedo": laf.rho[k].transpose(2, 0, 1), "lobes": laf.lobe_slots(k)}
+                   for k in LOBE_KINDS},
+            solved=dict.fromkeys(LOBE_KINDS, solved))
 
 
 class LafFitter(LobeFitter):

@@ -24,7 +24,7 @@ from btfcl.core.btf import Tile
 from btfcl.core.colorspace import LUMINANCE_WEIGHTS
 from btfcl.core.directions import DirectionSet
 from btfcl.core.errors import BtfclError
-from btfcl.core.precision import KINDS, as_stored, stored
+from btfcl.core.precision import HALF_MAX, as_stored, stored
 from btfcl.models.fitter import (
     FIT_TILE_BYTES,
     FitRun,
@@ -42,6 +42,11 @@ from btfcl.output.textures import SlotLayout
 SEEDS = (((-1.0, -1.0, 1.0), 30.0), ((1.0, 1.0, 1.0), 8.0), ((-1.0, -1.0, 1.0), 4.0),
          ((0.0, 0.0, 1.0), 1.5))
 PLANAR_WIDTH = 16      # texels of a planar tile are padded to a multiple of this
+# the precisions a lobe fit measures, fewest bytes first, and per precision that of the
+# ``lobes`` texture (the colour textures take the precision itself; docs/models.md)
+LOBE_KINDS = ("rgb9e5", "half", "float")
+LOBE_PRECISION = {"rgb9e5": "half", "half": "half", "float": "float"}
+LOBE_TEXTURE_PRECISIONS = ("half", "float")
 
 
 def lobe_solver(program: str, lobes: int, group: int, groups: int,
@@ -161,11 +166,42 @@ def nonnegative_pair(q: np.ndarray, m: np.ndarray) -> np.ndarray:
     return np.where(feasible[..., None], full, one)
 
 
-def colour_candidates(values: dict[str, np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
-    """The colour parameters as a decoder reads them back from each precision,
-    {kind: {name: array}}; half saturates at the half-float range, so its error stays
-    finite (a fit whose values exceed it is exported as float)."""
-    return {kind: {k: as_stored(v, kind) for k, v in values.items()} for kind in KINDS}
+def colour_candidates(values: dict[str, dict[str, np.ndarray]]
+                      ) -> dict[str, dict[str, np.ndarray]]:
+    """The colour parameters (RGB on axis -1) as a decoder reads them back from each
+    precision kind, {kind: {name: array}}, from ``values`` per lobe texture precision
+    (LOBE_TEXTURE_PRECISIONS: the colours solved for the lobes as that texture stores
+    them); half and rgb9e5 saturate near the half-float range, so their error stays finite
+    (a fit whose values exceed it is exported as float)."""
+    return {kind: {k: as_stored(v, kind) for k, v in values[LOBE_PRECISION[kind]].items()}
+            for kind in LOBE_KINDS}
+
+
+def peak_normalised(lobes: np.ndarray, lights: np.ndarray, where: np.ndarray) -> np.ndarray:
+    """Per-view lobes (V, 4K, n) in exponent form rescaled at the (view, texel) pairs
+    ``where`` (V, n) says, if their largest lobe peaks below 1 over the lights (L, 3): with
+    t = 1 / that peak, each lobe's (a, b, c) times t^(1 / n_k) multiplies the lobe by t, so
+    the least-squares albedo solved afterwards is divided by t and the model is unchanged
+    (a near-zero lobe fitted with a huge albedo becomes a peak of 1 and an albedo half
+    floats hold). A lobe zero at every light keeps its (a, b, c), so it shrinks by 1 / t
+    between the lights; pairs where a rescaled (a, b, c) would exceed the half-float range
+    stay as they are."""
+    views, count = len(lobes), lobes.shape[1] // 4
+    shaped = lobes.reshape(views, count, 4, -1)
+    # each lobe's largest base over the lights, view by view (a (K, L, n) array at a time)
+    bases = np.stack([np.einsum("lj,kjn->kln", lights, shaped[v, :, :3]).max(1)
+                      for v in range(views)])                               # (V, K, n)
+    with np.errstate(divide="ignore"):
+        log_peaks = np.where(bases > 0, shaped[:, :, 3] * np.log(np.maximum(bases, 0)),
+                             -np.inf)                                        # (V, K, n)
+        log_c = np.log(np.abs(shaped[:, :, :3]).max(2))                      # (V, K, n)
+    largest = log_peaks.max(1)                                               # (V, n)
+    log_t = np.where(where & np.isfinite(largest) & (largest < 0), -largest, 0.0)
+    log_factors = np.where(bases > 0, log_t[:, None] / shaped[:, :, 3], 0.0)  # (V, K, n)
+    fits = ((log_c + log_factors <= np.log(HALF_MAX)) & (log_factors <= 700)).all(1)
+    scaled = shaped.copy()
+    scaled[:, :, :3] *= np.exp(np.where(fits[:, None], log_factors, 0.0))[:, :, None]
+    return scaled.reshape(lobes.shape)
 
 
 class LobeKernels:
@@ -319,24 +355,24 @@ class LobeWork(TileWork):
             fit = self.fit_planar(self.built(device), planar, n)
         histograms = {kind: lm_histograms(fit.solved[kind].status.ravel(),
                                           fit.solved[kind].iterations.ravel())
-                      for kind in KINDS}
+                      for kind in LOBE_KINDS}
         slots = {kind: {name: values[:, :n] for name, values in fit.slots[kind].items()}
-                 for kind in KINDS}
+                 for kind in LOBE_KINDS}
         errors = {kind: (fit.eps[kind][:n].reshape(h, w), float(fit.squares[kind][:n].sum()))
-                  for kind in KINDS}
-        status = {kind: fit.solved[kind].per_texel.reshape(h, w) for kind in KINDS}
+                  for kind in LOBE_KINDS}
+        status = {kind: fit.solved[kind].per_texel.reshape(h, w) for kind in LOBE_KINDS}
         return TilePart(errors, LobeValues(slots, status, histograms))
 
 
 class LobeFitter(ModelFitter):
     """The driver's side of a lobe model, whose tiles its ``work`` (a :class:`LobeWork`)
-    fits: the colour textures as each precision would store them (the half and float fits
-    may keep different solutions per texel), the lobe parameters as float, and of the
-    solutions each precision exports the LM histograms and the per-texel status map
-    (``lm_status``)."""
+    fits: its textures as each precision kind (LOBE_KINDS) would store them (the kinds'
+    fits may keep different solutions per texel), and of the solutions each kind exports
+    the LM histograms and the per-texel status map (``lm_status``)."""
 
     tile_bytes = 4 * FIT_TILE_BYTES
-    precision_of = "colours"
+    precision_of = "colours (lobes: half for rgb9e5 and half)"
+    kinds = LOBE_KINDS
     work: type[LobeWork]
 
     def __init__(self, run: FitRun, options: dict, specs: dict[str, TextureSpec]):
@@ -351,9 +387,9 @@ class LobeFitter(ModelFitter):
                                  "texture arrays; the lobe runtime reads one; fit a lower "
                                  "resolution")
         self.arrays = {kind: {k: layout.allocate("float") for k, layout in self.layouts.items()}
-                       for kind in KINDS}
-        self.status = {kind: np.zeros((height, width), np.uint8) for kind in KINDS}
-        self.histograms: dict[str, dict] = {kind: {} for kind in KINDS}
+                       for kind in LOBE_KINDS}
+        self.status = {kind: np.zeros((height, width), np.uint8) for kind in LOBE_KINDS}
+        self.histograms: dict[str, dict] = {kind: {} for kind in LOBE_KINDS}
         self._largest = 0.0
 
     def tile_work(self) -> LobeWork:
@@ -361,7 +397,7 @@ class LobeFitter(ModelFitter):
 
     def keep(self, rows: slice, cols: slice, values: LobeValues) -> None:
         h, w = values.status["float"].shape
-        for kind in KINDS:
+        for kind in LOBE_KINDS:
             merge_histograms(self.histograms[kind], values.histograms[kind])
             self.status[kind][rows, cols] = values.status[kind]
             for texture, slots in values.slots[kind].items():
@@ -369,8 +405,7 @@ class LobeFitter(ModelFitter):
                     self.layouts[texture].put(self.arrays[kind][texture], slot, rows, cols,
                                               slots[slot].reshape(h, w, -1))
         self._largest = max([self._largest] + [
-            float(np.abs(values.slots["float"][k]).max(initial=0))
-            for k, s in self.specs.items() if s.colour])
+            float(np.abs(values.slots["float"][k]).max(initial=0)) for k in self.specs])
 
     def largest(self) -> float:
         return self._largest
@@ -378,7 +413,7 @@ class LobeFitter(ModelFitter):
     def textures(self, precision: str) -> dict[str, TextureSet]:
         textures = {}
         for texture, spec in self.specs.items():
-            kind = precision if spec.colour else "float"
+            kind = precision if spec.colour else LOBE_PRECISION[precision]
             textures[texture] = TextureSet(
                 self.layouts[texture], kind,
                 [stored(a, kind) for a in self.arrays[precision][texture]], spec.content)

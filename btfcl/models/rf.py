@@ -5,11 +5,15 @@
 blended over the three measured views around a query view. rho_d (RGB) is LAF's diffuse
 albedo, fitted per texel first and held; each view's lobes are then fitted on luminance by
 Levenberg-Marquardt from the LAF lobes (a, b, c) = (Cx vx, Cy vy, Cz vz), and its RGB albedo
-rho_v by non-negative least squares. A (texel, view) whose error sum would exceed LAF's keeps
-LAF's lobes and rho_s there, so RF never fits worse than LAF.
+rho_v by non-negative least squares for the lobes as stored. Where rho_v would exceed the
+half-float range (lobes near zero at every light), the lobes are first rescaled to peak at 1
+(``peak_normalised``: the same model, with an albedo half floats hold). A (texel, view) whose
+error sum would exceed LAF's keeps LAF's lobes and rho_s there, so RF never fits worse than
+LAF.
 
-Textures: ``albedo`` (V + 1 RGB slots: rho_d, then rho_v) and ``lobes`` (V K RGBA slots,
-float: slot v K + k holds (a, b, c, n) of lobe k in view v).
+Textures: ``albedo`` (V + 1 RGB slots: rho_d, then rho_v) and ``lobes`` (V K RGBA slots:
+slot v K + k holds (a, b, c, n) of lobe k in view v; half floats for the rgb9e5 and half
+precisions, float for float).
 """
 
 from __future__ import annotations
@@ -18,10 +22,20 @@ import numpy as np
 
 from btfcl.compute.device import Device
 from btfcl.core.colorspace import luminance as luminance_of
-from btfcl.core.precision import KINDS
+from btfcl.core.precision import HALF_MAX, as_stored
 from btfcl.models import lobe_fit
-from btfcl.models.laf import LafSolver
-from btfcl.models.lobe_fit import LobeFitter, LobeWork, Solved, TextureSpec, TileFit
+from btfcl.models.laf import LafSolver, theta_slots
+from btfcl.models.lobe_fit import (
+    LOBE_KINDS,
+    LOBE_PRECISION,
+    LOBE_TEXTURE_PRECISIONS,
+    LobeFitter,
+    LobeWork,
+    Solved,
+    TextureSpec,
+    TileFit,
+    peak_normalised,
+)
 from btfcl.models.lobes import LobeDecoder, exponent_form, lobe_spec, per_view_lobes
 
 
@@ -50,6 +64,16 @@ class RfWork(LobeWork):
                                      planar, texels, laf),
             groups=len(self.views))
 
+    @staticmethod
+    def albedos(solver_laf: LafSolver, planar: np.ndarray, lobes: np.ndarray,
+                rho_d: np.ndarray) -> np.ndarray:
+        """The non-negative least-squares RGB albedos rho_v (V, 3, n) of planar data
+        (V, L, 3, n) for per-view lobes (V, 4K, n), rho_d (n, 3) held."""
+        moments = solver_laf.kernels.moments(planar, lobes, solver_laf.lights)     # (V, 9, n)
+        q1, q2 = moments[:, 1, None], moments[:, 2, None]                       # (V, 1, n)
+        excess = moments[:, 6:9] - rho_d.T[None] * q1
+        return np.maximum(np.divide(excess, q2, out=np.zeros_like(excess), where=q2 > 0), 0)
+
     def fit_from(self, solver_laf: LafSolver, solver, planar: np.ndarray, texels: int,
                  laf) -> TileFit:
         """RF started from the LAF solution ``laf`` of a planar tile."""
@@ -62,25 +86,31 @@ class RfWork(LobeWork):
         held = np.tile((luminance_of(rho_d) / laf.scale).astype(np.float32), nv)
         result = solver.solve(y, solver_laf.lights, held, start, solver_laf.options)
         lobes = exponent_form(result.theta.reshape(nv, n, 4 * k)).transpose(0, 2, 1)
-        moments = solver_laf.kernels.moments(planar, lobes, solver_laf.lights)     # (V, 9, n)
-        q1, q2 = moments[:, 1, None], moments[:, 2, None]                       # (V, 1, n)
-        excess = moments[:, 6:9] - rho_d.T[None] * q1
-        rho_v = np.maximum(np.divide(excess, q2, out=np.zeros_like(excess), where=q2 > 0), 0)
-        candidates = lobe_fit.colour_candidates({"rho_d": rho_d, "rho_v": rho_v})
-        laf_lobes = solver_laf.lobes_per_view(laf.theta)                          # (V, 4K, n)
+        huge = self.albedos(solver_laf, planar, lobes, rho_d).max(1) > HALF_MAX   # (V, n)
+        lobes = peak_normalised(lobes, solver_laf.lights[:, :3], huge)          # (V, 4K, n)
+        lobes = {p: as_stored(lobes, p) for p in LOBE_TEXTURE_PRECISIONS}
+        candidates = lobe_fit.colour_candidates(
+            {p: {"rho_d": rho_d, "rho_v": self.albedos(solver_laf, planar, lobes[p], rho_d)
+                 .transpose(0, 2, 1)} for p in lobes})
+        laf_slots = theta_slots(laf.theta)
+        errors = solver_laf.kernels.errors
         fit = TileFit({}, {}, {}, {})
-        for kind in KINDS:
-            d, a = candidates[kind]["rho_d"], candidates[kind]["rho_v"]
+        for kind in LOBE_KINDS:
+            d, a = candidates[kind]["rho_d"], candidates[kind]["rho_v"].transpose(0, 2, 1)
             diffuse = np.broadcast_to(d.T, (nv, 3, n))
-            eps, squares = solver_laf.kernels.errors(planar, lobes, diffuse, a, solver_laf.lights)
-            laf_eps, laf_squares = laf.view_errors[kind]
+            rf_lobes = lobes[LOBE_PRECISION[kind]]
+            eps, squares = errors(planar, rf_lobes, diffuse, a, solver_laf.lights)
+            # LAF's lobes in per-view form, as this texture stores them
+            laf_lobes = as_stored(solver_laf.view_lobes(laf_slots), LOBE_PRECISION[kind])
+            laf_albedo = np.broadcast_to(laf.rho[kind][..., 1].T, (nv, 3, n))
+            laf_eps, laf_squares = errors(planar, laf_lobes, diffuse, laf_albedo,
+                                          solver_laf.lights)
             use_laf = laf_eps < eps                                             # (V, n)
             status = np.where(use_laf, laf.lm.status, result.status.reshape(nv, n))
             steps = np.where(use_laf, laf.lm.iterations, result.iterations.reshape(nv, n))
             fit.solved[kind] = Solved(status[:, :texels], steps[:, :texels])
-            laf_albedo = np.broadcast_to(laf.rho[kind][..., 1].T, (nv, 3, n))
             albedo = np.where(use_laf[:, None], laf_albedo, a)                  # (V, 3, n)
-            chosen = np.where(use_laf[:, None], laf_lobes, lobes)               # (V, 4K, n)
+            chosen = np.where(use_laf[:, None], laf_lobes, rf_lobes)            # (V, 4K, n)
             fit.eps[kind] = np.where(use_laf, laf_eps, eps).sum(0)
             fit.squares[kind] = np.where(use_laf, laf_squares, squares).sum(0)
             fit.slots[kind] = {

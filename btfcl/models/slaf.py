@@ -19,10 +19,13 @@ import numpy as np
 
 from btfcl.compute.device import Device
 from btfcl.core.colorspace import luminance as luminance_of
-from btfcl.core.precision import KINDS
-from btfcl.models.laf import LafSolver, laf_terms, lobe_textures
+from btfcl.core.precision import as_stored
+from btfcl.models.laf import LafSolver, laf_terms, lobe_textures, theta_slots
 from btfcl.models.laf import storage as laf_storage
 from btfcl.models.lobe_fit import (
+    LOBE_KINDS,
+    LOBE_PRECISION,
+    LOBE_TEXTURE_PRECISIONS,
     LobeFitter,
     LobeWork,
     Solved,
@@ -33,7 +36,7 @@ from btfcl.models.lobe_fit import (
     luminance,
     nonnegative_pair,
 )
-from btfcl.models.lobes import LobeDecoder, exponent_form, lobe_spec
+from btfcl.models.lobes import LobeDecoder, lobe_spec
 
 
 def storage(parameters: dict, shape: tuple[int, ...]) -> dict:
@@ -59,18 +62,16 @@ class SlafWork(LobeWork):
                                      planar, texels, laf),
             groups=1)
 
-    def fit_from(self, solver_laf: LafSolver, solver, planar: np.ndarray, texels: int,
-                 laf) -> TileFit:
-        """SLAF started from the LAF solution ``laf`` of a planar tile."""
-        nv, nl, _, n = planar.shape
-        y = luminance(planar).reshape(nv * nl, n) / laf.scale
-        result = solver.solve(y, solver_laf.geometry, laf.diffuse.astype(np.float32),
-                                   laf.theta, solver_laf.options, linear=np.ones((n, nv)))
-        lobes = solver_laf.lobes_per_view(result.theta)
+    @staticmethod
+    def colours(solver_laf: LafSolver, planar: np.ndarray, lobes: np.ndarray,
+                view_scales: np.ndarray) -> dict[str, np.ndarray]:
+        """The RGB albedos rho (n, 2, 3) (rho_d, rho_s) and view scales T (V, n, 3) of
+        planar data (V, L, 3, n) for per-view lobes (V, 4K, n), by non-negative least
+        squares from the fit's luminance view scales (n, V); T has mean luminance 1."""
         moments = solver_laf.kernels.moments(planar, lobes, solver_laf.lights)     # (V, 9, n)
         q = moments[:, :3].transpose(2, 0, 1)                                   # (n, V, 3)
         m = np.stack([moments[:, 3:6], moments[:, 6:9]], -1).transpose(2, 0, 1, 3)
-        t = result.linear.astype(np.float64)                                    # (n, V)
+        t = view_scales.astype(np.float64)                                      # (n, V)
         rho = nonnegative_pair((t[..., None] ** 2 * q).sum(1)[:, None, :],
                                (t[..., None, None] * m).sum(1))                # (n, 3, 2)
         d, s = rho[None, :, :, 0], rho[None, :, :, 1]                          # (1, n, 3)
@@ -81,17 +82,28 @@ class SlafWork(LobeWork):
                                      where=denominator > 0), 0)                 # (V, n, 3)
         mean = luminance_of(scale).mean(0)                                      # (n,)
         norm = np.where(mean > 0, mean, 1.0)
-        scale /= norm[None, :, None]
-        rho *= norm[:, None, None]
-        candidates = colour_candidates({"rho": rho, "scale": scale})
+        return {"rho": (rho * norm[:, None, None]).transpose(0, 2, 1),
+                "scale": scale / norm[None, :, None]}
+
+    def fit_from(self, solver_laf: LafSolver, solver, planar: np.ndarray, texels: int,
+                 laf) -> TileFit:
+        """SLAF started from the LAF solution ``laf`` of a planar tile."""
+        nv, nl, _, n = planar.shape
+        y = luminance(planar).reshape(nv * nl, n) / laf.scale
+        result = solver.solve(y, solver_laf.geometry, laf.diffuse.astype(np.float32),
+                                   laf.theta, solver_laf.options, linear=np.ones((n, nv)))
+        slots = theta_slots(result.theta)
+        lobes = {p: solver_laf.view_lobes(as_stored(slots, p))
+                 for p in LOBE_TEXTURE_PRECISIONS}
+        candidates = colour_candidates(
+            {p: self.colours(solver_laf, planar, lobes[p], result.linear) for p in lobes})
         fit = TileFit({}, {}, {}, {})
-        slaf_lobes = exponent_form(result.theta).reshape(n, -1, 4).transpose(1, 0, 2)
-        for kind in KINDS:
-            r, sc = candidates[kind]["rho"], candidates[kind]["scale"]
+        for kind in LOBE_KINDS:
+            r, sc = candidates[kind]["rho"].transpose(0, 2, 1), candidates[kind]["scale"]
             diffuse = (sc * r[None, :, :, 0]).transpose(0, 2, 1)
             albedo = (sc * r[None, :, :, 1]).transpose(0, 2, 1)
-            eps, squares = solver_laf.kernels.errors(planar, lobes, diffuse, albedo,
-                                                   solver_laf.lights)
+            eps, squares = solver_laf.kernels.errors(
+                planar, lobes[LOBE_PRECISION[kind]], diffuse, albedo, solver_laf.lights)
             laf_eps, laf_squares = laf.view_errors[kind]
             use_laf = laf_eps.sum(0) < eps.sum(0)
             fit.solved[kind] = Solved(
@@ -101,7 +113,8 @@ class SlafWork(LobeWork):
             fit.squares[kind] = np.where(use_laf, laf_squares.sum(0), squares.sum(0))
             fit.slots[kind] = {
                 "albedo": np.where(use_laf[:, None, None], laf.rho[kind], r).transpose(2, 0, 1),
-                "lobes": np.where(use_laf[None, :, None], laf.lobe_slots(), slaf_lobes),
+                "lobes": np.where(use_laf[None, :, None], laf.lobe_slots(kind),
+                                  as_stored(slots, LOBE_PRECISION[kind])),
                 "scale": np.where(use_laf[None, :, None], 1.0, sc)}
         return fit
 

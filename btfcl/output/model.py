@@ -23,7 +23,7 @@ from btfcl import __version__
 from btfcl.core.atomic import Accepts, atomic_output, read_json_object, register_folder_kind
 from btfcl.core.directions import DirectionSet
 from btfcl.core.errors import BtfclError, FormatError
-from btfcl.core.precision import DTYPES
+from btfcl.core.precision import DTYPES, texel_bytes
 from btfcl.output.levels import check_levels, level_layout
 from btfcl.output.textures import (
     SlotLayout,
@@ -53,15 +53,19 @@ class TextureSet:
     content: str = ""
     levels: list[list[np.ndarray]] = field(default_factory=list)
 
+    def _gpu_bytes(self, arrays: list[np.ndarray]) -> int:
+        return sum(math.prod(a.shape[:-1]) * texel_bytes(self.precision, a.shape[-1])
+                   for a in arrays)
+
     @property
     def nbytes(self) -> int:
         """Bytes on the GPU, atlas padding and mip levels included."""
-        return int(sum(a.nbytes for arrays in (self.arrays, *self.levels) for a in arrays))
+        return sum(self._gpu_bytes(arrays) for arrays in (self.arrays, *self.levels))
 
     @property
     def level_bytes(self) -> int:
         """Bytes of the mip levels alone."""
-        return int(sum(a.nbytes for arrays in self.levels for a in arrays))
+        return sum(self._gpu_bytes(arrays) for arrays in self.levels)
 
     def at_level(self, level: int) -> TextureSet:
         """The texture as level ``level`` of the material sees it: a per-texel texture's
@@ -135,12 +139,13 @@ def texture_bytes(path: str | Path, manifest: dict) -> dict[str, dict]:
         layout = layout_from_dict(entry["layout"])
         listed = [entry["files"], *entry.get("levels", [])]
         shapes = [level_layout(layout, k) if k else layout for k in range(len(listed))]
-        texels = sum(math.prod(shape.array_shape(a)) for shape in shapes
+        texels = sum(math.prod(shape.array_shape(a)[:-1]) for shape in shapes
                      for a in range(layout.arrays))
         files = [listed_file(path, file, path / MANIFEST)
                  for level in listed for array in level for file in array]
         result[name] = {"precision": entry["precision"], "layers": len(files),
-                        "uploaded_bytes": texels * np.dtype(DTYPES[entry["precision"]]).itemsize,
+                        "uploaded_bytes": texels * texel_bytes(entry["precision"],
+                                                               layout.channels),
                         "file_bytes": sum(file.stat().st_size for file in files)}
     return result
 

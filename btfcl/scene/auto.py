@@ -18,7 +18,7 @@ import numpy as np
 
 from btfcl.core.btf import Btf
 from btfcl.core.errors import BtfclError
-from btfcl.core.precision import DTYPES
+from btfcl.core.precision import texel_bytes
 from btfcl.models import get_spec, specs
 from btfcl.output.model import TextureSet, direction_texture_names
 from btfcl.output.textures import SlotLayout
@@ -77,9 +77,8 @@ def bytes_at(textures: dict[str, TextureSet], height: int, width: int) -> int:
         layout = texture.layout
         if isinstance(layout, SlotLayout) and name not in lookups:
             planned = SlotLayout.plan(layout.count, height, width, layout.channels)
-            itemsize = np.dtype(DTYPES[texture.precision]).itemsize
-            total += sum(math.prod(planned.array_shape(a)) for a in range(planned.arrays)) \
-                * itemsize
+            total += sum(math.prod(planned.array_shape(a)[:-1]) for a in range(planned.arrays)) \
+                * texel_bytes(texture.precision, layout.channels)
         else:
             total += texture.nbytes
     return total

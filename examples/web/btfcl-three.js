@@ -17,6 +17,8 @@ const FORMATS = {
            internal: 'R16UI', channels: 1 },
   rgba8snorm: { array: Int8Array, format: THREE.RGBAFormat, type: THREE.ByteType,
                 internal: 'RGBA8_SNORM' },
+  rgb9e5: { array: Uint32Array, format: THREE.RGBFormat, type: THREE.UnsignedInt5999Type,
+            internal: 'RGB9_E5', channels: 1 },
 };
 
 // World-space position, normal and glTF tangent for btfcl's mesh shader (uniformly scaled
