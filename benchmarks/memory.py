@@ -21,10 +21,10 @@ GOALS = {LARGE: 1.25, 64: 2.0}     # most bytes per texel, as multiples of the p
 
 
 def _row(model: str, options: dict, precision: str, data: dict[int, Btf],
-         paper: float) -> tuple[list[str], dict[int, float], float] | str:
+         paper: dict[int, float]) -> tuple[list[str], dict[int, float], float] | str:
     """The table cells (eps and bytes per texel at each size), bytes over the paper's per
-    size, and the bytes per texel at LARGE, of one model at one precision; the reason where
-    the fit refuses the precision."""
+    size (``paper``: its bytes per texel at each size), and the bytes per texel at LARGE, of
+    one model at one precision; the reason where the fit refuses the precision."""
     cells, ratios = [], {}
     for size, btf in data.items():
         try:
@@ -33,9 +33,9 @@ def _row(model: str, options: dict, precision: str, data: dict[int, Btf],
             return str(refused)
         per_texel = output.manifest["storage"]["stored_bytes"] / size**2
         cells += [f"{output.manifest['fit']['eps_avg']:.4f}", f"{per_texel:.0f}"]
-        ratios[size] = per_texel / paper
+        ratios[size] = per_texel / paper[size]
     large = bytes_at(output.textures, LARGE, LARGE) / LARGE**2
-    ratios[LARGE] = large / paper
+    ratios[LARGE] = large / paper[LARGE]
     return cells, ratios, large
 
 
@@ -53,8 +53,11 @@ def section(quick: bool, pages: Path) -> list[str]:
              "its eps is not measured here. snorm8: signed normalised 8-bit Eigen-Textures "
              "(PCA); rgb9e5: shared-exponent RGB albedos and scales (4 bytes a texel) with "
              "half-float lobe parameters (LAF, SLAF, RF); half: half-float lobes too; "
-             "float: everything float. *x paper*: over the paper's Table 2 bytes; goals: "
-             f"{LARGE}² within {GOALS[LARGE]}x, 64² within {GOALS[64]}x.", "",
+             "float: everything float. *x paper*: over the bytes the paper's Table 2 rule "
+             "gives at that size (LPCA's cluster tables spread over that size's texels; the "
+             "other models' per-texel bytes do not depend on the size); *paper bytes*: at "
+             f"{LARGE}², and LPCA's at {medium}² in brackets. Goals: {LARGE}² within "
+             f"{GOALS[LARGE]}x, 64² within {GOALS[64]}x.", "",
              f"| model | paper bytes | precision | eps {small}² | bytes {small}² | eps {medium}² "
              f"| bytes {medium}² | x paper | bytes {LARGE}² | x paper |",
              "|---|---|---|---|---|---|---|---|---|---|"]
@@ -62,19 +65,21 @@ def section(quick: bool, pages: Path) -> list[str]:
     data = {size: synthesize("stone", size, ubo2003(), seed=0) for size in (small, medium)}
     for model, options in PAPER_OPTIONS.items():
         spec = specs()[model]
-        paper = spec.storage(spec.check_options(options),
-                             (81, 81, LARGE, LARGE, 3))["paper_bytes_per_texel"]
+        paper = {size: spec.storage(spec.check_options(options), (81, 81, size, size, 3))
+                 ["paper_bytes_per_texel"] for size in (small, medium, LARGE)}
+        paper_cell = f"{paper[LARGE]:.1f}" + (f" ({paper[medium]:.1f})"
+                                              if paper[medium] != paper[LARGE] else "")
         label = model.upper() + spec.label(options)[len(model):]
         for precision in spec.fitter.kinds:
             row = _row(model, options, precision, data, paper)
             if isinstance(row, str):
-                lines.append(f"| {label} | {paper:.1f} | {precision} | {row} |")
+                lines.append(f"| {label} | {paper_cell} | {precision} | {row} |")
                 continue
             cells, ratios, large = row
             for size, ratio in ratios.items():
                 fewest = best.setdefault(model, {})
                 fewest[size] = min(ratio, fewest.get(size, ratio))
-            lines.append(f"| {label} | {paper:.1f} | {precision} | {' | '.join(cells)} | "
+            lines.append(f"| {label} | {paper_cell} | {precision} | {' | '.join(cells)} | "
                          f"{ratios[medium]:.2f} | {large:.0f} | {ratios[LARGE]:.2f} |")
     lines += ["", "Goals, at the precision with the fewest bytes:", ""]
     for size, goal in GOALS.items():
@@ -82,6 +87,6 @@ def section(quick: bool, pages: Path) -> list[str]:
             continue
         for model in PAPER_OPTIONS:
             ratio = best[model][size]
-            lines.append(f"- {model.upper()} at {size}²: {ratio:.2f}x the paper's bytes "
-                         f"(goal {goal}x: {'met' if ratio <= goal else 'missed'})")
+            lines.append(f"- {model.upper()} at {size}²: {ratio:.2f}x the paper's bytes at "
+                         f"that size (goal {goal}x: {'met' if ratio <= goal else 'missed'})")
     return [*lines, ""]

@@ -10,6 +10,7 @@ from btfcl import Btf
 from btfcl.compute.lm import STALLED, STATUS_NAMES
 from btfcl.core.directions import DirectionSet, ubo2003
 from btfcl.core.errors import BtfclError
+from btfcl.core.precision import HALF_MAX
 from btfcl.core.metrics import evaluate
 from btfcl.models import fit_model, get_spec, load_model, lobe_fit
 from btfcl.models import slaf as slaf_module
@@ -58,6 +59,66 @@ def test_decoding_the_export_gives_the_fit_error(fitted, material):
         chosen = output.manifest["fit"]["precision"]
         assert output.textures["albedo"].precision == chosen
         assert output.textures["lobes"].precision == LOBE_PRECISION[chosen]
+
+
+def test_each_precision_stores_what_the_fit_measured(material, tmp_path):
+    """The shared-exponent and half outputs decode to the eps the fit measured for them
+    (lobes in half floats, albedos solved again for them), and auto takes the fewest bytes
+    within 1%."""
+    for model in LOBE_MODELS:
+        for precision in ("rgb9e5", "half"):
+            output = fit_model(model, material, lobes=2, starts=1, precision=precision)
+            write_model(output, tmp_path / f"{model}_{precision}")
+            report = evaluate(load_model(tmp_path / f"{model}_{precision}").btf(), material,
+                              ciede2000=False)
+            fit = output.manifest["fit"]
+            assert report.eps_avg == pytest.approx(fit["eps_avg"], rel=1e-5)
+            assert fit["eps_avg"] == fit[f"as_{precision}"]["eps_avg"]
+            assert output.textures["lobes"].precision == "half"
+            assert output.textures["lobes"].arrays[0].dtype == np.float16
+        sizes = {kind: fit_model(model, material, lobes=2, starts=1, precision=kind)
+                 .manifest["storage"]["stored_bytes"] for kind in ("rgb9e5", "half", "float")}
+        assert sizes["rgb9e5"] < sizes["half"] < sizes["float"]
+
+
+def test_peak_normalised_rescales_near_zero_lobes_and_keeps_the_model(rng):
+    views, count, n = 4, 2, 32
+    light = rng.normal(size=(40, 3)) * [1, 1, 0.4] + [0, 0, 1]
+    light /= np.linalg.norm(light, axis=1, keepdims=True)
+    lobes = np.empty((views, 4 * count, n))
+    lobes[:, 0::4] = rng.uniform(-0.5, 0.5, (views, count, n))
+    lobes[:, 1::4] = rng.uniform(-0.5, 0.5, (views, count, n))
+    lobes[:, 2::4] = rng.uniform(0.3, 1.0, (views, count, n))
+    lobes[:, 3::4] = rng.uniform(2, 60, (views, count, n))
+    for k in range(count):                      # both lobes below 1e-6 at every light
+        lobes[:, 4 * k:4 * k + 3] *= 1e-3
+    lobes[:, 4:7, ::3] = [[0.0], [0.0], [-1.0]]   # lobe 1 zero at every light there
+    where = rng.uniform(size=(views, n)) < 0.7
+    scaled = lobe_fit.peak_normalised(lobes, light, where)
+
+    def per_lobe(theta):
+        shaped = theta.reshape(views, count, 4, n).transpose(0, 3, 1, 2)    # (V, n, K, 4)
+        return np.stack([lobe_sum(shaped[:, :, k:k + 1], light) for k in range(count)])
+
+    before, after = per_lobe(lobes), per_lobe(scaled)                     # (K, L, V, n)
+    np.testing.assert_array_equal(scaled[:, 3::4], lobes[:, 3::4])        # exponents kept
+    np.testing.assert_array_equal(scaled[:, :, ~where.any(0)], lobes[:, :, ~where.any(0)])
+    np.testing.assert_array_equal(scaled[:, 4:7, ::3], lobes[:, 4:7, ::3])  # zero lobes kept
+    lit = before.max((0, 1)) > 0                                          # (V, n)
+    ratio = np.where(lit, after.max((0, 1)) / np.where(lit, before.max((0, 1)), 1), 1.0)
+    np.testing.assert_allclose(after, before * ratio, rtol=1e-9, atol=0)  # every lobe times t
+    assert np.all(ratio[~where] == 1) and np.all(ratio[where & lit] > 1e6)
+    np.testing.assert_allclose(after.max((0, 1))[where & lit], 1.0, rtol=1e-12)
+
+
+def test_rf_albedos_fit_half_floats_where_lobes_vanish():
+    """On the 16² stone, RF views whose lobes nearly vanish at every light were fitted with
+    albedos up to 1.3e20; rescaled, every albedo fits a half float and auto stores rgb9e5."""
+    btf = synthesize("stone", 16, ubo2003(), seed=0)
+    output = fit_model("rf", btf, lobes=2)
+    assert output.manifest["fit"]["precision"] == "rgb9e5"
+    float_fit = fit_model("rf", btf, lobes=2, precision="float")
+    assert np.abs(float_fit.textures["albedo"].arrays[0]).max() < HALF_MAX
 
 
 def test_nested_models_never_fit_worse_than_laf(fitted, material):

@@ -199,10 +199,6 @@ class LafSolver:
         flat = slots.transpose(1, 0, 2).reshape(slots.shape[1], -1)             # (n, 4K)
         return per_view_lobes(flat, self.views).transpose(0, 2, 1)
 
-    def lobes_per_view(self, theta: np.ndarray) -> np.ndarray:
-        """(V, 4K, n) lobes on l in exponent form, of fitted variables theta (n, 4K)."""
-        return self.view_lobes(theta_slots(theta))
-
     def albedos(self, planar: np.ndarray, lobes: np.ndarray) -> np.ndarray:
         """The non-negative least-squares RGB albedos (n, 3, 2) (rho_d, rho_s) of planar data
         (V, L, 3, n) for per-view lobes (V, 4K, n)."""

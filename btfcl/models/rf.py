@@ -25,17 +25,7 @@ from btfcl.core.colorspace import luminance as luminance_of
 from btfcl.core.precision import HALF_MAX, as_stored
 from btfcl.models import lobe_fit
 from btfcl.models.laf import LafSolver, theta_slots
-from btfcl.models.lobe_fit import (
-    LOBE_KINDS,
-    LOBE_PRECISION,
-    LOBE_TEXTURE_PRECISIONS,
-    LobeFitter,
-    LobeWork,
-    Solved,
-    TextureSpec,
-    TileFit,
-    peak_normalised,
-)
+from btfcl.models.lobe_fit import LobeFitter, LobeWork, Solved, TextureSpec, TileFit
 from btfcl.models.lobes import LobeDecoder, exponent_form, lobe_spec, per_view_lobes
 
 
@@ -87,21 +77,21 @@ class RfWork(LobeWork):
         result = solver.solve(y, solver_laf.lights, held, start, solver_laf.options)
         lobes = exponent_form(result.theta.reshape(nv, n, 4 * k)).transpose(0, 2, 1)
         huge = self.albedos(solver_laf, planar, lobes, rho_d).max(1) > HALF_MAX   # (V, n)
-        lobes = peak_normalised(lobes, solver_laf.lights[:, :3], huge)          # (V, 4K, n)
-        lobes = {p: as_stored(lobes, p) for p in LOBE_TEXTURE_PRECISIONS}
+        lobes = lobe_fit.peak_normalised(lobes, solver_laf.lights[:, :3], huge)  # (V, 4K, n)
+        lobes = {p: as_stored(lobes, p) for p in lobe_fit.LOBE_TEXTURE_PRECISIONS}
         candidates = lobe_fit.colour_candidates(
             {p: {"rho_d": rho_d, "rho_v": self.albedos(solver_laf, planar, lobes[p], rho_d)
                  .transpose(0, 2, 1)} for p in lobes})
         laf_slots = theta_slots(laf.theta)
         errors = solver_laf.kernels.errors
         fit = TileFit({}, {}, {}, {})
-        for kind in LOBE_KINDS:
+        for kind in lobe_fit.LOBE_KINDS:
             d, a = candidates[kind]["rho_d"], candidates[kind]["rho_v"].transpose(0, 2, 1)
             diffuse = np.broadcast_to(d.T, (nv, 3, n))
-            rf_lobes = lobes[LOBE_PRECISION[kind]]
+            rf_lobes = lobes[lobe_fit.LOBE_PRECISION[kind]]
             eps, squares = errors(planar, rf_lobes, diffuse, a, solver_laf.lights)
             # LAF's lobes in per-view form, as this texture stores them
-            laf_lobes = as_stored(solver_laf.view_lobes(laf_slots), LOBE_PRECISION[kind])
+            laf_lobes = as_stored(solver_laf.view_lobes(laf_slots), lobe_fit.LOBE_PRECISION[kind])
             laf_albedo = np.broadcast_to(laf.rho[kind][..., 1].T, (nv, 3, n))
             laf_eps, laf_squares = errors(planar, laf_lobes, diffuse, laf_albedo,
                                           solver_laf.lights)
