@@ -10,8 +10,8 @@ from btfcl import Btf
 from btfcl.compute.lm import STALLED, STATUS_NAMES
 from btfcl.core.directions import DirectionSet, ubo2003
 from btfcl.core.errors import BtfclError
-from btfcl.core.precision import HALF_MAX
 from btfcl.core.metrics import evaluate
+from btfcl.core.precision import HALF_MAX
 from btfcl.models import fit_model, get_spec, load_model, lobe_fit
 from btfcl.models import slaf as slaf_module
 from btfcl.models.lobe_fit import LOBE_PRECISION, LobeKernels, light_geometry, nonnegative_pair
@@ -84,6 +84,7 @@ def test_each_precision_stores_what_the_fit_measured(material, tmp_path):
 def test_peak_normalised_rescales_near_zero_lobes_and_keeps_the_model(rng):
     views, count, n = 4, 2, 32
     light = rng.normal(size=(40, 3)) * [1, 1, 0.4] + [0, 0, 1]
+    light[:, 2] = np.abs(light[:, 2]) + 0.05                # lights above the horizon
     light /= np.linalg.norm(light, axis=1, keepdims=True)
     lobes = np.empty((views, 4 * count, n))
     lobes[:, 0::4] = rng.uniform(-0.5, 0.5, (views, count, n))
@@ -106,7 +107,9 @@ def test_peak_normalised_rescales_near_zero_lobes_and_keeps_the_model(rng):
     np.testing.assert_array_equal(scaled[:, 4:7, ::3], lobes[:, 4:7, ::3])  # zero lobes kept
     lit = before.max((0, 1)) > 0                                          # (V, n)
     ratio = np.where(lit, after.max((0, 1)) / np.where(lit, before.max((0, 1)), 1), 1.0)
-    np.testing.assert_allclose(after, before * ratio, rtol=1e-9, atol=0)  # every lobe times t
+    normal = before > 1e-280                     # below, float64 has lost the digits compared
+    np.testing.assert_allclose(after[normal], (before * ratio)[normal], rtol=1e-9)  # lobes x t
+    assert np.all(after[~normal] <= 1e-280 * np.broadcast_to(ratio, before.shape)[~normal])
     assert np.all(ratio[~where] == 1) and np.all(ratio[where & lit] > 1e6)
     np.testing.assert_allclose(after.max((0, 1))[where & lit], 1.0, rtol=1e-12)
 

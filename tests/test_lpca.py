@@ -106,6 +106,42 @@ def test_decoded_output_matches_the_fit_and_is_repeatable(rng, tmp_path):
         output.manifest["fit"]["eps_avg"], rel=1e-4)
 
 
+def test_8_bit_bases_decode_as_the_fit_measured(rng, tmp_path):
+    """snorm8: the bases as codes of their largest magnitude (an independent NumPy
+    quantization here), the weights times those scales in half floats, the means in half
+    floats; the decoder and the fit's own error agree, and the codes span +-127."""
+    btf, _ = clustered_btf(rng, clusters=4, noise=0.05)
+    options = {"clusters": 4, "components": 2, "training_texels": 60, "seed": 3}
+    output = fit_model("lpca", btf, precision="snorm8", **options)
+    exact = fit_model("lpca", btf, precision="float", **options)
+    fit = output.manifest["fit"]
+    assert fit["precision"] == "snorm8"
+    textures = output.textures
+    assert textures["bases"].precision == "snorm8" and textures["bases"].arrays[0].dtype == np.int8
+    assert textures["weights"].precision == textures["means"].precision == "half"
+    nv, nl = btf.shape[:2]
+    table = exact.textures["bases"]
+    bases = table.layout.unpack(table.arrays[0]).reshape(4, 2, nv * nl * 3).astype(np.float64)
+    scales = np.abs(bases).max(-1)                                          # (K, C)
+    codes = output.textures["bases"].layout.unpack(textures["bases"].arrays[0])
+    expected = np.clip(np.rint(bases / scales[..., None] * 127), -127, 127)
+    np.testing.assert_array_equal(codes.reshape(expected.shape), expected)
+    assert np.abs(codes).max() == 127
+    everywhere = slice(0, btf.height), slice(0, btf.width)
+
+    def slot(out, name):
+        texture = out.textures[name]
+        return texture.layout.get(texture.arrays, 0, *everywhere).astype(np.float64)
+
+    ids = slot(output, "clusters")[..., 0].astype(np.int64)
+    np.testing.assert_allclose(slot(output, "weights")[..., :2],
+                               slot(exact, "weights")[..., :2] * scales[ids], rtol=1e-3)
+    write_model(output, tmp_path / "m")
+    report = evaluate(load_model(tmp_path / "m").btf(), btf, ciede2000=False)
+    assert report.eps_avg == pytest.approx(fit["eps_avg"], rel=1e-5)
+    assert 0.99 * fit["as_float"]["eps_avg"] <= fit["eps_avg"] < 1.5 * fit["as_float"]["eps_avg"]
+
+
 def test_more_clusters_than_distinct_texels(rng):
     distinct = rng.uniform(0, 1, (3, 3, 3, 3))
     data = np.stack([distinct[i % 3] for i in range(12)], axis=2).reshape(3, 3, 3, 4, 3)

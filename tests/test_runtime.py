@@ -28,6 +28,8 @@ def outputs(tmp_path_factory):
     write_model(fit_model("pca", square, components=6, precision="snorm8"), folder / "pca8")
     write_model(fit_model("lpca", square, clusters=5, components=3, training_texels=0,
                           iterations=8), folder / "lpca")
+    write_model(fit_model("lpca", square, clusters=5, components=3, training_texels=0,
+                          iterations=8, precision="snorm8"), folder / "lpca8")
     write_model(fit_model("pca", wide, components=5), folder / "pca_ubo2014")
     write_model(fit_model("lpca", wide, clusters=3, components=6, training_texels=0, iterations=5),
                 folder / "lpca_ubo2014")
@@ -44,6 +46,7 @@ def outputs(tmp_path_factory):
     finally:
         textures.MAX_SIZE, textures.MAX_LAYERS = saved
     return {"pca": folder / "pca", "pca8": folder / "pca8", "lpca": folder / "lpca",
+            "lpca8": folder / "lpca8",
             "data": square,
             "pca_ubo2014": folder / "pca_ubo2014", "lpca_ubo2014": folder / "lpca_ubo2014",
             "wide": wide, "pca_arrays": folder / "pca_arrays",
@@ -186,7 +189,8 @@ def unit(v):
 
 
 @pytest.mark.parametrize(("model", "data"), [
-    ("pca", "data"), ("pca8", "data"), ("lpca", "data"), ("pca_ubo2014", "wide"),
+    ("pca", "data"), ("pca8", "data"), ("lpca", "data"), ("lpca8", "data"),
+    ("pca_ubo2014", "wide"),
     ("lpca_ubo2014", "wide"),
     ("pca_arrays", "data"), ("laf", "data"), ("slaf", "data"), ("rf", "data"),
     ("rf_ubo2014", "wide")])

@@ -29,6 +29,8 @@ MODELS = {"laf": {"lobes": 2, "starts": 1, "iterations": 20, "precision": "rgb9e
           "pca": {"components": 6},
           "lpca": {"clusters": 5, "components": 3, "training_texels": 0, "iterations": 8},
           "pca8": {"components": 6, "precision": "snorm8"},          # 8-bit Eigen-Textures
+          "lpca8": {"clusters": 5, "components": 3, "training_texels": 0, "iterations": 8,
+                    "precision": "snorm8"},                            # 8-bit Eigen-BRDFs
           # shared-exponent albedos uploaded as RGB9_E5 (with mip levels they go as half)
           "rf9": {"lobes": 2, "starts": 1, "iterations": 20, "precision": "rgb9e5",
                   "mipmaps": False}}

@@ -299,7 +299,7 @@ class _FitCommand(click.Command):
               help="Output folder (textures as EXR and manifest.json).")
 @click.option("--precision", type=click.Choice(CHOOSABLE), default="auto",
               show_default=True,
-              help="Texture precision (snorm8: 8-bit, PCA only; rgb9e5: shared-exponent "
+              help="Texture precision (snorm8: 8-bit, PCA and LPCA; rgb9e5: shared-exponent "
                    "RGB colours and half-float lobes, lobe models only); auto: the fewest "
                    "bytes that add at most 1% to eps.")
 @click.option("--tile", default=None, metavar="ROWSxCOLS", help="Texel tile size.")

@@ -19,6 +19,7 @@ DTYPES: dict[str, type[np.generic]] = {"half": np.float16, "float": np.float32,
 FILE_DTYPES: dict[str, type[np.generic]] = {"uint16": np.uint32, "snorm8": np.float16}
 CHOOSABLE = ("auto", "snorm8", "rgb9e5", "half", "float")   # what a fit may ask for
 KINDS = ("half", "float")               # the precisions a fit compares for "auto" by default
+SNORM_KINDS = ("snorm8", "half", "float")   # those of models with 8-bit data (PCA, LPCA)
 SNORM_MAX = 127                         # the largest signed normalised 8-bit code
 HALF_MAX = 65504.0                      # the largest half float
 RGB9E5_MANTISSA, RGB9E5_BIAS = 9, 15    # bits of each channel's mantissa, exponent bias

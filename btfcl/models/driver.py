@@ -178,7 +178,7 @@ def fit_model(model: str, btf: Btf, precision: str = "auto",
     ----------
     precision : {"auto", "snorm8", "rgb9e5", "half", "float"}
         Precision of the textures the model lets choose ("snorm8": signed normalised 8-bit,
-        PCA only; "rgb9e5": shared-exponent RGB colours and half-float lobes, lobe models
+        PCA and LPCA; "rgb9e5": shared-exponent RGB colours and half-float lobes, lobe models
         only); "auto" takes the one of fewest bytes that raises eps by at most 1%.
     tile_shape : (rows, cols), optional
         Texel tile; the result does not depend on it beyond float32 rounding.

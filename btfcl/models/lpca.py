@@ -18,9 +18,12 @@ assigns and projects every texel in one more pass over the tiles:
 5. stop when the mean squared error changes by less than ``tolerance`` (relative), or after
    ``iterations`` rounds.
 
-Textures: ``clusters`` (one uint slot: the cluster id per texel), ``weights`` (ceil(C / 4)
-RGBA slots: w_{4q..4q+3}) and ``bases`` (RGB table: entry ((k (C + 1) + c) V + v) L + l holds
-mu_k(v, l) for c = 0 and b_kc(v, l) for c >= 1).
+Textures: ``clusters`` (one uint16 slot: the cluster id per texel), ``weights`` (ceil(C / 4)
+RGBA slots: w_{4q..4q+3}), ``means`` (RGB table: entry (k V + v) L + l holds mu_k(v, l)) and
+``bases`` (RGB table: entry ((k C + c) V + v) L + l holds b_kc(v, l), c = 0 .. C - 1). In
+``snorm8`` the bases are signed normalised 8-bit codes, b_kc's value 1 standing for its
+largest magnitude s_kc, and each texel's weights carry its cluster's scales (w_c s_kc, half
+floats, as the means), so a renderer reads every precision the same way.
 """
 
 from __future__ import annotations
@@ -36,7 +39,14 @@ from btfcl.compute.gemm import Gemm, Operand
 from btfcl.core.btf import Tile
 from btfcl.core.errors import BtfclError
 from btfcl.core.metrics import error_sums
-from btfcl.core.precision import KINDS, as_stored, largest_magnitude, stored
+from btfcl.core.precision import (
+    SNORM_KINDS,
+    as_stored,
+    largest_magnitude,
+    snorm_codes,
+    snorm_values,
+    stored,
+)
 from btfcl.models.decoder import FittedModel
 from btfcl.models.fitter import FitRun, ModelFitter, TilePart, TileWork, Timer
 from btfcl.models.spec import LIGHTS, SIZE, VIEWS, GlslSide, ModelSpec, Option, Texture, parameter
@@ -310,6 +320,37 @@ class TrainingWork(TileWork):
         return inside, texel_vectors(tile.data)[local]
 
 
+def value_precision(kind: str) -> str:
+    """The precision of the means and weights in an output of precision kind ``kind``: its
+    own, half floats for snorm8 (whose codes hold the bases only)."""
+    return "half" if kind == "snorm8" else kind
+
+
+def basis_scales(bases: np.ndarray) -> np.ndarray:
+    """Per cluster and component the value 1 of an 8-bit Eigen-BRDF (K, C): its largest
+    magnitude over the (v, l, RGB) entries of ``bases`` (K, D, C) (1 where that is 0)."""
+    largest = np.abs(bases).max(axis=1).astype(np.float64)
+    return np.where(largest > 0, largest, 1.0)
+
+
+def stored_bases(bases: np.ndarray, kind: str) -> np.ndarray:
+    """The bases (K, D, C) as a decoder reads them from the ``bases`` table of precision
+    kind ``kind`` (snorm8: in units of :func:`basis_scales`), float64."""
+    if kind != "snorm8":
+        return as_stored(bases, kind)
+    return snorm_values(snorm_codes(bases, basis_scales(bases)[:, None, :]))
+
+
+def stored_weights(coefficients: np.ndarray, cluster: np.ndarray, bases: np.ndarray,
+                   kind: str) -> np.ndarray:
+    """Texels' weights (n, C), of clusters ``cluster`` (n,), as the ``weights`` texture of
+    precision kind ``kind`` stores them (snorm8: times their cluster's basis scales),
+    float64."""
+    if kind == "snorm8":
+        coefficients = coefficients * basis_scales(bases)[cluster]
+    return as_stored(coefficients, value_precision(kind))
+
+
 class AssignmentWork(TileWork):
     """A tile's cluster ids (h, w) and weights (h w, C) for fixed clusters (``means``
     relative to ``centre``, ``bases``), and its errors with the model as each precision
@@ -319,10 +360,12 @@ class AssignmentWork(TileWork):
         self.centre, self.means, self.bases = centre, means, bases
 
     def build(self, device: Device) -> tuple:
-        """The assigner, and the clusters as each precision stores them (absolute means)."""
+        """The assigner, and the clusters as each precision stores them (absolute means,
+        bases in units of their scales)."""
         absolute = self.means + self.centre
-        stored = {kind: (as_stored(absolute, kind, np.float32),
-                         as_stored(self.bases, kind, np.float32)) for kind in KINDS}
+        stored = {kind: (as_stored(absolute, value_precision(kind), np.float32),
+                         stored_bases(self.bases, kind).astype(np.float32))
+                  for kind in SNORM_KINDS}
         return Assigner(Gemm(device), self.means, self.bases), stored
 
     def __call__(self, tile: Tile, device: Device, timer: Timer) -> TilePart:
@@ -334,8 +377,8 @@ class AssignmentWork(TileWork):
         errors = {}
         with timer.phase("error"):
             for kind, (means, bases) in stored.items():
-                difference = reconstruct(cluster, as_stored(coefficients, kind, np.float32),
-                                         means, bases)
+                weights = stored_weights(coefficients, cluster, self.bases, kind)
+                difference = reconstruct(cluster, weights.astype(np.float32), means, bases)
                 difference -= data
                 eps, squared = error_sums(difference.reshape(h * w, nv * nl, 3), 1)
                 errors[kind] = (eps.reshape(h, w), squared)
@@ -349,6 +392,7 @@ class LpcaFitter(ModelFitter):
 
     main_pass = "LPCA projection"
     mip_rule = "projected"
+    kinds = SNORM_KINDS
 
     def __init__(self, run: FitRun, options: dict):
         super().__init__(run, options)
@@ -435,20 +479,46 @@ class LpcaFitter(ModelFitter):
 
     def textures(self, precision: str) -> dict[str, TextureSet]:
         nv, nl = self.run.btf.shape[:2]
-        values = np.concatenate([self.means[:, None, :],
-                                 self.bases.transpose(0, 2, 1)], axis=1)    # (K, C+1, D)
-        table = TableLayout.plan(self.clusters * (self.components + 1) * nv * nl, 3)
+        values = value_precision(precision)
+        means = TableLayout.plan(self.clusters * nv * nl, 3)
+        table = TableLayout.plan(self.clusters * self.components * nv * nl, 3)
+        bases = self.bases.transpose(0, 2, 1)                                 # (K, C, D)
+        if precision == "snorm8":
+            bases = snorm_codes(bases, basis_scales(self.bases)[:, :, None])
         return {
             "clusters": TextureSet(self.layouts["clusters"], self.id_precision, self.ids,
                                    "cluster id of each texel"),
-            "weights": TextureSet(self.layouts["weights"], precision,
-                                  [stored(a, precision) for a in self.weights],
-                                  "slot q: weights w_{4q..4q+3} of each texel"),
+            "weights": TextureSet(self.layouts["weights"], values,
+                                  self._stored_weights(precision),
+                                  "slot q: weights w_{4q..4q+3} of each texel" +
+                                  (" times the bases' scales" if precision == "snorm8" else "")),
+            "means": TextureSet(means, values, [means.pack(stored(self.means, values)
+                                                           .reshape(-1, 3), values)],
+                                "entry (k*V+v)*L+l: mu_k(v,l)"),
             "bases": TextureSet(table, precision,
-                                [table.pack(values.reshape(-1, 3), precision)],
-                                "entry ((k*(C+1)+c)*V+v)*L+l: mu_k(v,l) (c=0), b_kc(v,l) "
-                                "(c>=1)"),
+                                [table.pack(stored(bases, precision).reshape(-1, 3), precision)],
+                                "entry ((k*C+c)*V+v)*L+l: b_kc(v,l)" +
+                                (" in units of its largest magnitude" if precision == "snorm8"
+                                 else "")),
         }
+
+    def _stored_weights(self, precision: str) -> list[np.ndarray]:
+        """The weight slots as the ``weights`` texture of ``precision`` stores them."""
+        if precision != "snorm8":
+            return [stored(a, precision) for a in self.weights]
+        height, width = self.run.btf.height, self.run.btf.width
+        everywhere = slice(0, height), slice(0, width)
+        ids = self.layouts["clusters"].get(self.ids, 0, *everywhere)[..., 0].astype(np.int64)
+        layout = self.layouts["weights"]
+        slots = np.concatenate([layout.get(self.weights, q, *everywhere)
+                                for q in range(layout.count)], axis=-1)    # (H, W, 4 Q)
+        scales = np.zeros((self.clusters, slots.shape[-1]))
+        scales[:, :self.components] = basis_scales(self.bases)
+        arrays = layout.allocate("half")
+        for q in range(layout.count):
+            layout.put(arrays, q, *everywhere,
+                       stored(slots[..., 4 * q:4 * q + 4] * scales[ids, 4 * q:4 * q + 4], "half"))
+        return arrays
 
     def parameters(self) -> dict:
         return {**self.options, "training_texels": self.training}
@@ -471,10 +541,14 @@ class LpcaModel(FittedModel):
         super().__init__(*args)
         self.clusters = int(self.parameters["clusters"])
         self.components = int(self.parameters["components"])
-        table = self.textures["bases"]
         nv, nl = len(self.views), len(self.lights)
-        self._bases = table.layout.unpack(table.arrays[0]).reshape(
-            self.clusters, self.components + 1, nv, nl, 3).astype(np.float64)
+        means, bases = self.textures["means"], self.textures["bases"]
+        codes = bases.layout.unpack(bases.arrays[0])
+        values = snorm_values(codes) if bases.precision == "snorm8" else codes
+        self._bases = np.concatenate([
+            means.layout.unpack(means.arrays[0]).reshape(self.clusters, 1, nv, nl, 3),
+            values.reshape(self.clusters, self.components, nv, nl, 3)], axis=1
+        ).astype(np.float64)                                   # (K, C + 1, V, L, 3)
         self._ids = self.textures["clusters"]
         self._weights = self.textures["weights"]
 
@@ -503,7 +577,7 @@ SPEC = ModelSpec(
     glsl=GlslSide(function="btf_lpca",
                   snippets=("btf_texture.glsl", "btf_directions.glsl", "btf_lpca.glsl"),
                   textures=(Texture("clusters", "usampler2D"), Texture("weights"),
-                            Texture("bases")),
+                            Texture("means"), Texture("bases")),
                   directions=("views", "lights"),
                   scalars=(SIZE, parameter("components", "components"), VIEWS, LIGHTS)),
     trials=({"clusters": 8, "components": 4}, {"clusters": 16, "components": 4},

@@ -33,7 +33,13 @@ from btfcl.compute.gemm import Gemm
 from btfcl.core.btf import Tile
 from btfcl.core.errors import BtfclError
 from btfcl.core.memory import is_aligned
-from btfcl.core.precision import largest_magnitude, snorm_codes, snorm_values, stored
+from btfcl.core.precision import (
+    SNORM_KINDS,
+    largest_magnitude,
+    snorm_codes,
+    snorm_values,
+    stored,
+)
 from btfcl.models.decoder import FittedModel
 from btfcl.models.fitter import (
     FitRun,
@@ -50,7 +56,6 @@ from btfcl.output.textures import SlotLayout, TableLayout
 
 GRAM_SPLIT = 512     # fastest measured here for 81 x 81 Gram matrices (2x split 2048)
 SIGMAS = 4.0         # an 8-bit Eigen-Texture spans this many RMS (the least eps measured here)
-KINDS = ("snorm8", "half", "float")     # the precisions the error pass measures
 
 
 def storage(parameters: dict, shape: tuple[int, ...]) -> dict:
@@ -163,7 +168,7 @@ class ProjectionWork(TileWork):
         with timer.phase("projection"):
             textures, residuals = project(planar_tile(tile.data, project.vw, self.scratch))
         errors = {kind: (residuals[kind][0][: h * w].reshape(h, w),
-                         float(residuals[kind][1][: h * w].sum())) for kind in KINDS}
+                         float(residuals[kind][1][: h * w].sum())) for kind in SNORM_KINDS}
         return TilePart(errors, planar_images(textures, h, w))
 
 
@@ -173,7 +178,7 @@ class PcaFitter(ModelFitter):
 
     main_pass = "PCA 2/2 projection"
     mip_rule = "filtered"
-    kinds = KINDS
+    kinds = SNORM_KINDS
 
     def __init__(self, run: FitRun, options: dict):
         super().__init__(run, options)

@@ -36,7 +36,7 @@ from btfcl.output.textures import (
 
 MANIFEST = "manifest.json"
 SCHEMA = "btfcl-model"
-SCHEMA_VERSION = 2          # 2: candidate lookups (version 1: a 512^2 triangle id per cell)
+SCHEMA_VERSION = 3          # 3: LPCA means in a table of their own; 2: candidate lookups
 
 
 @dataclass
