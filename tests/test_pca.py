@@ -8,7 +8,7 @@ from btfcl.core.directions import DirectionSet
 from btfcl.core.errors import BtfclError
 from btfcl.models import fit_model, get_spec, load_model, pca, pca_reference
 from btfcl.output.model import write_model
-from btfcl.output.textures import SlotLayout
+from btfcl.output.textures import SlotLayout, TableLayout
 from tests.conftest import random_directions
 
 
@@ -126,6 +126,18 @@ def test_paper_storage_counts_and_layout():
     layout = SlotLayout.plan(81 * 17, 256, 256, 3)
     assert layout.arrays == 1 and layout.layers <= 256
     assert layout.layer_shape[0] <= 1024 and layout.layer_shape[1] <= 1024
+
+
+@pytest.mark.parametrize("entries", [1, 7, 1024, 1025, 210_000, 1_048_576, 1_679_616,
+                                     5_000_001])
+def test_tables_pad_less_than_a_row_per_layer(entries, rng):
+    layout = TableLayout.plan(entries, 3)
+    capacity = layout.layers * layout.rows * layout.width
+    assert entries <= capacity < entries + layout.layers * layout.width
+    assert layout.width <= 1024 and layout.rows <= 1024 and layout.layers <= 256
+    values = rng.normal(size=(entries, 3))
+    np.testing.assert_array_equal(layout.unpack(layout.pack(values, "float")),
+                                  values.astype(np.float32))
 
 
 def test_slots_round_trip_across_arrays(monkeypatch, rng):

@@ -191,14 +191,16 @@ def peak_normalised(lobes: np.ndarray, lights: np.ndarray, where: np.ndarray) ->
     # each lobe's largest base over the lights, view by view (a (K, L, n) array at a time)
     bases = np.stack([np.einsum("lj,kjn->kln", lights, shaped[v, :, :3]).max(1)
                       for v in range(views)])                               # (V, K, n)
-    with np.errstate(divide="ignore"):
+    # (an exponent of 0, from u below about -745, divides by 0: the comparisons with the
+    # NaN or infinity it gives are false, and the pair stays as it is)
+    with np.errstate(divide="ignore", invalid="ignore"):
         log_peaks = np.where(bases > 0, shaped[:, :, 3] * np.log(np.maximum(bases, 0)),
                              -np.inf)                                        # (V, K, n)
         log_c = np.log(np.abs(shaped[:, :, :3]).max(2))                      # (V, K, n)
-    largest = log_peaks.max(1)                                               # (V, n)
-    log_t = np.where(where & np.isfinite(largest) & (largest < 0), -largest, 0.0)
-    log_factors = np.where(bases > 0, log_t[:, None] / shaped[:, :, 3], 0.0)  # (V, K, n)
-    fits = ((log_c + log_factors <= np.log(HALF_MAX)) & (log_factors <= 700)).all(1)
+        largest = log_peaks.max(1)                                           # (V, n)
+        log_t = np.where(where & np.isfinite(largest) & (largest < 0), -largest, 0.0)
+        log_factors = np.where(bases > 0, log_t[:, None] / shaped[:, :, 3], 0.0)
+        fits = ((log_c + log_factors <= np.log(HALF_MAX)) & (log_factors <= 700)).all(1)
     scaled = shaped.copy()
     scaled[:, :, :3] *= np.exp(np.where(fits[:, None], log_factors, 0.0))[:, :, None]
     return scaled.reshape(lobes.shape)

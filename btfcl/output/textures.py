@@ -136,9 +136,11 @@ class TableLayout:
 
     @classmethod
     def plan(cls, entries: int, channels: int) -> TableLayout:
+        """The layout of fewest layers, each of the fewest rows that hold the entries (at
+        most MAX_SIZE x MAX_SIZE): less than a row per layer is padding."""
         width = min(MAX_SIZE, max(1, entries))
-        rows = min(MAX_SIZE, math.ceil(entries / width))
-        layers = math.ceil(entries / (width * rows))
+        layers = max(1, math.ceil(entries / (width * MAX_SIZE)))
+        rows = max(1, math.ceil(entries / (width * layers)))
         if layers > MAX_LAYERS:
             raise LayoutError(f"a table of {entries} entries needs {layers} layers of "
                               f"{MAX_SIZE} x {MAX_SIZE}, more than {MAX_LAYERS}")
