@@ -180,8 +180,9 @@ def _lobe_rows(device: ProfiledDevice, quick: bool, repeats: int) -> list[Row]:
     kernels = LobeKernels(device, lobes)
     geometry = light_geometry(btf.lights)
     colours = rng.uniform(0, 0.5, (2, views, 3, n)).astype(np.float32)
-    best = _best(lambda: (kernels.moments(planar, per_view, geometry),
-                          kernels.errors(planar, per_view, *colours, geometry)),
+    data = kernels.upload(planar)
+    best = _best(lambda: (kernels.moments(data, per_view, geometry),
+                          kernels.errors(data, per_view, *colours, geometry)),
                  device, ("lobe_moments", "lobe_error"), repeats)
     pairs = views * lights * n
     rows = [Row("lobe_moments", f"{views} x {lights} samples x {n} texels, {lobes} lobes",

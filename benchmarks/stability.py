@@ -42,8 +42,8 @@ def _lobe_precision(texels: int) -> list[str]:
         lobes = np.concatenate([c, np.full((texels, 1), float(n))], axis=1)  # (n, 4)
         planar = np.zeros((1, len(lights), 3, texels), np.float32)
         zeros, ones = np.zeros((1, 3, texels), np.float32), np.ones((1, 3, texels), np.float32)
-        ours, _ = kernels.errors(planar, lobes.T[None].astype(np.float32), zeros, ones,
-                                 geometry)
+        ours, _ = kernels.errors(kernels.upload(planar), lobes.T[None].astype(np.float32),
+                                 zeros, ones, geometry)
         lobes64 = lobes.astype(np.float32).astype(np.float64)
         s = lobe_sum(lobes64[:, None, :], lights.vectors)                    # (L, n)
         exact = np.sqrt(3) * (lights.vectors[:, 2:3] * s).sum(0)

@@ -176,7 +176,8 @@ def test_moment_and_error_kernels_match_numpy(rng, device):
     lobes[:, 3::4] = rng.uniform(0.5, 40, (views, lobes_count, n))
     lobes = lobes.astype(np.float32)
     kernels = LobeKernels(device, lobes_count)
-    moments = kernels.moments(planar, lobes, geometry)
+    data = kernels.upload(planar)
+    moments = kernels.moments(data, lobes, geometry)
     per_lobe = lobes.astype(np.float64).reshape(views, lobes_count, 4, n).transpose(0, 3, 1, 2)
     s = lobe_sum(per_lobe, light)                                          # (L, V, n)
     lz = light[:, 2, None, None]
@@ -187,7 +188,7 @@ def test_moment_and_error_kernels_match_numpy(rng, device):
     np.testing.assert_allclose(moments, expected, rtol=2e-5, atol=1e-6)
     diffuse = rng.uniform(0, 0.5, (views, 3, n)).astype(np.float32)
     albedo = rng.uniform(0, 0.5, (views, 3, n)).astype(np.float32)
-    eps, squares = kernels.errors(planar, lobes, diffuse, albedo, geometry)
+    eps, squares = kernels.errors(data, lobes, diffuse, albedo, geometry)
     model = lz[..., None] * (diffuse[None] + albedo[None] * s[:, :, None])
     error = np.linalg.norm(y - model, axis=2)                               # (L, V, n)
     np.testing.assert_allclose(eps, error.sum(0), rtol=2e-5)

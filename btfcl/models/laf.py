@@ -33,6 +33,7 @@ from btfcl.models.lobe_fit import (
     LobeFitter,
     LobeKernels,
     LobeWork,
+    PlanarData,
     Solved,
     TextureSpec,
     TileFit,
@@ -199,10 +200,10 @@ class LafSolver:
         flat = slots.transpose(1, 0, 2).reshape(slots.shape[1], -1)             # (n, 4K)
         return per_view_lobes(flat, self.views).transpose(0, 2, 1)
 
-    def albedos(self, planar: np.ndarray, lobes: np.ndarray) -> np.ndarray:
-        """The non-negative least-squares RGB albedos (n, 3, 2) (rho_d, rho_s) of planar data
-        (V, L, 3, n) for per-view lobes (V, 4K, n)."""
-        moments = self.kernels.moments(planar, lobes, self.lights).sum(0)      # (9, n)
+    def albedos(self, data: PlanarData, lobes: np.ndarray) -> np.ndarray:
+        """The non-negative least-squares RGB albedos (n, 3, 2) (rho_d, rho_s) of an uploaded
+        planar tile (V, L, 3, n) for per-view lobes (V, 4K, n)."""
+        moments = self.kernels.moments(data, lobes, self.lights).sum(0)        # (9, n)
         q = moments[:3].T[:, None, :]                                           # (n, 1, 3)
         m = np.stack([moments[3:6].T, moments[6:9].T], axis=-1)                 # (n, 3, 2)
         return nonnegative_pair(q, m)
@@ -217,14 +218,15 @@ class LafSolver:
         result = self.luminance_fit(y / scale, fewer.theta if fewer else None)
         slots = theta_slots(result.theta)
         lobes = {p: self.view_lobes(as_stored(slots, p)) for p in LOBE_TEXTURE_PRECISIONS}
+        data = self.kernels.upload(planar)
         candidates = colour_candidates(
-            {p: {"rho": self.albedos(planar, lobes[p]).transpose(0, 2, 1)} for p in lobes})
+            {p: {"rho": self.albedos(data, lobes[p]).transpose(0, 2, 1)} for p in lobes})
         rounded = {kind: candidates[kind]["rho"].transpose(0, 2, 1) for kind in LOBE_KINDS}
         errors = {}
         for kind, r in rounded.items():
             diffuse = np.broadcast_to(r[..., 0].T, (nv, 3, n))
             albedo = np.broadcast_to(r[..., 1].T, (nv, 3, n))
-            errors[kind] = self.kernels.errors(planar, lobes[LOBE_PRECISION[kind]], diffuse,
+            errors[kind] = self.kernels.errors(data, lobes[LOBE_PRECISION[kind]], diffuse,
                                                albedo, self.lights)
         solution = LafSolution(result.theta, result.linear[:, 0], scale, rounded, result,
                                errors)

@@ -206,6 +206,15 @@ def peak_normalised(lobes: np.ndarray, lights: np.ndarray, where: np.ndarray) ->
     return scaled.reshape(lobes.shape)
 
 
+@dataclass(frozen=True)
+class PlanarData:
+    """A planar tile (V, L, 3, n) and its copy on the device, uploaded once for every
+    moments and error pass over it (:meth:`LobeKernels.upload`)."""
+
+    array: np.ndarray
+    buffer: cl.Buffer
+
+
 class LobeKernels:
     """``lobe_moments`` and ``lobe_error`` (kernels/lobes.cl) for one lobe count."""
 
@@ -221,27 +230,32 @@ class LobeKernels:
         return cl.Buffer(self.device.context, mf.READ_ONLY | mf.COPY_HOST_PTR,
                          hostbuf=np.ascontiguousarray(array, dtype=np.float32))
 
-    def _run(self, kernel, planar: np.ndarray, lobes: np.ndarray, lights: np.ndarray,
+    def upload(self, planar: np.ndarray) -> PlanarData:
+        """A planar tile (V, L, 3, n) on the device, for :meth:`moments` and :meth:`errors`."""
+        return PlanarData(planar, self._input(planar))
+
+    def _run(self, kernel, data: PlanarData, lobes: np.ndarray, lights: np.ndarray,
              extra: list, planes: int) -> np.ndarray:
         device = self.device
-        nv, nl, _, n = planar.shape
+        nv, nl, _, n = data.array.shape
         out = np.empty((planes, nv, n) if kernel is self._error else (nv, planes, n), np.float32)
         buffer = cl.Buffer(device.context, cl.mem_flags.WRITE_ONLY, size=out.nbytes)
-        device.launch(kernel, (n // self.vw, nv), self._input(planar), self._input(lobes),
+        device.launch(kernel, (n // self.vw, nv), data.buffer, self._input(lobes),
                *extra, self._input(lights), np.int32(nl), np.int32(n), buffer)
         cl.enqueue_copy(device.queue, out, buffer)
         return out.astype(np.float64)
 
-    def moments(self, planar: np.ndarray, lobes: np.ndarray, lights: np.ndarray) -> np.ndarray:
-        """Per view the light sums (V, 9, n) for planar data (V, L, 3, n) and per-view lobes
-        (V, 4K, n) in exponent form; lights (L, 4) from :func:`light_geometry`."""
-        return self._run(self._moments, planar, lobes, lights, [], 9)
+    def moments(self, data: PlanarData, lobes: np.ndarray, lights: np.ndarray) -> np.ndarray:
+        """Per view the light sums (V, 9, n) for an uploaded planar tile (V, L, 3, n) and
+        per-view lobes (V, 4K, n) in exponent form; lights (L, 4) from
+        :func:`light_geometry`."""
+        return self._run(self._moments, data, lobes, lights, [], 9)
 
-    def errors(self, planar: np.ndarray, lobes: np.ndarray, diffuse: np.ndarray,
+    def errors(self, data: PlanarData, lobes: np.ndarray, diffuse: np.ndarray,
                albedo: np.ndarray, lights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per view and texel the sums over lights of the RGB error norm and its square,
         (V, n) each, for the model lz (D + A S) with D, A (V, 3, n)."""
-        out = self._run(self._error, planar, lobes, lights,
+        out = self._run(self._error, data, lobes, lights,
                         [self._input(diffuse), self._input(albedo)], 2)
         return out[0], out[1]
 

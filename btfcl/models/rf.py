@@ -55,11 +55,11 @@ class RfWork(LobeWork):
             groups=len(self.views))
 
     @staticmethod
-    def albedos(solver_laf: LafSolver, planar: np.ndarray, lobes: np.ndarray,
+    def albedos(solver_laf: LafSolver, data: lobe_fit.PlanarData, lobes: np.ndarray,
                 rho_d: np.ndarray) -> np.ndarray:
-        """The non-negative least-squares RGB albedos rho_v (V, 3, n) of planar data
-        (V, L, 3, n) for per-view lobes (V, 4K, n), rho_d (n, 3) held."""
-        moments = solver_laf.kernels.moments(planar, lobes, solver_laf.lights)     # (V, 9, n)
+        """The non-negative least-squares RGB albedos rho_v (V, 3, n) of an uploaded planar
+        tile (V, L, 3, n) for per-view lobes (V, 4K, n), rho_d (n, 3) held."""
+        moments = solver_laf.kernels.moments(data, lobes, solver_laf.lights)       # (V, 9, n)
         q1, q2 = moments[:, 1, None], moments[:, 2, None]                       # (V, 1, n)
         excess = moments[:, 6:9] - rho_d.T[None] * q1
         return np.maximum(np.divide(excess, q2, out=np.zeros_like(excess), where=q2 > 0), 0)
@@ -76,12 +76,17 @@ class RfWork(LobeWork):
         held = np.tile((luminance_of(rho_d) / laf.scale).astype(np.float32), nv)
         result = solver.solve(y, solver_laf.lights, held, start, solver_laf.options)
         lobes = exponent_form(result.theta.reshape(nv, n, 4 * k)).transpose(0, 2, 1)
-        huge = self.albedos(solver_laf, planar, lobes, rho_d).max(1) > HALF_MAX   # (V, n)
-        lobes = lobe_fit.peak_normalised(lobes, solver_laf.lights[:, :3], huge)  # (V, 4K, n)
+        data = solver_laf.kernels.upload(planar)
+        albedos = {"float": self.albedos(solver_laf, data, as_stored(lobes, "float"), rho_d)}
+        huge = albedos["float"].max(1) > HALF_MAX                               # (V, n)
+        if huge.any():
+            lobes = lobe_fit.peak_normalised(lobes, solver_laf.lights[:, :3], huge)
+            albedos = {}
         lobes = {p: as_stored(lobes, p) for p in lobe_fit.LOBE_TEXTURE_PRECISIONS}
+        for p in lobes.keys() - albedos.keys():
+            albedos[p] = self.albedos(solver_laf, data, lobes[p], rho_d)
         candidates = lobe_fit.colour_candidates(
-            {p: {"rho_d": rho_d, "rho_v": self.albedos(solver_laf, planar, lobes[p], rho_d)
-                 .transpose(0, 2, 1)} for p in lobes})
+            {p: {"rho_d": rho_d, "rho_v": albedos[p].transpose(0, 2, 1)} for p in lobes})
         laf_slots = theta_slots(laf.theta)
         errors = solver_laf.kernels.errors
         fit = TileFit({}, {}, {}, {})
@@ -89,11 +94,11 @@ class RfWork(LobeWork):
             d, a = candidates[kind]["rho_d"], candidates[kind]["rho_v"].transpose(0, 2, 1)
             diffuse = np.broadcast_to(d.T, (nv, 3, n))
             rf_lobes = lobes[lobe_fit.LOBE_PRECISION[kind]]
-            eps, squares = errors(planar, rf_lobes, diffuse, a, solver_laf.lights)
+            eps, squares = errors(data, rf_lobes, diffuse, a, solver_laf.lights)
             # LAF's lobes in per-view form, as this texture stores them
             laf_lobes = as_stored(solver_laf.view_lobes(laf_slots), lobe_fit.LOBE_PRECISION[kind])
             laf_albedo = np.broadcast_to(laf.rho[kind][..., 1].T, (nv, 3, n))
-            laf_eps, laf_squares = errors(planar, laf_lobes, diffuse, laf_albedo,
+            laf_eps, laf_squares = errors(data, laf_lobes, diffuse, laf_albedo,
                                           solver_laf.lights)
             use_laf = laf_eps < eps                                             # (V, n)
             status = np.where(use_laf, laf.lm.status, result.status.reshape(nv, n))

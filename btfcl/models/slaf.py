@@ -28,6 +28,7 @@ from btfcl.models.lobe_fit import (
     LOBE_TEXTURE_PRECISIONS,
     LobeFitter,
     LobeWork,
+    PlanarData,
     Solved,
     TextureSpec,
     TileFit,
@@ -63,12 +64,12 @@ class SlafWork(LobeWork):
             groups=1)
 
     @staticmethod
-    def colours(solver_laf: LafSolver, planar: np.ndarray, lobes: np.ndarray,
+    def colours(solver_laf: LafSolver, data: PlanarData, lobes: np.ndarray,
                 view_scales: np.ndarray) -> dict[str, np.ndarray]:
-        """The RGB albedos rho (n, 2, 3) (rho_d, rho_s) and view scales T (V, n, 3) of
-        planar data (V, L, 3, n) for per-view lobes (V, 4K, n), by non-negative least
-        squares from the fit's luminance view scales (n, V); T has mean luminance 1."""
-        moments = solver_laf.kernels.moments(planar, lobes, solver_laf.lights)     # (V, 9, n)
+        """The RGB albedos rho (n, 2, 3) (rho_d, rho_s) and view scales T (V, n, 3) of an
+        uploaded planar tile (V, L, 3, n) for per-view lobes (V, 4K, n), by non-negative
+        least squares from the fit's luminance view scales (n, V); T has mean luminance 1."""
+        moments = solver_laf.kernels.moments(data, lobes, solver_laf.lights)       # (V, 9, n)
         q = moments[:, :3].transpose(2, 0, 1)                                   # (n, V, 3)
         m = np.stack([moments[:, 3:6], moments[:, 6:9]], -1).transpose(2, 0, 1, 3)
         t = view_scales.astype(np.float64)                                      # (n, V)
@@ -95,15 +96,16 @@ class SlafWork(LobeWork):
         slots = theta_slots(result.theta)
         lobes = {p: solver_laf.view_lobes(as_stored(slots, p))
                  for p in LOBE_TEXTURE_PRECISIONS}
+        data = solver_laf.kernels.upload(planar)
         candidates = colour_candidates(
-            {p: self.colours(solver_laf, planar, lobes[p], result.linear) for p in lobes})
+            {p: self.colours(solver_laf, data, lobes[p], result.linear) for p in lobes})
         fit = TileFit({}, {}, {}, {})
         for kind in LOBE_KINDS:
             r, sc = candidates[kind]["rho"].transpose(0, 2, 1), candidates[kind]["scale"]
             diffuse = (sc * r[None, :, :, 0]).transpose(0, 2, 1)
             albedo = (sc * r[None, :, :, 1]).transpose(0, 2, 1)
             eps, squares = solver_laf.kernels.errors(
-                planar, lobes[LOBE_PRECISION[kind]], diffuse, albedo, solver_laf.lights)
+                data, lobes[LOBE_PRECISION[kind]], diffuse, albedo, solver_laf.lights)
             laf_eps, laf_squares = laf.view_errors[kind]
             use_laf = laf_eps.sum(0) < eps.sum(0)
             fit.solved[kind] = Solved(
