@@ -1,7 +1,7 @@
 """Texture memory per texel at the paper's settings (its Table 2, extended): the bytes each
 model's output takes on the GPU at 32² and 64² texels for each precision its fit can store
-(``kinds``: 8-bit, half, float for PCA; rgb9e5, half, float for the lobe models; half,
-float for LPCA), at 256² from the same textures laid out at that size, and the eps at each,
+(``kinds``: 8-bit, half, float for PCA and LPCA; rgb9e5, half, float for the lobe
+models), at 256² from the same textures laid out at that size, and the eps at each,
 against the paper's bytes and the goals (256² within 1.25x of the paper, 64² within 2x)."""
 
 from __future__ import annotations
@@ -51,8 +51,9 @@ def section(quick: bool, pages: Path) -> list[str]:
              f"{LARGE}²: the {medium}² fit's textures laid out at {LARGE}² texels "
              "(`btfcl.scene.auto.bytes_at`: per-texel images scale, tables and lookups do not); "
              "its eps is not measured here. snorm8: signed normalised 8-bit Eigen-Textures "
-             "(PCA); rgb9e5: shared-exponent RGB albedos and scales (4 bytes a texel) with "
-             "half-float lobe parameters (LAF, SLAF, RF); half: half-float lobes too; "
+             "(PCA) and Eigen-BRDFs (LPCA); rgb9e5: shared-exponent RGB albedos and scales "
+             "(4 bytes a texel) with half-float lobe parameters (LAF, SLAF, RF); half: "
+             "half-float lobes too; "
              "float: everything float. *x paper*: over the bytes the paper's Table 2 rule "
              "gives at that size (LPCA's cluster tables spread over that size's texels; the "
              "other models' per-texel bytes do not depend on the size); *paper bytes*: at "

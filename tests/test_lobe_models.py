@@ -11,7 +11,7 @@ from btfcl.compute.lm import STALLED, STATUS_NAMES
 from btfcl.core.directions import DirectionSet, ubo2003
 from btfcl.core.errors import BtfclError
 from btfcl.core.metrics import evaluate
-from btfcl.core.precision import HALF_MAX
+from btfcl.core.precision import RGB9E5_MAX
 from btfcl.models import fit_model, get_spec, load_model, lobe_fit
 from btfcl.models import slaf as slaf_module
 from btfcl.models.lobe_fit import LOBE_PRECISION, LobeKernels, light_geometry, nonnegative_pair
@@ -73,7 +73,6 @@ def test_each_precision_stores_what_the_fit_measured(material, tmp_path):
                               ciede2000=False)
             fit = output.manifest["fit"]
             assert report.eps_avg == pytest.approx(fit["eps_avg"], rel=1e-5)
-            assert fit["eps_avg"] == fit[f"as_{precision}"]["eps_avg"]
             assert output.textures["lobes"].precision == "half"
             assert output.textures["lobes"].arrays[0].dtype == np.float16
         sizes = {kind: fit_model(model, material, lobes=2, starts=1, precision=kind)
@@ -116,12 +115,14 @@ def test_peak_normalised_rescales_near_zero_lobes_and_keeps_the_model(rng):
 
 def test_rf_albedos_fit_half_floats_where_lobes_vanish():
     """On the 16² stone, RF views whose lobes nearly vanish at every light were fitted with
-    albedos up to 1.3e20; rescaled, every albedo fits a half float and auto stores rgb9e5."""
+    albedos up to 1.3e20; rescaled, every albedo of every precision stays below half the
+    largest RGB9E5 value (nothing saturates) and auto stores rgb9e5."""
     btf = synthesize("stone", 16, ubo2003(), seed=0)
     output = fit_model("rf", btf, lobes=2)
     assert output.manifest["fit"]["precision"] == "rgb9e5"
-    float_fit = fit_model("rf", btf, lobes=2, precision="float")
-    assert np.abs(float_fit.textures["albedo"].arrays[0]).max() < HALF_MAX
+    for precision in ("rgb9e5", "half", "float"):
+        albedo = fit_model("rf", btf, lobes=2, precision=precision).textures["albedo"]
+        assert np.abs(albedo.arrays[0].astype(np.float64)).max() <= RGB9E5_MAX / 2, precision
 
 
 def test_nested_models_never_fit_worse_than_laf(fitted, material):

@@ -28,12 +28,12 @@ MODELS = {"laf": {"lobes": 2, "starts": 1, "iterations": 20, "precision": "rgb9e
           "rf": {"lobes": 2, "starts": 1, "iterations": 20, "precision": "float"},
           "pca": {"components": 6},
           "lpca": {"clusters": 5, "components": 3, "training_texels": 0, "iterations": 8},
-          "pca8": {"components": 6, "precision": "snorm8"},          # 8-bit Eigen-Textures
-          "lpca8": {"clusters": 5, "components": 3, "training_texels": 0, "iterations": 8,
-                    "precision": "snorm8"},                            # 8-bit Eigen-BRDFs
+          "pca8": {"model": "pca", "components": 6, "precision": "snorm8"},  # 8-bit
+          "lpca8": {"model": "lpca", "clusters": 5, "components": 3, "training_texels": 0,
+                    "iterations": 8, "precision": "snorm8"},                # 8-bit
           # shared-exponent albedos uploaded as RGB9_E5 (with mip levels they go as half)
-          "rf9": {"lobes": 2, "starts": 1, "iterations": 20, "precision": "rgb9e5",
-                  "mipmaps": False}}
+          "rf9": {"model": "rf", "lobes": 2, "starts": 1, "iterations": 20,
+                  "precision": "rgb9e5", "mipmaps": False}}
 LEVELLED = [name for name, options in MODELS.items() if options.get("mipmaps", True)]
 TOLERANCE = 2e-3          # of the data range: the runtime's goal
 
@@ -45,8 +45,8 @@ def fitted(tmp_path_factory):
     outputs = {}
     for name, options in MODELS.items():
         outputs[name] = folder / name
-        write_model(fit_model(name.rstrip("89"), data, **{"mipmaps": True, **options}),
-                    outputs[name])
+        options = {"mipmaps": True, **options}
+        write_model(fit_model(options.pop("model", name), data, **options), outputs[name])
     return {"data": data, "outputs": outputs, "export": folder / "export"}
 
 

@@ -24,6 +24,7 @@ SNORM_MAX = 127                         # the largest signed normalised 8-bit co
 HALF_MAX = 65504.0                      # the largest half float
 RGB9E5_MANTISSA, RGB9E5_BIAS = 9, 15    # bits of each channel's mantissa, exponent bias
 RGB9E5_MAX = 65408.0                    # the largest RGB9E5 channel: 511/512 * 2^16
+RGB9E5_BLOCK = 2**18                    # RGB triples rounded at a time (float64 temporaries)
 HALF_TOLERANCE = 0.01                   # "auto" takes half when eps grows by at most 1%
 HALF_RANGED = ("half", "rgb9e5")        # precisions that saturate at about HALF_MAX
 
@@ -106,9 +107,10 @@ def stored(values: np.ndarray, precision: str) -> np.ndarray:
     result (the clip, where one is needed, goes slice by slice)."""
     values = np.asarray(values)
     out = np.empty(values.shape, DTYPES[precision])
-    if precision == "rgb9e5":
-        for index in np.ndindex(values.shape[:1]):
-            out[index] = rgb9e5_values(values[index])
+    if precision == "rgb9e5":               # RGB triples a block at a time
+        flat, rgb = out.reshape(-1, 3), values.reshape(-1, 3)
+        for start in range(0, len(rgb), RGB9E5_BLOCK):
+            flat[start:start + RGB9E5_BLOCK] = rgb9e5_values(rgb[start:start + RGB9E5_BLOCK])
         return out
     if precision == "half" and not largest_magnitude(values) <= HALF_MAX:
         for index in np.ndindex(values.shape[:1]):    # NaN stays NaN, as np.clip leaves it
@@ -138,24 +140,26 @@ def as_stored(values: np.ndarray, precision: str,
     return stored(values, precision).astype(dtype)
 
 
-def choose_precision(requested: str, eps: dict[str, float], fits_half: bool) -> str:
+def choose_precision(requested: str, eps: dict[str, float], fits_half: bool,
+                     half_ranged: tuple[str, ...] = HALF_RANGED) -> str:
     """``requested``, or for "auto" the first of the compared precisions (the keys of
     ``eps``, fewest bytes first, "float" last) whose mean eps is at most HALF_TOLERANCE above
-    float's, half and rgb9e5 only where every value fits a half float. ``eps`` holds the
-    mean eps of the model stored in each precision the fit compares.
+    float's, the ``half_ranged`` ones (those that store some values in half floats or
+    RGB9E5) only where every value fits a half float. ``eps`` holds the mean eps of the
+    model stored in each precision the fit compares.
 
-    BtfclError when half or rgb9e5 is requested for values beyond the half-float range, or
-    a precision the model does not store.
+    BtfclError when a half-ranged precision is requested for values beyond the half-float
+    range, or a precision the model does not store.
     """
     check_precision(requested)
     if requested not in (*eps, "auto"):
         raise BtfclError(f"this model stores {', '.join(eps)} textures, not {requested}")
-    if requested in HALF_RANGED and not fits_half:
+    if requested in half_ranged and not fits_half:
         raise BtfclError(f"the model's values exceed the half-float range (|x| > "
                          f"{HALF_MAX:g}); use --precision float or auto")
     if requested != "auto":
         return requested
     limit = (1 + HALF_TOLERANCE) * eps["float"] + 1e-12
     return next(kind for kind in eps if kind == "float" or
-                (eps[kind] <= limit and (fits_half or kind not in HALF_RANGED)))
+                (eps[kind] <= limit and (fits_half or kind not in half_ranged)))
 

@@ -15,7 +15,6 @@ from btfcl.core.btf import Btf
 from btfcl.core.errors import BtfclError
 from btfcl.core.precision import (
     HALF_MAX,
-    HALF_RANGED,
     KINDS,
     check_precision,
     choose_precision,
@@ -32,9 +31,9 @@ LEVEL_MEMORY_BYTES = 512 * 2**20   # a mip level's data up to this size is read 
 
 
 class ErrorAccumulator:
-    """The paper's eps per texel and the RMSE of the model stored as half and as float,
-    accumulated tile by tile in any order (sums are taken in grid order), so the fit can
-    choose the precision."""
+    """The paper's eps per texel and the RMSE of the model stored in each precision kind the
+    fit measures, accumulated tile by tile in any order (sums are taken in grid order), so
+    the fit can choose the precision."""
 
     def __init__(self, height: int, width: int, pairs: int, kinds: tuple[str, ...] = KINDS):
         self.pairs = pairs
@@ -61,7 +60,7 @@ class ErrorAccumulator:
 
     def report(self, precision: str) -> dict:
         """The fit's error summary for the manifest: the exported model's, and that of every
-        precision measured (``as_half``, ``as_float``, ``as_snorm8``)."""
+        precision measured (``as_half``, ``as_float``, ``as_snorm8``, ``as_rgb9e5``)."""
         return {**self.summary(precision), "precision": precision,
                 **{f"as_{kind}": self.summary(kind) for kind in self.eps}}
 
@@ -151,7 +150,7 @@ def add_levels(spec: ModelSpec, fitter: ModelFitter, textures: dict[str, Texture
                            run.log)
         level = fitter.level_fitter(level_run)
         errors = main_pass(spec, level, f"{spec.name.upper()} mip level {k}/{count}")
-        if precision in HALF_RANGED and level.largest() >= HALF_MAX:
+        if precision in fitter.half_ranged and level.largest() >= HALF_MAX:
             raise LevelOverflow(f"mip level {k} of the {spec.name} fit holds values beyond "
                                 f"{precision} precision's {HALF_MAX}; choose float textures")
         fitted = level.textures(precision)
@@ -204,7 +203,8 @@ def fit_model(model: str, btf: Btf, precision: str = "auto",
                  device, progress, log, executor)
     fitter = spec.fitter(run, options)
     errors = main_pass(spec, fitter)
-    chosen = choose_precision(precision, errors.mean_eps(), fitter.largest() < HALF_MAX)
+    chosen = choose_precision(precision, errors.mean_eps(), fitter.largest() < HALF_MAX,
+                              fitter.half_ranged)
     report = errors.report(chosen)
     parameters = fitter.parameters()
     run.log(f"{spec.label(parameters)}: eps avg {report['eps_avg']:.5g} ({chosen} "

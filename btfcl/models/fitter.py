@@ -209,7 +209,9 @@ class ModelFitter(ABC):
     default), ``main_pass`` (the progress bar of the main pass, default the model's name),
     ``precision_of`` (what the chosen precision applies to, for the log), ``kinds`` (the
     precisions the main pass measures the error of, fewest bytes first, "float" last:
-    :data:`btfcl.core.precision.KINDS` by default) and ``mip_rule``,
+    :data:`btfcl.core.precision.KINDS` by default), ``half_ranged`` (those of them that
+    store some values in half floats, refused where a value exceeds their range) and
+    ``mip_rule``,
     how the fit's mip levels are made (:func:`btfcl.models.driver.add_levels`): "filtered"
     (the per-texel textures area-filtered, exact for a model linear in them), "refitted"
     (each level fitted to the area-filtered data by :meth:`level_fitter`) or "projected"
@@ -220,6 +222,7 @@ class ModelFitter(ABC):
     main_pass: str = ""
     precision_of: str = "textures"
     kinds: tuple[str, ...] = KINDS
+    half_ranged: tuple[str, ...] = ("half",)
     mip_rule: str = "refitted"
 
     def __init__(self, run: FitRun, options: dict):

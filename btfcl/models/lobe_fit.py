@@ -322,8 +322,8 @@ class TileFit:
 
 @dataclass(frozen=True)
 class TextureSpec:
-    """A lobe model texture: slots, channels, whether its precision is chosen (colour) or
-    always float (lobe parameters), and what it holds."""
+    """A lobe model texture: slots, channels, whether it takes the chosen precision
+    (colour) or LOBE_PRECISION's for it (lobe parameters), and what it holds."""
 
     count: int
     channels: int
@@ -387,8 +387,9 @@ class LobeFitter(ModelFitter):
     the LM histograms and the per-texel status map (``lm_status``)."""
 
     tile_bytes = 4 * FIT_TILE_BYTES
-    precision_of = "colours (lobes: half for rgb9e5 and half)"
+    precision_of = "colours"
     kinds = LOBE_KINDS
+    half_ranged = ("rgb9e5", "half")
     work: type[LobeWork]
 
     def __init__(self, run: FitRun, options: dict, specs: dict[str, TextureSpec]):

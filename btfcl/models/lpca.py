@@ -393,6 +393,7 @@ class LpcaFitter(ModelFitter):
     main_pass = "LPCA projection"
     mip_rule = "projected"
     kinds = SNORM_KINDS
+    half_ranged = ("snorm8", "half")      # snorm8 keeps the means and weights in half
 
     def __init__(self, run: FitRun, options: dict):
         super().__init__(run, options)

@@ -5,11 +5,11 @@
 blended over the three measured views around a query view. rho_d (RGB) is LAF's diffuse
 albedo, fitted per texel first and held; each view's lobes are then fitted on luminance by
 Levenberg-Marquardt from the LAF lobes (a, b, c) = (Cx vx, Cy vy, Cz vz), and its RGB albedo
-rho_v by non-negative least squares for the lobes as stored. Where rho_v would exceed the
-half-float range (lobes near zero at every light), the lobes are first rescaled to peak at 1
-(``peak_normalised``: the same model, with an albedo half floats hold). A (texel, view) whose
-error sum would exceed LAF's keeps LAF's lobes and rho_s there, so RF never fits worse than
-LAF.
+rho_v by non-negative least squares for the lobes as stored. Where rho_v would come near
+the largest RGB9E5 value (lobes near zero at every light), the lobes are first rescaled to
+peak at 1 (``peak_normalised``: the same model, with an albedo half floats hold). A (texel,
+view) whose error sum would exceed LAF's keeps LAF's lobes and rho_s there, so RF never fits
+worse than LAF.
 
 Textures: ``albedo`` (V + 1 RGB slots: rho_d, then rho_v) and ``lobes`` (V K RGBA slots:
 slot v K + k holds (a, b, c, n) of lobe k in view v; half floats for the rgb9e5 and half
@@ -22,7 +22,7 @@ import numpy as np
 
 from btfcl.compute.device import Device
 from btfcl.core.colorspace import luminance as luminance_of
-from btfcl.core.precision import HALF_MAX, as_stored
+from btfcl.core.precision import RGB9E5_MAX, as_stored
 from btfcl.models import lobe_fit
 from btfcl.models.laf import LafSolver, theta_slots
 from btfcl.models.lobe_fit import LobeFitter, LobeWork, Solved, TextureSpec, TileFit
@@ -77,14 +77,20 @@ class RfWork(LobeWork):
         result = solver.solve(y, solver_laf.lights, held, start, solver_laf.options)
         lobes = exponent_form(result.theta.reshape(nv, n, 4 * k)).transpose(0, 2, 1)
         data = solver_laf.kernels.upload(planar)
-        albedos = {"float": self.albedos(solver_laf, data, as_stored(lobes, "float"), rho_d)}
-        huge = albedos["float"].max(1) > HALF_MAX                               # (V, n)
+
+        def solved(lobes: np.ndarray) -> tuple[dict, dict]:
+            stored = {p: as_stored(lobes, p) for p in lobe_fit.LOBE_TEXTURE_PRECISIONS}
+            return stored, {p: self.albedos(solver_laf, data, s, rho_d)
+                            for p, s in stored.items()}
+
+        stored, albedos = solved(lobes)
+        # views whose albedo, for the lobes as either precision stores them, comes near the
+        # largest RGB9E5 value (half floats' is slightly larger)
+        huge = np.any([a.max(1) > RGB9E5_MAX / 2 for a in albedos.values()], axis=0)
         if huge.any():
-            lobes = lobe_fit.peak_normalised(lobes, solver_laf.lights[:, :3], huge)
-            albedos = {}
-        lobes = {p: as_stored(lobes, p) for p in lobe_fit.LOBE_TEXTURE_PRECISIONS}
-        for p in lobes.keys() - albedos.keys():
-            albedos[p] = self.albedos(solver_laf, data, lobes[p], rho_d)
+            stored, albedos = solved(
+                lobe_fit.peak_normalised(lobes, solver_laf.lights[:, :3], huge))
+        lobes = stored
         candidates = lobe_fit.colour_candidates(
             {p: {"rho_d": rho_d, "rho_v": albedos[p].transpose(0, 2, 1)} for p in lobes})
         laf_slots = theta_slots(laf.theta)
