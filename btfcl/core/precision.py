@@ -60,36 +60,35 @@ def texel_bytes(precision: str, channels: int) -> int:
     return np.dtype(DTYPES[precision]).itemsize * channels
 
 
-def _rgb9e5_exponents(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The clamped channels (..., 3) and each texel's biased shared exponent (..., 1), by
-    the OpenGL 4.6 specification's encoding (section 8.5.2)."""
+def _rgb9e5_parts(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The 9-bit mantissas (..., 3), each texel's biased shared exponent (..., 1) and its
+    step (..., 1) of ``rgb`` clamped to [0, RGB9E5_MAX] (NaN to 0), by the OpenGL 4.6
+    specification's encoding (section 8.5.2)."""
     clamped = np.clip(np.nan_to_num(np.asarray(rgb, np.float64), nan=0.0), 0, RGB9E5_MAX)
     largest = clamped.max(-1, keepdims=True)
     floor_log2 = np.frexp(largest)[1] - 1                      # floor(log2(x)) for x > 0
     exponent = np.maximum(-RGB9E5_BIAS - 1, np.where(largest > 0, floor_log2, -99)) \
         + 1 + RGB9E5_BIAS
     step = np.ldexp(1.0, exponent - RGB9E5_BIAS - RGB9E5_MANTISSA)
-    exponent = exponent + (np.floor(largest / step + 0.5) == 2**RGB9E5_MANTISSA)
-    return clamped, exponent
+    carry = np.floor(largest / step + 0.5) == 2**RGB9E5_MANTISSA   # rounds up to 2^9
+    exponent, step = exponent + carry, np.where(carry, 2 * step, step)
+    return np.floor(clamped / step + 0.5), exponent, step
 
 
 def rgb9e5_values(rgb: np.ndarray) -> np.ndarray:
     """What a GPU samples from ``rgb`` (..., 3) stored as RGB9E5: each channel clamped to
     [0, RGB9E5_MAX] (NaN to 0) and rounded to a 9-bit mantissa of the texel's shared
     exponent; float64."""
-    clamped, exponent = _rgb9e5_exponents(rgb)
-    step = np.ldexp(1.0, exponent - RGB9E5_BIAS - RGB9E5_MANTISSA)
-    return np.floor(clamped / step + 0.5) * step
+    mantissas, _, step = _rgb9e5_parts(rgb)
+    return mantissas * step
 
 
 def rgb9e5_words(rgb: np.ndarray) -> np.ndarray:
     """``rgb`` (..., 3) packed as GL_UNSIGNED_INT_5_9_9_9_REV words (..., 1), uint32: red in
     bits 0-8, green 9-17, blue 18-26, the exponent 27-31."""
-    clamped, exponent = _rgb9e5_exponents(rgb)
-    step = np.ldexp(1.0, exponent - RGB9E5_BIAS - RGB9E5_MANTISSA)
-    mantissas = np.floor(clamped / step + 0.5).astype(np.uint32)
+    mantissas, exponent, _ = _rgb9e5_parts(rgb)
     shifts = np.array([0, 9, 18], np.uint32)
-    words = (mantissas << shifts).sum(-1, keepdims=True, dtype=np.uint32)
+    words = (mantissas.astype(np.uint32) << shifts).sum(-1, keepdims=True, dtype=np.uint32)
     return words | (exponent.astype(np.uint32) << np.uint32(27))
 
 

@@ -24,7 +24,7 @@ from btfcl.core.btf import Tile
 from btfcl.core.colorspace import LUMINANCE_WEIGHTS
 from btfcl.core.directions import DirectionSet
 from btfcl.core.errors import BtfclError
-from btfcl.core.precision import HALF_MAX, as_stored, stored
+from btfcl.core.precision import HALF_MAX, HALF_RANGED, as_stored, stored
 from btfcl.models.fitter import (
     FIT_TILE_BYTES,
     FitRun,
@@ -46,7 +46,7 @@ PLANAR_WIDTH = 16      # texels of a planar tile are padded to a multiple of thi
 # ``lobes`` texture (the colour textures take the precision itself; docs/models.md)
 LOBE_KINDS = ("rgb9e5", "half", "float")
 LOBE_PRECISION = {"rgb9e5": "half", "half": "half", "float": "float"}
-LOBE_TEXTURE_PRECISIONS = ("half", "float")
+LOBE_TEXTURE_PRECISIONS = tuple(dict.fromkeys(LOBE_PRECISION.values()))   # half, float
 
 
 def lobe_solver(program: str, lobes: int, group: int, groups: int,
@@ -389,7 +389,7 @@ class LobeFitter(ModelFitter):
     tile_bytes = 4 * FIT_TILE_BYTES
     precision_of = "colours"
     kinds = LOBE_KINDS
-    half_ranged = ("rgb9e5", "half")
+    half_ranged = HALF_RANGED
     work: type[LobeWork]
 
     def __init__(self, run: FitRun, options: dict, specs: dict[str, TextureSpec]):

@@ -504,21 +504,20 @@ class LpcaFitter(ModelFitter):
         }
 
     def _stored_weights(self, precision: str) -> list[np.ndarray]:
-        """The weight slots as the ``weights`` texture of ``precision`` stores them."""
-        if precision != "snorm8":
-            return [stored(a, precision) for a in self.weights]
+        """The weight slots as the ``weights`` texture of ``precision`` stores them
+        (:func:`stored_weights`)."""
         height, width = self.run.btf.height, self.run.btf.width
         everywhere = slice(0, height), slice(0, width)
         ids = self.layouts["clusters"].get(self.ids, 0, *everywhere)[..., 0].astype(np.int64)
         layout = self.layouts["weights"]
         slots = np.concatenate([layout.get(self.weights, q, *everywhere)
                                 for q in range(layout.count)], axis=-1)    # (H, W, 4 Q)
-        scales = np.zeros((self.clusters, slots.shape[-1]))
-        scales[:, :self.components] = basis_scales(self.bases)
-        arrays = layout.allocate("half")
+        slots[..., :self.components] = stored_weights(
+            slots[..., :self.components].reshape(-1, self.components), ids.ravel(),
+            self.bases, precision).reshape(height, width, self.components)
+        arrays = layout.allocate(value_precision(precision))
         for q in range(layout.count):
-            layout.put(arrays, q, *everywhere,
-                       stored(slots[..., 4 * q:4 * q + 4] * scales[ids, 4 * q:4 * q + 4], "half"))
+            layout.put(arrays, q, *everywhere, slots[..., 4 * q:4 * q + 4])
         return arrays
 
     def parameters(self) -> dict:

@@ -93,7 +93,9 @@ class RfWork(LobeWork):
         lobes = stored
         candidates = lobe_fit.colour_candidates(
             {p: {"rho_d": rho_d, "rho_v": albedos[p].transpose(0, 2, 1)} for p in lobes})
-        laf_slots = theta_slots(laf.theta)
+        # LAF's lobes in per-view form, as each lobe texture precision stores them
+        laf_view_lobes = solver_laf.view_lobes(theta_slots(laf.theta))
+        laf_stored = {p: as_stored(laf_view_lobes, p) for p in lobes}
         errors = solver_laf.kernels.errors
         fit = TileFit({}, {}, {}, {})
         for kind in lobe_fit.LOBE_KINDS:
@@ -101,8 +103,7 @@ class RfWork(LobeWork):
             diffuse = np.broadcast_to(d.T, (nv, 3, n))
             rf_lobes = lobes[lobe_fit.LOBE_PRECISION[kind]]
             eps, squares = errors(data, rf_lobes, diffuse, a, solver_laf.lights)
-            # LAF's lobes in per-view form, as this texture stores them
-            laf_lobes = as_stored(solver_laf.view_lobes(laf_slots), lobe_fit.LOBE_PRECISION[kind])
+            laf_lobes = laf_stored[lobe_fit.LOBE_PRECISION[kind]]
             laf_albedo = np.broadcast_to(laf.rho[kind][..., 1].T, (nv, 3, n))
             laf_eps, laf_squares = errors(data, laf_lobes, diffuse, laf_albedo,
                                           solver_laf.lights)
