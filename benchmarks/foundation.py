@@ -2,16 +2,16 @@
 
 from __future__ import annotations
 
+import json
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import timed
+from benchmarks.common import run_measured, timed
 from btfcl.compute.device import get_device
 from btfcl.core.directions import ubo2003, ubo2014
-from btfcl.core.metrics import evaluate
 from btfcl.io import open_btf, save_btf
 from btfcl.io.store import StoreWriter
 from btfcl.synth.materials import material_maps, material_names
@@ -55,12 +55,14 @@ def section(quick: bool, pages: Path) -> list[str]:
         (_, read_s) = timed(lambda: sum(t.data.size for t in store.tiles()))
         lines.append(f"| read all tiles from the chunked store | {read_s:.1f} | "
                      f"{store.nbytes / 2**30 / read_s:.2f} |")
-        _, eps_s = timed(evaluate, store, store, ciede2000=False)
-        lines.append(f"| `btfcl eval` without CIEDE2000 (reads both) | {eps_s:.1f} | "
-                     f"{store.nbytes / 2**30 / eps_s:.2f} |")
-        report, full_s = timed(evaluate, store, store)
-        lines.append(f"| `btfcl eval` with CIEDE2000 on {report.ciede2000_samples:.3g} samples "
-                     f"| {full_s:.1f} | {store.nbytes / 2**30 / full_s:.2f} |")
+        path = str(Path(scratch) / f"stone{size}.zarr")
+        eps_s = run_measured(["eval", path, path, "--no-ciede2000", "--json"]).seconds
+        lines.append(f"| `btfcl eval` without CIEDE2000 (reads both; the process) | "
+                     f"{eps_s:.1f} | {store.nbytes / 2**30 / eps_s:.2f} |")
+        full = run_measured(["eval", path, path, "--json"])
+        samples = json.loads(full.stdout)["ciede2000_samples"]
+        lines.append(f"| `btfcl eval` with CIEDE2000 on {samples:.3g} samples (the process) "
+                     f"| {full.seconds:.1f} | {store.nbytes / 2**30 / full.seconds:.2f} |")
         small = synthesize("stone", sizes[0], device=device)
         _, npz_s = timed(save_btf, small, Path(scratch) / "s.npz")
         _, exr_s = timed(save_btf, small, Path(scratch) / "s_exr", half=True)

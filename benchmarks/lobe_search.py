@@ -48,6 +48,20 @@ def diverse_starts(y: np.ndarray, geometry: np.ndarray, count: int,
     return starts
 
 
+def reference_costs(y: np.ndarray, geometry: np.ndarray,
+                    rng: np.random.Generator) -> np.ndarray:
+    """Per texel (column of luminance y (S, m)) the lowest cost of REFERENCE_STARTS diverse
+    starts (:func:`diverse_starts`), each run to convergence (at most 200 iterations) by
+    the float64 reference: (m,), inf where none stays finite."""
+    model = LafLuminance(geometry, np.zeros(y.shape[1]))
+    reference = np.full(y.shape[1], np.inf)
+    for start in diverse_starts(y, geometry, REFERENCE_STARTS, rng):
+        found = lm_reference.solve(model, y.T, start, len(geometry),
+                                   LmOptions(max_iterations=200))
+        reference = np.fmin(reference, np.where(np.isfinite(found.cost), found.cost, np.inf))
+    return reference
+
+
 def _material(name: str, size: int, sample: int, rng: np.random.Generator) -> list[str]:
     btf = synthesize(name, size)
     planar = planar_tile(btf.to_array(), 16)
@@ -61,12 +75,7 @@ def _material(name: str, size: int, sample: int, rng: np.random.Generator) -> li
     y = luminance(planar).reshape(len(btf.views) * len(btf.lights), -1)
     y = (y / normalisation(y, geometry))[:, : size * size]
     chosen = rng.choice(size * size, sample, replace=False)
-    model = LafLuminance(geometry, np.zeros(sample))
-    reference = np.full(sample, np.inf)
-    for start in diverse_starts(y[:, chosen], geometry, REFERENCE_STARTS, rng):
-        found = lm_reference.solve(model, y[:, chosen].T, start, len(geometry),
-                                   LmOptions(max_iterations=200))
-        reference = np.fmin(reference, np.where(np.isfinite(found.cost), found.cost, np.inf))
+    reference = reference_costs(y[:, chosen], geometry, rng)
     ours = {s: r.lm.cost[chosen] for s, r in results.items()}
     best = np.fmin.reduce([reference, *ours.values()])
     lines = []

@@ -109,17 +109,35 @@ def _growth(found: dict[str, Table]) -> str:
 
 def _scipy(found: dict[str, Table]) -> str:
     rows = table(found, "Levenberg-Marquardt against scipy")
-    speed = [number(r["speed-up"]) for r in rows]                 # the fit pipeline's
-    converged = [number(r["speed-up 2"]) for r in rows]          # every start's
-    shares = {r["material"]: number(r["all starts share"]) for r in rows}
-    low, high = min(shares, key=shares.get), max(shares, key=shares.get)
-    return (f"per core, btfcl's fit pipeline is {min(speed):.0f} to {max(speed):.0f} times "
-            f"faster per texel than scipy with the analytic Jacobian, and with every start run "
-            f"to convergence under scipy's stopping rule {min(converged):.0f} to "
-            f"{max(converged):.0f} times. The two solvers reach the "
-            f"same or a lower cost than scipy's (within 1e-3) on {shares[low]:.0f}% to "
-            f"{shares[high]:.0f}% of the texels depending on the material ({low} lowest, "
-            f"{high} highest).")
+    share = next(c for c in rows[0] if c.startswith("within"))
+
+    def of(solver: str, column: str) -> list[float]:
+        return [number(r[column]) for r in rows if r["solver"].startswith(solver)]
+
+    def span(values: list[float], unit: str = "") -> str:
+        return f"{min(values):.0f}{unit} to {max(values):.0f}{unit}"
+
+    best = next(r["solver"] for r in rows if r["solver"].startswith("btfcl --starts"))
+    return (f"per core, btfcl's default fit is {span(of('btfcl default', 'speed-up over scipy'))} "
+            "times faster per texel than scipy with the analytic Jacobian, and with scipy's "
+            "starts each run to convergence under scipy's stopping rule "
+            f"{span(of('btfcl 3 starts', 'speed-up over scipy'))} times. Against the lowest "
+            "cost known for each texel (within 1e-3, relative), btfcl's default ends there on "
+            f"{span(of('btfcl default', share), '%')} of the texels depending on the material, "
+            f"`{best.removeprefix('btfcl ')}` on {span(of(best, share), '%')} and scipy on "
+            f"{span(of('scipy', share), '%')}; the mean eps of btfcl's default is within "
+            f"{_eps_gap(rows):.2f}% of scipy's on every material.")
+
+
+def _eps_gap(rows: Table) -> float:
+    """The largest relative difference, in percent, between btfcl's default eps and scipy's
+    on a material of the scipy table."""
+    def eps(material: str, solver: str) -> float:
+        return number(next(r["eps"] for r in rows
+                           if r["material"] == material and r["solver"].startswith(solver)))
+
+    return max(100 * abs(eps(m, "btfcl default") / eps(m, "scipy") - 1)
+               for m in {r["material"] for r in rows})
 
 
 def _scales(found: dict[str, Table]) -> str:

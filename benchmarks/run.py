@@ -23,6 +23,7 @@ from benchmarks import (
     lobes,
     lpca_baseline,
     memory,
+    nesting,
     precision,
     quotes,
     roofline,
@@ -38,7 +39,7 @@ GPU_RECORD = Path(__file__).resolve().parent.parent / "docs" / "gpu-check.md"
 
 SECTIONS = {"foundation": foundation, "roofline": roofline, "linear": linear,
             "lpca_baseline": lpca_baseline, "lobes": lobes, "lm_baseline": lm_baseline,
-            "lobe_search": lobe_search,
+            "lobe_search": lobe_search, "nesting": nesting,
             "tails": tails, "memory": memory, "precision": precision, "sweep": sweep,
             "stability": stability,
             "scene": scene,

@@ -55,6 +55,21 @@ def test_against_direct_computation(rng):
     assert report.to_dict()["sample_error_p999"] == report.error_tail
 
 
+@pytest.mark.parametrize(("views", "cores"), [(1, 2), (3, 2), (5, 3), (4, 1)])
+def test_slabs_of_views_on_every_core_give_the_same_measures(rng, monkeypatch, views, cores):
+    # a tile is compared in one slab of views per core, fewer where it has fewer views
+    monkeypatch.setattr(metrics_module, "usable_cores", lambda: cores)
+    reference = random_btf(rng, views, 5, 7, 6)
+    candidate = perturbed(reference, rng)
+    report = evaluate(candidate, reference, tile_shape=(3, 4), ciede2000=False)
+    expected = reference_errors(candidate.to_array(), reference.to_array())
+    np.testing.assert_allclose(report.eps_map, expected["eps"], rtol=1e-6)
+    assert report.rmse == pytest.approx(expected["rmse"], rel=1e-6)
+    assert report.peak == reference.to_array().max()
+    assert report.error_max == pytest.approx(expected["max"], rel=1e-6)
+    assert expected["tail"] * (1 - 1e-6) <= report.error_tail <= expected["tail"] * BIN
+
+
 @pytest.mark.parametrize("q", [0.5, 0.9, 0.999, 1.0])
 def test_the_error_tail_bounds_each_quantile_within_one_bin(rng, q):
     errors = rng.lognormal(-3, 2, 100_000)

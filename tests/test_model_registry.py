@@ -82,10 +82,12 @@ class ToyFitter(ModelFitter):
 class ToyModel(FittedModel):
     name = "toy"
 
-    def decode(self, rows, cols, views, lights):
+    def decode(self, rows, cols, views, lights, out=None):
         texture = self.textures["colour"]
         colour = texture.layout.get(texture.arrays, 0, rows, cols).astype(np.float64)
-        return np.broadcast_to(colour, (len(views), *colour.shape)).copy()
+        out = np.empty((len(views), *colour.shape)) if out is None else out
+        out[...] = colour
+        return out
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,9 @@ texel index alone.
 
 from __future__ import annotations
 
+import itertools
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +28,7 @@ from tqdm import tqdm
 from btfcl.core.btf import Btf
 from btfcl.core.colorspace import luminance
 from btfcl.core.errors import BtfclError, ShapeError
+from btfcl.core.threads import usable_cores
 
 SAMPLE_CAP = 2**22
 EVALUATION_TILE_BYTES = 32 * 2**20   # float32 bytes per tile; float64 work arrays are larger
@@ -127,7 +130,9 @@ def error_norms(difference: np.ndarray) -> tuple[np.ndarray, float]:
     """The RGB error norm of each sample of candidate - reference ``difference`` (RGB last)
     and the sum of all squared differences; squares in ``difference``'s precision (float64
     where float32 ones overflow), their sum in float64."""
-    squared = np.einsum("...c,...c->...", difference, difference)
+    squared = np.square(difference[..., 0])
+    for channel in range(1, difference.shape[-1]):
+        squared += np.square(difference[..., channel])
     total = float(squared.sum(dtype=np.float64))
     if not math.isfinite(total):          # float32 squares overflowed: take them in float64
         squared = np.einsum("...c,...c->...", difference, difference, dtype=np.float64)
@@ -157,11 +162,18 @@ class ErrorTail:
         if not errors.size:
             return
         with np.errstate(divide="ignore"):                   # log2(0) = -inf: bin 0
-            position = np.floor(np.log2(errors.ravel()) * TAIL_BINS_PER_OCTAVE)
-        bins = np.clip(position + TAIL_OCTAVES * TAIL_BINS_PER_OCTAVE + 1, 0,
-                       len(self.counts) - 1).astype(np.int64)
-        self.counts += np.bincount(bins, minlength=len(self.counts))
+            position = np.log2(errors.ravel())
+        # floor(log2 x * B) + offset, clipped: truncation floors once the values are >= 0
+        position *= TAIL_BINS_PER_OCTAVE
+        position += TAIL_OCTAVES * TAIL_BINS_PER_OCTAVE + 1
+        np.clip(position, 0, len(self.counts) - 1, out=position)
+        self.counts += np.bincount(position.astype(np.intp), minlength=len(self.counts))
         self.maximum = max(self.maximum, float(errors.max()))
+
+    def merge(self, other: ErrorTail) -> None:
+        """Count the errors ``other`` counted too."""
+        self.counts += other.counts
+        self.maximum = max(self.maximum, other.maximum)
 
     def quantile(self, q: float) -> float:
         """An upper bound within one bin of the ``q`` quantile of the errors counted (0 when
@@ -202,6 +214,58 @@ def _ciede2000(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return colour.delta_E(lab(a), lab(b), method="CIE 2000")
 
 
+@dataclass
+class _SlabErrors:
+    """The error measures of a slab of a tile's views: per texel the sums of the RGB error
+    norms and the samples compared (h, w), the sum of squared differences, the largest
+    reference value (-inf where none is valid), and the norms' tail."""
+
+    eps_sum: np.ndarray
+    counts: np.ndarray
+    squared: float
+    peak: float
+    tail: ErrorTail
+
+
+def _compare_slab(ref: np.ndarray, cand: np.ndarray, masked: bool) -> _SlabErrors:
+    """Reference and candidate (v, L, h, w, 3) float32 compared: float32 differences,
+    float64 sums. Masked reference samples (non-finite, with ``masked``) count for nothing;
+    a non-finite sum is returned as it is, for the caller to name the bad values."""
+    if masked:
+        valid = np.isfinite(ref).all(axis=-1)                  # (v, L, h, w)
+        ref = np.where(valid[..., None], ref, cand)            # masked: no difference
+        counts = valid.sum(axis=(0, 1))
+    else:
+        valid = None
+        counts = np.full(ref.shape[2:4], ref.shape[0] * ref.shape[1])
+    norms, squared = error_norms(cand - ref)
+    tail = ErrorTail()
+    if math.isfinite(squared):                   # the tail counts finite errors only
+        tail.add(norms if valid is None else norms[valid])
+    if valid is None:
+        peak = float(ref.max())
+    else:
+        peak = float(ref[valid].max()) if valid.any() else -np.inf
+    return _SlabErrors(norms.sum(axis=(0, 1), dtype=np.float64), counts, squared, peak, tail)
+
+
+def _compare_tile(ref: np.ndarray, cand: np.ndarray, rows: slice, cols: slice, masked: bool,
+                  threads: ThreadPoolExecutor, slabs: int) -> list[_SlabErrors]:
+    """One tile's reference and candidate (V, L, h, w, 3) compared in up to ``slabs`` slabs
+    of views on ``threads`` (NumPy releases the GIL). The data are checked for non-finite
+    values only where a sum is not finite (a NaN or infinity in either makes it so), so
+    that the check costs no pass of its own."""
+    bounds = np.linspace(0, len(ref), min(slabs, len(ref)) + 1).astype(int)
+    parts = list(threads.map(lambda b: _compare_slab(ref[b[0]:b[1]], cand[b[0]:b[1]], masked),
+                             itertools.pairwise(bounds)))
+    if not all(math.isfinite(part.squared) for part in parts):
+        check_finite(cand, rows, cols, "the candidate")
+        if not masked:
+            check_finite(ref, rows, cols, "the reference",
+                         "; --mask-nonfinite leaves such samples out")
+    return parts
+
+
 def evaluate(candidate: Btf, reference: Btf, tile_shape: tuple[int, int] | None = None,
              ciede2000: bool = True, progress: bool = False, masked: bool = False) -> ErrorReport:
     """Compare ``candidate`` with ``reference`` texel tile by texel tile. With ``masked``,
@@ -229,34 +293,33 @@ def evaluate(candidate: Btf, reference: Btf, tile_shape: tuple[int, int] | None 
     sampled_cand: list[np.ndarray] = []
     tail = ErrorTail()
     grid = reference.tile_grid(tile_shape)
-    for rows, cols in tqdm(grid, desc="evaluating", unit="tile", disable=not progress,
-                           leave=False):
-        # float32 differences of float32 data, sums in float64
-        ref = np.asarray(reference.read(rows, cols), np.float32)
-        cand = np.asarray(candidate.read(rows, cols), np.float32)
-        check_finite(cand, rows, cols, "the candidate")
-        if ciede2000:                    # before masking: masked samples stay non-finite
-            sampled_ref.append(_subsample(ref, rows, cols, width, stride).reshape(-1, 3))
-            sampled_cand.append(_subsample(cand, rows, cols, width, stride).reshape(-1, 3))
-        if masked:
-            valid = np.isfinite(ref).all(axis=-1)                  # (V, L, h, w)
-            ref = np.where(valid[..., None], ref, cand)            # masked: no difference
-        else:
-            check_finite(ref, rows, cols, "the reference",
-                         "; --mask-nonfinite leaves such samples out")
-            valid = None
-        counts = (np.full(ref.shape[2:4], ref.shape[0] * ref.shape[1]) if valid is None
-                  else valid.sum(axis=(0, 1)))
-        norms, squared_sum = error_norms(cand - ref)
-        tail.add(norms if valid is None else norms[valid])
-        eps_sum = norms.sum(axis=(0, 1), dtype=np.float64)
-        eps_map[rows, cols] = eps_sum / np.maximum(counts, 1)
-        squared += squared_sum
-        compared += int(counts.sum())
-        if valid is None:
-            peak = max(peak, float(ref.max()))
-        elif valid.any():
-            peak = max(peak, float(ref[valid].max()))
+
+    def read(index: int) -> tuple[np.ndarray, np.ndarray]:
+        rows, cols = grid[index]
+        return (np.asarray(reference.read(rows, cols), np.float32),
+                np.asarray(candidate.read(rows, cols), np.float32))
+
+    # the next tile is read (and a model decoded) in a thread while this one is compared,
+    # in slabs of views on every core
+    cores = usable_cores()
+    with ThreadPoolExecutor(max_workers=1) as reader, ThreadPoolExecutor(cores) as threads:
+        pending = reader.submit(read, 0)
+        for index, (rows, cols) in enumerate(tqdm(grid, desc="evaluating", unit="tile",
+                                                  disable=not progress, leave=False)):
+            ref, cand = pending.result()
+            if index + 1 < len(grid):
+                pending = reader.submit(read, index + 1)
+            if ciede2000:                # before masking: masked samples stay non-finite
+                sampled_ref.append(_subsample(ref, rows, cols, width, stride).reshape(-1, 3))
+                sampled_cand.append(_subsample(cand, rows, cols, width, stride).reshape(-1, 3))
+            slabs = _compare_tile(ref, cand, rows, cols, masked, threads, cores)
+            counts = sum(slab.counts for slab in slabs)
+            eps_map[rows, cols] = sum(slab.eps_sum for slab in slabs) / np.maximum(counts, 1)
+            squared += sum(slab.squared for slab in slabs)
+            compared += int(counts.sum())
+            peak = max(peak, *(slab.peak for slab in slabs))
+            for slab in slabs:
+                tail.merge(slab.tail)
     delta_mean, delta_count = None, 0
     if ciede2000:
         a, b = np.concatenate(sampled_ref), np.concatenate(sampled_cand)

@@ -18,9 +18,9 @@ import numpy as np
 from numcodecs import Blosc
 
 from btfcl.core.memory import aligned_empty
+from btfcl.core.threads import usable_cores
 
-READ_THREADS = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") \
-    else os.cpu_count() or 1
+READ_THREADS = usable_cores()
 
 
 class ChunkReader:

@@ -45,15 +45,18 @@ class FittedModel(ABC):
         return self._lookups[name]
 
     @abstractmethod
-    def decode(self, rows: slice, cols: slice, views: np.ndarray,
-               lights: np.ndarray) -> np.ndarray:
-        """Values at measured index pairs (views[p], lights[p]): shape (P, h, w, 3)."""
+    def decode(self, rows: slice, cols: slice, views: np.ndarray, lights: np.ndarray,
+               out: np.ndarray | None = None) -> np.ndarray:
+        """Values at measured index pairs (views[p], lights[p]): shape (P, h, w, 3), computed
+        in float64 and written into ``out`` where given (of any float dtype)."""
 
-    def measured(self, rows: slice, cols: slice) -> np.ndarray:
-        """Values at every measured (view, light) pair: shape (V, L, h, w, 3)."""
+    def measured(self, rows: slice, cols: slice, dtype=np.float64) -> np.ndarray:
+        """Values at every measured (view, light) pair: shape (V, L, h, w, 3), stored as
+        ``dtype``."""
         nv, nl = len(self.views), len(self.lights)
         v, li = np.meshgrid(np.arange(nv), np.arange(nl), indexing="ij")
-        out = self.decode(rows, cols, v.ravel(), li.ravel())
+        out = np.empty((nv * nl, rows.stop - rows.start, cols.stop - cols.start, 3), dtype)
+        self.decode(rows, cols, v.ravel(), li.ravel(), out)
         return out.reshape(nv, nl, *out.shape[1:])
 
     def render(self, view, light, rows: slice | None = None,
@@ -111,4 +114,4 @@ class ModelSource:
         return len(m.views), len(m.lights), m.height, m.width, 3
 
     def read(self, rows: slice, cols: slice) -> np.ndarray:
-        return self.model.measured(rows, cols).astype(np.float32)
+        return self.model.measured(rows, cols, np.float32)

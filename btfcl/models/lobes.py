@@ -94,8 +94,9 @@ def lafortune(base: np.ndarray, n: np.ndarray) -> np.ndarray:
 def lobe_sum(lobes: np.ndarray, light: np.ndarray) -> np.ndarray:
     """S = sum_k max(a_k lx + b_k ly + c_k lz, 0)^n_k for lobes (..., K, 4) in exponent form
     and lights (p, 3): shape (p, ...)."""
-    base = np.einsum("pj,...kj->p...k", light, lobes[..., :3])
-    return lafortune(base, lobes[..., 3]).sum(-1)
+    base = lobes[..., :3] @ np.asarray(light).T                  # (..., K, p)
+    total = lafortune(base, lobes[..., 3:4]).sum(-2)               # (..., p)
+    return np.moveaxis(total, -1, 0)
 
 
 class LobeDecoder(FittedModel):
@@ -127,10 +128,10 @@ class LobeDecoder(FittedModel):
         s = lobe_sum(lobes, light)                                   # (p, h, w)
         return light[:, 2, None, None, None] * (diffuse + albedo * s[..., None])
 
-    def decode(self, rows: slice, cols: slice, views: np.ndarray,
-               lights: np.ndarray) -> np.ndarray:
+    def decode(self, rows: slice, cols: slice, views: np.ndarray, lights: np.ndarray,
+               out: np.ndarray | None = None) -> np.ndarray:
         h, w = rows.stop - rows.start, cols.stop - cols.start
-        out = np.empty((len(views), h, w, 3))
+        out = np.empty((len(views), h, w, 3)) if out is None else out
         vectors = self.lights.vectors
         for v in np.unique(views):
             pick = np.nonzero(views == v)[0]

@@ -552,18 +552,19 @@ class LpcaModel(FittedModel):
         self._ids = self.textures["clusters"]
         self._weights = self.textures["weights"]
 
-    def decode(self, rows: slice, cols: slice, views: np.ndarray,
-               lights: np.ndarray) -> np.ndarray:
+    def decode(self, rows: slice, cols: slice, views: np.ndarray, lights: np.ndarray,
+               out: np.ndarray | None = None) -> np.ndarray:
         ids = self._ids.layout.get(self._ids.arrays, 0, rows, cols)[..., 0].astype(np.int64)
         slots = self._weights.layout
         w = np.concatenate([slots.get(self._weights.arrays, q, rows, cols)
                             for q in range(slots.count)], axis=-1)[..., :self.components]
-        out = np.empty((len(views), *ids.shape, 3))
+        out = np.empty((len(views), *ids.shape, 3)) if out is None else out
         for k in np.unique(ids):                               # one cluster at a time
             texels = ids == k
             table = self._bases[k][:, views, lights]           # (C+1, P, 3)
-            out[:, texels] = table[0][:, None] + np.einsum(
-                "nc,cpk->pnk", w[texels].astype(np.float64), table[1:])
+            values = w[texels].astype(np.float64) @ table[1:].reshape(self.components, -1)
+            out[:, texels] = table[0][:, None] + values.reshape(-1, *table.shape[1:]
+                                                                ).transpose(1, 0, 2)
         return out
 
 

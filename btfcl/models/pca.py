@@ -288,18 +288,19 @@ class PcaModel(FittedModel):
         mean = np.broadcast_to(blocks[:, :1, :1], (nv, nl, 1))
         self._weights = np.concatenate([mean, alpha], axis=2)        # (V, L, C + 1)
 
-    def decode(self, rows: slice, cols: slice, views: np.ndarray,
-               lights: np.ndarray) -> np.ndarray:
+    def decode(self, rows: slice, cols: slice, views: np.ndarray, lights: np.ndarray,
+               out: np.ndarray | None = None) -> np.ndarray:
         stride = self.components + 1
         h, w = rows.stop - rows.start, cols.stop - cols.start
-        out = np.empty((len(views), h, w, 3))
+        out = np.empty((len(views), h, w, 3)) if out is None else out
         for v in np.unique(views):
             pick = np.nonzero(views == v)[0]
             images = np.stack([self._slots.get(self._eigen, v * stride + c, rows, cols)
                                for c in range(stride)])                     # (C+1, h, w, 3)
             images = snorm_values(images) if self._precision == "snorm8" \
                 else images.astype(np.float64)
-            out[pick] = np.einsum("pc,chwk->phwk", self._weights[v, lights[pick]], images)
+            values = self._weights[v, lights[pick]] @ images.reshape(stride, -1)
+            out[pick] = values.reshape(len(pick), h, w, 3)
         return out
 
 
