@@ -140,12 +140,16 @@ def _linear_rows(device: ProfiledDevice, quick: bool, repeats: int) -> list[Row]
     planar = rng.uniform(0, 1, (views, lights, 3, texels)).astype(np.float32)
     basis = np.stack([np.linalg.qr(rng.standard_normal((lights, components)))[0]
                       for _ in range(views)])
-    project = _Projection(gemm, components, basis)
+    scales = np.ones((views, components + 1), np.float32)       # the 8-bit codes' scales
+    project = _Projection(gemm, components, basis, scales)
     best = _best(lambda: project(planar), device, ("pca_project",), repeats)
-    per_pair = lights * (18.75 * components + 27) + 3 + 3 * (3 + 3 * components)
+    # per light: the projection and three models' errors (float, half, 8-bit); per texel
+    # the rounding of the mean and Eigen-Textures to half and to 8-bit codes
+    per_pair = (lights * (24.75 * components + 39) + 3 + 3 * (3 + 3 * components)
+                + 12 * (components + 1))
     rows.append(Row("pca_project", f"{views} views x {texels} texels, {lights} lights, "
                     f"C = {components}", views * texels * per_pair,
-                    4 * views * texels * (3 * lights + 3 * components + 4),
+                    4 * views * texels * (3 * lights + 3 * components + 6),
                     best["pca_project"]))
     clusters, components, dims, texels = (8, 8, 2187, 1024) if quick else (32, 8, 19683, 2048)
     means = rng.standard_normal((clusters, dims)).astype(np.float32)
