@@ -14,10 +14,10 @@ from scipy.optimize import least_squares
 from benchmarks.common import timed
 from benchmarks.lobe_search import REFERENCE_STARTS, WITHIN, reference_costs
 from btfcl.compute.device import get_device
-from btfcl.compute.lm import LmOptions
+from btfcl.compute.lm import LmOptions, LmResult
 from btfcl.core.precision import as_stored
 from btfcl.models.fitter import planar_tile
-from btfcl.models.laf import START_ITERATIONS, LafSolver, theta_slots
+from btfcl.models.laf import NESTED_SEEDS, START_ITERATIONS, LafSolver, theta_slots
 from btfcl.models.lobe_fit import best_of, luminance, normalisation, starting_lobes
 from btfcl.models.lobe_reference import lobes as lobes_and_derivatives
 from btfcl.models.lobes import exponent, lafortune
@@ -88,12 +88,12 @@ def _scipy_best(y: np.ndarray, geometry: np.ndarray, chosen: np.ndarray
     return costs, theta
 
 
-def _nested(fitter: LafSolver, y: np.ndarray):
+def _nested(fitter: LafSolver, y: np.ndarray) -> LmResult:
     """``btfcl fit --model laf``'s luminance fit: one lobe, then two nested on it."""
     return fitter.luminance_fit(y, fitter.fewer.luminance_fit(y).theta)
 
 
-def _all_starts(fitter: LafSolver, y: np.ndarray):
+def _all_starts(fitter: LafSolver, y: np.ndarray) -> LmResult:
     """btfcl with every start run to convergence on all samples and the best kept: scipy's
     protocol."""
     zeros = np.zeros(y.shape[1], np.float32)
@@ -128,10 +128,13 @@ def section(quick: bool, pages: Path) -> list[str]:
              f"{LONG.max_iterations} evaluations, from each of {STARTS} starting lobe sets, "
              "the best kept (`benchmarks/lm_baseline.py`). btfcl (OpenCL, float32, "
              f"{cores} compute units) on the same data in three ways: *default* is "
-             "`btfcl fit --model laf`'s luminance fit (one lobe, then two nested on it, each "
-             f"from {STARTS} starts run {START_ITERATIONS} iterations on a third of the "
-             f"samples, the best continued to at most {LmOptions().max_iterations} "
-             f"iterations); *--starts {BEST_STARTS}* the same with btfcl's best setting in "
+             "`btfcl fit --model laf`'s luminance fit (one lobe from "
+             f"{STARTS} starts, then two from {STARTS} starts and from the one-lobe fit with "
+             f"each of up to {NESTED_SEEDS} seed lobes added, each start run "
+             f"{START_ITERATIONS} iterations on a "
+             "third of the samples, the best continued to at most "
+             f"{LmOptions().max_iterations} iterations); *--starts {BEST_STARTS}* the same "
+             "with btfcl's best setting in "
              f"the search table below; *{STARTS} starts to convergence* runs scipy's "
              "starts, each to convergence on all samples under scipy's stopping rule "
              "above. Time per texel and core: btfcl's wall time over all "

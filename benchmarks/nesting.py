@@ -1,5 +1,5 @@
 """eps against the number of lobes, per lobe model and synthetic material: K + 1 lobes nest on
-K (docs/models.md, "How good is the search"), so no texel fits worse with more lobes."""
+K (docs/models.md, "Lobe models", item 7), so no texel fits worse with more lobes."""
 
 from __future__ import annotations
 

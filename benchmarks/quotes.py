@@ -6,6 +6,7 @@ A table a quote needs and the page lacks leaves that quote as it was, with a war
 
 from __future__ import annotations
 
+import math
 import re
 import sys
 from collections.abc import Callable
@@ -84,27 +85,23 @@ def _optimum(found: dict[str, Table]) -> str:
 
 
 def _growth(found: dict[str, Table]) -> str:
-    growth = table(found, "Growth with the data")
-    lobes = table(found, "LAF, SLAF and RF at the paper's settings")
-    linear = table(found, "PCA and LPCA at the paper's settings")
+    growth = table(found, "Growth with the data")        # one run: its rows compare
 
     def fit(sampling: str, texels: str, model: str) -> dict[str, str]:
         return next(r for r in growth if (r["sampling"], r["texels"], r["model"])
                     == (sampling, texels, model))
 
-    laf_256, pca_256 = row(lobes, "model", "LAF"), row(linear, "model", "PCA 16")
-    laf_ratio = number(laf_256["fit s"]) / number(fit("ubo2003", "128²", "LAF")["fit s"])
-    pca_ratio = number(pca_256["fit s"]) / number(fit("ubo2003", "128²", "PCA")["fit s"])
-    wide = {m: number(fit("ubo2014", "64²", m)["fit s"])
-            / number(fit("ubo2003", "64²", m)["fit s"]) for m in ("LAF", "PCA")}
+    def ratio(model: str, larger: tuple[str, str], smaller: tuple[str, str]) -> float:
+        return number(fit(*larger, model)["fit s"]) / number(fit(*smaller, model)["fit s"])
+
+    grown = {m: ratio(m, ("ubo2003", "128²"), ("ubo2003", "64²")) for m in ("LAF", "PCA")}
+    wide = {m: ratio(m, ("ubo2014", "64²"), ("ubo2003", "64²")) for m in ("LAF", "PCA")}
     peaks = [number(fit("ubo2003", size, "LAF")["peak GiB"]) for size in ("32²", "128²")]
-    return (f"from 128² to 256² texels LAF takes {laf_ratio:.1f} times as long and PCA "
-            f"{pca_ratio:.1f} times, for 4 times the texels. Peak memory is bounded by the "
+    return (f"from 64² to 128² texels LAF takes {grown['LAF']:.1f} times as long and PCA "
+            f"{grown['PCA']:.1f} times, for 4 times the texels. Peak memory is bounded by the "
             f"tile size, not the material (LAF: {peaks[0]:.1f} GiB at 32², {peaks[1]:.1f} GiB "
-            f"at 128², {number(laf_256['peak GiB']):.1f} GiB at 256²). UBO2014's 151 x 151 "
-            "directions "
-            "(3.5 times UBO2003's samples) make a 64² LAF fit "
-            f"{wide['LAF']:.1f} times and a PCA fit {wide['PCA']:.1f} times as long.")
+            "at 128²). UBO2014's 151 x 151 directions (3.5 times UBO2003's samples) make a 64² "
+            f"LAF fit {wide['LAF']:.1f} times and a PCA fit {wide['PCA']:.1f} times as long.")
 
 
 def _scipy(found: dict[str, Table]) -> str:
@@ -126,7 +123,7 @@ def _scipy(found: dict[str, Table]) -> str:
             f"{span(of('btfcl default', share), '%')} of the texels depending on the material, "
             f"`{best.removeprefix('btfcl ')}` on {span(of(best, share), '%')} and scipy on "
             f"{span(of('scipy', share), '%')}; the mean eps of btfcl's default is within "
-            f"{_eps_gap(rows):.2f}% of scipy's on every material.")
+            f"{math.ceil(100 * _eps_gap(rows)) / 100:.2f}% of scipy's on every material.")
 
 
 def _eps_gap(rows: Table) -> float:

@@ -158,13 +158,15 @@ class ErrorTail:
         self.maximum = 0.0
 
     def add(self, errors: np.ndarray) -> None:
-        """Count ``errors`` (finite, >= 0, any shape)."""
+        """Count ``errors`` (>= 0, not NaN, any shape; infinite ones in the top bin)."""
         if not errors.size:
             return
         with np.errstate(divide="ignore"):                   # log2(0) = -inf: bin 0
             position = np.log2(errors.ravel())
-        # floor(log2 x * B) + offset, clipped: truncation floors once the values are >= 0
+        # floor(log2 x * B) + offset, clipped (floored before the offset, which would round
+        # away the fraction's low bits in float32)
         position *= TAIL_BINS_PER_OCTAVE
+        np.floor(position, out=position)
         position += TAIL_OCTAVES * TAIL_BINS_PER_OCTAVE + 1
         np.clip(position, 0, len(self.counts) - 1, out=position)
         self.counts += np.bincount(position.astype(np.intp), minlength=len(self.counts))
@@ -240,7 +242,7 @@ def _compare_slab(ref: np.ndarray, cand: np.ndarray, masked: bool) -> _SlabError
         counts = np.full(ref.shape[2:4], ref.shape[0] * ref.shape[1])
     norms, squared = error_norms(cand - ref)
     tail = ErrorTail()
-    if math.isfinite(squared):                   # the tail counts finite errors only
+    if not math.isnan(squared):      # NaN: bad values, named by the caller; inf: overflow
         tail.add(norms if valid is None else norms[valid])
     if valid is None:
         peak = float(ref.max())

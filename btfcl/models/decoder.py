@@ -8,6 +8,7 @@ from abc import ABC, abstractmethod
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 
 from btfcl.core.btf import Btf
 from btfcl.core.directions import DirectionSet
@@ -18,7 +19,8 @@ from btfcl.output.model import TextureSet, direction_texture_names
 class FittedModel(ABC):
     """A model read back from its output folder: the NumPy reference decoder.
 
-    Values come back in float64, decoded from the exported (quantized) textures.
+    Values are computed in float64 from the exported (quantized) textures, and returned in
+    float64 unless the caller asks for another dtype (``measured``).
     """
 
     def __init__(self, path: Path, manifest: dict, textures: dict[str, TextureSet]):
@@ -50,13 +52,16 @@ class FittedModel(ABC):
         """Values at measured index pairs (views[p], lights[p]): shape (P, h, w, 3), computed
         in float64 and written into ``out`` where given (of any float dtype)."""
 
-    def measured(self, rows: slice, cols: slice, dtype=np.float64) -> np.ndarray:
+    def measured(self, rows: slice, cols: slice, dtype: npt.DTypeLike = np.float64
+                 ) -> np.ndarray:
         """Values at every measured (view, light) pair: shape (V, L, h, w, 3), stored as
         ``dtype``."""
         nv, nl = len(self.views), len(self.lights)
         v, li = np.meshgrid(np.arange(nv), np.arange(nl), indexing="ij")
         out = np.empty((nv * nl, rows.stop - rows.start, cols.stop - cols.start, 3), dtype)
-        self.decode(rows, cols, v.ravel(), li.ravel(), out)
+        decoded = self.decode(rows, cols, v.ravel(), li.ravel(), out)
+        if decoded is not out:                     # a decoder that returns its own array
+            out[...] = decoded
         return out.reshape(nv, nl, *out.shape[1:])
 
     def render(self, view, light, rows: slice | None = None,
