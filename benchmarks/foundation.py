@@ -48,14 +48,14 @@ def section(quick: bool, pages: Path) -> list[str]:
                   f"{samples / seconds:.3g} |", ""]
 
         size = sizes[-1]
-        store = open_btf(Path(scratch) / f"stone{size}.zarr")
+        path = str(Path(scratch) / f"stone{size}.zarr")
+        store = open_btf(path)
         lines += ["## Evaluation and storage", "",
                   f"Stone, {size}² texels, UBO2003 ({store.nbytes / 2**30:.2f} GiB as "
                   "float32).", "", "| step | seconds | GiB/s of float32 data |", "|---|---|---|"]
         (_, read_s) = timed(lambda: sum(t.data.size for t in store.tiles()))
         lines.append(f"| read all tiles from the chunked store | {read_s:.1f} | "
                      f"{store.nbytes / 2**30 / read_s:.2f} |")
-        path = str(Path(scratch) / f"stone{size}.zarr")
         eps_s = run_measured(["eval", path, path, "--no-ciede2000", "--json"]).seconds
         lines.append(f"| `btfcl eval` without CIEDE2000 (reads both; the process) | "
                      f"{eps_s:.1f} | {store.nbytes / 2**30 / eps_s:.2f} |")

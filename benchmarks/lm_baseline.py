@@ -76,13 +76,13 @@ def scipy_fit(y: np.ndarray, geometry: np.ndarray, start: np.ndarray) -> tuple[f
 def _scipy_best(y: np.ndarray, geometry: np.ndarray, chosen: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray]:
     """scipy's best of STARTS for each chosen texel (column of y (S, N)): costs (m,) and
-    theta (m, 8)."""
+    theta (m, 4K)."""
+    starts_of = [starting_lobes(y[:, chosen], geometry, 2, j) for j in range(STARTS)]
     costs = np.full(len(chosen), np.inf)
-    theta = np.zeros((len(chosen), 8))
-    for j in range(STARTS):
-        starts = starting_lobes(y, geometry, 2, j)
+    theta = np.zeros((len(chosen), starts_of[0].shape[1]))
+    for starts in starts_of:
         for row, texel in enumerate(chosen):
-            cost, x = scipy_fit(y[:, texel], geometry, starts[texel])
+            cost, x = scipy_fit(y[:, texel], geometry, starts[row])
             if cost < costs[row]:
                 costs[row], theta[row] = cost, x
     return costs, theta
