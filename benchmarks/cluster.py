@@ -9,6 +9,7 @@ import json
 import math
 import pickle
 import tempfile
+from functools import partial
 from pathlib import Path
 
 from benchmarks.common import PAPER_OPTIONS, fit_flags, run_measured
@@ -21,8 +22,10 @@ from btfcl.synth.materials import material_names
 ONE_UNIT = {"POCL_MAX_PTHREAD_COUNT": "1"}      # a PoCL device of one compute unit
 FITS = {"laf": {"lobes": 2}, "pca": {"components": 16}}
 # runs of each configuration, the best counting: PCA's minute-long runs vary by half from
-# run to run on these virtual machines (fresh memory), LAF's long ones by a few per cent
+# run to run on these virtual machines (fresh memory), LAF's long ones by a few per cent;
+# the quick run's seconds-long fits once each
 REPEATS = {"laf": 1, "pca": 3}
+QUICK_REPEATS = {"laf": 1, "pca": 1}
 
 
 class Counting(ClusterTiles):
@@ -41,7 +44,7 @@ class Counting(ClusterTiles):
             yield rows, cols, result
 
 
-def _scaling(size: int, store: str) -> list[str]:
+def _scaling(size: int, store: str, repeats: dict[str, int]) -> list[str]:
     lines = [f"## One material over a local cluster ({size}² texels, UBO2003)", "",
              f"Stone, {size}² texels, 81 x 81 directions, from a chunked store; each run is "
              "`btfcl fit` in its own process, its wall time including, for a cluster, "
@@ -49,8 +52,8 @@ def _scaling(size: int, store: str) -> list[str]:
              "thread, each PoCL device of one compute unit). *1 unit* is the single process "
              "with `POCL_MAX_PTHREAD_COUNT=1` (the same core count as one worker); *2 units* "
              "is the single process on both cores. Each time is the best of "
-             f"{REPEATS['pca']} runs for PCA, alternating with the other configurations "
-             f"(fresh memory makes its runs vary by half here), of {REPEATS['laf']} for "
+             f"{repeats['pca']} runs for PCA, alternating with the other configurations "
+             f"(fresh memory makes its runs vary by half here), of {repeats['laf']} for "
              "LAF.", "",
              "| model | 1 unit s | 2 units s | 1 worker s | 2 workers s | 1 worker / 1 unit "
              "| 2 workers speed-up over 1 |", "|---|---|---|---|---|---|---|"]
@@ -62,7 +65,7 @@ def _scaling(size: int, store: str) -> list[str]:
                     **{f"{n}w": ([*flags, f"{scratch}/{model}-{n}w", "--cluster",
                                   f"local:{n}"], None) for n in (1, 2)}}
             best = {name: math.inf for name in runs}
-            for _ in range(REPEATS[model]):          # the runs alternate, the best counts
+            for _ in range(repeats[model]):          # the runs alternate, the best counts
                 for name, (command, env) in runs.items():
                     best[name] = min(best[name], run_measured(command, env).seconds)
             alone, both, one, two = (best[name] for name in ("1u", "2u", "1w", "2w"))
@@ -138,11 +141,11 @@ def _traffic(size: int, store: str) -> list[str]:
     return [*lines, "", *_estimate(measured)]
 
 
-def _batch(size: int) -> list[str]:
+def _batch(size: int, materials: list[str]) -> list[str]:
     with tempfile.TemporaryDirectory() as scratch:
         folder = Path(scratch)
         jobs = []
-        for material in material_names():
+        for material in materials:
             store = folder / f"{material}.zarr"
             run_measured(["synth", material, "-o", str(store), "--size", str(size)])
             for model in specs():
@@ -156,9 +159,9 @@ def _batch(size: int) -> list[str]:
         spread = run_measured(["batch", str(jobs_file), "-o", str(folder / "two"), "--json",
                                "--cluster", "local:2", "--concurrent", "2"])
     fitted = sum(r["status"] == "fitted" for r in json.loads(spread.stdout))
-    return [f"## A batch: {len(material_names())} materials x {len(specs())} models "
+    return [f"## A batch: {len(materials)} materials x {len(specs())} models "
             f"({size}² texels)", "",
-            "`btfcl batch` of every synthetic material with every model at the paper's "
+            f"`btfcl batch` of {', '.join(materials)} with every model at the paper's "
             "settings: one after another in one process (both cores), and on a local cluster "
             "of 2 single-threaded workers with 2 jobs side by side.", "",
             "| run | jobs fitted | wall s |", "|---|---|---|",
@@ -170,8 +173,12 @@ def section(quick: bool, pages: Path) -> list[str]:
     """Markdown lines of the cluster benchmarks."""
     lines = []
     with tempfile.TemporaryDirectory() as scratch:
-        for size, part in ((32 if quick else 256, _scaling), (16 if quick else 64, _traffic)):
+        for size, part in ((16 if quick else 256,
+                            partial(_scaling, repeats=QUICK_REPEATS if quick else REPEATS)),
+                           (16 if quick else 64, _traffic)):
             store = str(Path(scratch) / f"stone{size}.zarr")
-            run_measured(["synth", "stone", "-o", store, "--size", str(size)])
+            if not Path(store).exists():
+                run_measured(["synth", "stone", "-o", store, "--size", str(size)])
             lines += part(size, store)
-    return [*lines, *_batch(16 if quick else 32)]
+    materials = material_names()[:2] if quick else material_names()
+    return [*lines, *_batch(16 if quick else 32, materials)]

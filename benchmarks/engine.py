@@ -80,7 +80,7 @@ def _level_row(label: str, manifest: dict) -> str:
 
 def section(quick: bool, pages: Path) -> list[str]:
     """Markdown lines of the engine benchmarks."""
-    size, pixels, frames = (32, (256, 256), 3) if quick else (64, (512, 512), 5)
+    size, pixels, frames = (16, (128, 128), 2) if quick else (64, (512, 512), 5)
     data = synthesize("stone", size, ubo2003(), seed=0)
     data_range = float(data.to_array().max())
     ctx = standalone_context()

@@ -73,14 +73,15 @@ def section(quick: bool, pages: Path) -> list[str]:
 
     tri = ubo2014().triangulation
     rng = np.random.default_rng(0)
-    q = rng.normal(size=(10**6, 3))
+    queries = 10**5 if quick else 10**6
+    q = rng.normal(size=(queries, 3))
     q[:, 2] = np.abs(q[:, 2])
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     _, locate_s = timed(tri.vertex_weights, q)
     _, lookup_s = timed(tri.lookup_weights, q)
     lines += ["## Direction interpolation", "",
-              "Barycentric weights for 10⁶ random upper-hemisphere directions in the UBO2014 "
-              f"triangulation: exact location {locate_s:.2f} s ({1e6 / locate_s:.3g} queries/s),"
-              f" lookup-texture procedure (shared with the GLSL runtime) {lookup_s:.2f} s "
-              f"({1e6 / lookup_s:.3g} queries/s).", ""]
+              f"Barycentric weights for {queries:,} random upper-hemisphere directions in the "
+              f"UBO2014 triangulation: exact location {locate_s:.2f} s "
+              f"({queries / locate_s:.3g} queries/s), lookup-texture procedure (shared with "
+              f"the GLSL runtime) {lookup_s:.2f} s ({queries / lookup_s:.3g} queries/s).", ""]
     return lines

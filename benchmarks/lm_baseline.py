@@ -117,7 +117,7 @@ def _eps(fitter: LafSolver, planar: np.ndarray, theta: np.ndarray) -> float:
 def section(quick: bool, pages: Path) -> list[str]:
     """Markdown lines of the comparison with scipy."""
     materials = ["stone"] if quick else ["fabric", "stone", "metal", "leather"]
-    size, sample = 32, (16 if quick else 32)
+    size, sample = (16, 8) if quick else (32, 32)
     cores = get_device().info.compute_units
     lines = [f"## Levenberg-Marquardt against scipy ({size}² texels, LAF 2 lobes, luminance)",
              "", "`scipy.optimize.least_squares(method='lm')` (MINPACK's lmder, one core) with "

@@ -21,6 +21,7 @@ from btfcl.models.lobes import EXPONENT_MAX
 from btfcl.synth.render import synthesize
 
 SETTINGS = (1, 2, 3, 4, 8, 16, 32)     # --starts
+QUICK_SETTINGS = (1, 3, 8)
 DEFAULT = 3
 REFERENCE_STARTS = 32
 LOBES = 2
@@ -62,12 +63,13 @@ def reference_costs(y: np.ndarray, geometry: np.ndarray,
     return reference
 
 
-def _material(name: str, size: int, sample: int, rng: np.random.Generator) -> list[str]:
+def _material(name: str, size: int, sample: int, rng: np.random.Generator,
+              settings: tuple[int, ...]) -> list[str]:
     btf = synthesize(name, size)
     planar = planar_tile(btf.to_array(), 16)
     device = get_device()
     results, seconds = {}, {}
-    for starts in SETTINGS:
+    for starts in settings:
         solver = LafSolver(btf.views, btf.lights, LOBES, starts, LmOptions(), device)
         solver(planar[..., :16])                               # programs built, warm
         results[starts], seconds[starts] = timed(solver, planar)
@@ -79,7 +81,7 @@ def _material(name: str, size: int, sample: int, rng: np.random.Generator) -> li
     ours = {s: r.lm.cost[chosen] for s, r in results.items()}
     best = np.fmin.reduce([reference, *ours.values()])
     lines = []
-    for starts in SETTINGS:
+    for starts in settings:
         share = np.mean(ours[starts] <= best * (1 + WITHIN))
         eps = results[starts].view_errors["float"][0].sum(0)[: size * size] / len(geometry)
         lines.append(f"| {name} | {starts}{' (default)' if starts == DEFAULT else ''} | "
@@ -93,7 +95,7 @@ def _material(name: str, size: int, sample: int, rng: np.random.Generator) -> li
 def section(quick: bool, pages: Path) -> list[str]:
     """Markdown lines of the search table."""
     materials = ["stone"] if quick else ["fabric", "stone", "metal", "leather"]
-    size, sample = (16, 16) if quick else (32, 48)
+    size, sample = (16, 8) if quick else (32, 48)
     rng = np.random.default_rng(0)
     lines = [f"## The LAF search against the best-known cost ({size}² texels, {LOBES} lobes)",
              "", f"Per material, {sample} random texels: the share whose LAF luminance fit "
@@ -107,5 +109,5 @@ def section(quick: bool, pages: Path) -> list[str]:
              "| material | starts | fit s | x default | within 1e-3 of the best | eps |",
              "|---|---|---|---|---|---|"]
     for name in materials:
-        lines += _material(name, size, sample, rng)
+        lines += _material(name, size, sample, rng, QUICK_SETTINGS if quick else SETTINGS)
     return [*lines, ""]

@@ -45,4 +45,4 @@ def _fit_table(size: int) -> list[str]:
 
 def section(quick: bool, pages: Path) -> list[str]:
     """Markdown lines (for a page in the folder ``pages``) of the lobe-model benchmarks."""
-    return _fit_table(32 if quick else 256)
+    return _fit_table(16 if quick else 256)

@@ -41,7 +41,7 @@ def _row(model: str, options: dict, precision: str, data: dict[int, Btf],
 
 def section(quick: bool, pages: Path) -> list[str]:
     """Markdown lines of the memory table."""
-    small, medium = (16, 32) if quick else (32, 64)
+    small, medium = (12, 16) if quick else (32, 64)
     lines = [f"## Texture memory per texel ({small}², {medium}², {LARGE}²; paper settings)", "",
              "Stone, UBO2003, each model at the paper's settings (LAF, SLAF, RF 2 lobes, PCA 16, "
              "LPCA 32 x 8) fitted with `fit_model(..., precision=P)` for each precision P; bytes "

@@ -31,7 +31,8 @@ def section(quick: bool, pages: Path) -> list[str]:
              "lobes; half: half floats throughout (lobe models: lobes too).", "",
              "| model | material | eps float | snorm8 | rgb9e5 | half | auto |",
              "|---|---|---|---|---|---|---|"]
-    data = {name: synthesize(name, size, ubo2003(), seed=0) for name in material_names()}
+    names = ["stone", "metal"] if quick else material_names()
+    data = {name: synthesize(name, size, ubo2003(), seed=0) for name in names}
     for model, options in PAPER_OPTIONS.items():
         label = model.upper() + specs()[model].label(options)[len(model):]
         for name, btf in data.items():

@@ -33,8 +33,8 @@ LIGHT = np.array([-0.4, 0.1, 0.9])
 def _settings(quick: bool) -> dict[str, list[tuple[str, dict]]]:
     """Per model the (label, options) of each sweep point."""
     lobes = (2,) if quick else (1, 2, 3)
-    components = (4, 16) if quick else (4, 8, 16, 32)
-    grid = ([(8, 4), (32, 8)] if quick
+    components = (16,) if quick else (4, 8, 16, 32)
+    grid = ([(32, 8)] if quick
             else [(c, k) for c in (8, 16, 32, 64) for k in (4, 8, 16)])
     by_lobes = [(f"{k} lobe{'s' * (k > 1)}", {"lobes": k}) for k in lobes]
     return {"laf": by_lobes, "slaf": by_lobes, "rf": by_lobes,
@@ -290,9 +290,9 @@ def section(quick: bool, pages: Path) -> list[str]:
     plots) of the run-time-against-error benchmarks."""
     swept = ["stone"]
     paper_only = [] if quick else ["fabric", "metal", "leather"]
-    size = 32 if quick else 64
+    size = 16 if quick else 64
     points = sweep(swept, paper_only, size, quick)
     in_sweep = [p for p in points if p.material in swept]
     return [*_sweep_table(in_sweep, swept, size), *_plots(in_sweep, swept, pages, "pareto"),
             *_paper_tables(points, swept + paper_only, size),
-            *_size_sweep([16, 32] if quick else [32, 64, 128], [16] if quick else [32, 64])]
+            *_size_sweep([8, 16] if quick else [32, 64, 128], [8] if quick else [32, 64])]

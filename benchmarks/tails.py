@@ -29,7 +29,7 @@ def section(quick: bool, pages: Path) -> list[str]:
              "| material | model | mean | 99.9% | max | 99.9% x mean | max x mean |",
              "|---|---|---|---|---|---|---|"]
     with tempfile.TemporaryDirectory() as scratch:
-        for material in material_names():
+        for material in (["stone", "metal"] if quick else material_names()):
             data = synthesize(material, size, ubo2003(), seed=0)
             for model, options in PAPER_OPTIONS.items():
                 folder = Path(scratch) / f"{material}-{model}"

@@ -91,7 +91,7 @@ def test_peak_normalised_rescales_near_zero_lobes_and_keeps_the_model(rng):
     lobes[:, 2::4] = rng.uniform(0.3, 1.0, (views, count, n))
     lobes[:, 3::4] = rng.uniform(2, 60, (views, count, n))
     for k in range(count):                      # both lobes below 1e-6 at every light
-        lobes[:, 4 * k:4 * k + 3] *= 1e-3
+        lobes[:, 4 * k:4 * k + 3] *= 1e-4     # |C| < 1.3: (1.3e-4)^2 < 1e-6
     lobes[:, 4:7, ::3] = [[0.0], [0.0], [-1.0]]   # lobe 1 zero at every light there
     where = rng.uniform(size=(views, n)) < 0.7
     scaled = lobe_fit.peak_normalised(lobes, light, where)

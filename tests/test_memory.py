@@ -10,6 +10,7 @@ import threading
 import numpy as np
 import pytest
 
+from btfcl.core import threads
 from btfcl.core.memory import ALIGNMENT, Scratch, aligned_empty
 from btfcl.core.precision import HALF_MAX, stored
 from btfcl.models.fitter import planar_tile
@@ -104,3 +105,24 @@ def test_threads_reuse_freed_tiles_once_asked():
     # at least one per 2 MiB huge page; reused, the last four tiles take fewer than one's
     huge_pages = 40 * 2**20 // 2**21
     assert later_faults("reuse") < huge_pages and later_faults("default") >= 4 * huge_pages
+
+
+@pytest.mark.parametrize("length, cores", [(1, 4), (7, 2), (81, 2), (81, 3), (5, 8)])
+def test_slabs_cover_the_range_once_in_order(monkeypatch, length, cores):
+    monkeypatch.setattr(threads, "usable_cores", lambda: cores)
+    parts = threads.slabs(length, cores)
+    assert len(parts) == min(length, cores)
+    assert [i for part in parts for i in range(part.start, part.stop)] == list(range(length))
+    assert max(p.stop - p.start for p in parts) - min(p.stop - p.start for p in parts) <= 1
+    assert threads.on_every_core(lambda part: (part.start, part.stop), length) == [
+        (p.start, p.stop) for p in parts]
+
+
+@pytest.mark.parametrize("precision", ["half", "float"])
+def test_large_casts_on_every_core_equal_numpys(rng, monkeypatch, precision):
+    # above PARALLEL_BYTES the cast goes in slabs of the first axis, one per core
+    monkeypatch.setattr(threads, "usable_cores", lambda: 3)
+    values = rng.normal(scale=100.0, size=(5, 1024, 1024)).astype(np.float32)
+    assert values.nbytes > threads.PARALLEL_BYTES
+    np.testing.assert_array_equal(stored(values, precision),
+                                  values.astype(np.float16 if precision == "half" else np.float32))

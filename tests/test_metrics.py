@@ -4,6 +4,7 @@ import pytest
 
 from btfcl import Btf
 from btfcl.core import metrics as metrics_module
+from btfcl.core import threads as threads_module
 from btfcl.core.errors import ShapeError
 from btfcl.core.metrics import TAIL_BINS_PER_OCTAVE, ErrorTail, NonFiniteError, evaluate
 from tests.conftest import random_btf, random_directions
@@ -59,6 +60,7 @@ def test_against_direct_computation(rng):
 def test_slabs_of_views_on_every_core_give_the_same_measures(rng, monkeypatch, views, cores):
     # a tile is compared in one slab of views per core, fewer where it has fewer views
     monkeypatch.setattr(metrics_module, "usable_cores", lambda: cores)
+    monkeypatch.setattr(threads_module, "usable_cores", lambda: cores)
     reference = random_btf(rng, views, 5, 7, 6)
     candidate = perturbed(reference, rng)
     report = evaluate(candidate, reference, tile_shape=(3, 4), ciede2000=False)

@@ -20,7 +20,6 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
-from scipy.spatial import Delaunay, QhullError
 
 from btfcl.core.errors import DirectionError
 
@@ -113,6 +112,10 @@ class Triangulation:
             raise DirectionError(
                 f"{unique_ids.size} distinct directions cannot be triangulated; need 1 or >= 3"
             )
+        # imported here: scipy.spatial takes a third of a second to import, which every
+        # btfcl process would pay, and only a triangulation needs it
+        from scipy.spatial import Delaunay, QhullError
+
         try:
             delaunay = Delaunay(points[unique_ids])
         except QhullError:

@@ -17,7 +17,6 @@ texel index alone.
 
 from __future__ import annotations
 
-import itertools
 import math
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -28,7 +27,7 @@ from tqdm import tqdm
 from btfcl.core.btf import Btf
 from btfcl.core.colorspace import luminance
 from btfcl.core.errors import BtfclError, ShapeError
-from btfcl.core.threads import usable_cores
+from btfcl.core.threads import on_every_core, usable_cores
 
 SAMPLE_CAP = 2**22
 EVALUATION_TILE_BYTES = 32 * 2**20   # float32 bytes per tile; float64 work arrays are larger
@@ -114,7 +113,9 @@ def check_compatible(candidate: Btf, reference: Btf) -> None:
 def check_finite(tile: np.ndarray, rows: slice, cols: slice, what: str,
                  hint: str = "") -> None:
     """NonFiniteError naming the count and the first bad texel and direction pair."""
-    if math.isfinite(float(np.sum(tile, dtype=np.float64))):   # one pass, no mask
+    # one pass and no mask: a sum is finite unless a value is not (or the sum overflows,
+    # which the mask then tells apart); in float32 it goes at memory speed
+    if math.isfinite(float(np.sum(tile, dtype=np.result_type(tile.dtype, np.float32)))):
         return
     bad = ~np.isfinite(tile)
     if bad.any():
@@ -252,14 +253,13 @@ def _compare_slab(ref: np.ndarray, cand: np.ndarray, masked: bool) -> _SlabError
 
 
 def _compare_tile(ref: np.ndarray, cand: np.ndarray, rows: slice, cols: slice, masked: bool,
-                  threads: ThreadPoolExecutor, slabs: int) -> list[_SlabErrors]:
-    """One tile's reference and candidate (V, L, h, w, 3) compared in up to ``slabs`` slabs
-    of views on ``threads`` (NumPy releases the GIL). The data are checked for non-finite
+                  threads: ThreadPoolExecutor) -> list[_SlabErrors]:
+    """One tile's reference and candidate (V, L, h, w, 3) compared in slabs of views, one
+    per core, on ``threads`` (NumPy releases the GIL). The data are checked for non-finite
     values only where a sum is not finite (a NaN or infinity in either makes it so), so
     that the check costs no pass of its own."""
-    bounds = np.linspace(0, len(ref), min(slabs, len(ref)) + 1).astype(int)
-    parts = list(threads.map(lambda b: _compare_slab(ref[b[0]:b[1]], cand[b[0]:b[1]], masked),
-                             itertools.pairwise(bounds)))
+    parts = on_every_core(lambda views: _compare_slab(ref[views], cand[views], masked),
+                          len(ref), threads)
     if not all(math.isfinite(part.squared) for part in parts):
         check_finite(cand, rows, cols, "the candidate")
         if not masked:
@@ -314,7 +314,7 @@ def evaluate(candidate: Btf, reference: Btf, tile_shape: tuple[int, int] | None 
             if ciede2000:                # before masking: masked samples stay non-finite
                 sampled_ref.append(_subsample(ref, rows, cols, width, stride).reshape(-1, 3))
                 sampled_cand.append(_subsample(cand, rows, cols, width, stride).reshape(-1, 3))
-            slabs = _compare_tile(ref, cand, rows, cols, masked, threads, cores)
+            slabs = _compare_tile(ref, cand, rows, cols, masked, threads)
             counts = sum(slab.counts for slab in slabs)
             eps_map[rows, cols] = sum(slab.eps_sum for slab in slabs) / np.maximum(counts, 1)
             squared += sum(slab.squared for slab in slabs)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from btfcl.core.errors import BtfclError
+from btfcl.core.threads import assign
 
 # texture precision -> element type (uint, uint16: integer textures such as cluster ids and
 # direction lookups; snorm8: signed normalised 8-bit codes, k standing for k / 127 of the
@@ -115,7 +116,7 @@ def stored(values: np.ndarray, precision: str) -> np.ndarray:
         for index in np.ndindex(values.shape[:1]):    # NaN stays NaN, as np.clip leaves it
             out[index] = np.clip(values[index], -HALF_MAX, HALF_MAX)
         return out
-    out[...] = values
+    assign(out, values)
     return out
 
 

@@ -40,6 +40,7 @@ from btfcl.core.precision import (
     snorm_values,
     stored,
 )
+from btfcl.core.threads import on_every_core
 from btfcl.models.decoder import FittedModel
 from btfcl.models.fitter import (
     FitRun,
@@ -147,7 +148,7 @@ class GramWork(TileWork):
         nv, nl, h, w, _ = tile.data.shape
         with timer.phase("gram"):
             x = tile.data.reshape(nv, nl, -1)       # column order does not matter here
-            mean = x.mean(axis=1, dtype=np.float64).astype(np.float32)
+            mean = x.mean(axis=1, dtype=np.float32)    # 81 terms: float32 rounding only
             gram = self.built(device).nt(x, split=GRAM_SPLIT, offsets=mean)
         return mean.reshape(nv, h, w, 3), gram
 
@@ -216,9 +217,12 @@ class PcaFitter(ModelFitter):
         return ProjectionWork(self.basis, self.scales)
 
     def keep(self, rows: slice, cols: slice, values: np.ndarray) -> None:
-        for v in range(values.shape[0]):
-            for c in range(self.components):
-                self.slots.put(self.eigen, v * self.stride + 1 + c, rows, cols, values[v, c])
+        def views(part: slice) -> None:        # a gigabyte per fit: slabs of views on every core
+            for v in range(part.start, part.stop):
+                for c in range(self.components):
+                    self.slots.put(self.eigen, v * self.stride + 1 + c, rows, cols, values[v, c])
+
+        on_every_core(views, values.shape[0])
 
     def largest(self) -> float:
         return largest_magnitude(*self.eigen)
