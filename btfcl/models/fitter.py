@@ -24,7 +24,10 @@ from btfcl.core.precision import KINDS, stored
 from btfcl.output.model import TextureSet
 from btfcl.output.textures import SlotLayout
 
-FIT_TILE_BYTES = 64 * 2**20     # float32 bytes of input per fitting tile, by default
+# float32 bytes of input per fitting tile, by default: on a cluster the last tiles of a pass
+# keep some workers busy while the others wait, so a tile should take seconds, not tens of
+# them (a lobe model's 1024 UBO2003 texels: about 5 s of one CPU core)
+FIT_TILE_BYTES = 64 * 2**20
 
 # per precision kind: the per-texel sums over (view, light) pairs of the RGB error norm
 # (h, w), and the sum of squared errors over the tile

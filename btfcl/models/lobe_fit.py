@@ -26,7 +26,6 @@ from btfcl.core.directions import DirectionSet
 from btfcl.core.errors import BtfclError
 from btfcl.core.precision import HALF_MAX, HALF_RANGED, as_stored, stored
 from btfcl.models.fitter import (
-    FIT_TILE_BYTES,
     FitRun,
     ModelFitter,
     TilePart,
@@ -386,7 +385,6 @@ class LobeFitter(ModelFitter):
     fits may keep different solutions per texel), and of the solutions each kind exports
     the LM histograms and the per-texel status map (``lm_status``)."""
 
-    tile_bytes = 4 * FIT_TILE_BYTES
     precision_of = "colours"
     kinds = LOBE_KINDS
     half_ranged = HALF_RANGED
