@@ -21,6 +21,7 @@ from btfcl.core.masking import count_masked
 from btfcl.core.memory import Scratch, aligned_empty
 from btfcl.core.metrics import NonFiniteError, check_finite
 from btfcl.core.precision import KINDS, stored
+from btfcl.core.threads import PARALLEL_BYTES, on_every_core
 from btfcl.output.model import TextureSet
 from btfcl.output.textures import SlotLayout
 
@@ -289,8 +290,16 @@ def planar_tile(tile: np.ndarray, width: int, scratch: Scratch | None = None) ->
     n = -(-(h * w) // width) * width
     shape = (nv, nl, 3, n)
     planar = scratch.array("planar", shape) if scratch else aligned_empty(shape)
-    planar[..., : h * w] = tile.reshape(nv, nl, h * w, 3).transpose(0, 1, 3, 2)
-    planar[..., h * w:] = 0
+    texels = tile.reshape(nv, nl, h * w, 3).transpose(0, 1, 3, 2)
+
+    def copy(views: slice) -> None:              # a strided gather: slabs on every core
+        planar[views, ..., : h * w] = texels[views]
+        planar[views, ..., h * w:] = 0
+
+    if planar.nbytes >= PARALLEL_BYTES:
+        on_every_core(copy, nv)
+    else:
+        copy(slice(0, nv))
     return planar
 
 
