@@ -44,17 +44,22 @@ class Counting(ClusterTiles):
             yield rows, cols, result
 
 
+def _runs(count: int) -> str:
+    return f"{count} run{'s' * (count > 1)}"
+
+
 def _scaling(size: int, store: str, repeats: dict[str, int]) -> list[str]:
     lines = [f"## One material over a local cluster ({size}² texels, UBO2003)", "",
              f"Stone, {size}² texels, 81 x 81 directions, from a chunked store; each run is "
              "`btfcl fit` in its own process, its wall time including, for a cluster, "
              "starting the local cluster (`--cluster local:N`: N worker processes of one "
              "thread, each PoCL device of one compute unit). *1 unit* is the single process "
-             "with `POCL_MAX_PTHREAD_COUNT=1` (the same core count as one worker); *2 units* "
+             "with `POCL_MAX_PTHREAD_COUNT=1` (one compute unit, as one worker has; in both, "
+             "host-side copies and casts of large arrays use every core); *2 units* "
              "is the single process on both cores. Each time is the best of "
-             f"{repeats['pca']} runs for PCA, alternating with the other configurations "
-             f"(fresh memory makes its runs vary by half here), of {repeats['laf']} for "
-             "LAF.", "",
+             f"{_runs(repeats['pca'])} for PCA, alternating with the other configurations "
+             f"(fresh memory makes its runs vary by half here), of {_runs(repeats['laf'])} "
+             "for LAF.", "",
              "| model | 1 unit s | 2 units s | 1 worker s | 2 workers s | 1 worker / 1 unit "
              "| 2 workers speed-up over 1 |", "|---|---|---|---|---|---|---|"]
     with tempfile.TemporaryDirectory() as scratch:

@@ -126,3 +126,16 @@ def test_large_casts_on_every_core_equal_numpys(rng, monkeypatch, precision):
     assert values.nbytes > threads.PARALLEL_BYTES
     np.testing.assert_array_equal(stored(values, precision),
                                   values.astype(np.float16 if precision == "half" else np.float32))
+
+
+def test_assign_of_overlapping_or_broadcast_values_equals_numpys(monkeypatch):
+    monkeypatch.setattr(threads, "usable_cores", lambda: 3)
+    n = threads.PARALLEL_BYTES // 4 + 1000          # past the threshold: slabs where allowed
+    shifted, expected = np.arange(n, dtype=np.float32), np.arange(n, dtype=np.float32)
+    threads.assign(shifted[1:], shifted[:-1])       # overlapping views: one copy, as NumPy's
+    expected[1:] = expected[:-1].copy()
+    np.testing.assert_array_equal(shifted, expected)
+    row = np.arange(8, dtype=np.float32)
+    broadcast = np.empty((n // 8, 8), np.float32)
+    threads.assign(broadcast, row)
+    np.testing.assert_array_equal(broadcast, np.broadcast_to(row, broadcast.shape))

@@ -1,5 +1,6 @@
 """Connecting to a cluster: ``local`` / ``local:N`` (a :class:`distributed.LocalCluster` of N
-single-threaded worker processes on this machine, each using one PoCL compute unit) or a
+single-threaded worker processes on this machine, each using one PoCL compute unit; their
+host-side copies of large arrays use every core, :mod:`btfcl.core.threads`) or a
 scheduler's address; every worker opens its OpenCL device once, when it joins
 (:class:`OpenClDevice`)."""
 

@@ -13,7 +13,7 @@ from typing import TypeVar
 import numpy as np
 
 Result = TypeVar("Result")
-# arrays below this many bytes are copied in the calling thread (starting threads costs more)
+# work on fewer bytes than this stays in the calling thread (starting threads costs more)
 PARALLEL_BYTES = 16 * 2**20
 
 
@@ -32,10 +32,13 @@ def slabs(length: int, parts: int) -> list[slice]:
 
 
 def on_every_core(work: Callable[[slice], Result], length: int,
-                  threads: Executor | None = None) -> list[Result]:
+                  threads: Executor | None = None, nbytes: int | None = None) -> list[Result]:
     """``work`` on slabs of ``range(length)``, one per usable core, side by side on
-    ``threads`` (a pool of this call's own by default); the results in slab order."""
+    ``threads`` (a pool of this call's own by default); the results in slab order. Work on
+    ``nbytes`` (when given) under PARALLEL_BYTES runs as one slab in this thread."""
     parts = slabs(length, usable_cores())
+    if nbytes is not None and nbytes < PARALLEL_BYTES:
+        parts = slabs(length, 1)
     if len(parts) == 1:
         return [work(parts[0])]
     if threads is not None:
@@ -45,13 +48,14 @@ def on_every_core(work: Callable[[slice], Result], length: int,
 
 
 def assign(out: np.ndarray, values: np.ndarray) -> None:
-    """``out[...] = values`` (same shape, any cast), slabs of the first axis on every core
-    where the array is large."""
-    if out.ndim == 0 or out.nbytes + values.nbytes < PARALLEL_BYTES:
+    """``out[...] = values`` (any cast), in slabs of the first axis on every core where both
+    have one shape, do not overlap and hold PARALLEL_BYTES or more together."""
+    values = np.asarray(values)
+    if out.ndim == 0 or values.shape != out.shape or np.may_share_memory(out, values):
         out[...] = values
         return
 
     def part(rows: slice) -> None:
         out[rows] = values[rows]
 
-    on_every_core(part, len(out))
+    on_every_core(part, len(out), nbytes=out.nbytes + values.nbytes)

@@ -21,13 +21,14 @@ from btfcl.core.masking import count_masked
 from btfcl.core.memory import Scratch, aligned_empty
 from btfcl.core.metrics import NonFiniteError, check_finite
 from btfcl.core.precision import KINDS, stored
-from btfcl.core.threads import PARALLEL_BYTES, on_every_core
+from btfcl.core.threads import on_every_core
 from btfcl.output.model import TextureSet
 from btfcl.output.textures import SlotLayout
 
-# float32 bytes of input per fitting tile, by default: on a cluster the last tiles of a pass
-# keep some workers busy while the others wait, so a tile should take seconds, not tens of
-# them (a lobe model's 1024 UBO2003 texels: about 5 s of one CPU core)
+# float32 bytes of input per fitting tile, by default (rounded to whole chunks of a store):
+# on a cluster the last tiles of a pass keep some workers busy while the others wait, so a
+# tile should take seconds, not tens of them (a lobe model's 32² chunk of UBO2003 texels:
+# about 5 s of one CPU core)
 FIT_TILE_BYTES = 64 * 2**20
 
 # per precision kind: the per-texel sums over (view, light) pairs of the RGB error norm
@@ -296,10 +297,7 @@ def planar_tile(tile: np.ndarray, width: int, scratch: Scratch | None = None) ->
         planar[views, ..., : h * w] = texels[views]
         planar[views, ..., h * w:] = 0
 
-    if planar.nbytes >= PARALLEL_BYTES:
-        on_every_core(copy, nv)
-    else:
-        copy(slice(0, nv))
+    on_every_core(copy, nv, nbytes=planar.nbytes)
     return planar
 
 

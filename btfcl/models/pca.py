@@ -148,7 +148,7 @@ class GramWork(TileWork):
         nv, nl, h, w, _ = tile.data.shape
         with timer.phase("gram"):
             x = tile.data.reshape(nv, nl, -1)       # column order does not matter here
-            mean = x.mean(axis=1, dtype=np.float32)    # 81 terms: float32 rounding only
+            mean = x.mean(axis=1, dtype=np.float32)    # L terms: float32 rounding only
             gram = self.built(device).nt(x, split=GRAM_SPLIT, offsets=mean)
         return mean.reshape(nv, h, w, 3), gram
 
@@ -217,12 +217,12 @@ class PcaFitter(ModelFitter):
         return ProjectionWork(self.basis, self.scales)
 
     def keep(self, rows: slice, cols: slice, values: np.ndarray) -> None:
-        def views(part: slice) -> None:        # a gigabyte per fit: slabs of views on every core
-            for v in range(part.start, part.stop):
+        def keep_views(views: slice) -> None:     # a gigabyte per fit: slabs on every core
+            for v in range(views.start, views.stop):
                 for c in range(self.components):
                     self.slots.put(self.eigen, v * self.stride + 1 + c, rows, cols, values[v, c])
 
-        on_every_core(views, values.shape[0])
+        on_every_core(keep_views, values.shape[0], nbytes=values.nbytes)
 
     def largest(self) -> float:
         return largest_magnitude(*self.eigen)
