@@ -36,9 +36,8 @@ def on_every_core(work: Callable[[slice], Result], length: int,
     """``work`` on slabs of ``range(length)``, one per usable core, side by side on
     ``threads`` (a pool of this call's own by default); the results in slab order. Work on
     ``nbytes`` (when given) under PARALLEL_BYTES runs as one slab in this thread."""
-    parts = slabs(length, usable_cores())
-    if nbytes is not None and nbytes < PARALLEL_BYTES:
-        parts = slabs(length, 1)
+    small = nbytes is not None and nbytes < PARALLEL_BYTES
+    parts = slabs(length, 1 if small else usable_cores())
     if len(parts) == 1:
         return [work(parts[0])]
     if threads is not None:
