@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks import store_read
 from benchmarks.common import run_measured, timed
 from btfcl.compute.device import get_device
 from btfcl.core.directions import ubo2003, ubo2014
@@ -53,9 +54,10 @@ def section(quick: bool, pages: Path) -> list[str]:
         lines += ["## Evaluation and storage", "",
                   f"Stone, {size}² texels, UBO2003 ({store.nbytes / 2**30:.2f} GiB as "
                   "float32).", "", "| step | seconds | GiB/s of float32 data |", "|---|---|---|"]
-        (_, read_s) = timed(lambda: sum(t.data.size for t in store.tiles()))
-        lines.append(f"| read all tiles from the chunked store | {read_s:.1f} | "
-                     f"{store.nbytes / 2**30 / read_s:.2f} |")
+        read_rate = store_read.read_rate(Path(path))
+        lines.append(f"| read all tiles from the chunked store (a process reusing freed "
+                     f"memory, as `btfcl`) | {store.nbytes / 2**30 / read_rate:.1f} | "
+                     f"{read_rate:.2f} |")
         eps_s = run_measured(["eval", path, path, "--no-ciede2000", "--json"]).seconds
         lines.append(f"| `btfcl eval` without CIEDE2000 (reads both; the process) | "
                      f"{eps_s:.1f} | {store.nbytes / 2**30 / eps_s:.2f} |")
@@ -70,6 +72,7 @@ def section(quick: bool, pages: Path) -> list[str]:
                   f"{small.nbytes / 2**30 / npz_s:.2f} |",
                   f"| write {sizes[0]}² as an EXR folder (half) | {exr_s:.2f} | "
                   f"{small.nbytes / 2**30 / exr_s:.2f} |", ""]
+        lines += store_read.section_lines(store, Path(scratch))
 
     tri = ubo2014().triangulation
     rng = np.random.default_rng(0)

@@ -1,47 +1,128 @@
-"""Store read throughput: a chunked store read tile by tile (the fitters' default tiles,
-no compute), through btfcl's chunk-file reader and through zarr, each with and without
-reuse of freed memory; every run in a process of its own, since the allocator setting is
-process-wide.
+"""Reading a chunked store: tile by tile as the fitters read it (the default tiles, no
+compute), for each codec and chunking a store could be written with, beside the limits
+below it on this machine (a copy of a tile in memory on every core, and the chunk files'
+bytes read from the page cache without decoding). Every read runs in a process of its own
+that keeps freed memory for reuse, as the ``btfcl`` command does (the allocator setting is
+process-wide).
 
-    python -m benchmarks.store_read STORE.zarr
+    python -m benchmarks.store_read STORE.zarr       # the table for that store's data
 """
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 import time
+from pathlib import Path
+
+import numpy as np
+from zarr.codecs import BloscCodec
+
+from btfcl.core.btf import Btf
+from btfcl.io.store import CODEC, DEFAULT_CHUNK, read_store, write_store
+
+# (what a reader sees in the table, the chunks' codec, chunk texels)
+VARIANTS = [
+    ("lz4, byte shuffle (the default)", CODEC, DEFAULT_CHUNK),
+    ("lz4, no shuffle", BloscCodec(cname="lz4", clevel=5, shuffle="noshuffle"), DEFAULT_CHUNK),
+    ("zstd level 1, byte shuffle", BloscCodec(cname="zstd", clevel=1, shuffle="shuffle"),
+     DEFAULT_CHUNK),
+    ("uncompressed (Blosc level 0)", BloscCodec(cname="lz4", clevel=0, shuffle="noshuffle"),
+     DEFAULT_CHUNK),
+    ("lz4, byte shuffle, 64² chunks", CODEC, (64, 64)),
+]
+READS = 2          # each rate is the best of this many reads, each in a fresh process
 
 
-def measure(store: str, reader: str, reuse: bool) -> str:
-    """One line: GiB/s of float32 data read from ``store`` (in this process)."""
+def _rate(store: str, mode: str) -> float:
+    """GiB/s of float32 data: every default tile of ``store`` read (``mode`` "tiles") or
+    the bytes of its chunk files read ("files"), in this process."""
     from btfcl.core.memory import reuse_freed_memory
-    from btfcl.io.store import read_store
 
-    if reuse:
-        reuse_freed_memory()
+    reuse_freed_memory()
     btf = read_store(store)
-    if reader == "zarr":
-        btf.source.reader = None
-    shape = btf.default_tile_shape()
-    start, total = time.perf_counter(), 0
-    for tile in btf.tiles(shape):
-        total += tile.data.nbytes
-    seconds = time.perf_counter() - start
-    return (f"| {reader} | {'yes' if reuse else 'no'} | {total / 2**30 / seconds:.2f} | "
-            f"{total / 2**30:.1f} | {shape[0]} x {shape[1]} |")
+    start = time.perf_counter()
+    if mode == "files":
+        for path in sorted((Path(store) / "data" / "c").rglob("*")):
+            if path.is_file():
+                path.read_bytes()
+    else:
+        for tile in btf.tiles(btf.default_tile_shape()):
+            del tile
+    return btf.nbytes / 2**30 / (time.perf_counter() - start)
+
+
+def read_rate(store: Path, mode: str = "tiles") -> float:
+    """The best of READS :func:`_rate` measurements, each in a child process."""
+    return max(float(subprocess.run([sys.executable, "-m", "benchmarks.store_read",
+                                     str(store), mode], check=True, capture_output=True,
+                                    text=True).stdout) for _ in range(READS))
+
+
+def copy_rate(nbytes: int) -> float:
+    """GiB/s of a copy of ``nbytes`` between two arrays already in memory, in slabs on
+    every core (as the fitters copy tiles: :func:`btfcl.core.threads.assign`), best of 5."""
+    from btfcl.core.threads import assign
+
+    source = np.ones(nbytes // 4, np.float32)
+    target = np.empty_like(source)
+    best = np.inf
+    for _ in range(5):
+        start = time.perf_counter()
+        assign(target, source)
+        best = min(best, time.perf_counter() - start)
+    return nbytes / 2**30 / best
+
+
+def folder_bytes(folder: Path) -> int:
+    return sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
+
+
+def section_lines(source: Btf, scratch: Path) -> list[str]:
+    """Markdown lines: the read rate of ``source`` written with each of VARIANTS (into
+    ``scratch``, one store at a time), and the limits it is measured against."""
+    tile_bytes = source.texel_bytes * int(np.prod(source.default_tile_shape()))
+    lines = ["## Reading a chunked store", "",
+             f"The stone of the table above ({source.nbytes / 2**30:.2f} GiB of float32) "
+             "written with each codec and chunking (`write_store(..., codec=, chunk=)`), "
+             "then read tile by tile as the fitters read it (the default tiles, no compute), "
+             "each read in a process of its own that reuses freed memory as `btfcl` does, "
+             f"best of {READS}. Limits in the same run: a tile's copy in memory "
+             f"({tile_bytes / 2**20:.0f} MiB, on every core) and the default store's chunk "
+             "files read from the page cache without decoding.", "",
+             "| codec | chunk texels | GiB on disk | ratio | write s | read GiB/s |",
+             "|---|---|---|---|---|---|"]
+    default_store = None
+    for name, codec, chunk in VARIANTS:
+        store = scratch / f"variant{len(lines)}.zarr"
+        start = time.perf_counter()
+        write_store(source, store, chunk=chunk, codec=codec)
+        seconds = time.perf_counter() - start
+        disk = folder_bytes(store / "data")
+        lines.append(f"| {name} | {chunk[0]}² | {disk / 2**30:.2f} | "
+                     f"{source.nbytes / disk:.2f} | {seconds:.1f} | "
+                     f"{read_rate(store):.2f} |")
+        if default_store is None:
+            default_store = store
+        else:
+            shutil.rmtree(store)
+    files = read_rate(default_store, "files")
+    shutil.rmtree(default_store)
+    lines += ["", f"Limits: a tile copied in memory {copy_rate(tile_bytes):.1f} GiB/s; the "
+              f"default store's chunk files read (not decoded) {files:.1f} GiB/s of float32 "
+              "data they hold.", ""]
+    return lines
 
 
 def main() -> None:
-    if len(sys.argv) == 4:                                  # one measurement, in a child
-        print(measure(sys.argv[1], sys.argv[2], sys.argv[3] == "reuse"))
+    if len(sys.argv) == 3:                                  # one measurement, in a child
+        print(_rate(sys.argv[1], sys.argv[2]))
         return
-    store = sys.argv[1]
-    print("| reader | freed memory reused | GiB/s | GiB read | tiles |\n|---|---|---|---|---|")
-    for reader in ("chunks", "zarr"):
-        for reuse in ("reuse", "default"):
-            subprocess.run([sys.executable, "-m", "benchmarks.store_read", store, reader,
-                            reuse], check=True)
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as scratch:
+        print("\n".join(section_lines(read_store(sys.argv[1]), Path(scratch))))
 
 
 if __name__ == "__main__":

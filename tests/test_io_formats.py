@@ -49,7 +49,8 @@ def test_store_reads_tiles_lazily_and_aligned(rng, tmp_path):
 
 def test_chunk_files_read_as_zarr_reads_them(rng, tmp_path):
     """A local store's tiles come from its chunk files (btfcl.io.chunk_reader): equal to
-    zarr's own reads of any rectangle, edge chunks included; a missing chunk reads as NaN,
+    zarr's own reads of any rectangle, whole chunks (decoded in place) and edge chunks
+    included; a missing chunk reads as NaN,
     which the store names as missing; another codec reads through zarr."""
     import zarr
 
@@ -62,6 +63,9 @@ def test_chunk_files_read_as_zarr_reads_them(rng, tmp_path):
         r0, c0 = rng.integers(0, 69), rng.integers(0, 44)
         rows = slice(int(r0), int(rng.integers(r0 + 1, 71)))
         cols = slice(int(c0), int(rng.integers(c0 + 1, 46)))
+        np.testing.assert_array_equal(store.source.reader.read(rows, cols),
+                                      array[:, :, rows, cols])
+    for rows, cols in ((slice(32, 64), slice(0, 32)), (slice(64, 70), slice(32, 45))):
         np.testing.assert_array_equal(store.source.reader.read(rows, cols),
                                       array[:, :, rows, cols])
     (tmp_path / "s.zarr" / "data" / "c" / "2" / "0" / "1" / "0" / "0").unlink()

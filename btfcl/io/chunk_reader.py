@@ -58,16 +58,20 @@ class ChunkReader:
             target[...] = np.nan
             return
         # a chunk is stored whole, edge chunks included (zarr pads them to the chunk shape);
-        # each thread decodes into a buffer of its own, reused: fresh pages cost more than
-        # the decoding on some machines
-        buffer = getattr(self._local, "buffer", None)
-        if buffer is None:
-            buffer = self._local.buffer = np.empty((nl, cr, cc, 3), "<f4")
         # Blosc decodes a smaller frame without a word: its 16-byte header holds the
         # uncompressed size at bytes 4-7 (little endian, the Blosc 1 format)
         size = int.from_bytes(encoded[4:8], "little") if len(encoded) >= 16 else -1
-        if size != buffer.nbytes:
-            raise ValueError(f"chunk {path} decodes to {size} bytes, not {buffer.nbytes}")
+        expected = nl * cr * cc * 3 * 4
+        if size != expected:
+            raise ValueError(f"chunk {path} decodes to {size} bytes, not {expected}")
+        if target.shape == (nl, cr, cc, 3) and target.flags.c_contiguous:
+            self.codec.decode(encoded, out=target)      # a tile of whole chunks: in place
+            return
+        # otherwise each thread decodes into a buffer of its own, reused: fresh pages cost
+        # more than the decoding on some machines
+        buffer = getattr(self._local, "buffer", None)
+        if buffer is None:
+            buffer = self._local.buffer = np.empty((nl, cr, cc, 3), "<f4")
         self.codec.decode(encoded, out=buffer)
         target[...] = buffer[:, lo_r - r0:hi_r - r0, lo_c - c0:hi_c - c0]
 

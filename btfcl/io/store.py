@@ -140,7 +140,7 @@ class StoreWriter:
     def __init__(self, path: str | Path, shape: tuple[int, int, int, int, int],
                  views: DirectionSet, lights: DirectionSet, value_scale: float = 1.0,
                  provenance: dict | None = None, chunk: tuple[int, int] = DEFAULT_CHUNK,
-                 dtype: str = "float32"):
+                 dtype: str = "float32", codec: BloscCodec = CODEC):
         if dtype not in ("float32", "float16"):
             raise FormatError(f"store dtype must be float32 or float16, got {dtype!r}")
         self.path = Path(path)
@@ -152,7 +152,7 @@ class StoreWriter:
             "views": views.to_dict(), "lights": lights.to_dict(),
             "value_scale": float(value_scale), "provenance": dict(provenance or {}),
         }
-        self._dtype = dtype
+        self._dtype, self._codec = dtype, codec
         self._atomic = atomic_output(self.path, directory=True)
         self.data = None
 
@@ -163,7 +163,7 @@ class StoreWriter:
             group.attrs.update(self._attrs)
             self.data = group.create_array("data", shape=self.shape, chunks=self._chunk,
                                            dtype=self._dtype, fill_value=np.nan,
-                                           compressors=CODEC)
+                                           compressors=self._codec)
         except BaseException:
             # the atomic write removes the temporary and reports the failure as its own
             if not self._atomic.__exit__(*sys.exc_info()):
@@ -200,10 +200,12 @@ def open_for_writing(temporary: str | Path):
 
 
 def write_store(btf: Btf, path: str | Path, chunk: tuple[int, int] = DEFAULT_CHUNK,
-                dtype: str = "float32") -> None:
-    """Copy any BTF into a chunked store, tile by tile (memory bounded by the tile size)."""
+                dtype: str = "float32", codec: BloscCodec = CODEC) -> None:
+    """Copy any BTF into a chunked store, tile by tile (memory bounded by the tile size);
+    ``codec``: the chunks' Blosc compression (the default's choice: docs/benchmarks.md,
+    "Reading a chunked store")."""
     with StoreWriter(path, btf.shape, btf.views, btf.lights, btf.value_scale,
-                     btf.provenance, chunk, dtype) as writer:
+                     btf.provenance, chunk, dtype, codec) as writer:
         rows, cols = btf.default_tile_shape()
         chunk_rows, chunk_cols = writer.tile_shape
         aligned = (max(chunk_rows, rows // chunk_rows * chunk_rows),
