@@ -14,35 +14,54 @@ from btfcl.models import fit_model, pca_reference
 from btfcl.synth.render import synthesize
 
 PAPER_TIME = {"pca": "a few minutes", "lpca": "one to two hours"}
+# seconds on these 2-core machines (docs/benchmarks.md, "The speed goals against what bounds
+# them"): each fit, and `btfcl eval` of a fit against the material
+GOALS = {"pca": 20, "lpca": 120}
+EVAL_GOAL = 10
 
 
 def _fit_table(size: int) -> list[str]:
     lines = [f"## PCA and LPCA at the paper's settings ({size}² texels, UBO2003)", "",
              f"Stone, {size}² texels, 81 x 81 directions ({81 * 81 * size * size:.3g} samples),"
              " streamed from a chunked store; each fit in its own process (`btfcl fit`), peak "
-             "memory of that process.", "",
-             "| model | fit s | peak GiB | eps avg / min / max | values/texel (paper rule) | "
-             "bytes/texel (paper) | stored MiB | paper (2003 hardware) |",
-             "|---|---|---|---|---|---|---|---|"]
+             "memory of that process; *CPU s*: its user and system seconds (two busy cores "
+             "give twice the wall time).", "",
+             "| model | fit s | goal s | CPU s | peak GiB | eps avg / min / max | values/texel "
+             "(paper rule) | bytes/texel (paper) | stored MiB | paper (2003 hardware) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    evaluations = []
     with tempfile.TemporaryDirectory() as scratch:
         store = str(Path(scratch) / "stone.zarr")
-        _, synth_s, _, _ = run_measured(["synth", "stone", "-o", store, "--size", str(size)])
+        synth_s = run_measured(["synth", "stone", "-o", store, "--size", str(size)]).seconds
+        gib = 81 * 81 * size * size * 3 * 4 / 2**30
         for model, options in (("pca", {"components": 16}),
                                ("lpca", {"clusters": 32, "components": 8})):
             output = str(Path(scratch) / model)
-            text, seconds, _, peak = run_measured(["fit", store, "--model", model, "-o", output,
-                                                "--json", *fit_flags(model, options)])
+            text, seconds, cpu, peak = run_measured(["fit", store, "--model", model, "-o",
+                                                     output, "--json",
+                                                     *fit_flags(model, options)])
             summary = json.loads(text)
+            label = f"{model.upper()} {'16' if model == 'pca' else '32 x 8'}"
             lines.append(
-                f"| {model.upper()} {'16' if model == 'pca' else '32 x 8'} | {seconds:.1f} | "
+                f"| {label} | {seconds:.1f} | {GOALS[model]} | {cpu:.1f} | "
                 f"{peak:.2f} | {summary['eps_avg']:.4f} / {summary['eps_min']:.4f} / "
                 f"{summary['eps_max']:.4f} | {summary['paper_values_per_texel']:.1f} | "
                 f"{summary['paper_bytes_per_texel']:.1f} | "
                 f"{summary['stored_bytes'] / 2**20:.0f} | {PAPER_TIME[model]} |")
             phases = ", ".join(f"{k} {v:.1f} s" for k, v in summary["phases"].items())
-            lines.append(f"|  ↳ phases | {phases} | | | | | | |")
-    lines += ["", f"(Rendering the material took {synth_s:.1f} s.)", ""]
-    return lines
+            lines.append(f"|  ↳ phases | {phases} | | | | | | | | |")
+            evaluated = run_measured(["eval", output, store, "--json"])
+            evaluations.append(f"| {label} | {evaluated.seconds:.1f} | {EVAL_GOAL} | "
+                               f"{evaluated.cpu_seconds:.1f} | "
+                               f"{gib / evaluated.seconds:.2f} | {evaluated.peak_gib:.2f} |")
+    return [*lines, "", f"(Rendering the material took {synth_s:.1f} s.)", "",
+            f"## Evaluating the fits ({size}² texels)", "",
+            "`btfcl eval FIT STORE` of each fit above against the material (its own process: "
+            "eps, RMSE, PSNR, and CIEDE2000 on its documented sample); *GiB/s*: the "
+            "material's float32 bytes over the wall time (the fit is decoded by the float64 "
+            "NumPy reference decoder as the material is read).", "",
+            "| fit | eval s | goal s | CPU s | GiB/s | peak GiB |", "|---|---|---|---|---|---|",
+            *evaluations, ""]
 
 
 def _pca_accuracy(materials: list[str], size: int) -> list[str]:

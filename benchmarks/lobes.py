@@ -11,7 +11,9 @@ from benchmarks.common import fit_flags, run_measured
 from btfcl.cli.summary import format_lm
 
 PAPER_TIME = "several hours"
-GOALS = {"laf": 300, "slaf": 600, "rf": 600}      # seconds on these 2-core machines
+# seconds on these 2-core machines (the fit-time goals of docs/benchmarks.md, "The speed
+# goals against what bounds them")
+GOALS = {"laf": 120, "slaf": 240, "rf": 240}
 
 
 def _fit_table(size: int) -> list[str]:
@@ -19,21 +21,23 @@ def _fit_table(size: int) -> list[str]:
              "", f"Stone, {size}² texels, 81 x 81 directions, streamed from a chunked store; "
              "each fit in its own process (`btfcl fit --model M --lobes 2`, defaults otherwise: "
              "3 starts, at most 50 LM iterations), peak memory of that process. SLAF and RF "
-             "include the LAF fit they start from.", "",
-             "| model | fit s | goal s | peak GiB | eps avg / min / max | values/texel (paper "
-             "rule) | bytes/texel (paper) | stored MiB | paper (2003 hardware) |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "include the LAF fit they start from. *CPU s*: the process's user and system "
+             "seconds (two busy cores give twice the wall time).", "",
+             "| model | fit s | goal s | CPU s | peak GiB | eps avg / min / max | values/texel "
+             "(paper rule) | bytes/texel (paper) | stored MiB | paper (2003 hardware) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     notes = []
     with tempfile.TemporaryDirectory() as scratch:
         store = str(Path(scratch) / "stone.zarr")
         run_measured(["synth", "stone", "-o", store, "--size", str(size)])
         for model in ("laf", "slaf", "rf"):
             output = str(Path(scratch) / model)
-            text, seconds, _, peak = run_measured(["fit", store, "--model", model, "-o", output,
-                                                *fit_flags(model, {"lobes": 2}), "--json"])
+            text, seconds, cpu, peak = run_measured(["fit", store, "--model", model, "-o",
+                                                     output, *fit_flags(model, {"lobes": 2}),
+                                                     "--json"])
             summary = json.loads(text)
             lines.append(
-                f"| {model.upper()} | {seconds:.1f} | {GOALS[model]} | {peak:.2f} | "
+                f"| {model.upper()} | {seconds:.1f} | {GOALS[model]} | {cpu:.1f} | {peak:.2f} | "
                 f"{summary['eps_avg']:.4f} / {summary['eps_min']:.4f} / "
                 f"{summary['eps_max']:.4f} | {summary['paper_values_per_texel']:.0f} | "
                 f"{summary['paper_bytes_per_texel']:.0f} | "

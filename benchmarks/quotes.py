@@ -157,10 +157,82 @@ def _lobe_rounding(found: dict[str, Table]) -> str:
             f"{largest['largest']}, at n = {largest['exponent n']}), following n 2^-24.")
 
 
+def _over(measured: float, goal: float) -> str:
+    """How far a time is from its goal: "met", or the speed-up it still needs."""
+    return "met" if measured <= goal else f"{measured / goal:.2f}x too slow"
+
+
+def _busy(cpu: float, wall: float, cores: int = 2) -> str:
+    return f"{cpu / wall:.1f} of {cores} cores busy"
+
+
+def _limits(found: dict[str, Table]) -> str:
+    """The speed goals (the store, eval, each fit's wall time, the LM kernel's rate, the
+    speed-up over scipy) against this page's measurements, and what bounds each."""
+    storage = table(found, "Evaluation and storage")
+    reading = table(found, "Reading a chunked store")
+    linear = table(found, "PCA and LPCA at the paper's settings")
+    lobes = table(found, "LAF, SLAF and RF at the paper's settings")
+    evaluated = row(table(found, "Evaluating the fits"), "fit", "PCA 16")
+    roofline = table(found, "Roofline")
+    scipy = table(found, "Levenberg-Marquardt against scipy")
+    read = number(next(r for r in storage if r["step"].startswith("read all tiles"))
+                  ["GiB/s of float32 data"])
+    files, copy = (number(next(r for r in reading if r["codec"].startswith(f"limit: {k}"))
+                          ["read GiB/s"]) for k in ("the default's chunk files", "a tile"))
+    lm = {r["kernel"]: number(r["share"]) for r in roofline if r["kernel"].startswith("lm_")}
+    lm_span = f"{min(lm.values()):.0f}-{max(lm.values()):.0f}%"
+    speedups = [number(r["speed-up over scipy"]) for r in scipy
+                if r["solver"] == "btfcl default"]
+    rows = [
+        ("store read, at least 1.5 GiB/s", f"{read:.2f} GiB/s",
+         "met" if read >= 1.5 else f"{1.5 / read:.2f}x too slow",
+         f"Blosc's decoding on both cores: the chunk files are read at {files:.1f} GiB/s and "
+         f"a tile is copied at {copy:.1f} GiB/s (\"Reading a chunked store\")")]
+    eval_s, eval_cpu = number(evaluated["eval s"]), number(evaluated["CPU s"])
+    rows.append(("`btfcl eval` of the PCA fit, under 10 s and 1 GiB/s",
+                 f"{eval_s:.1f} s, {number(evaluated['GiB/s']):.2f} GiB/s",
+                 _over(eval_s, 10.0),
+                 f"the cores ({_busy(eval_cpu, eval_s)}): the float64 reference decoder, the "
+                 "reading and the comparison share them"))
+    for label, model, goal in (("PCA 16 fit", "PCA 16", 20), ("LPCA 32 x 8 fit",
+                                                               "LPCA 32 x 8", 120)):
+        fit = row(linear, "model", model)
+        seconds = number(fit["fit s"])
+        rows.append((f"{label}, under {goal} s", f"{seconds:.1f} s", _over(seconds, goal),
+                     f"{_busy(number(fit['CPU s']), seconds)}; its phases are in \"PCA and "
+                     "LPCA at the paper's settings\""))
+    for model, goal in (("LAF", 120), ("SLAF", 240), ("RF", 240)):
+        fit = row(lobes, "model", model)
+        seconds = number(fit["fit s"])
+        rows.append((f"{model} fit, under {goal} s", f"{seconds:.1f} s", _over(seconds, goal),
+                     f"arithmetic ({_busy(number(fit['CPU s']), seconds)}): the LM kernels at "
+                     f"{lm_span} of the GEMM rate (roofline)"))
+    peak = max(number(r["peak GiB"]) for r in [*linear, *lobes])
+    rows.append(("peak memory of every fit, under 6 GB", f"{peak:.2f} GiB",
+                 "met" if peak * 2**30 <= 6e9 else "over", ""))
+    rows.append(("LM kernel, 50% of the GEMM rate", lm_span,
+                 "met" if min(lm.values()) >= 50 else f"{50 / max(lm.values()):.1f}-"
+                 f"{50 / min(lm.values()):.1f}x too slow",
+                 "the instruction mix, not memory (both passes far above the ridge point): "
+                 "separate multiplies and adds, a division per lobe and sample, the log2 / "
+                 "exp2 series (the roofline's note)"))
+    rows.append(("LAF 100x scipy's throughput per core", f"{min(speedups):.0f}-"
+                 f"{max(speedups):.0f}x", "met" if min(speedups) >= 100 else
+                 f"{100 / max(speedups):.1f}-{100 / min(speedups):.1f}x too slow",
+                 f"the LM kernels' rate ({lm_span} of GEMM; at 100% it would be at most "
+                 f"{100 / min(lm.values()):.1f}x faster) and the work btfcl's search does "
+                 "beyond scipy's 3 starts"))
+    lines = ["", "| goal | measured | met, or how far | what bounds it |", "|---|---|---|---|",
+             *(f"| {goal} | {value} | {far} | {bound} |" for goal, value, far, bound in rows),
+             ""]
+    return "\n".join(lines)
+
+
 QUOTES: dict[str, Callable[[dict[str, Table]], str]] = {
     "fits": _fits, "optimum": _optimum, "growth": _growth, "scipy": _scipy,
-    "scales": _scales, "lobe-rounding": _lobe_rounding}
-PAGES = ("models.md", "stability.md")
+    "scales": _scales, "lobe-rounding": _lobe_rounding, "limits": _limits}
+PAGES = ("models.md", "stability.md", "benchmarks.md")
 
 
 def refresh(docs: Path, page: str = "benchmarks.md") -> list[str]:

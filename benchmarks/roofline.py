@@ -294,4 +294,9 @@ def section(quick: bool, pages: Path) -> list[str]:
               "(sample loops unrolled by two to overlap two chains). The Cholesky step is "
               "per problem, not per sample: it is under 1% of the operations. lm_iterate adds "
               "lanes that idle while others of their vector still run."]
-    return [*lines, ""]
+    return [*lines, "", "## The speed goals against what bounds them", "",
+            "Each goal of the speed work beside what this page measured, how far it is "
+            "where it is not met, and what bounds it (the measurements of the sections "
+            "named; the cores busy are a process's CPU seconds over its wall time); `make "
+            "bench` fills the table from the page's own tables (`benchmarks/quotes.py`).", "",
+            "<!-- quote limits -->(filled from this page's tables)<!-- /quote -->", ""]

@@ -88,9 +88,10 @@ def section_lines(source: Btf, scratch: Path) -> list[str]:
              "written with each codec and chunking (`write_store(..., codec=, chunk=)`), "
              "then read tile by tile as the fitters read it (the default tiles, no compute), "
              "each read in a process of its own that reuses freed memory as `btfcl` does, "
-             f"best of {READS}. Limits in the same run: a tile's copy in memory "
-             f"({tile_bytes / 2**20:.0f} MiB, on every core) and the default store's chunk "
-             "files read from the page cache without decoding.", "",
+             f"best of {READS}. The limits below it, in the same run: the default store's "
+             "chunk files read from the page cache without decoding (GiB/s of the float32 "
+             f"data they hold), and a tile ({tile_bytes / 2**20:.0f} MiB) copied in memory on "
+             "every core.", "",
              "| codec | chunk texels | GiB on disk | ratio | write s | read GiB/s |",
              "|---|---|---|---|---|---|"]
     default_store = None
@@ -109,10 +110,9 @@ def section_lines(source: Btf, scratch: Path) -> list[str]:
             shutil.rmtree(store)
     files = read_rate(default_store, "files")
     shutil.rmtree(default_store)
-    lines += ["", f"Limits: a tile copied in memory {copy_rate(tile_bytes):.1f} GiB/s; the "
-              f"default store's chunk files read (not decoded) {files:.1f} GiB/s of float32 "
-              "data they hold.", ""]
-    return lines
+    return [*lines, f"| limit: the default's chunk files read, not decoded | "
+            f"{DEFAULT_CHUNK[0]}² | | | | {files:.2f} |",
+            f"| limit: a tile copied in memory | | | | | {copy_rate(tile_bytes):.2f} |", ""]
 
 
 def main() -> None:
