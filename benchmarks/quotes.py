@@ -178,8 +178,9 @@ def _limits(found: dict[str, Table]) -> str:
     scipy = table(found, "Levenberg-Marquardt against scipy")
     read = number(next(r for r in storage if r["step"].startswith("read all tiles"))
                   ["GiB/s of float32 data"])
-    files, copy = (number(next(r for r in reading if r["codec"].startswith(f"limit: {k}"))
-                          ["read GiB/s"]) for k in ("the default's chunk files", "a tile"))
+    files, copy, uncompressed = (
+        number(next(r for r in reading if r["codec"].startswith(start))["read GiB/s"])
+        for start in ("limit: the default's chunk files", "limit: a tile", "uncompressed"))
     lm = {r["kernel"]: number(r["share"]) for r in roofline if r["kernel"].startswith("lm_")}
     lm_span = f"{min(lm.values()):.0f}-{max(lm.values()):.0f}%"
     speedups = [number(r["speed-up over scipy"]) for r in scipy
@@ -187,8 +188,9 @@ def _limits(found: dict[str, Table]) -> str:
     rows = [
         ("store read, at least 1.5 GiB/s", f"{read:.2f} GiB/s",
          "met" if read >= 1.5 else f"{1.5 / read:.2f}x too slow",
-         f"Blosc's decoding on both cores: the chunk files are read at {files:.1f} GiB/s and "
-         f"a tile is copied at {copy:.1f} GiB/s (\"Reading a chunked store\")")]
+         f"reading more than decoding: an uncompressed store reads at {uncompressed:.1f} "
+         f"GiB/s, the chunk files' bytes at {files:.1f} GiB/s, a tile is copied at "
+         f"{copy:.1f} GiB/s (\"Reading a chunked store\")")]
     eval_s, eval_cpu = number(evaluated["eval s"]), number(evaluated["CPU s"])
     rows.append(("`btfcl eval` of the PCA fit, under 10 s and 1 GiB/s",
                  f"{eval_s:.1f} s, {number(evaluated['GiB/s']):.2f} GiB/s",
@@ -206,7 +208,7 @@ def _limits(found: dict[str, Table]) -> str:
         fit = row(lobes, "model", model)
         seconds = number(fit["fit s"])
         rows.append((f"{model} fit, under {goal} s", f"{seconds:.1f} s", _over(seconds, goal),
-                     f"arithmetic ({_busy(number(fit['CPU s']), seconds)}): the LM kernels at "
+                     f"{_busy(number(fit['CPU s']), seconds)}; the LM kernels run at "
                      f"{lm_span} of the GEMM rate (roofline)"))
     peak = max(number(r["peak GiB"]) for r in [*linear, *lobes])
     rows.append(("peak memory of every fit, under 6 GB", f"{peak:.2f} GiB",
