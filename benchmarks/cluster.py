@@ -185,5 +185,5 @@ def section(quick: bool, pages: Path) -> list[str]:
             if not Path(store).exists():
                 run_measured(["synth", "stone", "-o", store, "--size", str(size)])
             lines += part(size, store)
-    materials = material_names()[:2] if quick else material_names()
+    materials = material_names()[:1] if quick else material_names()
     return [*lines, *_batch(16 if quick else 32, materials)]

@@ -54,7 +54,8 @@ def section(quick: bool, pages: Path) -> list[str]:
         lines += ["## Evaluation and storage", "",
                   f"Stone, {size}² texels, UBO2003 ({store.nbytes / 2**30:.2f} GiB as "
                   "float32).", "", "| step | seconds | GiB/s of float32 data |", "|---|---|---|"]
-        read_rate = store_read.read_rate(Path(path))
+        reads = 1 if quick else store_read.READS
+        read_rate = store_read.read_rate(Path(path), reads=reads)
         lines.append(f"| read all tiles from the chunked store (a process reusing freed "
                      f"memory, as `btfcl`) | {store.nbytes / 2**30 / read_rate:.1f} | "
                      f"{read_rate:.2f} |")
@@ -72,7 +73,7 @@ def section(quick: bool, pages: Path) -> list[str]:
                   f"{small.nbytes / 2**30 / npz_s:.2f} |",
                   f"| write {sizes[0]}² as an EXR folder (half) | {exr_s:.2f} | "
                   f"{small.nbytes / 2**30 / exr_s:.2f} |", ""]
-        lines += store_read.section_lines(store, Path(scratch))
+        lines += store_read.section_lines(store, Path(scratch), reads)
 
     tri = ubo2014().triangulation
     rng = np.random.default_rng(0)

@@ -20,7 +20,7 @@ GOALS = {"pca": 20, "lpca": 120}
 EVAL_GOAL = 10
 
 
-def _fit_table(size: int) -> list[str]:
+def _fit_table(size: int, evaluated: tuple[str, ...]) -> list[str]:
     lines = [f"## PCA and LPCA at the paper's settings ({size}² texels, UBO2003)", "",
              f"Stone, {size}² texels, 81 x 81 directions ({81 * 81 * size * size:.3g} samples),"
              " streamed from a chunked store; each fit in its own process (`btfcl fit`), peak "
@@ -50,10 +50,11 @@ def _fit_table(size: int) -> list[str]:
                 f"{summary['stored_bytes'] / 2**20:.0f} | {PAPER_TIME[model]} |")
             phases = ", ".join(f"{k} {v:.1f} s" for k, v in summary["phases"].items())
             lines.append(f"|  ↳ phases | {phases} | | | | | | | | |")
-            evaluated = run_measured(["eval", output, store, "--json"])
-            evaluations.append(f"| {label} | {evaluated.seconds:.1f} | {EVAL_GOAL} | "
-                               f"{evaluated.cpu_seconds:.1f} | "
-                               f"{gib / evaluated.seconds:.2f} | {evaluated.peak_gib:.2f} |")
+            if model in evaluated:
+                run = run_measured(["eval", output, store, "--json"])
+                evaluations.append(f"| {label} | {run.seconds:.1f} | {EVAL_GOAL} | "
+                                   f"{run.cpu_seconds:.1f} | {gib / run.seconds:.2f} | "
+                                   f"{run.peak_gib:.2f} |")
     return [*lines, "", f"(Rendering the material took {synth_s:.1f} s.)", "",
             f"## Evaluating the fits ({size}² texels)", "",
             "`btfcl eval FIT STORE` of each fit above against the material (its own process: "
@@ -86,4 +87,6 @@ def _pca_accuracy(materials: list[str], size: int) -> list[str]:
 def section(quick: bool, pages: Path) -> list[str]:
     """Markdown lines (for a page in the folder ``pages``) of the linear-model benchmarks."""
     materials = ["stone"] if quick else ["fabric", "stone", "metal", "leather"]
-    return [*_fit_table(32 if quick else 256), *_pca_accuracy(materials, 32 if quick else 64)]
+    evaluated = ("pca",) if quick else ("pca", "lpca")      # the goals table needs PCA's
+    return [*_fit_table(32 if quick else 256, evaluated),
+            *_pca_accuracy(materials, 32 if quick else 64)]

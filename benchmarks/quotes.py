@@ -234,12 +234,12 @@ def _limits(found: dict[str, Table]) -> str:
 QUOTES: dict[str, Callable[[dict[str, Table]], str]] = {
     "fits": _fits, "optimum": _optimum, "growth": _growth, "scipy": _scipy,
     "scales": _scales, "lobe-rounding": _lobe_rounding, "limits": _limits}
-PAGES = ("models.md", "stability.md", "benchmarks.md")
+PAGES = ("models.md", "stability.md")     # and the benchmark page itself (its goals table)
 
 
 def refresh(docs: Path, page: str = "benchmarks.md") -> list[str]:
-    """Rewrite the quotes of the pages in ``docs`` from ``docs/page``; returns warnings for
-    quotes whose tables the page lacks."""
+    """Rewrite the quotes of the pages in ``docs`` and of ``docs/page`` itself from
+    ``docs/page``; returns warnings for quotes whose tables the page lacks."""
     found = tables((docs / page).read_text())
     warnings = []
 
@@ -252,7 +252,7 @@ def refresh(docs: Path, page: str = "benchmarks.md") -> list[str]:
             return match.group(0)
         return f"<!-- quote {name} -->{text}<!-- /quote -->"
 
-    for name in PAGES:
+    for name in dict.fromkeys((*PAGES, page)):
         path = docs / name
         path.write_text(QUOTE.sub(quoted, path.read_text()))
     return warnings

@@ -53,11 +53,11 @@ def _rate(store: str, mode: str) -> float:
     return btf.nbytes / 2**30 / (time.perf_counter() - start)
 
 
-def read_rate(store: Path, mode: str = "tiles") -> float:
-    """The best of READS :func:`_rate` measurements, each in a child process."""
+def read_rate(store: Path, mode: str = "tiles", reads: int = READS) -> float:
+    """The best of ``reads`` :func:`_rate` measurements, each in a child process."""
     return max(float(subprocess.run([sys.executable, "-m", "benchmarks.store_read",
                                      str(store), mode], check=True, capture_output=True,
-                                    text=True).stdout) for _ in range(READS))
+                                    text=True).stdout) for _ in range(reads))
 
 
 def copy_rate(nbytes: int) -> float:
@@ -79,16 +79,17 @@ def folder_bytes(folder: Path) -> int:
     return sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
 
 
-def section_lines(source: Btf, scratch: Path) -> list[str]:
+def section_lines(source: Btf, scratch: Path, reads: int = READS) -> list[str]:
     """Markdown lines: the read rate of ``source`` written with each of VARIANTS (into
-    ``scratch``, one store at a time), and the limits it is measured against."""
+    ``scratch``, one store at a time), the best of ``reads``, and the limits it is measured
+    against."""
     tile_bytes = source.texel_bytes * int(np.prod(source.default_tile_shape()))
     lines = ["## Reading a chunked store", "",
              f"The stone of the table above ({source.nbytes / 2**30:.2f} GiB of float32) "
              "written with each codec and chunking (`write_store(..., codec=, chunk=)`), "
              "then read tile by tile as the fitters read it (the default tiles, no compute), "
              "each read in a process of its own that reuses freed memory as `btfcl` does, "
-             f"best of {READS}. The limits below it, in the same run: the default store's "
+             f"best of {reads}. The limits below it, in the same run: the default store's "
              "chunk files read from the page cache without decoding (GiB/s of the float32 "
              f"data they hold), and a tile ({tile_bytes / 2**20:.0f} MiB) copied in memory on "
              "every core.", "",
@@ -103,12 +104,12 @@ def section_lines(source: Btf, scratch: Path) -> list[str]:
         disk = folder_bytes(store / "data")
         lines.append(f"| {name} | {chunk[0]}² | {disk / 2**30:.2f} | "
                      f"{source.nbytes / disk:.2f} | {seconds:.1f} | "
-                     f"{read_rate(store):.2f} |")
+                     f"{read_rate(store, reads=reads):.2f} |")
         if default_store is None:
             default_store = store
         else:
             shutil.rmtree(store)
-    files = read_rate(default_store, "files")
+    files = read_rate(default_store, "files", reads)
     shutil.rmtree(default_store)
     return [*lines, f"| limit: the default's chunk files read, not decoded | "
             f"{DEFAULT_CHUNK[0]}² | | | | {files:.2f} |",
