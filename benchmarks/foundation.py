@@ -51,7 +51,7 @@ def section(quick: bool, pages: Path) -> list[str]:
         size = sizes[-1]
         path = str(Path(scratch) / f"stone{size}.zarr")
         store = open_btf(path)
-        lines += ["## Evaluation and storage", "",
+        lines += [f"## Evaluation and storage ({size}² texels)", "",
                   f"Stone, {size}² texels, UBO2003 ({store.nbytes / 2**30:.2f} GiB as "
                   "float32).", "", "| step | seconds | GiB/s of float32 data |", "|---|---|---|"]
         reads = 1 if quick else store_read.READS

@@ -157,8 +157,21 @@ def _lobe_rounding(found: dict[str, Table]) -> str:
             f"{largest['largest']}, at n = {largest['exponent n']}), following n 2^-24.")
 
 
-def _over(measured: float, goal: float) -> str:
-    """How far a time is from its goal: "met", or the speed-up it still needs."""
+GOAL_SIZE = 256      # texels a side of the material the fit and eval goals are set for
+
+
+def _size(found: dict[str, Table], heading: str) -> int:
+    """Texels a side of the material of the section whose heading starts with ``heading``
+    (its "(256² texels" part)."""
+    name = next(name for name in found if name.startswith(heading))
+    return int(re.search(r"\((\d+)²", name).group(1))
+
+
+def _over(measured: float, goal: float, size: int = GOAL_SIZE) -> str:
+    """How far a time is from its goal: "met", or the speed-up it still needs; a time
+    measured on a material of another size is not compared."""
+    if size != GOAL_SIZE:
+        return f"(the goal is set at {GOAL_SIZE}²)"
     return "met" if measured <= goal else f"{measured / goal:.2f}x too slow"
 
 
@@ -185,29 +198,35 @@ def _limits(found: dict[str, Table]) -> str:
     lm_span = f"{min(lm.values()):.0f}-{max(lm.values()):.0f}%"
     speedups = [number(r["speed-up over scipy"]) for r in scipy
                 if r["solver"] == "btfcl default"]
+    store_size = _size(found, "Evaluation and storage")
     rows = [
-        ("store read, at least 1.5 GiB/s", f"{read:.2f} GiB/s",
-         "met" if read >= 1.5 else f"{1.5 / read:.2f}x too slow",
+        ("store read, at least 1.5 GiB/s", f"{read:.2f} GiB/s at {store_size}²",
+         f"(the goal is set at {GOAL_SIZE}²)" if store_size != GOAL_SIZE
+         else "met" if read >= 1.5 else f"{1.5 / read:.2f}x too slow",
          f"reading more than decoding: an uncompressed store reads at {uncompressed:.1f} "
          f"GiB/s, the chunk files' bytes at {files:.1f} GiB/s, a tile is copied at "
          f"{copy:.1f} GiB/s (\"Reading a chunked store\")")]
+    linear_size = _size(found, "PCA and LPCA at the paper's settings")
+    lobe_size = _size(found, "LAF, SLAF and RF at the paper's settings")
     eval_s, eval_cpu = number(evaluated["eval s"]), number(evaluated["CPU s"])
     rows.append(("`btfcl eval` of the PCA fit, under 10 s and 1 GiB/s",
-                 f"{eval_s:.1f} s, {number(evaluated['GiB/s']):.2f} GiB/s",
-                 _over(eval_s, 10.0),
+                 f"{eval_s:.1f} s, {number(evaluated['GiB/s']):.2f} GiB/s at {linear_size}²",
+                 _over(eval_s, 10.0, linear_size),
                  f"the cores ({_busy(eval_cpu, eval_s)}): the float64 reference decoder, the "
                  "reading and the comparison share them"))
     for label, model, goal in (("PCA 16 fit", "PCA 16", 20), ("LPCA 32 x 8 fit",
                                                                "LPCA 32 x 8", 120)):
         fit = row(linear, "model", model)
         seconds = number(fit["fit s"])
-        rows.append((f"{label}, under {goal} s", f"{seconds:.1f} s", _over(seconds, goal),
+        rows.append((f"{label}, under {goal} s", f"{seconds:.1f} s at {linear_size}²",
+                     _over(seconds, goal, linear_size),
                      f"{_busy(number(fit['CPU s']), seconds)}; its phases are in \"PCA and "
                      "LPCA at the paper's settings\""))
     for model, goal in (("LAF", 120), ("SLAF", 240), ("RF", 240)):
         fit = row(lobes, "model", model)
         seconds = number(fit["fit s"])
-        rows.append((f"{model} fit, under {goal} s", f"{seconds:.1f} s", _over(seconds, goal),
+        rows.append((f"{model} fit, under {goal} s", f"{seconds:.1f} s at {lobe_size}²",
+                     _over(seconds, goal, lobe_size),
                      f"{_busy(number(fit['CPU s']), seconds)}; the LM kernels run at "
                      f"{lm_span} of the GEMM rate (roofline)"))
     peak = max(number(r["peak GiB"]) for r in [*linear, *lobes])
