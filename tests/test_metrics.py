@@ -108,6 +108,24 @@ def test_results_do_not_depend_on_the_tile_size(rng, monkeypatch, cap):
     assert (reports[0].ciede2000_samples < 3 * 4 * 17 * 10) == (cap == 500)
 
 
+def test_a_chunked_input_sets_the_tiles_whichever_side_it_is_on(rng, tmp_path, monkeypatch):
+    """The evaluation reads a store in tiles aligned to its chunks, as candidate or as
+    reference, and the measures do not depend on the order's tiling."""
+    from btfcl.io import save_btf
+    from btfcl.io.store import read_store
+
+    memory = random_btf(rng, 3, 4, 40, 36)
+    monkeypatch.setattr(metrics_module, "EVALUATION_TILE_BYTES", 100 * memory.texel_bytes)
+    save_btf(perturbed(memory, rng), tmp_path / "s.zarr")
+    store = read_store(tmp_path / "s.zarr")
+    aligned = store.default_tile_shape(metrics_module.EVALUATION_TILE_BYTES)
+    assert memory.default_tile_shape(metrics_module.EVALUATION_TILE_BYTES) != aligned
+    assert metrics_module.evaluation_tile_shape(store, memory) == aligned
+    assert metrics_module.evaluation_tile_shape(memory, store) == aligned
+    forward, backward = evaluate(store, memory), evaluate(memory, store)
+    np.testing.assert_allclose(forward.eps_map, backward.eps_map, rtol=1e-6)
+
+
 def test_incompatible_and_non_finite_inputs(rng):
     a = random_btf(rng, 3, 4, 5, 6)
     with pytest.raises(ShapeError, match=r"candidate has shape \(3, 4, 5, 7, 3\)"):

@@ -22,6 +22,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from btfcl.core.btf import Btf
@@ -268,6 +269,15 @@ def _compare_tile(ref: np.ndarray, cand: np.ndarray, rows: slice, cols: slice, m
     return parts
 
 
+def evaluation_tile_shape(candidate: Btf, reference: Btf) -> tuple[int, int]:
+    """Tiles of EVALUATION_TILE_BYTES aligned to the chunks of whichever input is stored in
+    chunks (the reference's where both are): a store read in tiles of another shape would
+    decode each chunk several times."""
+    chunked = candidate if (getattr(candidate.source, "chunks", None)
+                            and not getattr(reference.source, "chunks", None)) else reference
+    return chunked.default_tile_shape(EVALUATION_TILE_BYTES)
+
+
 def evaluate(candidate: Btf, reference: Btf, tile_shape: tuple[int, int] | None = None,
              ciede2000: bool = True, progress: bool = False, masked: bool = False) -> ErrorReport:
     """Compare ``candidate`` with ``reference`` texel tile by texel tile. With ``masked``,
@@ -288,7 +298,7 @@ def evaluate(candidate: Btf, reference: Btf, tile_shape: tuple[int, int] | None 
     peak = -np.inf
     scale = None
     stride = _stride(reference, SAMPLE_CAP)
-    tile_shape = tile_shape or reference.default_tile_shape(EVALUATION_TILE_BYTES)
+    tile_shape = tile_shape or evaluation_tile_shape(candidate, reference)
     # CIEDE2000 pairs: a texel stride's sample, gathered in the one pass over the data;
     # the luminance scale comes from the same sample's reference values
     sampled_ref: list[np.ndarray] = []
@@ -302,9 +312,13 @@ def evaluate(candidate: Btf, reference: Btf, tile_shape: tuple[int, int] | None 
                 np.asarray(candidate.read(rows, cols), np.float32))
 
     # the next tile is read (and a model decoded) in a thread while this one is compared,
-    # in slabs of views on every core
+    # in slabs of views on every core; the decoders' small matrix products run in one BLAS
+    # thread each, since BLAS threads of their own only wait for cores these threads hold
+    # (a 32² PCA tile decoded in 0.3-1.6 s with OpenBLAS's threads against 0.11-0.15 s
+    # without, beside another process on both cores)
     cores = usable_cores()
-    with ThreadPoolExecutor(max_workers=1) as reader, ThreadPoolExecutor(cores) as threads:
+    with (threadpool_limits(1, user_api="blas"), ThreadPoolExecutor(max_workers=1) as reader,
+          ThreadPoolExecutor(cores) as threads):
         pending = reader.submit(read, 0)
         for index, (rows, cols) in enumerate(tqdm(grid, desc="evaluating", unit="tile",
                                                   disable=not progress, leave=False)):
