@@ -22,7 +22,6 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from btfcl.core.btf import Btf
@@ -312,13 +311,9 @@ def evaluate(candidate: Btf, reference: Btf, tile_shape: tuple[int, int] | None 
                 np.asarray(candidate.read(rows, cols), np.float32))
 
     # the next tile is read (and a model decoded) in a thread while this one is compared,
-    # in slabs of views on every core; the decoders' small matrix products run in one BLAS
-    # thread each, since BLAS threads of their own only wait for cores these threads hold
-    # (a 32² PCA tile decoded in 0.3-1.6 s with OpenBLAS's threads against 0.11-0.15 s
-    # without, beside another process on both cores)
+    # in slabs of views on every core
     cores = usable_cores()
-    with (threadpool_limits(1, user_api="blas"), ThreadPoolExecutor(max_workers=1) as reader,
-          ThreadPoolExecutor(cores) as threads):
+    with ThreadPoolExecutor(max_workers=1) as reader, ThreadPoolExecutor(cores) as threads:
         pending = reader.submit(read, 0)
         for index, (rows, cols) in enumerate(tqdm(grid, desc="evaluating", unit="tile",
                                                   disable=not progress, leave=False)):
