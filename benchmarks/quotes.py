@@ -167,12 +167,14 @@ def _size(found: dict[str, Table], heading: str) -> int:
     return int(re.search(r"\((\d+)²", name).group(1))
 
 
-def _over(measured: float, goal: float, size: int = GOAL_SIZE) -> str:
-    """How far a time is from its goal: "met", or the speed-up it still needs; a time
-    measured on a material of another size is not compared."""
+def _over(measured: float, goal: float, size: int = GOAL_SIZE, rate: bool = False) -> str:
+    """How far a time (at most ``goal``) or a ``rate`` (at least ``goal``) is from its goal:
+    "met", or the speed-up it still needs; one measured on a material of another size is
+    not compared."""
     if size != GOAL_SIZE:
         return f"(the goal is set at {GOAL_SIZE}²)"
-    return "met" if measured <= goal else f"{measured / goal:.2f}x too slow"
+    slower = goal / measured if rate else measured / goal
+    return "met" if slower <= 1 else f"{slower:.2f}x too slow"
 
 
 def _busy(cpu: float, wall: float, cores: int = 2) -> str:
@@ -201,31 +203,30 @@ def _limits(found: dict[str, Table]) -> str:
     store_size = _size(found, "Evaluation and storage")
     rows = [
         ("store read, at least 1.5 GiB/s", f"{read:.2f} GiB/s at {store_size}²",
-         f"(the goal is set at {GOAL_SIZE}²)" if store_size != GOAL_SIZE
-         else "met" if read >= 1.5 else f"{1.5 / read:.2f}x too slow",
+         _over(read, 1.5, store_size, rate=True),
          f"reading more than decoding: an uncompressed store reads at {uncompressed:.1f} "
          f"GiB/s, the chunk files' bytes at {files:.1f} GiB/s, a tile is copied at "
          f"{copy:.1f} GiB/s (\"Reading a chunked store\")")]
     linear_size = _size(found, "PCA and LPCA at the paper's settings")
     lobe_size = _size(found, "LAF, SLAF and RF at the paper's settings")
-    eval_s, eval_cpu = number(evaluated["eval s"]), number(evaluated["CPU s"])
-    rows.append(("`btfcl eval` of the PCA fit, under 10 s and 1 GiB/s",
+    eval_s, eval_goal = number(evaluated["eval s"]), number(evaluated["goal s"])
+    rows.append((f"`btfcl eval` of the PCA fit, under {eval_goal:g} s and 1 GiB/s",
                  f"{eval_s:.1f} s, {number(evaluated['GiB/s']):.2f} GiB/s at {linear_size}²",
-                 _over(eval_s, 10.0, linear_size),
-                 f"the cores ({_busy(eval_cpu, eval_s)}): the float64 reference decoder, the "
+                 _over(eval_s, eval_goal, linear_size),
+                 f"the cores ({_busy(number(evaluated['CPU s']), eval_s)}): the float64 "
+                 "reference decoder, the "
                  "reading and the comparison share them"))
-    for label, model, goal in (("PCA 16 fit", "PCA 16", 20), ("LPCA 32 x 8 fit",
-                                                               "LPCA 32 x 8", 120)):
+    for model in ("PCA 16", "LPCA 32 x 8"):
         fit = row(linear, "model", model)
-        seconds = number(fit["fit s"])
-        rows.append((f"{label}, under {goal} s", f"{seconds:.1f} s at {linear_size}²",
+        seconds, goal = number(fit["fit s"]), number(fit["goal s"])
+        rows.append((f"{model} fit, under {goal:g} s", f"{seconds:.1f} s at {linear_size}²",
                      _over(seconds, goal, linear_size),
                      f"{_busy(number(fit['CPU s']), seconds)}; its phases are in \"PCA and "
                      "LPCA at the paper's settings\""))
-    for model, goal in (("LAF", 120), ("SLAF", 240), ("RF", 240)):
+    for model in ("LAF", "SLAF", "RF"):
         fit = row(lobes, "model", model)
-        seconds = number(fit["fit s"])
-        rows.append((f"{model} fit, under {goal} s", f"{seconds:.1f} s at {lobe_size}²",
+        seconds, goal = number(fit["fit s"]), number(fit["goal s"])
+        rows.append((f"{model} fit, under {goal:g} s", f"{seconds:.1f} s at {lobe_size}²",
                      _over(seconds, goal, lobe_size),
                      f"{_busy(number(fit['CPU s']), seconds)}; the LM kernels run at "
                      f"{lm_span} of the GEMM rate (roofline)"))

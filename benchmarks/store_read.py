@@ -95,9 +95,8 @@ def section_lines(source: Btf, scratch: Path, reads: int = READS) -> list[str]:
              "every core.", "",
              "| codec | chunk texels | GiB on disk | ratio | write s | read GiB/s |",
              "|---|---|---|---|---|---|"]
-    default_store = None
-    for name, codec, chunk in VARIANTS:
-        store = scratch / f"variant{len(lines)}.zarr"
+    for index, (name, codec, chunk) in enumerate(VARIANTS):
+        store = scratch / f"variant{index}.zarr"
         start = time.perf_counter()
         write_store(source, store, chunk=chunk, codec=codec)
         seconds = time.perf_counter() - start
@@ -105,10 +104,9 @@ def section_lines(source: Btf, scratch: Path, reads: int = READS) -> list[str]:
         lines.append(f"| {name} | {chunk[0]}² | {disk / 2**30:.2f} | "
                      f"{source.nbytes / disk:.2f} | {seconds:.1f} | "
                      f"{read_rate(store, reads=reads):.2f} |")
-        if default_store is None:
-            default_store = store
-        else:
+        if index:                        # the default's, VARIANTS[0], is read once more
             shutil.rmtree(store)
+    default_store = scratch / "variant0.zarr"
     files = read_rate(default_store, "files", reads)
     shutil.rmtree(default_store)
     return [*lines, f"| limit: the default's chunk files read, not decoded | "
