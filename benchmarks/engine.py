@@ -27,6 +27,7 @@ SUPERSAMPLE = 4                      # 4 x 4 = 16 samples per pixel in the refer
 LIGHT_COUNTS = (1, 2, 4, 8)
 FILTERS = ("nearest", "bilinear", "magnified", "mipmap", "trilinear")
 TAPS = (1, 2, 3, 4)          # the mipmap filter's taps at most, in the trade-off table
+REPEATS = 3                  # frame timings per measurement, the least kept
 
 
 def _lights(count: int) -> list[Light]:
@@ -34,6 +35,14 @@ def _lights(count: int) -> list[Light]:
     angles = np.linspace(0, 2 * np.pi, count, endpoint=False)
     return [Light((0.5 * np.cos(a), 0.5 * np.sin(a), 0.8), intensity=1.0 / count)
             for a in angles]
+
+
+def _seconds(runtime: RuntimeModel, lights: list[Light], pixels: tuple[int, int],
+             frames: int, filtering: str = "nearest", taps: int = ANISOTROPY) -> float:
+    """Seconds of a frame of the grazing view: the least of REPEATS means of ``frames``
+    frames (the machine is shared; the least is the least disturbed)."""
+    return min(runtime.view_seconds(GRAZING, lights, pixels, filtering, frames, taps)
+               for _ in range(REPEATS))
 
 
 def _filter_rows(label: str, runtime: RuntimeModel, pixels: tuple[int, int], frames: int,
@@ -51,7 +60,7 @@ def _filter_rows(label: str, runtime: RuntimeModel, pixels: tuple[int, int], fra
     def measured(filtering: str, taps: int = ANISOTROPY) -> tuple[np.ndarray, float]:
         image = runtime.render_view(GRAZING, SUN, pixels, filtering, taps)
         error = np.abs(image[..., :3] - reference[..., :3]).mean(axis=-1) / data_range
-        return error, runtime.view_seconds(GRAZING, SUN, pixels, filtering, frames, taps)
+        return error, _seconds(runtime, SUN, pixels, frames, filtering, taps)
 
     rows, nearest = [], None
     for filtering in FILTERS:
@@ -98,8 +107,7 @@ def section(quick: bool, pages: Path) -> list[str]:
                 rows, tap_row = _filter_rows(label, runtime, pixels, frames, data_range)
                 filters += rows
                 taps.append(tap_row)
-                times = [runtime.view_seconds(GRAZING, _lights(n), pixels, frames=frames)
-                         for n in LIGHT_COUNTS]
+                times = [_seconds(runtime, _lights(n), pixels, frames) for n in LIGHT_COUNTS]
             finally:
                 runtime.release()
             added = (times[-1] - times[0]) / (LIGHT_COUNTS[-1] - 1)
@@ -115,17 +123,19 @@ def section(quick: bool, pages: Path) -> list[str]:
         "absolute difference per pixel (RGB mean) from a reference of 16 samples per pixel "
         f"(rendered at {SUPERSAMPLE}x the resolution with nearest texels and averaged), in "
         "units of the data range, over every pixel the plane covers and over those of the "
-        "image's upper half, where the far plane is minified. Frame: mean of "
-        f"{frames} frames; *x nearest*: the far error and the frame time over nearest "
-        "texels'.", "",
+        "image's upper half, where the far plane is minified. Frame: the least of "
+        f"{REPEATS} means of {frames} frames; *x nearest*: the far error and the frame time "
+        "over nearest texels'. The mip filter's goal: at most 2x nearest's frame "
+        "time with at most half its far error.", "",
         "| model | filtering | error | error (far) | far error x nearest | frame ms | "
         "frame x nearest |", "|---" * 7 + "|", *filters, "",
         "*bilinear* blends the four texels around the sample everywhere, *magnified* only "
         "where the material is magnified (level of detail from the uv derivatives below 0) "
         "and takes the nearest texel elsewhere. The level filters average up to 4 taps along "
-        "the pixel's footprint, each at the mip level of its share of it: *mipmap* the "
-        "nearest texel of the nearest level (one model call a tap), *trilinear* the two "
-        "levels around it blended (two calls a tap); where the whole footprint is under a "
+        "the pixel's footprint, each at the mip level of its share of it, in one call of "
+        "the model's `_taps` function, which looks the directions up once for all taps: "
+        "*mipmap* the nearest texel of the nearest level per tap, *trilinear* the two "
+        "levels around it blended (two calls); where the whole footprint is under a "
         "texel, *mipmap* takes the nearest texel and *trilinear* blends four (`btfcl fit "
         "--mipmaps`, `mesh_fragment_source(filtering=...)`; docs/glsl-runtime.md, "
         "\"Filtering\").", "",

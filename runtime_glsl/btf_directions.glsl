@@ -63,7 +63,8 @@ const uint BTF_LAST_CANDIDATE = 0x8000u;
 
 // Entry k of a lookup texture's candidate lists, stored row by row after its R x R cells.
 uint btf_lookup_entry(usampler2D lut, int r, int k) {
-    return texelFetch(lut, ivec2(k % r, r + k / r), 0).r;
+    int row = btf_quotient(k, r);
+    return texelFetch(lut, ivec2(k - row * r, r + row), 0).r;
 }
 
 // Test candidate triangle t (an entry of `triangles`) for point p: it replaces the best so

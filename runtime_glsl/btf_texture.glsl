@@ -9,6 +9,15 @@
 #ifndef BTF_TEXTURE_GLSL
 #define BTF_TEXTURE_GLSL
 
+// a / b rounded down, for a >= 0, b > 0 and a quotient below 2^22, without integer division,
+// which SIMD CPU renderers (llvmpipe) run one lane at a time: the float quotient, within
+// 2.5 ulp of a / b (so within 1 of it), corrected by its remainder.
+int btf_quotient(int a, int b) {
+    int q = int(float(a) / float(b));
+    int r = a - q * b;
+    return q + int(r >= b) - int(r < 0);
+}
+
 // The material's (W, H) at mip level `level` of a material of `size` = (W, H) texels.
 ivec2 btf_level_size(ivec2 size, int level) {
     return max(size >> level, ivec2(1));
@@ -21,33 +30,48 @@ ivec2 btf_texel(vec2 uv, ivec2 size) {
     return clamp(texel, ivec2(0), size - 1);   // f.y == 0 maps to the last row
 }
 
+// Texel of tap `t` of `taps` spread evenly over the uv segment `span` centred on uv (a filter's
+// taps along a pixel's footprint): the one holding uv + span ((t + 0.5) / taps - 0.5).
+ivec2 btf_tap_texel(vec2 uv, vec2 span, int t, int taps, ivec2 size) {
+    return btf_texel(uv + span * ((float(t) + 0.5) / float(taps) - 0.5), size);
+}
+
 // Entry `entry` of a table texture (btfcl/output/textures.py, "tables"): entries fill each
 // layer row by row.
 vec4 btf_table_fetch(sampler2DArray table, int entry) {
     ivec3 size = textureSize(table, 0);
     int per_layer = size.x * size.y;
-    int layer = entry / per_layer;
+    int layer = btf_quotient(entry, per_layer);
     int rest = entry - layer * per_layer;
-    return texelFetch(table, ivec3(rest % size.x, rest / size.x, layer), 0);
+    int row = btf_quotient(rest, size.x);
+    return texelFetch(table, ivec3(rest - row * size.x, row, layer), 0);
 }
 
 // Where texel `texel` of slot `slot` lies (btfcl/output/textures.py, "slots"): .xy the
 // texel of the layer, .z the layer within its array, .w the array. `extent` is the size of
 // array 0 (textureSize), `size` the material's (W, H).
 ivec4 btf_slot_address(ivec3 extent, ivec2 size, int slot, ivec2 texel) {
-    ivec2 tiles = extent.xy / size;
+    ivec2 tiles = ivec2(btf_quotient(extent.x, size.x), btf_quotient(extent.y, size.y));
     int per_layer = tiles.x * tiles.y;
-    int layer = slot / per_layer;
+    int layer = btf_quotient(slot, per_layer);
     int tile = slot - layer * per_layer;
-    ivec2 origin = ivec2(tile % tiles.x, tile / tiles.x) * size;
-    return ivec4(origin + texel, layer % extent.z, layer / extent.z);
+    int row = btf_quotient(tile, tiles.x);
+    int array = btf_quotient(layer, extent.z);
+    return ivec4(ivec2(tile - row * tiles.x, row) * size + texel, layer - array * extent.z,
+                 array);
+}
+
+// Where slot `slot` of a slot texture held in one array begins at mip level `level` (`size`:
+// the material's (W, H) there): its texel (0, 0) and layer, to which a texel's (col, row)
+// is added.
+ivec3 btf_slot_origin(sampler2DArray slots, ivec2 size, int slot, int level) {
+    return btf_slot_address(textureSize(slots, level), size, slot, ivec2(0)).xyz;
 }
 
 // Slot `slot` of a slot texture held in one array, at `texel` of mip level `level`; `size`
 // the material's (W, H) at that level (btf_level_size).
 vec4 btf_slot_fetch(sampler2DArray slots, ivec2 size, int slot, ivec2 texel, int level) {
-    ivec3 extent = textureSize(slots, level);
-    return texelFetch(slots, btf_slot_address(extent, size, slot, texel).xyz, level);
+    return texelFetch(slots, btf_slot_origin(slots, size, slot, level) + ivec3(texel, 0), level);
 }
 
 #endif  // BTF_TEXTURE_GLSL

@@ -252,3 +252,19 @@ def test_area_filtering_by_blocks_and_by_weights_match_float64(rng, resolution, 
     got = AreaFiltered(btf, resolution).read(slice(0, height), slice(0, width))
     assert got.dtype == np.float32
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("model", list(MODELS))
+def test_mipmap_filtering_under_a_texel_is_the_nearest_texel(fitted, model):
+    """Magnified (every pixel's footprint under a texel), the mipmap filter's single tap at
+    level 0 is the nearest texel."""
+    from btfcl.glsl.host import RuntimeModel
+
+    folder, _ = fitted
+    runtime = RuntimeModel(context(), folder / model)
+    lights = [Light((0.2, -0.4, 0.9), "directional", intensity=1.2)]
+    pixels = (3 * runtime.width, 3 * runtime.height)
+    nearest = runtime.render_plane((0.3, -0.6, 1.4), lights, pixels)
+    mipmap = runtime.render_plane((0.3, -0.6, 1.4), lights, pixels, "mipmap")
+    np.testing.assert_allclose(mipmap, nearest, rtol=1e-6, atol=1e-7 * np.abs(nearest).max())
+    runtime.release()

@@ -8,7 +8,7 @@ from btfcl import Btf
 from btfcl.core.directions import ubo2003, ubo2014
 from btfcl.core.errors import BtfclError
 from btfcl.glsl.lights import Light
-from btfcl.glsl.source import TARGETS, fragment_source, mesh_fragment_source
+from btfcl.glsl.source import TARGETS, defines, fragment_source, mesh_fragment_source
 from btfcl.models import fit_model, load_model
 from btfcl.output.model import read_manifest, write_model
 from btfcl.synth.render import synthesize
@@ -224,3 +224,63 @@ def test_gpu_rendering_matches_the_reference_decoder(outputs, model, data, rng):
 def test_unknown_target_is_refused(outputs):
     with pytest.raises(BtfclError, match="unknown GLSL target 'gles2'"):
         fragment_source(read_manifest(outputs["pca"]), "gles2")
+
+
+def test_quotient_divides_exactly_without_integer_division():
+    """btf_quotient (btf_texture.glsl) against integer division, at multiples of the divisor
+    and one either side (where a float quotient rounds across) up to quotients of 2^22."""
+    from btfcl.core.resources import glsl_dir
+
+    rng = np.random.default_rng(7)
+    divisors = np.r_[1, 2, 3, 7, 64, 81, 1000, 4096, rng.integers(1, 5000, 40)]
+    quotients = np.r_[0, 1, 2, 255, 2 ** 16 + 1, 2 ** 22 - 1, rng.integers(0, 2 ** 22, 42)]
+    b, q = np.meshgrid(divisors, quotients)
+    a = (b * q)[..., None] + np.array([-1, 0, 1])
+    b = np.broadcast_to(b[..., None], a.shape)
+    keep = (a >= 0) & (a < 2 ** 31) & (a // b < 2 ** 22)
+    pairs = np.c_[a[keep], b[keep]].astype(np.int32)
+    width = 128
+    pairs = np.concatenate([pairs, np.ones((-len(pairs) % width, 2), np.int32)])
+    height = len(pairs) // width
+    ctx = context()
+    program = ctx.program(
+        vertex_shader="#version 330 core\nin vec2 position;\nvoid main() "
+                      "{ gl_Position = vec4(position, 0.0, 1.0); }\n",
+        fragment_shader="#version 330 core\n" + (glsl_dir() / "btf_texture.glsl").read_text()
+        + "uniform isampler2D pairs;\nout vec4 result;\nvoid main() {\n"
+          "    ivec2 ab = texelFetch(pairs, ivec2(gl_FragCoord.xy), 0).rg;\n"
+          "    result = vec4(float(btf_quotient(ab.x, ab.y)), float(ab.x / ab.y), 0.0, 1.0);\n"
+          "}\n")
+    texture = ctx.texture((width, height), 2, pairs.tobytes(), dtype="i4")
+    texture.use(0)
+    program["pairs"].value = 0
+    quad = ctx.buffer(np.array([-1, -1, 1, -1, -1, 1, 1, 1], "f4").tobytes())
+    vao = ctx.vertex_array(program, [(quad, "2f", "position")])
+    target = ctx.texture((width, height), 4, dtype="f4")
+    framebuffer = ctx.framebuffer(color_attachments=[target])
+    framebuffer.use()
+    vao.render(mode=ctx.TRIANGLE_STRIP)
+    got = np.frombuffer(framebuffer.read(components=4, dtype="f4"), "f4").reshape(-1, 4)
+    for resource in (vao, quad, framebuffer, target, texture, program):
+        resource.release()
+    np.testing.assert_array_equal(got[:, 0], pairs[:, 0] // pairs[:, 1])
+    np.testing.assert_array_equal(got[:, 0], got[:, 1])
+
+
+def test_a_library_bounds_the_lobe_loops_at_its_largest_material(outputs, model="laf"):
+    """A scene library whose BTF_MAX_LOBES exceeds a material's lobes renders it as the
+    material's own shader does; one below them is refused by name."""
+    from btfcl.glsl.host import RuntimeModel
+    from btfcl.glsl.library import scene_library
+
+    manifest = read_manifest(outputs[model])
+    assert "#define BTF_MAX_LOBES 2" in defines(manifest)
+    view, light = unit([0.3, -0.2, 0.93]), unit([-0.45, 0.1, 0.89])
+    own = RuntimeModel(context(), outputs[model])
+    wide = RuntimeModel(context(), outputs[model], scene_library({"laf"}, {"BTF_MAX_LOBES": 4}))
+    np.testing.assert_allclose(wide.render(view, light), own.render(view, light), rtol=1e-6,
+                               atol=1e-7)
+    for runtime in (own, wide):
+        runtime.release()
+    with pytest.raises(BtfclError, match="BTF_MAX_LOBES is 1; the material has lobe_count 2"):
+        fragment_source(manifest, library=scene_library({"laf"}, {"BTF_MAX_LOBES": 1}))

@@ -15,7 +15,7 @@ from itertools import pairwise
 from pathlib import Path
 
 from btfcl.core.errors import BtfclError
-from btfcl.glsl.source import texture_arrays
+from btfcl.glsl.source import snippet_macros
 from btfcl.models import get_spec
 
 _DEFINITION = re.compile(r"^[A-Za-z_]\w*\s+(btf_\w+)\s*\(")
@@ -88,22 +88,21 @@ def _include_order(lists: list[list[Path]]) -> list[Path]:
     return order
 
 
-def sampler_arrays(manifests: list[dict]) -> dict[str, int]:
-    """Per sampler-array macro of the materials' models (``BTF_PCA_ARRAYS``, say) the most
-    texture arrays any material needs."""
-    lengths: dict[str, int] = {}
+def scene_macros(manifests: list[dict]) -> dict[str, int]:
+    """Per configuration macro of the materials' models (``BTF_PCA_ARRAYS``,
+    ``BTF_MAX_LOBES``, say) the largest value any material needs."""
+    macros: dict[str, int] = {}
     for manifest in manifests:
-        for texture in get_spec(manifest["model"]).glsl.textures:
-            if texture.arrays_macro:
-                lengths[texture.arrays_macro] = max(lengths.get(texture.arrays_macro, 1),
-                                                    texture_arrays(manifest, texture.name))
-    return lengths
+        for name, value in snippet_macros(manifest).items():
+            macros[name] = max(macros.get(name, 1), value)
+    return macros
 
 
-def scene_library(models: set[str], arrays: dict[str, int] | None = None,
+def scene_library(models: set[str], macros: dict[str, int] | None = None,
                   title: str = "") -> str:
-    """The GLSL include for a scene whose materials use ``models``; ``arrays``: per
-    sampler-array macro the most texture arrays a material needs (1 where not given)."""
+    """The GLSL include for a scene whose materials use ``models``; ``macros``: per
+    configuration macro the largest value a material needs (:func:`scene_macros`; a
+    sampler-array length not given is 1, a loop bound not given the snippet's default)."""
     sides = [get_spec(model).glsl for model in sorted(models)]
     files = _include_order([side.snippet_paths() for side in sides])
     parsed = {path: segments(path.read_text()) for path in files}
@@ -117,9 +116,12 @@ def scene_library(models: set[str], arrays: dict[str, int] | None = None,
            f"does not reach are left out ({len(functions) - len(kept)} of {len(functions)}).",
            "// It declares no resources: every btf_* function takes its samplers as "
            "parameters."]
-    macros = dict.fromkeys(t.arrays_macro for side in sides for t in side.textures
+    given = macros or {}
+    arrays = dict.fromkeys(t.arrays_macro for side in sides for t in side.textures
                            if t.arrays_macro)
-    out += [f"#define {macro} {(arrays or {}).get(macro, 1)}" for macro in macros]
+    bounds = dict.fromkeys(s.bound_macro for side in sides for s in side.scalars
+                           if s.bound_macro in given)
+    out += [f"#define {macro} {given.get(macro, 1)}" for macro in [*arrays, *bounds]]
     for path in files:
         out.append("")
         out += [line for s in parsed[path] if not s.name or s.name in kept for line in s.lines]

@@ -56,18 +56,34 @@ def texture_arrays(manifest: dict, texture: str) -> int:
     return len(manifest["textures"][texture]["files"])
 
 
+def library_macro(library: str, macro: str) -> int | None:
+    """The value a scene library defines for ``macro``; None where it defines none."""
+    match = re.search(rf"^#define {macro} (\d+)", library, re.MULTILINE)
+    return None if match is None else int(match.group(1))
+
+
 def library_arrays(library: str, macro: str, needed: int) -> int:
     """The sampler-array length ``macro`` that a scene library defines; BtfclError when the
     library has none or a material needs more."""
-    match = re.search(rf"^#define {macro} (\d+)", library, re.MULTILINE)
-    if match is None:
+    arrays = library_macro(library, macro)
+    if arrays is None:
         raise BtfclError(f"the scene library does not define {macro}: it has no evaluation "
                          "of this model")
-    arrays = int(match.group(1))
     if arrays < needed:
         raise BtfclError(f"the scene library's {macro} is {arrays}; the material has {needed} "
                          "texture arrays")
     return arrays
+
+
+def check_library_bounds(manifest: dict, library: str) -> None:
+    """BtfclError where a scene library bounds a loop of the model below the material's size
+    (a library without the macro keeps the snippet's default, the largest allowed)."""
+    for scalar in glsl_side(manifest).scalars:
+        if scalar.bound_macro:
+            bound, needed = library_macro(library, scalar.bound_macro), scalar.value(manifest)
+            if bound is not None and bound < needed:
+                raise BtfclError(f"the scene library's {scalar.bound_macro} is {bound}; the "
+                                 f"material has {scalar.name} {needed}")
 
 
 def samplers(manifest: dict, library: str | None = None) -> list[Sampler]:
@@ -103,17 +119,21 @@ def scalar_values(manifest: dict) -> dict[str, int | tuple[int, int]]:
 
 
 def model_call(manifest: dict, params: str, view: str = "", light: str = "",
-               uv: str = "uv", level: str = "") -> str:
+               uv: str = "uv", level: str = "", taps: tuple[str, str] | None = None) -> str:
     """The snippet call evaluating the model; ``params`` prefixes the size arguments
     (``btf_`` for plain uniforms, ``btf.`` for Vulkan's uniform block); ``view``, ``light``
     and ``uv`` are the argument expressions (default: the ``view`` and ``light`` uniforms,
     the variable ``uv``); with ``level`` (an int expression) the call evaluates that mip
-    level (the model's ``_level`` function)."""
+    level (the model's ``_level`` function); with ``taps`` (the uv segment and the tap count,
+    as expressions) too, it averages that many taps along the segment at that level (the
+    model's ``_taps`` function)."""
     side = glsl_side(manifest)
     arguments = [s.uniform for s in samplers(manifest)]
     arguments += [f"{params}{s.name}" for s in side.scalars]
     arguments += [uv, f"normalize({view or params + 'view'})",
                   f"normalize({light or params + 'light'})"]
+    if taps is not None:
+        return f"{side.function}_taps({', '.join([*arguments, level or '0', *taps])})"
     if level:
         return f"{side.function}_level({', '.join([*arguments, level])})"
     return f"{side.function}({', '.join(arguments)})"
@@ -124,11 +144,19 @@ def snippets(model: str) -> str:
     return "\n".join(path.read_text() for path in get_spec(model).glsl.snippet_paths())
 
 
+def snippet_macros(manifest: dict) -> dict[str, int]:
+    """The snippets' configuration macros for one output, from its manifest: the length of
+    each sampler array and each loop bound."""
+    side = glsl_side(manifest)
+    macros = {t.arrays_macro: texture_arrays(manifest, t.name)
+              for t in side.textures if t.arrays_macro}
+    macros.update({s.bound_macro: s.value(manifest) for s in side.scalars if s.bound_macro})
+    return macros
+
+
 def defines(manifest: dict) -> str:
-    """Configuration macros for the snippets, from the manifest: the length of each sampler
-    array."""
-    return "".join(f"#define {t.arrays_macro} {texture_arrays(manifest, t.name)}\n"
-                   for t in glsl_side(manifest).textures if t.arrays_macro)
+    """The ``#define`` lines of :func:`snippet_macros`."""
+    return "".join(f"#define {name} {value}\n" for name, value in snippet_macros(manifest).items())
 
 
 def _resources(target: str, manifest: dict, library: str | None,
@@ -154,6 +182,7 @@ def _code(manifest: dict, library: str | None, *extra: str) -> str:
     snippet files."""
     helpers = "".join((glsl_dir() / name).read_text() for name in extra)
     if library is not None:
+        check_library_bounds(manifest, library)
         return helpers + library
     return helpers + defines(manifest) + snippets(manifest["model"])
 
@@ -214,17 +243,13 @@ def _shading(manifest: dict, p: str, filtering: str, anisotropy: int) -> tuple[s
         return (f"    bool magnified = btf_lod(uv, {p}size) < 0.0;\n",
                 f"if (magnified) {{\n{textwrap.indent(bilinear, '    ')}\n}} else {{\n"
                 f"{textwrap.indent(nearest, '    ')}\n}}")
-    low = model_call(manifest, p, "view", "light", "at", "low")
-    if filtering == "mipmap":
-        body = f"color += irradiance / float(taps) * {low};"
-    else:
-        high = model_call(manifest, p, "view", "light", "at", "low + 1")
-        body = (f"color += irradiance / float(taps) * (1.0 - blend)\n         * {low};\n"
-                f"if (blend > 0.0)\n    color += irradiance / float(taps) * blend\n"
-                f"             * {high};")
-    taps = ("for (int t = 0; t < taps; ++t) {\n"
-            "    vec2 at = uv + footprint.xy * ((float(t) + 0.5) / float(taps) - 0.5);\n"
-            f"{textwrap.indent(body, '    ')}\n}}")
+    segment = ("footprint.xy", "taps")
+    low = model_call(manifest, p, "view", "light", level="low", taps=segment)
+    averaged = f"color += irradiance * {low};"
+    if filtering == "trilinear":
+        high = model_call(manifest, p, "view", "light", level="low + 1", taps=segment)
+        averaged = (f"color += irradiance * (1.0 - blend) * {low};\n"
+                f"if (blend > 0.0)\n    color += irradiance * blend * {high};")
     level = ("    int low = int(level + 0.5);\n" if filtering == "mipmap" else
              "    int low = int(level);\n    float blend = level - float(low);\n")
     setup = (f"    vec4 footprint = btf_footprint(uv, {p}size);\n"
@@ -235,9 +260,11 @@ def _shading(manifest: dict, p: str, filtering: str, anisotropy: int) -> tuple[s
              f"                         {float(anisotropy):.1f}));\n"
              "    float level = clamp(log2(max(footprint.z / float(taps), footprint.w)), 0.0,\n"
              f"                        float({p}levels));\n" + level)
-    magnified = nearest if filtering == "mipmap" else bilinear
-    return setup, (f"if (footprint.z < 1.0) {{\n{textwrap.indent(magnified, '    ')}\n"
-                   f"}} else {{\n{textwrap.indent(taps, '    ')}\n}}")
+    if filtering == "mipmap":
+        # a footprint under a texel takes one tap at level 0: the nearest texel
+        return setup, averaged
+    return setup, (f"if (footprint.z < 1.0) {{\n{textwrap.indent(bilinear, '    ')}\n"
+                   f"}} else {{\n{textwrap.indent(averaged, '    ')}\n}}")
 
 
 def mesh_fragment_source(manifest: dict, target: str = "330", max_lights: int = 8,
@@ -255,9 +282,10 @@ def mesh_fragment_source(manifest: dict, target: str = "330", max_lights: int = 
     material is magnified (btf_lod < 0) and takes the nearest texel elsewhere. The level
     filters average up to ``anisotropy`` taps along the pixel's footprint (btf_footprint),
     each covering a square of the footprint's shorter side, at the mip level of that square
-    (uniform ``levels``: the manifest's ``mip_levels``): "mipmap" takes the nearest texel of
-    the nearest level per tap (one model call a tap), "trilinear" blends the two levels
-    around each tap's (two calls a tap); where the whole footprint is under a texel,
+    (uniform ``levels``: the manifest's ``mip_levels``), through the model's ``_taps``
+    function: "mipmap" takes the nearest texel of the nearest level per tap (one call per
+    light), "trilinear" blends the two levels around the taps' (two calls); where the whole
+    footprint is under a texel,
     "mipmap" takes the nearest texel of level 0 and "trilinear" blends the four around the
     sample. Writes
     linear RGB, or with ``srgb`` the sRGB encoding of it clamped to [0, 1] (for a

@@ -31,7 +31,7 @@ LOBE_OPTIONS = (
     Option("iterations", int, 50, "most Levenberg-Marquardt iterations per problem", low=1),
 )
 # the GLSL arguments after a lobe model's samplers (btf_laf.glsl, btf_slaf.glsl, btf_rf.glsl)
-LOBE_SCALARS = (SIZE, parameter("lobe_count", "lobes"))
+LOBE_SCALARS = (SIZE, parameter("lobe_count", "lobes", bound_macro="BTF_MAX_LOBES"))
 
 
 def lobe_spec(name: str, title: str, fitter: type, decoder: type, storage, snippets: tuple,

@@ -77,11 +77,15 @@ class Texture:
 @dataclass(frozen=True)
 class Scalar:
     """A size argument of the model's GLSL function: its name (the host's uniform is
-    ``btf_<name>``), GLSL type and its value read from an output's manifest."""
+    ``btf_<name>``), GLSL type and its value read from an output's manifest. With
+    ``bound_macro`` the snippets' loops over it run to that macro (a constant, so that a
+    SIMD renderer need not run a loop of unknown length), which a host defines as the
+    largest value among its materials; the snippet's default is the largest allowed."""
 
     name: str
     glsl_type: str
     value: Callable[[dict], int | tuple[int, int]]
+    bound_macro: str = ""
 
 
 SIZE = Scalar("size", "ivec2", lambda m: (int(m["width"]), int(m["height"])))
@@ -89,9 +93,9 @@ VIEWS = Scalar("views", "int", lambda m: len(m["views"]["theta_deg"]))
 LIGHTS = Scalar("lights", "int", lambda m: len(m["lights"]["theta_deg"]))
 
 
-def parameter(name: str, parameter_name: str) -> Scalar:
+def parameter(name: str, parameter_name: str, bound_macro: str = "") -> Scalar:
     """An int argument taken from the manifest's ``parameters[parameter_name]``."""
-    return Scalar(name, "int", lambda m: int(m["parameters"][parameter_name]))
+    return Scalar(name, "int", lambda m: int(m["parameters"][parameter_name]), bound_macro)
 
 
 @dataclass(frozen=True)

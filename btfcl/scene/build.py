@@ -32,7 +32,7 @@ from btfcl.core.btf import Btf
 from btfcl.core.digest import digest_of, software_digest
 from btfcl.core.directions import DirectionSet, named
 from btfcl.core.errors import BtfclError
-from btfcl.glsl.library import sampler_arrays, scene_library
+from btfcl.glsl.library import scene_library, scene_macros
 from btfcl.glsl.shader_cost import shader_cost
 from btfcl.io import save_btf
 from btfcl.models import fit_model, get_spec, open_btf_or_model
@@ -390,13 +390,13 @@ class SceneBuild:
         for line in warnings:
             self.log(f"warning: {line}")
         models = {e["model"] for e in entries.values()}
-        arrays = sampler_arrays([read_manifest(self.output / e["path"])
-                                 for e in entries.values()])
-        library = scene_library(models, arrays, self.scene.name)
+        macros = scene_macros([read_manifest(self.output / e["path"])
+                               for e in entries.values()])
+        library = scene_library(models, macros, self.scene.name)
         with atomic_output(self.output / LIBRARY_FILE) as temporary:
             temporary.write_text(library)
         summary = {"format": SCENE_FORMAT, "schema_version": SCHEMA_VERSION,
-                   "name": self.scene.name, "library": LIBRARY_FILE, "sampler_arrays": arrays,
+                   "name": self.scene.name, "library": LIBRARY_FILE, "macros": macros,
                    "materials": entries, "unused": list(self.scene.unused),
                    "warnings": warnings,
                    "seconds": round(time.perf_counter() - self.start, 3),

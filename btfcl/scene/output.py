@@ -11,8 +11,8 @@ from btfcl.core.errors import BtfclError
 from btfcl.output.textures import listed_file
 
 SCENE_FORMAT = "btfcl-scene"
-SCHEMA_VERSION = 2          # 2: "sampler_arrays" (each sampler-array macro) for "pca_arrays"
-READABLE_VERSIONS = (1, 2)  # what read_built_scene needs is the same in both
+SCHEMA_VERSION = 3  # 2: "sampler_arrays" for "pca_arrays"; 3: "macros" (loop bounds too)
+READABLE_VERSIONS = (1, 2, 3)  # what read_built_scene needs is the same in all
 SCENE_FILE = "scene.json"
 LIBRARY_FILE = "scene.glsl"
 CACHE_DIR = ".cache"
