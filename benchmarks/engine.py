@@ -6,6 +6,7 @@ through the mesh shader."""
 
 from __future__ import annotations
 
+import math
 import tempfile
 from contextlib import ExitStack
 from pathlib import Path
@@ -28,6 +29,7 @@ LIGHT_COUNTS = (1, 2, 4, 8)
 FILTERS = ("nearest", "bilinear", "magnified", "mipmap", "trilinear")
 TAPS = (1, 2, 3, 4)          # the mipmap filter's taps at most, in the trade-off table
 REPEATS = 3                  # frame timings per measurement, the least kept
+MEAN_SECONDS = 0.2           # the least time each of them spans
 
 
 def _lights(count: int) -> list[Light]:
@@ -39,8 +41,11 @@ def _lights(count: int) -> list[Light]:
 
 def _seconds(runtime: RuntimeModel, lights: list[Light], pixels: tuple[int, int],
              frames: int, filtering: str = "nearest", taps: int = ANISOTROPY) -> float:
-    """Seconds of a frame of the grazing view: the least of REPEATS means of ``frames``
-    frames (the machine is shared; the least is the least disturbed)."""
+    """Seconds of a frame of the grazing view: the least of REPEATS means over at least
+    ``frames`` frames and MEAN_SECONDS (the machine is shared; the least is the least
+    disturbed)."""
+    probe = runtime.view_seconds(GRAZING, lights, pixels, filtering, 1, taps)
+    frames = max(frames, math.ceil(MEAN_SECONDS / probe))
     return min(runtime.view_seconds(GRAZING, lights, pixels, filtering, frames, taps)
                for _ in range(REPEATS))
 
@@ -124,9 +129,10 @@ def section(quick: bool, pages: Path) -> list[str]:
         f"(rendered at {SUPERSAMPLE}x the resolution with nearest texels and averaged), in "
         "units of the data range, over every pixel the plane covers and over those of the "
         "image's upper half, where the far plane is minified. Frame: the least of "
-        f"{REPEATS} means of {frames} frames; *x nearest*: the far error and the frame time "
-        "over nearest texels'. The mip filter's goal: at most 2x nearest's frame "
-        "time with at most half its far error.", "",
+        f"{REPEATS} means, each over at least {frames} frames and {MEAN_SECONDS:g} s; "
+        "*x nearest*: the far error and the frame time over nearest texels'. The mip "
+        "filter's goal: at most 2x nearest's frame time with at most half its far error.",
+        "",
         "| model | filtering | error | error (far) | far error x nearest | frame ms | "
         "frame x nearest |", "|---" * 7 + "|", *filters, "",
         "*bilinear* blends the four texels around the sample everywhere, *magnified* only "
