@@ -44,10 +44,27 @@ def _seconds(runtime: RuntimeModel, lights: list[Light], pixels: tuple[int, int]
     """Seconds of a frame of the grazing view: the least of REPEATS means over at least
     ``frames`` frames and MEAN_SECONDS (the machine is shared; the least is the least
     disturbed)."""
+    return min(_mean_seconds(runtime, lights, pixels, frames, filtering, taps)
+               for _ in range(REPEATS))
+
+
+def _mean_seconds(runtime: RuntimeModel, lights: list[Light], pixels: tuple[int, int],
+                  frames: int, filtering: str = "nearest", taps: int = ANISOTROPY) -> float:
+    """One mean frame time of the grazing view, over at least ``frames`` frames and
+    MEAN_SECONDS."""
     probe = runtime.view_seconds(GRAZING, lights, pixels, filtering, 1, taps)
     frames = max(frames, math.ceil(MEAN_SECONDS / probe))
-    return min(runtime.view_seconds(GRAZING, lights, pixels, filtering, frames, taps)
-               for _ in range(REPEATS))
+    return runtime.view_seconds(GRAZING, lights, pixels, filtering, frames, taps)
+
+
+def _against_nearest(runtime: RuntimeModel, pixels: tuple[int, int], frames: int,
+                     filtering: str, taps: int = ANISOTROPY) -> tuple[float, float]:
+    """A filter's frame seconds and their ratio to nearest texels', the two timed in turn
+    REPEATS times, the least of each kept: a ratio measured side by side."""
+    pairs = [(_mean_seconds(runtime, SUN, pixels, frames, filtering, taps),
+              _mean_seconds(runtime, SUN, pixels, frames)) for _ in range(REPEATS)]
+    seconds = min(p[0] for p in pairs)
+    return seconds, seconds / min(p[1] for p in pairs)
 
 
 def _filter_rows(label: str, runtime: RuntimeModel, pixels: tuple[int, int], frames: int,
@@ -62,23 +79,24 @@ def _filter_rows(label: str, runtime: RuntimeModel, pixels: tuple[int, int], fra
     far = covered.copy()
     far[height // 2:] = False                     # the upper half: the far, minified plane
 
-    def measured(filtering: str, taps: int = ANISOTROPY) -> tuple[np.ndarray, float]:
+    def error(filtering: str, taps: int = ANISOTROPY) -> np.ndarray:
         image = runtime.render_view(GRAZING, SUN, pixels, filtering, taps)
-        error = np.abs(image[..., :3] - reference[..., :3]).mean(axis=-1) / data_range
-        return error, _seconds(runtime, SUN, pixels, frames, filtering, taps)
+        return np.abs(image[..., :3] - reference[..., :3]).mean(axis=-1) / data_range
 
-    rows, nearest = [], None
+    nearest = error("nearest")[far].mean()
+    rows = []
     for filtering in FILTERS:
-        error, seconds = measured(filtering)
-        far_error = error[far].mean()
-        nearest = nearest or (far_error, seconds)
-        rows.append(f"| {label} | {filtering} | {error[covered].mean():.4f} | "
-                    f"{far_error:.4f} | {far_error / nearest[0]:.2f} | {seconds * 1e3:.1f} | "
-                    f"{seconds / nearest[1]:.2f} |")
+        errors = error(filtering)
+        seconds, ratio = (_against_nearest(runtime, pixels, frames, filtering)
+                          if filtering != "nearest" else (_seconds(runtime, SUN, pixels,
+                                                                   frames), 1.0))
+        rows.append(f"| {label} | {filtering} | {errors[covered].mean():.4f} | "
+                    f"{errors[far].mean():.4f} | {errors[far].mean() / nearest:.2f} | "
+                    f"{seconds * 1e3:.1f} | {ratio:.2f} |")
     cells = []
     for taps in TAPS:
-        error, seconds = measured("mipmap", taps)
-        cells.append(f"{error[far].mean() / nearest[0]:.2f} / {seconds / nearest[1]:.2f}")
+        _, ratio = _against_nearest(runtime, pixels, frames, "mipmap", taps)
+        cells.append(f"{error('mipmap', taps)[far].mean() / nearest:.2f} / {ratio:.2f}")
     return rows, f"| {label} | " + " | ".join(cells) + " |"
 
 
@@ -130,8 +148,9 @@ def section(quick: bool, pages: Path) -> list[str]:
         "units of the data range, over every pixel the plane covers and over those of the "
         "image's upper half, where the far plane is minified. Frame: the least of "
         f"{REPEATS} means, each over at least {frames} frames and {MEAN_SECONDS:g} s; "
-        "*x nearest*: the far error and the frame time over nearest texels'. The mip "
-        "filter's goal: at most 2x nearest's frame time with at most half its far error.",
+        "*x nearest*: the far error and the frame time over nearest texels', the frame "
+        "times taken in turn with nearest's. The mip filter's goal: at most 2x nearest's "
+        "frame time with at most half its far error.",
         "",
         "| model | filtering | error | error (far) | far error x nearest | frame ms | "
         "frame x nearest |", "|---" * 7 + "|", *filters, "",
