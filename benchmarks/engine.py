@@ -149,7 +149,8 @@ def section(quick: bool, pages: Path) -> list[str]:
         "image's upper half, where the far plane is minified. Frame: the least of "
         f"{REPEATS} means, each over at least {frames} frames and {MEAN_SECONDS:g} s; "
         "*x nearest*: the far error and the frame time over nearest texels', the frame "
-        "times taken in turn with nearest's. The mip filter's goal: at most 2x nearest's "
+        "times taken in turn with nearest's (so a ratio is not the quotient of two rows' "
+        "frame ms, which were timed apart). The mip filter's goal: at most 2x nearest's "
         "frame time with at most half its far error.",
         "",
         "| model | filtering | error | error (far) | far error x nearest | frame ms | "

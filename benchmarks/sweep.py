@@ -176,8 +176,11 @@ def _paper_tables(points: list[Point], materials: list[str], size: int) -> list[
               "until every loop is unrolled; vector instructions count once, both sides of "
               "every branch count). Each runtime call evaluates one (view, light) pair "
               "independently, so nothing but the texel coordinate is shared between lights. "
-              f"Frame: one {FRAME[0]}x{FRAME[1]} frame, one light, rendered by moderngl "
-              "headless (the OpenGL driver named above), mean of "
+              "The counts weigh every instruction alike: the runtime divides its addresses "
+              "through float (`btf_quotient`, about 8 ALU where an integer division counts "
+              "1), which SIMD CPU renderers run at vector speed where they divide integers "
+              f"one lane at a time. Frame: one {FRAME[0]}x{FRAME[1]} frame, one light, rendered "
+              "by moderngl headless (the OpenGL driver named above), mean of "
               "20 frames.", "",
               "| model | fixed TEX | fixed ALU | per light TEX | per light ALU | frame ms | "
               "paper fps (2003 GPU) |", "|---|---|---|---|---|---|---|"]

@@ -4,8 +4,8 @@
 #ifndef BTF_LPCA_GLSL
 #define BTF_LPCA_GLSL
 
-// mu_k or b_kc (`first`: entry k V or (k C + c) V of its table) blended over the measured
-// (view, light) pairs vi x li with weights vw x lw.
+// mu_k or b_kc (`first`: k V or (k C + c) V, its table's entries being (first + v) L + l)
+// blended over the measured (view, light) pairs vi x li with weights vw x lw.
 vec3 btf_lpca_blend(sampler2DArray table, int first, int lights, ivec3 vi, vec3 vw,
                     ivec3 li, vec3 lw) {
     vec3 blended = vec3(0.0);

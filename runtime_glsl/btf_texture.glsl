@@ -9,9 +9,11 @@
 #ifndef BTF_TEXTURE_GLSL
 #define BTF_TEXTURE_GLSL
 
-// a / b rounded down, for a >= 0, b > 0 and a quotient below 2^22, without integer division,
-// which SIMD CPU renderers (llvmpipe) run one lane at a time: the float quotient, within
-// 2.5 ulp of a / b (so within 1 of it), corrected by its remainder.
+// a / b rounded down, for a >= 0, b > 0, a + b < 2^31 and a quotient below 2^22, without
+// integer division, which SIMD CPU renderers (llvmpipe) run one lane at a time: the float
+// quotient, corrected by its remainder. float(a) rounds by at most 2^-24 of a (and float(b)
+// is exact wherever the quotient reaches 2^21), and GLSL divides within 2.5 ulp, so the
+// float quotient lies within 0.875 of a / b and one correction either way suffices.
 int btf_quotient(int a, int b) {
     int q = int(float(a) / float(b));
     int r = a - q * b;

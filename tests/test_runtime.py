@@ -267,7 +267,8 @@ def test_quotient_divides_exactly_without_integer_division():
     np.testing.assert_array_equal(got[:, 0], got[:, 1])
 
 
-def test_a_library_bounds_the_lobe_loops_at_its_largest_material(outputs, model="laf"):
+@pytest.mark.parametrize("model", ["laf", "slaf", "rf"])
+def test_a_library_bounds_the_lobe_loops_at_its_largest_material(outputs, model):
     """A scene library whose BTF_MAX_LOBES exceeds a material's lobes renders it as the
     material's own shader does; one below them is refused by name."""
     from btfcl.glsl.host import RuntimeModel
@@ -277,10 +278,29 @@ def test_a_library_bounds_the_lobe_loops_at_its_largest_material(outputs, model=
     assert "#define BTF_MAX_LOBES 2" in defines(manifest)
     view, light = unit([0.3, -0.2, 0.93]), unit([-0.45, 0.1, 0.89])
     own = RuntimeModel(context(), outputs[model])
-    wide = RuntimeModel(context(), outputs[model], scene_library({"laf"}, {"BTF_MAX_LOBES": 4}))
+    wide = RuntimeModel(context(), outputs[model], scene_library({model}, {"BTF_MAX_LOBES": 4}))
     np.testing.assert_allclose(wide.render(view, light), own.render(view, light), rtol=1e-6,
                                atol=1e-7)
     for runtime in (own, wide):
         runtime.release()
     with pytest.raises(BtfclError, match="BTF_MAX_LOBES is 1; the material has lobe_count 2"):
-        fragment_source(manifest, library=scene_library({"laf"}, {"BTF_MAX_LOBES": 1}))
+        fragment_source(manifest, library=scene_library({model}, {"BTF_MAX_LOBES": 1}))
+
+
+def test_the_lobe_bound_defaults_to_the_most_lobes_a_fit_takes():
+    from btfcl.core.resources import glsl_dir
+    from btfcl.models.lobes import MAX_LOBES
+
+    text = (glsl_dir() / "btf_laf.glsl").read_text()
+    assert f"#define BTF_MAX_LOBES {MAX_LOBES}\n" in text
+    assert f"BTF_MAX_LOBES > {MAX_LOBES}" in text
+
+
+def test_level_filters_refuse_a_library_without_the_taps_functions(outputs):
+    from btfcl.glsl.library import scene_library
+
+    manifest = read_manifest(outputs["laf"])
+    old = scene_library({"laf"}).replace("btf_laf_taps(", "btf_laf_old(")
+    with pytest.raises(BtfclError, match="no btf_laf_taps, which the mipmap filter calls"):
+        mesh_fragment_source(manifest, library=old, filtering="mipmap")
+    mesh_fragment_source(manifest, library=old, filtering="nearest")

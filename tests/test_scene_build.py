@@ -98,6 +98,11 @@ def test_the_first_build_fits_each_used_material_once(built):
     assert len(manifest["lights"]["theta_deg"]) == chosen["lights"][0]
     cloth_manifest = read_manifest(output / cloth["path"])
     assert len(cloth_manifest["views"]["theta_deg"]) == cloth["views"][0]
+    # the library's lobe loops run to the scene's largest lobe count
+    lobes = max(read_manifest(output / m["path"])["parameters"]["lobes"]
+                for m in summary["materials"].values() if m["model"] in ("laf", "slaf", "rf"))
+    assert summary["schema_version"] == 3 and summary["macros"]["BTF_MAX_LOBES"] == lobes
+    assert f"#define BTF_MAX_LOBES {lobes}\n" in (output / "scene.glsl").read_text()
 
 
 def test_reported_eps_is_on_the_data_the_scene_uses(built):

@@ -168,3 +168,16 @@ def test_snippet_lists_merge_in_an_order_every_model_keeps(tmp_path):
     assert _include_order([[t, a], [t, d, a, b]]) == [t, d, a, b]
     with pytest.raises(BtfclError, match="contradicting"):
         _include_order([[t, a, d], [t, d, a]])
+
+
+def test_a_library_defines_each_macro_at_its_largest_material():
+    from btfcl.glsl.library import scene_macros
+
+    manifests = [{"model": "laf", "parameters": {"lobes": 1}},
+                 {"model": "rf", "parameters": {"lobes": 3}},
+                 {"model": "pca", "textures": {"eigen": {"files": ["a.exr", "b.exr"]}}}]
+    macros = scene_macros(manifests)
+    assert macros == {"BTF_MAX_LOBES": 3, "BTF_PCA_ARRAYS": 2}
+    library = scene_library({"laf", "rf", "pca"}, macros)
+    assert "#define BTF_MAX_LOBES 3" in library and "#define BTF_PCA_ARRAYS 2" in library
+    assert "BTF_MAX_LOBES" not in scene_library({"pca"}, scene_macros(manifests[2:]))

@@ -297,6 +297,11 @@ def mesh_fragment_source(manifest: dict, target: str = "330", max_lights: int = 
         raise BtfclError(f"max_lights must be between 1 and 64, not {max_lights}")
     if not 1 <= anisotropy <= 16:
         raise BtfclError(f"anisotropy must be between 1 and 16 taps, not {anisotropy}")
+    taps_function = f"{glsl_side(manifest).function}_taps("
+    if filtering in LEVEL_FILTERS and library is not None and taps_function not in library:
+        raise BtfclError(f"the scene library has no {taps_function[:-1]}, which the "
+                         f"{filtering} filter calls: it predates it; build the scene again "
+                         "(btfcl build)")
     vulkan = target == "vk450"
     members = [("vec4", "camera"), ("vec4", "uv_scale_offset"), ("float", "uv_rotation"),
                ("int", "light_count"), ("vec4", f"light_vectors[{max_lights}]"),

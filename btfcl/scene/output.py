@@ -12,7 +12,8 @@ from btfcl.output.textures import listed_file
 
 SCENE_FORMAT = "btfcl-scene"
 SCHEMA_VERSION = 3  # 2: "sampler_arrays" for "pca_arrays"; 3: "macros" (loop bounds too)
-READABLE_VERSIONS = (1, 2, 3)  # what read_built_scene needs is the same in all
+# what read_built_scene needs is the same in all; the level filters need a version 3 library
+READABLE_VERSIONS = (1, 2, 3)
 SCENE_FILE = "scene.json"
 LIBRARY_FILE = "scene.glsl"
 CACHE_DIR = ".cache"
