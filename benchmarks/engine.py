@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import tempfile
 from contextlib import ExitStack
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -28,8 +29,21 @@ SUPERSAMPLE = 4                      # 4 x 4 = 16 samples per pixel in the refer
 LIGHT_COUNTS = (1, 2, 4, 8)
 FILTERS = ("nearest", "bilinear", "magnified", "mipmap", "trilinear")
 TAPS = (1, 2, 3, 4)          # the mipmap filter's taps at most, in the trade-off table
-REPEATS = 3                  # frame timings per measurement, the least kept
-MEAN_SECONDS = 0.2           # the least time each of them spans
+
+
+@dataclass(frozen=True)
+class Timing:
+    """How a frame time is measured: ``repeats`` means, each over at least ``frames`` frames
+    and ``least_seconds``, the least of them kept (the machine is shared; the least is the
+    least disturbed)."""
+
+    frames: int
+    repeats: int
+    least_seconds: float
+
+
+FULL = Timing(frames=5, repeats=3, least_seconds=0.2)
+QUICK = Timing(frames=2, repeats=1, least_seconds=0.0)
 
 
 def _lights(count: int) -> list[Light]:
@@ -40,34 +54,35 @@ def _lights(count: int) -> list[Light]:
 
 
 def _seconds(runtime: RuntimeModel, lights: list[Light], pixels: tuple[int, int],
-             frames: int, filtering: str = "nearest", taps: int = ANISOTROPY) -> float:
-    """Seconds of a frame of the grazing view: the least of REPEATS means over at least
-    ``frames`` frames and MEAN_SECONDS (the machine is shared; the least is the least
-    disturbed)."""
-    return min(_mean_seconds(runtime, lights, pixels, frames, filtering, taps)
-               for _ in range(REPEATS))
+             timing: Timing, filtering: str = "nearest", taps: int = ANISOTROPY) -> float:
+    """Seconds of a frame of the grazing view, measured as ``timing`` says."""
+    return min(_mean_seconds(runtime, lights, pixels, timing, filtering, taps)
+               for _ in range(timing.repeats))
 
 
 def _mean_seconds(runtime: RuntimeModel, lights: list[Light], pixels: tuple[int, int],
-                  frames: int, filtering: str = "nearest", taps: int = ANISOTROPY) -> float:
-    """One mean frame time of the grazing view, over at least ``frames`` frames and
-    MEAN_SECONDS."""
-    probe = runtime.view_seconds(GRAZING, lights, pixels, filtering, 1, taps)
-    frames = max(frames, math.ceil(MEAN_SECONDS / probe))
+                  timing: Timing, filtering: str = "nearest",
+                  taps: int = ANISOTROPY) -> float:
+    """One mean frame time of the grazing view, over at least ``timing``'s frames and
+    seconds."""
+    frames = timing.frames
+    if timing.least_seconds:
+        probe = runtime.view_seconds(GRAZING, lights, pixels, filtering, 1, taps)
+        frames = max(frames, math.ceil(timing.least_seconds / probe))
     return runtime.view_seconds(GRAZING, lights, pixels, filtering, frames, taps)
 
 
-def _against_nearest(runtime: RuntimeModel, pixels: tuple[int, int], frames: int,
+def _against_nearest(runtime: RuntimeModel, pixels: tuple[int, int], timing: Timing,
                      filtering: str, taps: int = ANISOTROPY) -> tuple[float, float]:
     """A filter's frame seconds and their ratio to nearest texels', the two timed in turn
-    REPEATS times, the least of each kept: a ratio measured side by side."""
-    pairs = [(_mean_seconds(runtime, SUN, pixels, frames, filtering, taps),
-              _mean_seconds(runtime, SUN, pixels, frames)) for _ in range(REPEATS)]
+    ``timing.repeats`` times, the least of each kept: a ratio measured side by side."""
+    pairs = [(_mean_seconds(runtime, SUN, pixels, timing, filtering, taps),
+              _mean_seconds(runtime, SUN, pixels, timing)) for _ in range(timing.repeats)]
     seconds = min(p[0] for p in pairs)
     return seconds, seconds / min(p[1] for p in pairs)
 
 
-def _filter_rows(label: str, runtime: RuntimeModel, pixels: tuple[int, int], frames: int,
+def _filter_rows(label: str, runtime: RuntimeModel, pixels: tuple[int, int], timing: Timing,
                  data_range: float) -> tuple[list[str], str]:
     """A table row per filter: errors, frame time, and both against nearest texels; and a
     row of the mipmap filter's far error and frame time over nearest texels' per number of
@@ -87,15 +102,15 @@ def _filter_rows(label: str, runtime: RuntimeModel, pixels: tuple[int, int], fra
     rows = []
     for filtering in FILTERS:
         errors = error(filtering)
-        seconds, ratio = (_against_nearest(runtime, pixels, frames, filtering)
+        seconds, ratio = (_against_nearest(runtime, pixels, timing, filtering)
                           if filtering != "nearest" else (_seconds(runtime, SUN, pixels,
-                                                                   frames), 1.0))
+                                                                   timing), 1.0))
         rows.append(f"| {label} | {filtering} | {errors[covered].mean():.4f} | "
                     f"{errors[far].mean():.4f} | {errors[far].mean() / nearest:.2f} | "
                     f"{seconds * 1e3:.1f} | {ratio:.2f} |")
     cells = []
     for taps in TAPS:
-        _, ratio = _against_nearest(runtime, pixels, frames, "mipmap", taps)
+        _, ratio = _against_nearest(runtime, pixels, timing, "mipmap", taps)
         cells.append(f"{error('mipmap', taps)[far].mean() / nearest:.2f} / {ratio:.2f}")
     return rows, f"| {label} | " + " | ".join(cells) + " |"
 
@@ -112,7 +127,7 @@ def _level_row(label: str, manifest: dict) -> str:
 
 def section(quick: bool, pages: Path) -> list[str]:
     """Markdown lines of the engine benchmarks."""
-    size, pixels, frames = (16, (128, 128), 2) if quick else (64, (512, 512), 5)
+    size, pixels, timing = (16, (128, 128), QUICK) if quick else (64, (512, 512), FULL)
     data = synthesize("stone", size, ubo2003(), seed=0)
     data_range = float(data.to_array().max())
     ctx = standalone_context()
@@ -127,10 +142,10 @@ def section(quick: bool, pages: Path) -> list[str]:
             levels.append(_level_row(label, output.manifest))
             runtime = RuntimeModel(ctx, folder)
             try:
-                rows, tap_row = _filter_rows(label, runtime, pixels, frames, data_range)
+                rows, tap_row = _filter_rows(label, runtime, pixels, timing, data_range)
                 filters += rows
                 taps.append(tap_row)
-                times = [_seconds(runtime, _lights(n), pixels, frames) for n in LIGHT_COUNTS]
+                times = [_seconds(runtime, _lights(n), pixels, timing) for n in LIGHT_COUNTS]
             finally:
                 runtime.release()
             added = (times[-1] - times[0]) / (LIGHT_COUNTS[-1] - 1)
@@ -147,7 +162,8 @@ def section(quick: bool, pages: Path) -> list[str]:
         f"(rendered at {SUPERSAMPLE}x the resolution with nearest texels and averaged), in "
         "units of the data range, over every pixel the plane covers and over those of the "
         "image's upper half, where the far plane is minified. Frame: the least of "
-        f"{REPEATS} means, each over at least {frames} frames and {MEAN_SECONDS:g} s; "
+        f"{timing.repeats} means, each over at least {timing.frames} frames and "
+        f"{timing.least_seconds:g} s; "
         "*x nearest*: the far error and the frame time over nearest texels', the frame "
         "times taken in turn with nearest's (so a ratio is not the quotient of two rows' "
         "frame ms, which were timed apart). The mip filter's goal: at most 2x nearest's "
