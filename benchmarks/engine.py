@@ -98,10 +98,10 @@ def _filter_rows(label: str, runtime: RuntimeModel, pixels: tuple[int, int], tim
         image = runtime.render_view(GRAZING, SUN, pixels, filtering, taps)
         return np.abs(image[..., :3] - reference[..., :3]).mean(axis=-1) / data_range
 
-    nearest = error("nearest")[far].mean()
+    errors_of = {filtering: error(filtering) for filtering in FILTERS}
+    nearest = errors_of["nearest"][far].mean()
     rows = []
-    for filtering in FILTERS:
-        errors = error(filtering)
+    for filtering, errors in errors_of.items():
         seconds, ratio = (_against_nearest(runtime, pixels, timing, filtering)
                           if filtering != "nearest" else (_seconds(runtime, SUN, pixels,
                                                                    timing), 1.0))
