@@ -53,10 +53,13 @@ def _scaling(size: int, store: str, repeats: dict[str, int]) -> list[str]:
              f"Stone, {size}² texels, 81 x 81 directions, from a chunked store; each run is "
              "`btfcl fit` in its own process, its wall time including, for a cluster, "
              "starting the local cluster (`--cluster local:N`: N worker processes of one "
-             "thread, each PoCL device of one compute unit). *1 unit* is the single process "
-             "with `POCL_MAX_PTHREAD_COUNT=1` (one compute unit, as one worker has; in both, "
-             "host-side copies and casts of large arrays use every core); *2 units* "
-             "is the single process on both cores. Each time is the best of "
+             "thread, each PoCL device of one compute unit). Each run has as many cores as "
+             "units or workers (its affinity, which the cluster's processes inherit: the "
+             "client and scheduler share the workers' cores, as every thread of one process "
+             "shares its cores): *1 unit* is the single process on one core with "
+             "`POCL_MAX_PTHREAD_COUNT=1`, *2 units* the single process on both cores, "
+             "*1 worker* the whole cluster on one core, *2 workers* on both. Each time is "
+             "the best of "
              f"{_runs(repeats['pca'])} for PCA, alternating with the other configurations "
              f"(fresh memory makes its runs vary by half here), of {_runs(repeats['laf'])} "
              "for LAF.", "",
@@ -65,14 +68,14 @@ def _scaling(size: int, store: str, repeats: dict[str, int]) -> list[str]:
     with tempfile.TemporaryDirectory() as scratch:
         for model, options in FITS.items():
             flags = ["fit", store, "--model", model, *fit_flags(model, options), "-o"]
-            runs = {"1u": ([*flags, f"{scratch}/{model}-1u"], ONE_UNIT),
-                    "2u": ([*flags, f"{scratch}/{model}-2u"], None),
+            runs = {"1u": ([*flags, f"{scratch}/{model}-1u"], ONE_UNIT, 1),
+                    "2u": ([*flags, f"{scratch}/{model}-2u"], None, 2),
                     **{f"{n}w": ([*flags, f"{scratch}/{model}-{n}w", "--cluster",
-                                  f"local:{n}"], None) for n in (1, 2)}}
+                                  f"local:{n}"], None, n) for n in (1, 2)}}
             best = {name: math.inf for name in runs}
             for _ in range(repeats[model]):          # the runs alternate, the best counts
-                for name, (command, env) in runs.items():
-                    best[name] = min(best[name], run_measured(command, env).seconds)
+                for name, (command, env, cores) in runs.items():
+                    best[name] = min(best[name], run_measured(command, env, cores).seconds)
             alone, both, one, two = (best[name] for name in ("1u", "2u", "1w", "2w"))
             lines.append(f"| {model.upper()} | {alone:.1f} | {both:.1f} | {one:.1f} | "
                          f"{two:.1f} | {one / alone:.2f} | {one / two:.2f} |")

@@ -49,16 +49,20 @@ class Measured(NamedTuple):
     peak_gib: float
 
 
-def run_measured(arguments: list[str], env: dict[str, str] | None = None) -> Measured:
+def run_measured(arguments: list[str], env: dict[str, str] | None = None,
+                 cores: int | None = None) -> Measured:
     """Run ``btfcl ARGUMENTS`` in a child process (``benchmarks.child``), with ``env`` added
-    to its environment, and measure that child alone (processes it starts, such as a local
-    cluster's workers, count in its wall time only)."""
+    to its environment, on the first ``cores`` of this process's cores (all by default; the
+    processes it starts, such as a local cluster's, inherit them), and measure that child
+    alone (processes it starts count in its wall time only)."""
+    pinned = sorted(os.sched_getaffinity(0))[:cores] if cores else None
     with tempfile.TemporaryDirectory() as scratch:
         report = Path(scratch) / "peak"
         start = time.perf_counter()
         child = subprocess.Popen([sys.executable, "-m", "benchmarks.child", str(report), "-q",
                                   *arguments], stdout=subprocess.PIPE, text=True,
-                                 env={**os.environ, **(env or {})})
+                                 env={**os.environ, **(env or {})},
+                                 preexec_fn=pinned and (lambda: os.sched_setaffinity(0, pinned)))
         output = child.stdout.read()
         _, status, usage = os.wait4(child.pid, 0)
         seconds = time.perf_counter() - start

@@ -15,6 +15,7 @@ from contextlib import contextmanager
 from btfcl.compute.device import DEVICE_ENV, get_device
 from btfcl.core.errors import BtfclError
 from btfcl.core.memory import reuse_freed_memory
+from btfcl.core.threads import usable_cores
 
 INSTALL_HINT = "--cluster needs Dask: pip install 'btfcl[cluster]'"
 try:
@@ -61,7 +62,7 @@ def _client(address: str, timeout: float) -> distributed.Client:
     module = distributed
     local = _LOCAL.match(address)
     if local:
-        workers = int(local.group(1) or os.cpu_count() or 1)
+        workers = int(local.group(1) or usable_cores())
         if workers < 1:
             raise ClusterError(f"--cluster {address}: a local cluster needs at least 1 worker")
         # one PoCL compute unit a worker, so N workers share the cores instead of each

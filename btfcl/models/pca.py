@@ -202,8 +202,7 @@ class PcaFitter(ModelFitter):
             while added in waiting:
                 gram += waiting.pop(added)
                 added += 1
-            for v in range(nv):
-                self.slots.put(self.eigen, v * self.stride, rows, cols, mean[v])
+            self.slots.put_many(self.eigen, np.arange(nv) * self.stride, rows, cols, mean)
         with self.run.timer.phase("eigen"):
             self.eigenvalues, self.basis = leading_eigenvectors(gram, self.components)
         _, _, height, width, _ = self.run.btf.shape
@@ -218,9 +217,10 @@ class PcaFitter(ModelFitter):
 
     def keep(self, rows: slice, cols: slice, values: np.ndarray) -> None:
         def keep_views(views: slice) -> None:     # a gigabyte per fit: slabs on every core
-            for v in range(views.start, views.stop):
-                for c in range(self.components):
-                    self.slots.put(self.eigen, v * self.stride + 1 + c, rows, cols, values[v, c])
+            slots = (np.arange(views.start, views.stop)[:, None] * self.stride
+                     + np.arange(1, self.stride))
+            self.slots.put_many(self.eigen, slots.ravel(), rows, cols,
+                                values[views].reshape(-1, *values.shape[2:]))
 
         on_every_core(keep_views, values.shape[0], nbytes=values.nbytes)
 

@@ -27,6 +27,7 @@ import OpenEXR
 
 from btfcl.core.errors import BtfclError, FormatError
 from btfcl.core.precision import DTYPES, FILE_DTYPES
+from btfcl.core.threads import on_every_core
 
 MAX_SIZE = 1024        # GL_MAX_TEXTURE_SIZE guaranteed by OpenGL 3.3 and OpenGL ES 3.0
 MAX_LAYERS = 256       # GL_MAX_ARRAY_TEXTURE_LAYERS guaranteed by both
@@ -113,6 +114,21 @@ class SlotLayout:
         arrays[array][layer, row0 + rows.start:row0 + rows.stop,
                       col0 + cols.start:col0 + cols.stop] = values
 
+    def put_many(self, arrays: list[np.ndarray], slots: np.ndarray, rows: slice, cols: slice,
+                 values: np.ndarray) -> None:
+        """Write ``values`` (k, h, w, channels) at texels (rows, cols) of the k ``slots``, one
+        indexed copy per texture array (a tile's images of every slot at once)."""
+        slots = np.asarray(slots)
+        layer_index, tile = np.divmod(slots, self.per_layer)
+        array, layer = np.divmod(layer_index, self.layers)
+        ty, tx = np.divmod(tile, self.tiles_x)
+        for a in np.unique(array):
+            pick = array == a
+            # (layers, tiles_y, H, tiles_x, W, channels): a view, the slot's tile indexed
+            tiled = arrays[a].reshape(arrays[a].shape[0], self.tiles_y, self.height,
+                                      self.tiles_x, self.width, self.channels)
+            tiled[layer[pick], ty[pick], rows, tx[pick], cols] = values[pick]
+
     def get(self, arrays: list[np.ndarray], slot: int, rows: slice, cols: slice) -> np.ndarray:
         """The texels (rows, cols) of slot ``slot``, shape (h, w, channels)."""
         array, layer, row0, col0 = self.location(slot)
@@ -186,18 +202,21 @@ def layout_from_dict(data: dict) -> SlotLayout | TableLayout:
 
 
 def write_layers(folder: Path, name: str, layers: np.ndarray, precision: str) -> list[str]:
-    """Write each layer (rows, cols, channels) of one texture array as an EXR file."""
-    files = []
+    """Write each layer (rows, cols, channels) of one texture array as an EXR file, layers
+    side by side on every core."""
     channels = layers.shape[-1]
     dtype = FILE_DTYPES.get(precision, DTYPES[precision])
-    for index, layer in enumerate(layers):
-        file = f"{name}_{index:03d}.exr"
-        pixels = {CHANNELS[c]: np.ascontiguousarray(layer[..., c], dtype)
-                  for c in range(channels)}
-        # uncompressed: model textures are noise-like, ZIP saved 20% at 16x the write time
-        header = {"compression": OpenEXR.NO_COMPRESSION, "type": OpenEXR.scanlineimage}
-        OpenEXR.File(header, pixels).write(str(folder / file))
-        files.append(file)
+    files = [f"{name}_{index:03d}.exr" for index in range(len(layers))]
+
+    def write_slab(indices: slice) -> None:     # a gigabyte per PCA fit: slabs on every core
+        for index in range(indices.start, indices.stop):
+            pixels = {CHANNELS[c]: np.ascontiguousarray(layers[index, ..., c], dtype)
+                      for c in range(channels)}
+            # uncompressed: model textures are noise-like, ZIP saved 20% at 16x the write time
+            header = {"compression": OpenEXR.NO_COMPRESSION, "type": OpenEXR.scanlineimage}
+            OpenEXR.File(header, pixels).write(str(folder / files[index]))
+
+    on_every_core(write_slab, len(layers), nbytes=layers.nbytes)
     return files
 
 
