@@ -139,3 +139,27 @@ def test_assign_of_overlapping_or_broadcast_values_equals_numpys(monkeypatch):
     broadcast = np.empty((n // 8, 8), np.float32)
     threads.assign(broadcast, row)
     np.testing.assert_array_equal(broadcast, np.broadcast_to(row, broadcast.shape))
+
+
+def test_a_background_thread_runs_calls_in_order_and_hands_back_errors():
+    with threads.BackgroundThread("test") as thread:
+        order = [thread.submit(lambda k=k: k * k) for k in range(5)]
+        failed = thread.submit(lambda: 1 / 0)
+    assert [future.result() for future in order] == [0, 1, 4, 9, 16]
+    with pytest.raises(ZeroDivisionError):
+        failed.result()
+
+
+# a call that never returns, as one waiting for a lock the interrupted main thread holds
+STUCK_THREAD = """
+import sys, threading
+from btfcl.core.threads import BackgroundThread
+with BackgroundThread("stuck") as thread:
+    thread.submit(threading.Event().wait)
+    sys.exit(3)                            # as the SIGTERM handler of the btfcl command does
+"""
+
+
+def test_neither_an_exception_nor_the_exit_waits_for_a_background_thread():
+    done = subprocess.run([sys.executable, "-c", STUCK_THREAD], timeout=60)
+    assert done.returncode == 3

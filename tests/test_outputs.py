@@ -255,3 +255,27 @@ def test_outputs_hold_only_the_textures_their_runtime_samples(rng, model):
                        "pca": {"lookup_views", "lookup_lights"},
                        "lpca": {"lookup_views", "lookup_lights"}}[model]
     assert all(output.textures[name].precision == "uint16" for name in lookups)
+
+
+def test_a_tile_put_into_many_slots_equals_one_slot_at_a_time(rng):
+    # three texture arrays of 4, 4 and 1 layers of 3 x 2 slots; the slots span all three
+    layout = SlotLayout(count=50, height=4, width=5, channels=3, tiles_x=3, tiles_y=2,
+                        layers=4, arrays=3)
+    slots = rng.permutation(50)[:31]
+    values = rng.random((len(slots), 2, 3, 3)).astype(np.float32)
+    rows, cols = slice(1, 3), slice(2, 5)
+    one_by_one, at_once = layout.allocate("float"), layout.allocate("float")
+    for slot, image in zip(slots, values, strict=True):
+        layout.put(one_by_one, slot, rows, cols, image)
+    layout.put_many(at_once, slots, rows, cols, values)
+    assert all(np.array_equal(a, b) for a, b in zip(one_by_one, at_once, strict=True))
+    assert all(np.array_equal(layout.get(at_once, s, rows, cols), image)
+               for s, image in zip(slots, values, strict=True))
+
+
+def test_layers_written_on_every_core_read_back_in_order(rng, tmp_path):
+    # 40 MiB of layers: over PARALLEL_BYTES, so they are written in slabs side by side
+    layers = rng.random((10, 512, 512, 4)).astype(np.float32)
+    files = textures_module.write_layers(tmp_path, "t", layers, "float")
+    assert files == [f"t_{i:03d}.exr" for i in range(10)]
+    assert np.array_equal(textures_module.read_layers(tmp_path, files, 4, "float"), layers)

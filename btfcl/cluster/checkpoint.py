@@ -13,7 +13,7 @@ import shutil
 import uuid
 from collections import deque
 from collections.abc import Iterator
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +23,7 @@ from btfcl.core import direct_file
 from btfcl.core.digest import digest_of
 from btfcl.core.directions import DirectionSet
 from btfcl.core.errors import FormatError
+from btfcl.core.threads import BackgroundThread
 from btfcl.io.store import is_url, read_store
 from btfcl.models.fitter import FitRun, TileExecutor, TileWork
 
@@ -126,7 +127,7 @@ class Checkpoint(TileExecutor):
             yield rows, cols, result
         # a background thread writes the tiles while the fit goes on; at most
         # PENDING_WRITES results wait for it, so that memory stays bounded
-        with ThreadPoolExecutor(max_workers=1) as writer:
+        with BackgroundThread("btfcl checkpoint writer") as writer:
             pending: deque[Future] = deque()
             for rows, cols, result in self.inner.map(run, work, description, remaining):
                 while len(pending) >= PENDING_WRITES:

@@ -8,7 +8,6 @@ read it as a stream of texel tiles, so memory stays bounded by the tile size.
 from __future__ import annotations
 
 from collections.abc import Iterator
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -16,6 +15,7 @@ import numpy as np
 
 from btfcl.core.directions import DirectionSet
 from btfcl.core.errors import ShapeError
+from btfcl.core.threads import BackgroundThread
 
 DEFAULT_TILE_BYTES = 128 * 2**20
 
@@ -188,7 +188,7 @@ class Btf:
             for rows, cols in grid:
                 yield Tile(rows.start, cols.start, self.read(rows, cols))
             return
-        with ThreadPoolExecutor(max_workers=1) as reader:
+        with BackgroundThread("btfcl tile reader") as reader:
             pending = reader.submit(self.read, *grid[0]) if grid else None
             for index, (rows, cols) in enumerate(grid):
                 data = pending.result()

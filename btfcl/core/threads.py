@@ -6,8 +6,10 @@ from __future__ import annotations
 
 import itertools
 import os
+import queue
+import threading
 from collections.abc import Callable
-from concurrent.futures import Executor, ThreadPoolExecutor
+from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from typing import TypeVar
 
 import numpy as np
@@ -58,3 +60,40 @@ def assign(out: np.ndarray, values: np.ndarray) -> None:
         out[rows] = values[rows]
 
     on_every_core(part, len(out), nbytes=out.nbytes + values.nbytes)
+
+
+class BackgroundThread(Executor):
+    """One daemon thread running the calls submitted to it in order (a tile read ahead, a
+    checkpoint file written behind). Unlike a ThreadPoolExecutor it is not waited for when a
+    ``with`` block ends in an exception, nor at the interpreter's exit: the exception of a
+    signal (SIGTERM, Ctrl-C) may interrupt the main thread while it holds one of an
+    executor's locks, and waiting for a thread that then needs that lock never ends. Its
+    queue is the C ``SimpleQueue``, which a signal cannot interrupt half-way."""
+
+    def __init__(self, name: str):
+        self._calls: queue.SimpleQueue = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def submit(self, fn: Callable[..., Result], /, *args, **kwargs) -> Future:
+        future: Future = Future()
+        self._calls.put((future, fn, args, kwargs))
+        return future
+
+    def _run(self) -> None:
+        while (call := self._calls.get()) is not None:
+            future, fn, args, kwargs = call
+            if future.set_running_or_notify_cancel():
+                try:
+                    future.set_result(fn(*args, **kwargs))
+                except BaseException as error:      # handed to the caller of result()
+                    future.set_exception(error)
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        """Stop after the calls submitted so far; ``wait`` for them."""
+        self._calls.put(None)
+        if wait:
+            self._thread.join()
+
+    def __exit__(self, exc_type, exc_value, traceback) -> None:
+        self.shutdown(wait=exc_type is None)
