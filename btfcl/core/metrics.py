@@ -17,17 +17,19 @@ texel index alone.
 
 from __future__ import annotations
 
+import itertools
 import math
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from btfcl.core.btf import Btf
 from btfcl.core.colorspace import luminance
 from btfcl.core.errors import BtfclError, ShapeError
-from btfcl.core.threads import on_every_core, usable_cores
+from btfcl.core.threads import BackgroundThread, on_every_core, usable_cores
 
 SAMPLE_CAP = 2**22
 EVALUATION_TILE_BYTES = 32 * 2**20   # float32 bytes per tile; float64 work arrays are larger
@@ -291,6 +293,14 @@ def evaluate(candidate: Btf, reference: Btf, tile_shape: tuple[int, int] | None 
         NaN or infinite values in the candidate, or (unless ``masked``) in the reference.
     """
     check_compatible(candidate, reference)
+    # the threads below fill the cores; BLAS threads of their own (the decoders' small
+    # products) would only spin beside them
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _evaluate(candidate, reference, tile_shape, ciede2000, progress, masked)
+
+
+def _evaluate(candidate: Btf, reference: Btf, tile_shape: tuple[int, int] | None,
+              ciede2000: bool, progress: bool, masked: bool) -> ErrorReport:
     height, width = reference.height, reference.width
     eps_map = np.zeros((height, width))
     squared, compared = 0.0, 0
@@ -305,21 +315,26 @@ def evaluate(candidate: Btf, reference: Btf, tile_shape: tuple[int, int] | None 
     tail = ErrorTail()
     grid = reference.tile_grid(tile_shape)
 
-    def read(index: int) -> tuple[np.ndarray, np.ndarray]:
-        rows, cols = grid[index]
-        return (np.asarray(reference.read(rows, cols), np.float32),
-                np.asarray(candidate.read(rows, cols), np.float32))
+    def read(btf: Btf, index: int) -> np.ndarray:
+        return np.asarray(btf.read(*grid[index]), np.float32)
 
-    # the next tile is read (and a model decoded) in a thread while this one is compared,
-    # in slabs of views on every core
+    # the next tile is read from each (a model decoded) in a thread of its own while this
+    # one is compared, in slabs of views on every core
     cores = usable_cores()
-    with ThreadPoolExecutor(max_workers=1) as reader, ThreadPoolExecutor(cores) as threads:
-        pending = reader.submit(read, 0)
+    with BackgroundThread("btfcl reference reader") as reference_reader, \
+            BackgroundThread("btfcl candidate reader") as candidate_reader, \
+            ThreadPoolExecutor(cores) as threads:
+
+        def submit(index: int) -> tuple[Future, Future]:
+            return (reference_reader.submit(read, reference, index),
+                    candidate_reader.submit(read, candidate, index))
+
+        pending = submit(0)
         for index, (rows, cols) in enumerate(tqdm(grid, desc="evaluating", unit="tile",
                                                   disable=not progress, leave=False)):
-            ref, cand = pending.result()
+            ref, cand = (future.result() for future in pending)
             if index + 1 < len(grid):
-                pending = reader.submit(read, index + 1)
+                pending = submit(index + 1)
             if ciede2000:                # before masking: masked samples stay non-finite
                 sampled_ref.append(_subsample(ref, rows, cols, width, stride).reshape(-1, 3))
                 sampled_cand.append(_subsample(cand, rows, cols, width, stride).reshape(-1, 3))
@@ -340,10 +355,17 @@ def evaluate(candidate: Btf, reference: Btf, tile_shape: tuple[int, int] | None 
         keep = np.isfinite(a).all(axis=-1)           # masked samples are left out
         a, b = a[keep], b[keep]
         delta_count = len(a)
-        if delta_count:             # in blocks: colour's temporaries stay small
-            delta_mean = sum(float(np.sum(_ciede2000(a[i:i + CIEDE_BLOCK] * scale,
-                                                     b[i:i + CIEDE_BLOCK] * scale)))
-                             for i in range(0, delta_count, CIEDE_BLOCK)) / delta_count
+        if delta_count:      # in blocks (colour's temporaries stay small) on every core
+            starts = range(0, delta_count, CIEDE_BLOCK)
+
+            def block_sums(blocks: slice) -> list[float]:
+                return [float(np.sum(_ciede2000(a[i:i + CIEDE_BLOCK] * scale,
+                                                b[i:i + CIEDE_BLOCK] * scale)))
+                        for i in starts[blocks]]
+
+            # summed in block order, whatever the number of cores
+            sums = itertools.chain.from_iterable(on_every_core(block_sums, len(starts)))
+            delta_mean = sum(sums) / delta_count
     samples = 3 * compared
     rmse = math.sqrt(squared / max(samples, 1))
     psnr = math.inf if rmse == 0 else 20.0 * math.log10(max(peak, 1e-30) / rmse)
