@@ -62,7 +62,8 @@ def run_measured(arguments: list[str], env: dict[str, str] | None = None,
         child = subprocess.Popen([sys.executable, "-m", "benchmarks.child", str(report), "-q",
                                   *arguments], stdout=subprocess.PIPE, text=True,
                                  env={**os.environ, **(env or {})},
-                                 preexec_fn=pinned and (lambda: os.sched_setaffinity(0, pinned)))
+                                 preexec_fn=None if pinned is None
+                                 else lambda: os.sched_setaffinity(0, pinned))
         output = child.stdout.read()
         _, status, usage = os.wait4(child.pid, 0)
         seconds = time.perf_counter() - start

@@ -65,20 +65,9 @@ def store_identity(path: Path | str) -> str:
         return digest_of({"store": str(path), "shape": data.shape, "chunks": data.chunks,
                           "attributes": dict(zarr.open_group(str(path), mode="r").attrs)})
     path = Path(path).resolve()
-    return digest_of({"store": str(path), "files": sorted(_file_entries(path, ""))})
-
-
-def _file_entries(folder: Path, prefix: str) -> Iterator[tuple[str, int, int]]:
-    """(relative name, size, modification time in ns) of every file under ``folder``, one
-    stat each (a store has a file per chunk: thousands)."""
-    with os.scandir(folder) as entries:
-        for entry in entries:
-            name = f"{prefix}{entry.name}"
-            if entry.is_dir(follow_symlinks=False):
-                yield from _file_entries(Path(entry.path), f"{name}/")
-            elif entry.is_file():
-                status = entry.stat()
-                yield name, status.st_size, status.st_mtime_ns
+    entries = sorted((str(p.relative_to(path)), p.stat().st_size, p.stat().st_mtime_ns)
+                     for p in path.rglob("*") if p.is_file())
+    return digest_of({"store": str(path), "files": entries})
 
 
 def _keep(kept: Path, result: object) -> None:

@@ -302,7 +302,5 @@ def planar_tile(tile: np.ndarray, width: int, scratch: Scratch | None = None) ->
 
 
 def planar_images(planar: np.ndarray, h: int, w: int) -> np.ndarray:
-    """Planar (..., 3, n) -> images (..., h, w, 3), dropping the padding texels; contiguous,
-    so that a cluster worker sends them without a copy (pickled out of band)."""
-    images = np.moveaxis(planar[..., : h * w], -2, -1).reshape(*planar.shape[:-2], h, w, 3)
-    return np.ascontiguousarray(images)
+    """Planar (..., 3, n) -> images (..., h, w, 3), dropping the padding texels."""
+    return np.moveaxis(planar[..., : h * w], -2, -1).reshape(*planar.shape[:-2], h, w, 3)

@@ -95,11 +95,16 @@ class SlotLayout:
         total = math.ceil(self.count / self.per_layer)
         return min(self.layers, total - array * self.layers)
 
-    def location(self, slot: int) -> tuple[int, int, int, int]:
-        """(array, layer, first row, first column) of a slot."""
+    def tile_of(self, slot: int | np.ndarray) -> tuple:
+        """(array, layer, tile row, tile column) of a slot, or of each slot of an int
+        array (four arrays)."""
         layer_index, tile = divmod(slot, self.per_layer)
         array, layer = divmod(layer_index, self.layers)
-        ty, tx = divmod(tile, self.tiles_x)
+        return array, layer, *divmod(tile, self.tiles_x)
+
+    def location(self, slot: int) -> tuple[int, int, int, int]:
+        """(array, layer, first row, first column) of a slot."""
+        array, layer, ty, tx = self.tile_of(slot)
         return array, layer, ty * self.height, tx * self.width
 
     def allocate(self, precision: str) -> list[np.ndarray]:
@@ -118,10 +123,7 @@ class SlotLayout:
                  values: np.ndarray) -> None:
         """Write ``values`` (k, h, w, channels) at texels (rows, cols) of the k ``slots``, one
         indexed copy per texture array (a tile's images of every slot at once)."""
-        slots = np.asarray(slots)
-        layer_index, tile = np.divmod(slots, self.per_layer)
-        array, layer = np.divmod(layer_index, self.layers)
-        ty, tx = np.divmod(tile, self.tiles_x)
+        array, layer, ty, tx = self.tile_of(np.asarray(slots))
         for a in np.unique(array):
             pick = array == a
             # (layers, tiles_y, H, tiles_x, W, channels): a view, the slot's tile indexed
