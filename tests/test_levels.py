@@ -148,8 +148,11 @@ def test_mipmap_taps_average_the_footprint(fitted, model):
     """The unit square of 12 x 8 texels on a target of 2 x 12 pixels: a pixel covers 4 x 1
     texels, so the mip filters average 4 taps along u, each a texel of level 0 (with at most
     2 taps, 2 taps, each the level-1 texel covering its 2 x 2 half); on 2 x 6
-    pixels (4 x 2 texels) 2 taps, each the level-1 texel covering its 2 x 2 half; on 4 x 16
-    pixels (2 x 0.75 texels, under a texel across) 2 taps of level 0; as the reference of
+    pixels (4 x 2 texels) 2 taps, each the level-1 texel covering its 2 x 2 half; on 16 x 4
+    pixels (0.5 x 3 texels) with one tap at most, the mipmap filter's is the texel of level
+    1 (the coarsest whose texels, 2 across, are no larger than the tap's 3: not the nearest
+    level, 2, of texels 4 across); on 4 x 16 pixels (2 x 0.75 texels, under a texel across)
+    2 taps of level 0; as the reference of
     those texels at the pixel's view (tap counts chosen so that no tap lies on a texel
     edge, where float32 and float64 may round apart)."""
     from btfcl.glsl.host import RuntimeModel, pixel_uv, plane_reference
@@ -158,8 +161,10 @@ def test_mipmap_taps_average_the_footprint(fitted, model):
     runtime = RuntimeModel(context(), folder / model)
     lights = [Light((0.2, -0.4, 0.9), "directional", intensity=1.2)]
     camera = (0.3, -0.6, 1.4)
-    for pixels, anisotropy, taps, level in (((2, 12), 4, 4, 0), ((2, 12), 2, 2, 1),
-                                            ((2, 6), 4, 2, 1), ((4, 16), 4, 2, 0)):
+    both, mipmap = ("mipmap", "trilinear"), ("mipmap",)
+    for pixels, anisotropy, taps, level, filters in (
+            ((2, 12), 4, 4, 0, both), ((2, 12), 2, 2, 1, both), ((2, 6), 4, 2, 1, both),
+            ((16, 4), 1, 1, 1, mipmap), ((4, 16), 4, 2, 0, both)):
         decoder = load_model(folder / model, level)
         centres = pixel_uv(*pixels).reshape(-1, 2)
         position = np.c_[centres, np.zeros(len(centres))]
@@ -168,7 +173,7 @@ def test_mipmap_taps_average_the_footprint(fitted, model):
                                        position=position) for offset in offsets) / taps
         expected = expected.reshape(pixels[1], pixels[0], 3)
         scale = max(float(data.to_array().max()), float(np.abs(expected).max()))
-        for filtering in ("mipmap", "trilinear"):
+        for filtering in filters:
             got = runtime.render_plane(camera, lights, pixels, filtering, anisotropy)
             assert np.abs(got - expected).max() <= render_tolerance(model, scale), \
                 (filtering, pixels, anisotropy)

@@ -250,7 +250,10 @@ def _shading(manifest: dict, p: str, filtering: str, anisotropy: int) -> tuple[s
         high = model_call(manifest, p, "view", "light", level="low + 1", taps=segment)
         averaged = (f"color += irradiance * (1.0 - blend) * {low};\n"
                     f"if (blend > 0.0)\n    color += irradiance * blend * {high};")
-    level = ("    int low = int(level + 0.5);\n" if filtering == "mipmap" else
+    # "mipmap": per tap the coarsest level whose texels are no larger than the tap's share
+    # of the footprint (a share short of a power of two by under 0.1% counts as it); the
+    # nearest level (rounding) blurred the far plane more (docs/glsl-runtime.md)
+    level = ("    int low = int(level + 1e-3);\n" if filtering == "mipmap" else
              "    int low = int(level);\n    float blend = level - float(low);\n")
     setup = (f"    vec4 footprint = btf_footprint(uv, {p}size);\n"
              f"    // up to {anisotropy} taps along the footprint's major axis, each covering a\n"
@@ -283,11 +286,12 @@ def mesh_fragment_source(manifest: dict, target: str = "330", max_lights: int = 
     filters average up to ``anisotropy`` taps along the pixel's footprint (btf_footprint),
     each covering a square of the footprint's shorter side, at the mip level of that square
     (uniform ``levels``: the manifest's ``mip_levels``), through the model's ``_taps``
-    function: "mipmap" takes the nearest texel of the nearest level per tap (one call per
-    light), "trilinear" blends the two levels around the taps' (two calls); where the whole
-    footprint is under a texel, "mipmap" takes the nearest texel of level 0 and "trilinear"
-    blends the four around the sample. Writes linear RGB, or with ``srgb`` the sRGB encoding
-    of it clamped to [0, 1] (for a display)."""
+    function: "mipmap" takes per tap the nearest texel of the coarsest level whose texels are
+    no larger than the tap's share of the footprint (one call per light), "trilinear" blends
+    the two levels around the taps' (two calls); where the whole footprint is under a texel,
+    "mipmap" takes the nearest texel of level 0 and "trilinear" blends the four around the
+    sample. Writes linear RGB, or with ``srgb`` the sRGB encoding of it clamped to [0, 1]
+    (for a display)."""
     _check_target(target)
     if filtering not in FILTERS:
         raise BtfclError(f"unknown filtering {filtering!r}; choose {', '.join(FILTERS)}")
