@@ -223,7 +223,7 @@ def fragment_source(manifest: dict, target: str = "330",
 
 FILTERS = ("nearest", "bilinear", "magnified", "mipmap", "trilinear")
 LEVEL_FILTERS = ("mipmap", "trilinear")      # filters that read the mip levels
-ANISOTROPY = 3          # the level filters' taps at most, by default: docs/glsl-runtime.md
+ANISOTROPY = 4                               # the level filters' taps at most, by default
 MESH_INPUTS = (("vec3", "world_position"), ("vec3", "world_normal"),
                ("vec4", "world_tangent"), ("vec2", "mesh_uv"))
 
