@@ -23,7 +23,7 @@ def section(quick: bool, pages: Path) -> list[str]:
     lines = [f"## The tail of the per-sample error ({size}² texels, paper settings)", "",
              "Per material and model (LAF, SLAF, RF 2 lobes, PCA 16, LPCA 32 x 8; UBO2003): "
              "the RGB error norm of each (view, light, texel) sample of the fit against its "
-             "data, as a mean (eps avg), a 99.9th percentile (to 1.1%: "
+             "data, as a mean (eps avg), a 99.9th percentile (to 0.8%: "
              "`btfcl.core.metrics.ErrorTail`) and a maximum, each also as a multiple of the "
              "mean, from `btfcl eval` (the same report).", "",
              "| material | model | mean | 99.9% | max | 99.9% x mean | max x mean |",

@@ -6,7 +6,7 @@ from btfcl import Btf
 from btfcl.core import metrics as metrics_module
 from btfcl.core import threads as threads_module
 from btfcl.core.errors import ShapeError
-from btfcl.core.metrics import TAIL_BINS_PER_OCTAVE, ErrorTail, NonFiniteError, evaluate
+from btfcl.core.metrics import TAIL_MANTISSA_BITS, ErrorTail, NonFiniteError, evaluate
 from tests.conftest import random_btf, random_directions
 
 
@@ -34,7 +34,7 @@ def reference_errors(candidate: np.ndarray, reference: np.ndarray) -> dict:
             "tail": np.quantile(norms, 0.999, method="inverted_cdf"), "max": norms.max()}
 
 
-BIN = 2.0 ** (1 / TAIL_BINS_PER_OCTAVE)      # the tail's bins: a quantile within one
+BIN = 1 + 2.0 ** -TAIL_MANTISSA_BITS      # the tail's bins: a quantile within one
 
 
 def test_against_direct_computation(rng):
@@ -82,9 +82,10 @@ def test_the_error_tail_bounds_each_quantile_within_one_bin(rng, q):
     exact = np.quantile(errors, q, method="inverted_cdf")
     assert exact <= tail.quantile(q) <= exact * BIN
     assert tail.maximum == errors.max() and ErrorTail().quantile(q) == 0.0
-    huge = ErrorTail()
-    huge.add(np.array([1e-30, 1e30]))                  # beyond the bins at both ends
-    assert huge.quantile(1.0) == 1e30 and huge.quantile(0.5) <= 2.0 ** -40
+    extremes = ErrorTail()                   # float64 beyond float32's range at both ends
+    extremes.add(np.array([1e-50, 1e-30, 1e300]))
+    assert extremes.quantile(1.0) == 1e300 and extremes.quantile(0.3) <= 1e-40
+    assert 1e-30 <= extremes.quantile(0.6) <= 1e-30 * BIN
 
 
 def test_identical_inputs_give_zero_error(rng):

@@ -58,6 +58,20 @@ def test_decoded_output_equals_the_reference_model(rng, tmp_path):
     np.testing.assert_array_equal(tile, decoded[:, :, 2:5, 3:10])
 
 
+@pytest.mark.parametrize("cores", [2, 3])
+def test_views_decoded_on_every_core_equal_one_at_a_time(rng, tmp_path, monkeypatch, cores):
+    from btfcl.core import threads
+
+    btf = low_rank_btf(rng, rank=2)
+    write_model(fit_model("pca", btf, components=2), tmp_path / "pca")
+    model = load_model(tmp_path / "pca")
+    alone = model.measured(slice(0, 7), slice(1, 11))
+    # every decode split into slabs of views, one per core, side by side
+    monkeypatch.setattr(threads, "PARALLEL_BYTES", 0)
+    monkeypatch.setattr(threads, "usable_cores", lambda: cores)
+    np.testing.assert_array_equal(model.measured(slice(0, 7), slice(1, 11)), alone)
+
+
 def test_results_do_not_depend_on_the_tile_size(rng):
     btf = low_rank_btf(rng, height=13, width=6)
     a = fit_model("pca", btf, components=3, precision="float", tile_shape=(1, 1))

@@ -36,8 +36,9 @@ EVALUATION_TILE_BYTES = 32 * 2**20   # float32 bytes per tile; float64 work arra
 LUMINANCE_QUANTILE = 0.999
 CIEDE_BLOCK = 2**18         # colour pairs converted and compared at a time
 TAIL_QUANTILE = 0.999       # the per-sample error's tail reported beside its maximum
-TAIL_BINS_PER_OCTAVE = 64   # its histogram's bins: 2^(1/64), 1.1% wide
-TAIL_OCTAVES = 40           # bins from 2^-40 to 2^40 (below: the first bin, zero included)
+TAIL_MANTISSA_BITS = 7      # its histogram's bins: 2^7 to an octave, at most 0.8% wide
+_TAIL_SHIFT = 23 - TAIL_MANTISSA_BITS      # a float32's bits to its bin: a shift
+_TAIL_INFINITY = 0x7F800000 >> _TAIL_SHIFT  # the bin of float32 infinity
 
 
 class NonFiniteError(BtfclError):
@@ -56,7 +57,7 @@ class ErrorReport:
     luminance_scale: float | None  # factor applied before CIEDE2000
     samples: int                 # values compared (V * L * H * W * 3)
     ciede2000_samples: int
-    error_tail: float            # TAIL_QUANTILE of the per-sample RGB error norm (to 1.1%)
+    error_tail: float            # TAIL_QUANTILE of the per-sample RGB error norm (to 0.8%)
     error_max: float             # the largest per-sample RGB error norm
 
     @property
@@ -152,27 +153,26 @@ def error_sums(difference: np.ndarray, pair_axes) -> tuple[np.ndarray, float]:
 
 
 class ErrorTail:
-    """Counts of per-sample errors on geometric bins 2^(1/TAIL_BINS_PER_OCTAVE) wide, and
-    their exact maximum: a quantile is read as its bin's upper edge, at most one bin (1.1%)
+    """Counts of per-sample errors on bins of their float32 values, each octave [2^e, 2^(e+1))
+    cut into 2^TAIL_MANTISSA_BITS equal bins (the float's exponent and leading mantissa
+    bits, so that binning is a shift of its bits), and their exact maximum: a quantile is
+    read as its bin's upper edge, at most one bin (2^-TAIL_MANTISSA_BITS of the value, 0.8%)
     above the exact value, without keeping the samples."""
 
     def __init__(self):
-        self.counts = np.zeros(2 * TAIL_OCTAVES * TAIL_BINS_PER_OCTAVE + 1, np.int64)
+        self.counts = np.zeros(2 ** (31 - _TAIL_SHIFT), np.int64)   # every float32 >= +0
         self.maximum = 0.0
 
     def add(self, errors: np.ndarray) -> None:
-        """Count ``errors`` (>= 0, not NaN, any shape; infinite ones in the top bin)."""
+        """Count ``errors`` (>= +0, not NaN, any shape and float dtype; a float64 beyond
+        float32's range in the bin of infinity, which reads as the maximum)."""
         if not errors.size:
             return
-        with np.errstate(divide="ignore"):                   # log2(0) = -inf: bin 0
-            position = np.log2(errors.ravel())
-        # floor(log2 x * B) + offset, clipped (floored before the offset, which would round
-        # away the fraction's low bits in float32)
-        position *= TAIL_BINS_PER_OCTAVE
-        np.floor(position, out=position)
-        position += TAIL_OCTAVES * TAIL_BINS_PER_OCTAVE + 1
-        np.clip(position, 0, len(self.counts) - 1, out=position)
-        self.counts += np.bincount(position.astype(np.intp), minlength=len(self.counts))
+        # float32 rounding keeps a value in its bin: the bins' edges are float32 values
+        with np.errstate(over="ignore"):                  # beyond float32: infinity
+            bits = np.asarray(errors, np.float32).reshape(-1).view(np.int32)
+        self.counts += np.bincount(np.right_shift(bits, _TAIL_SHIFT, dtype=np.intp),
+                                   minlength=len(self.counts))
         self.maximum = max(self.maximum, float(errors.max()))
 
     def merge(self, other: ErrorTail) -> None:
@@ -187,9 +187,10 @@ class ErrorTail:
         if total == 0:
             return 0.0
         index = int(np.searchsorted(np.cumsum(self.counts), q * total))
-        if index == len(self.counts) - 1:                     # the open-ended top bin
+        if index + 1 >= _TAIL_INFINITY:        # the open-ended top bin
             return self.maximum
-        edge = 2.0 ** ((index - TAIL_OCTAVES * TAIL_BINS_PER_OCTAVE) / TAIL_BINS_PER_OCTAVE)
+        # the bin's upper edge: the float32 whose bits begin the next bin
+        edge = float(np.array((index + 1) << _TAIL_SHIFT, np.uint32).view(np.float32))
         return min(edge, self.maximum)
 
 

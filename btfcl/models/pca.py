@@ -297,14 +297,20 @@ class PcaModel(FittedModel):
         stride = self.components + 1
         h, w = rows.stop - rows.start, cols.stop - cols.start
         out = np.empty((len(views), h, w, 3)) if out is None else out
-        for v in np.unique(views):
-            pick = np.nonzero(views == v)[0]
-            images = np.stack([self._slots.get(self._eigen, v * stride + c, rows, cols)
-                               for c in range(stride)])                     # (C+1, h, w, 3)
-            images = snorm_values(images) if self._precision == "snorm8" \
-                else images.astype(np.float64)
-            values = self._weights[v, lights[pick]] @ images.reshape(stride, -1)
-            out[pick] = values.reshape(len(pick), h, w, 3)
+        unique = np.unique(views)
+
+        def decode_views(part: slice) -> None:
+            for v in unique[part]:
+                pick = np.nonzero(views == v)[0]
+                images = np.stack([self._slots.get(self._eigen, v * stride + c, rows, cols)
+                                   for c in range(stride)])                 # (C+1, h, w, 3)
+                images = snorm_values(images) if self._precision == "snorm8" \
+                    else images.astype(np.float64)
+                values = self._weights[v, lights[pick]] @ images.reshape(stride, -1)
+                out[pick] = values.reshape(len(pick), h, w, 3)
+
+        # views are independent: slabs of them on every core (NumPy releases the GIL)
+        on_every_core(decode_views, len(unique), nbytes=out.nbytes)
         return out
 
 
