@@ -83,9 +83,9 @@ def test_the_error_tail_bounds_each_quantile_within_one_bin(rng, q):
     assert exact <= tail.quantile(q) <= exact * BIN
     assert tail.maximum == errors.max() and ErrorTail().quantile(q) == 0.0
     extremes = ErrorTail()                   # float64 beyond float32's range at both ends
-    extremes.add(np.array([1e-50, 1e-30, 1e300]))
-    assert extremes.quantile(1.0) == 1e300 and extremes.quantile(0.3) <= 1e-40
-    assert 1e-30 <= extremes.quantile(0.6) <= 1e-30 * BIN
+    extremes.add(np.array([-0.0, 1e-50, 1e-30, 1e300]))
+    assert extremes.quantile(1.0) == 1e300 and extremes.quantile(0.5) <= 1e-40
+    assert 1e-30 <= extremes.quantile(0.75) <= 1e-30 * BIN
 
 
 def test_identical_inputs_give_zero_error(rng):

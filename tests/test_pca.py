@@ -69,7 +69,15 @@ def test_views_decoded_on_every_core_equal_one_at_a_time(rng, tmp_path, monkeypa
     # every decode split into slabs of views, one per core, side by side
     monkeypatch.setattr(threads, "PARALLEL_BYTES", 0)
     monkeypatch.setattr(threads, "usable_cores", lambda: cores)
+    parts = []
+
+    def recorded(work, length, *args, **kwargs):
+        return threads.on_every_core(lambda part: (parts.append(part), work(part))[1],
+                                     length, *args, **kwargs)
+
+    monkeypatch.setattr(pca, "on_every_core", recorded)
     np.testing.assert_array_equal(model.measured(slice(0, 7), slice(1, 11)), alone)
+    assert len(parts) == cores
 
 
 def test_results_do_not_depend_on_the_tile_size(rng):

@@ -543,8 +543,9 @@ def build(ctx: click.Context, manifest: Path, output: Path, cache_dir: Path | No
               default="auto", show_default=True,
               help="Texel filter of the mesh shaders: trilinear (bilinear where magnified, "
                    "mip-level taps along the pixel's footprint where minified), mipmap (the "
-                   "same, nearest texels and levels), magnified (bilinear where magnified, "
-                   "no levels), bilinear everywhere, or nearest; auto: trilinear for "
+                   "same, nearest texels, each tap's level rounded down), magnified "
+                   "(bilinear where magnified, no levels), bilinear everywhere, or nearest; "
+                   "auto: trilinear for "
                    "materials fitted with --mipmaps, magnified for the others.")
 def web(sources: tuple[Path, ...], output: Path, max_lights: int, filtering: str) -> None:
     """Export model outputs or scene builds (SOURCES) for WebGL2 hosts: raw texture files,

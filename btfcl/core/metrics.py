@@ -38,6 +38,7 @@ CIEDE_BLOCK = 2**18         # colour pairs converted and compared at a time
 TAIL_QUANTILE = 0.999       # the per-sample error's tail reported beside its maximum
 TAIL_MANTISSA_BITS = 7      # its histogram's bins: 2^7 to an octave, at most 0.8% wide
 _TAIL_SHIFT = 23 - TAIL_MANTISSA_BITS      # a float32's bits to its bin: a shift
+_TAIL_BINS = 2 ** (31 - _TAIL_SHIFT)         # bins of the float32 magnitudes, +0 to NaN
 _TAIL_INFINITY = 0x7F800000 >> _TAIL_SHIFT  # the bin of float32 infinity
 
 
@@ -157,22 +158,26 @@ class ErrorTail:
     cut into 2^TAIL_MANTISSA_BITS equal bins (the float's exponent and leading mantissa
     bits, so that binning is a shift of its bits), and their exact maximum: a quantile is
     read as its bin's upper edge, at most one bin (2^-TAIL_MANTISSA_BITS of the value, 0.8%)
-    above the exact value, without keeping the samples."""
+    above the exact value for values from 2^-126 (float32's normal range; below, zero
+    included, the bins are 2^-133 wide), without keeping the samples."""
 
     def __init__(self):
-        self.counts = np.zeros(2 ** (31 - _TAIL_SHIFT), np.int64)   # every float32 >= +0
+        self.counts = np.zeros(_TAIL_BINS, np.int64)
         self.maximum = 0.0
 
     def add(self, errors: np.ndarray) -> None:
-        """Count ``errors`` (>= +0, not NaN, any shape and float dtype; a float64 beyond
-        float32's range in the bin of infinity, which reads as the maximum)."""
+        """Count ``errors`` (>= 0, -0.0 counting as 0; not NaN; any shape and float dtype;
+        a float64 beyond float32's range in the bin of infinity, which reads as the
+        maximum)."""
         if not errors.size:
             return
-        # float32 rounding keeps a value in its bin: the bins' edges are float32 values
+        # a float64 moves by at most half a float32 step in the cast: at worst onto the
+        # edge of the next bin, so a quantile stays an upper bound of the exact value
         with np.errstate(over="ignore"):                  # beyond float32: infinity
-            bits = np.asarray(errors, np.float32).reshape(-1).view(np.int32)
-        self.counts += np.bincount(np.right_shift(bits, _TAIL_SHIFT, dtype=np.intp),
-                                   minlength=len(self.counts))
+            bits = np.asarray(errors, np.float32).reshape(-1).view(np.uint32)
+        found = np.bincount(np.right_shift(bits, _TAIL_SHIFT, dtype=np.intp),
+                            minlength=2 * _TAIL_BINS)
+        self.counts += found[:_TAIL_BINS] + found[_TAIL_BINS:]   # -0.0 (sign bit) as 0
         self.maximum = max(self.maximum, float(errors.max()))
 
     def merge(self, other: ErrorTail) -> None:
