@@ -183,6 +183,22 @@ def test_principal_axes_match_the_svd(rng):
     np.testing.assert_allclose(axes.T @ axes, np.eye(4), atol=1e-10)
 
 
+@pytest.mark.parametrize("rows", [3, 40, 90])
+def test_the_residual_after_pca_matches_the_svd(rng, monkeypatch, rows):
+    # 90 rows: past EXACT_PCA_TEXELS (set to 64), through the principal axes (subspace
+    # iteration: a clear gap after 4 axes makes it converge); 3 rows span fewer directions
+    # than the 4 components asked for
+    monkeypatch.setattr(lpca, "EXACT_PCA_TEXELS", 64)
+    scales = np.r_[6.0, 5.0, 4.0, 3.0, np.full(26, 0.3)]
+    members = (rng.normal(size=(rows, 30)) * scales + 2.0).astype(np.float32)
+    centred = members.astype(np.float64) - members.astype(np.float64).mean(axis=0)
+    singular = np.linalg.svd(centred, compute_uv=False)
+    expected = float(np.sum(singular[4:] ** 2))
+    # float32 products: within float32 rounding of the rows' total squared size
+    assert lpca.pca_residual(members, 4, rng) == pytest.approx(
+        expected, abs=1e-5 * float(np.sum(centred ** 2)))
+
+
 def test_subspace_steps_converge_to_the_leading_axes(rng):
     scales = np.r_[6.0, 4.0, 3.0, np.full(22, 0.5)]     # a clear gap after 3 axes
     members = rng.normal(size=(200, 25)) * scales

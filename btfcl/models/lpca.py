@@ -196,6 +196,21 @@ def principal_axes(centred: np.ndarray, components: int,
     return axes
 
 
+def pca_residual(members: np.ndarray, components: int, rng: np.random.Generator) -> float:
+    """The squared error left in rows ``members`` (n, D) by their mean and ``components``
+    leading principal axes: up to EXACT_PCA_TEXELS rows, the trace of the centred rows' n x n
+    Gram matrix less its largest eigenvalues (float32 products, float64 eigenvalues; no
+    axes formed); beyond, through :func:`principal_axes` in float64."""
+    if len(members) <= EXACT_PCA_TEXELS:
+        centred = members - members.mean(axis=0, dtype=np.float64).astype(members.dtype)
+        gram = (centred @ centred.T).astype(np.float64)
+        return float(np.trace(gram) - np.linalg.eigvalsh(gram)[::-1][:components].sum())
+    rows = members.astype(np.float64)
+    centred = rows - rows.mean(axis=0)
+    captured = centred @ principal_axes(centred, components, rng)
+    return float(np.sum(centred * centred) - np.sum(captured * captured))
+
+
 def _groups(x: np.ndarray, labels: np.ndarray):
     """(cluster, mean (D,), centred members (n, D)) in float64 for each non-empty group."""
     for k in np.unique(labels):
@@ -215,10 +230,8 @@ def initial_clusters(x: np.ndarray, clusters: int, components: int,
     best, best_residual = None, np.inf
     for _ in range(restarts):
         labels = kmeans(x, x[seed_centres(x, clusters, rng)], KMEANS_ITERATIONS)
-        residual = 0.0
-        for _, _, centred in _groups(x, labels):
-            captured = centred @ principal_axes(centred, components, rng)
-            residual += float(np.sum(centred * centred) - np.sum(captured * captured))
+        residual = sum(pca_residual(x[labels == k], components, rng)
+                       for k in np.unique(labels))
         if residual < best_residual:
             best, best_residual = labels, residual
     # clusters k-means left empty restart at random texels; Lloyd re-seeds them if needed
