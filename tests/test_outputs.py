@@ -279,3 +279,32 @@ def test_layers_written_on_every_core_read_back_in_order(rng, tmp_path):
     files = textures_module.write_layers(tmp_path, "t", layers, "float")
     assert files == [f"t_{i:03d}.exr" for i in range(10)]
     assert np.array_equal(textures_module.read_layers(tmp_path, files, 4, "float"), layers)
+
+
+@pytest.mark.parametrize("precision", ["half", "float", "uint16", "uint"])
+@pytest.mark.parametrize("channels", [1, 2, 3, 4])
+def test_layers_of_every_channel_count_read_back(rng, tmp_path, channels, precision):
+    # OpenEXR groups R, G, B (and A) into one interleaved array and leaves 1 or 2 apart
+    dtype = textures_module.DTYPES[precision]
+    layers = rng.integers(0, 1000, (3, 5, 7, channels)).astype(dtype)
+    files = textures_module.write_layers(tmp_path, "t", layers, precision)
+    back = textures_module.read_layers(tmp_path, files, channels, precision)
+    assert back.dtype == dtype and np.array_equal(back, layers)
+    # fewer channels than a layer holds: the first ones
+    if channels > 1:
+        np.testing.assert_array_equal(
+            textures_module.read_layers(tmp_path, files, channels - 1, precision),
+            layers[..., :channels - 1])
+
+
+def test_layers_of_another_size_or_lacking_channels_are_refused(rng, tmp_path):
+    layers = rng.random((2, 4, 6, 3)).astype(np.float16)
+    files = textures_module.write_layers(tmp_path, "t", layers, "half")
+    textures_module.write_layers(tmp_path, "odd", layers[:1, :3], "half")
+    shutil.copy(tmp_path / "odd_000.exr", tmp_path / files[1])
+    with pytest.raises(FormatError, match=r"differ in size: t_001.exr holds \(3, 6\)"):
+        textures_module.read_layers(tmp_path, files, 3, "half")
+    with pytest.raises(FormatError, match="lacks channel"):
+        textures_module.read_layers(tmp_path, files[:1], 4, "half")
+    with pytest.raises(FormatError, match="lists no layer files"):
+        textures_module.read_layers(tmp_path, [], 3, "half")

@@ -242,6 +242,24 @@ def listed_file(folder: Path, name: object, listed_in: Path) -> Path:
     return path
 
 
+def _layer_pixels(path: Path, channels: int) -> np.ndarray:
+    """The first ``channels`` channels (CHANNELS) of the EXR layer at ``path``: shape
+    (rows, cols, channels), interleaved by OpenEXR where it groups them (R, G, B and A)."""
+    try:
+        with OpenEXR.File(str(path)) as exr:
+            found = {k: v.pixels for k, v in exr.channels().items()}
+    except Exception as error:  # OpenEXR raises plain exceptions for damaged files
+        raise FormatError(f"{path}: cannot read texture layer ({error})") from None
+    names = CHANNELS[:channels]
+    for key, pixels in found.items():     # a group holding the channels wanted, in order
+        if len(key) > 1 and key.startswith(names):
+            return pixels[..., :channels]
+    missing = [c for c in names if c not in found]
+    if missing:
+        raise FormatError(f"{path}: texture layer lacks channel(s) {', '.join(missing)}")
+    return np.stack([found[c] for c in names], axis=-1)
+
+
 def read_layers(folder: Path, files: list[str], channels: int, precision: str,
                 listed_in: Path | None = None) -> np.ndarray:
     """Read EXR layers written by :func:`write_layers`: shape (layers, rows, cols, channels).
@@ -249,21 +267,18 @@ def read_layers(folder: Path, files: list[str], channels: int, precision: str,
     The names ``files`` (listed in ``listed_in``, the folder's manifest) are checked with
     :func:`listed_file` before any is opened."""
     paths = [listed_file(folder, file, listed_in or folder) for file in files]
-    layers = []
-    for path in paths:
-        try:
-            with OpenEXR.File(str(path), separate_channels=True) as exr:
-                pixels = {k: v.pixels for k, v in exr.channels().items()}
-        except Exception as error:  # OpenEXR raises plain exceptions for damaged files
-            raise FormatError(f"{path}: cannot read texture layer ({error})") from None
-        missing = [c for c in CHANNELS[:channels] if c not in pixels]
-        if missing:
-            raise FormatError(f"{path}: texture layer lacks channel(s) {', '.join(missing)}")
-        layers.append(np.stack([pixels[c] for c in CHANNELS[:channels]], axis=-1))
-    shapes = {layer.shape for layer in layers}
-    if len(shapes) != 1:
-        raise FormatError(f"{folder}: texture layers {files} differ in size: {sorted(shapes)}")
-    stacked = np.stack(layers)
+    if not paths:
+        raise FormatError(f"{listed_in or folder}: a texture array lists no layer files")
+    stacked = None
+    for index, path in enumerate(paths):
+        layer = _layer_pixels(path, channels)
+        if stacked is None:             # the layers go straight into one array
+            stacked = np.empty((len(paths), *layer.shape), layer.dtype)
+        if layer.shape != stacked.shape[1:]:
+            raise FormatError(f"{folder}: texture layers {files} differ in size: {path.name} "
+                              f"holds {layer.shape[:2]}, {paths[0].name} "
+                              f"{stacked.shape[1:3]}")
+        stacked[index] = layer
     if stacked.dtype.kind == "u" and stacked.size and \
             stacked.max() > np.iinfo(DTYPES[precision]).max:
         raise FormatError(f"{folder}: texture layers {files} hold values beyond {precision}")
