@@ -92,3 +92,11 @@ def test_identify_and_named():
     assert named("UBO2014").name == "ubo2014"
     with pytest.raises(DirectionError, match="unknown direction set 'ubo1999'"):
         named("ubo1999")
+
+
+def test_sets_of_the_same_directions_share_one_triangulation():
+    views, lights = ubo2003(), ubo2003()
+    assert views.triangulation is lights.triangulation       # built (and its lookup) once
+    other = DirectionSet(views.theta_deg[:-1], views.phi_deg[:-1], "other")
+    assert other.triangulation is not views.triangulation
+    assert len(other.triangulation.points) == len(views) - 1

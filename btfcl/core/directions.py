@@ -7,7 +7,7 @@ directions point away from the surface; ``phi = atan2(y, x)`` in degrees in [0, 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 
@@ -20,6 +20,14 @@ UBO2003_RINGS = ((0.0, 1, 0.0), (15.0, 6, 0.0), (30.0, 12, 0.0), (45.0, 18, 0.0)
 UBO2014_RINGS = ((0.0, 1, 0.0), (11.0, 6, 15.0), (23.5, 12, 0.0), (30.0, 12, 15.0),
                  (37.5, 12, 0.0), (45.0, 18, 0.0), (52.5, 18, 7.5), (60.0, 24, 0.0),
                  (67.5, 24, 7.5), (75.0, 24, 0.0))
+
+
+@lru_cache(maxsize=16)
+def _triangulation(vectors: bytes) -> Triangulation:
+    """The triangulation of unit vectors (the bytes of a float64 (N, 3) array), shared by
+    the sets that hold them: a material's views and lights are often the same directions,
+    and their lookup takes a third of a second to build."""
+    return Triangulation.of_directions(np.frombuffer(vectors).reshape(-1, 3))
 
 
 def angles_to_vectors(theta_deg: np.ndarray, phi_deg: np.ndarray) -> np.ndarray:
@@ -103,13 +111,14 @@ class DirectionSet:
 
     @cached_property
     def triangulation(self) -> Triangulation:
-        """Delaunay triangulation of the parabolic projection, computed once per set.
+        """Delaunay triangulation of the parabolic projection, computed once per set of
+        directions (sets of the same directions share it).
 
         Raises DirectionError for sets that cannot be triangulated (2 distinct directions, or
         all on one line of the projection); such data can be stored but not interpolated.
         """
         try:
-            return Triangulation.of_directions(self.vectors)
+            return _triangulation(np.ascontiguousarray(self.vectors, np.float64).tobytes())
         except DirectionError as error:
             raise DirectionError(f"{self.name} directions: {error}") from None
 
