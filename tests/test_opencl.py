@@ -1,3 +1,5 @@
+from types import SimpleNamespace
+
 import pyopencl as cl
 import pytest
 
@@ -22,6 +24,30 @@ def test_listing_and_selection_by_index_and_name(monkeypatch):
     assert opencl.find_cl_device(first.name[:6].upper()).name.strip() == first.name
     monkeypatch.setenv(opencl.DEVICE_ENV, "0")
     assert opencl.selected_index() == 0
+
+
+def _fake_device(name: str, kind: int, platform: str = "Portable Computing Language"):
+    return SimpleNamespace(name=name, type=kind,
+                           platform=SimpleNamespace(name=platform, version=f"{name} 1.0"))
+
+
+def test_default_skips_a_pocl_that_cannot_compile_for_this_cpu(monkeypatch):
+    assert opencl.build_failure(opencl.find_cl_device()) is None
+    broken = _fake_device("pthread-generic", cl.device_type.CPU)
+    working = _fake_device("pthread-skylake-avx512", cl.device_type.CPU)
+    gpu = _fake_device("some GPU", cl.device_type.GPU, platform="Vendor")
+    reasons = {broken.name: "error: unknown target CPU 'generic'"}
+    monkeypatch.setattr(opencl, "build_failure", lambda device: reasons.get(device.name))
+    monkeypatch.setattr(opencl, "_all_devices",
+                        lambda: [(0, 0, gpu), (1, 0, broken), (2, 0, working)])
+    assert opencl.find_cl_device() is working
+    monkeypatch.setattr(opencl, "_all_devices", lambda: [(0, 0, broken), (1, 0, gpu)])
+    assert opencl.find_cl_device() is gpu
+    monkeypatch.setattr(opencl, "_all_devices", lambda: [(0, 0, broken)])
+    with pytest.raises(DeviceError, match=r"no OpenCL device here compiles kernels: "
+                                          r"pthread-generic 1.0 / pthread-generic: error: "
+                                          r"unknown target CPU 'generic'.*pocl-opencl-icd"):
+        opencl.find_cl_device()
 
 
 @pytest.mark.parametrize(("spec", "message"), [

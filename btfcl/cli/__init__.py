@@ -103,7 +103,13 @@ def main(ctx: click.Context, device: str | None, quiet: bool) -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 def devices(as_json: bool) -> None:
     """List OpenCL devices with version, compute units and fp64/fp16 support."""
-    from btfcl.compute.device import get_device, list_devices, selected_index
+    from btfcl.compute.device import (
+        build_failure,
+        find_cl_device,
+        get_device,
+        list_devices,
+        selected_index,
+    )
 
     found = list_devices()
     chosen = selected_index(click.get_current_context().obj["device"])
@@ -116,6 +122,9 @@ def devices(as_json: bool) -> None:
         click.echo(f"     {d.version}, {d.compute_units} compute units, "
                    f"{d.global_memory_bytes / 2**30:.1f} GiB, fp64 {'yes' if d.fp64 else 'no'}, "
                    f"fp16 {'yes' if d.fp16 else 'no'}")
+        failure = build_failure(find_cl_device(str(d.index)))
+        if failure is not None:
+            click.echo(f"     cannot compile kernels: {failure}")
     profile = get_device(click.get_current_context().obj["device"]).profile.name
     click.echo(f"* the device btfcl uses, with the {profile} launch profile "
                "(--device / BTFCL_DEVICE to change; SPEC@cpu or SPEC@gpu for the profile)")

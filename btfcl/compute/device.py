@@ -1,12 +1,13 @@
 """The one place that creates OpenCL contexts and queues and builds programs.
 
-The default device is PoCL's CPU device (installed by ``pyopencl[pocl]``). ``--device`` on the
-command line or the ``BTFCL_DEVICE`` environment variable picks another one, by flat index
-(``btfcl devices`` lists them), by ``PLATFORM:DEVICE`` indices, or by a case-insensitive part of
-"platform name / device name", optionally followed by ``@cpu`` or ``@gpu``: the launch
-profile (vector widths, work-group sizes, host buffers) the kernels use on it, by default the
-one of the device's type. ``BTFCL_DEVICE=@gpu`` runs the GPU code paths on PoCL's CPU device,
-which is how the tests cover them without a GPU.
+The default device is the first PoCL CPU device that compiles kernels (``pyopencl[pocl]``
+brings one; Debian's ``pocl-opencl-icd`` another, whose newer LLVM knows newer CPUs).
+``--device`` on the command line or the ``BTFCL_DEVICE`` environment variable picks another
+one, by flat index (``btfcl devices`` lists them), by ``PLATFORM:DEVICE`` indices, or by a
+case-insensitive part of "platform name / device name", optionally followed by ``@cpu`` or
+``@gpu``: the launch profile (vector widths, work-group sizes, host buffers) the kernels use
+on it, by default the one of the device's type. ``BTFCL_DEVICE=@gpu`` runs the GPU code
+paths on PoCL's CPU device, which is how the tests cover them without a GPU.
 """
 
 from __future__ import annotations
@@ -188,8 +189,54 @@ def _is_pocl_cpu(device: cl.Device) -> bool:
     )
 
 
+PROBE_KERNEL = "__kernel void probe(__global float *x) { x[get_global_id(0)] = 1.0f; }"
+
+
+@cache
+def build_failure(device: cl.Device) -> str | None:
+    """Why ``device``'s compiler cannot build a one-line kernel, or None where it can.
+
+    A PoCL whose LLVM does not know the host CPU (a CPU newer than that LLVM) names it
+    "generic" and then fails to compile anything ("unknown target CPU 'generic'").
+    """
+    program = cl.Program(cl.Context([device]), PROBE_KERNEL)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", cl.CompilerWarning)
+            program.build(options=["-w"])
+    except cl.Error as error:
+        try:
+            log = program.get_build_info(device, cl.program_build_info.LOG).strip()
+        except cl.Error:
+            log = ""
+        return " ".join((log or str(error)).split())[:300]
+    return None
+
+
+def _default_device(devices: list[tuple[int, int, cl.Device]]) -> cl.Device:
+    """The first PoCL CPU device that compiles kernels, else the first other device."""
+    failures = []
+    for _, _, device in devices:
+        if _is_pocl_cpu(device):
+            reason = build_failure(device)
+            if reason is None:
+                return device
+            failures.append(f"{device.platform.version.strip()} / {device.name.strip()}: "
+                            f"{reason}")
+    others = [device for _, _, device in devices if not _is_pocl_cpu(device)]
+    if others:
+        return others[0]
+    raise DeviceError(
+        "no OpenCL device here compiles kernels: " + "; ".join(failures)
+        + ". A PoCL whose LLVM predates this CPU cannot compile for it: `apt-get install "
+        "pocl-opencl-icd` adds the system's PoCL (btfcl then uses the first that works), "
+        "or pick a device with --device / BTFCL_DEVICE"
+    )
+
+
 def find_cl_device(spec: str | None = None) -> cl.Device:
-    """The device named by ``spec``, else by ``$BTFCL_DEVICE``, else PoCL's CPU device.
+    """The device named by ``spec``, else by ``$BTFCL_DEVICE``, else the first PoCL CPU
+    device that compiles kernels (:func:`build_failure`).
 
     Parameters
     ----------
@@ -200,10 +247,7 @@ def find_cl_device(spec: str | None = None) -> cl.Device:
     spec, _ = resolve_spec(spec)
     devices = _all_devices()
     if spec is None:
-        for _, _, device in devices:
-            if _is_pocl_cpu(device):
-                return device
-        return devices[0][2]
+        return _default_device(devices)
     spec = spec.strip()
     available = "; ".join(
         f"{i}: {d.label}" for i, d in enumerate(list_devices())
