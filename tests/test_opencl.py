@@ -26,26 +26,30 @@ def test_listing_and_selection_by_index_and_name(monkeypatch):
     assert opencl.selected_index() == 0
 
 
-def _fake_device(name: str, kind: int, platform: str = "Portable Computing Language"):
-    return SimpleNamespace(name=name, type=kind,
-                           platform=SimpleNamespace(name=platform, version=f"{name} 1.0"))
+def _fake_device(target: str, kind: int, platform: str = "Portable Computing Language"):
+    return SimpleNamespace(name=f"pthread-{target}", type=kind, native_vector_width_float=16,
+                           version=f"OpenCL 3.0 PoCL HSTR: pthread-x86_64-linux-gnu-{target}",
+                           platform=SimpleNamespace(name=platform, version=f"{target} 1.0"))
 
 
-def test_default_skips_a_pocl_that_cannot_compile_for_this_cpu(monkeypatch):
+def test_default_is_the_pocl_that_compiles_for_the_widest_vectors(monkeypatch):
     assert opencl.build_failure(opencl.find_cl_device()) is None
-    broken = _fake_device("pthread-generic", cl.device_type.CPU)
-    working = _fake_device("pthread-skylake-avx512", cl.device_type.CPU)
-    gpu = _fake_device("some GPU", cl.device_type.GPU, platform="Vendor")
+    broken = _fake_device("generic", cl.device_type.CPU)
+    avx2 = _fake_device("znver3", cl.device_type.CPU)
+    avx512 = _fake_device("skylake-avx512", cl.device_type.CPU)
+    gpu = _fake_device("some-gpu", cl.device_type.GPU, platform="Vendor")
     reasons = {broken.name: "error: unknown target CPU 'generic'"}
     monkeypatch.setattr(opencl, "build_failure", lambda device: reasons.get(device.name))
     monkeypatch.setattr(opencl, "_all_devices",
-                        lambda: [(0, 0, gpu), (1, 0, broken), (2, 0, working)])
-    assert opencl.find_cl_device() is working
+                        lambda: [(0, 0, gpu), (1, 0, broken), (2, 0, avx2), (3, 0, avx512)])
+    assert opencl.find_cl_device() is avx512
+    monkeypatch.setattr(opencl, "_all_devices", lambda: [(0, 0, avx2), (1, 0, broken)])
+    assert opencl.find_cl_device() is avx2
     monkeypatch.setattr(opencl, "_all_devices", lambda: [(0, 0, broken), (1, 0, gpu)])
     assert opencl.find_cl_device() is gpu
     monkeypatch.setattr(opencl, "_all_devices", lambda: [(0, 0, broken)])
     with pytest.raises(DeviceError, match=r"no OpenCL device here compiles kernels: "
-                                          r"pthread-generic 1.0 / pthread-generic: error: "
+                                          r"generic 1.0 / pthread-generic: error: "
                                           r"unknown target CPU 'generic'.*pocl-opencl-icd"):
         opencl.find_cl_device()
 

@@ -1,7 +1,8 @@
 """The one place that creates OpenCL contexts and queues and builds programs.
 
-The default device is the first PoCL CPU device that compiles kernels (``pyopencl[pocl]``
-brings one; Debian's ``pocl-opencl-icd`` another, whose newer LLVM knows newer CPUs).
+The default device is PoCL's CPU device (``pyopencl[pocl]`` brings one; Debian's
+``pocl-opencl-icd`` another, whose newer LLVM knows newer CPUs): of those that compile
+kernels, the one compiling for the widest vector registers.
 ``--device`` on the command line or the ``BTFCL_DEVICE`` environment variable picks another
 one, by flat index (``btfcl devices`` lists them), by ``PLATFORM:DEVICE`` indices, or by a
 case-insensitive part of "platform name / device name", optionally followed by ``@cpu`` or
@@ -214,15 +215,21 @@ def build_failure(device: cl.Device) -> str | None:
 
 
 def _default_device(devices: list[tuple[int, int, cl.Device]]) -> cl.Device:
-    """The first PoCL CPU device that compiles kernels, else the first other device."""
-    failures = []
+    """The PoCL CPU device that compiles kernels for the widest vector registers (the first
+    of those), else the first other device. Two PoCLs on one machine may have LLVMs of
+    different ages: the older may compile for an older relative of the CPU (AVX2 on an
+    AVX-512 CPU) or for none."""
+    failures, working = [], []
     for _, _, device in devices:
         if _is_pocl_cpu(device):
             reason = build_failure(device)
             if reason is None:
-                return device
-            failures.append(f"{device.platform.version.strip()} / {device.name.strip()}: "
-                            f"{reason}")
+                working.append(device)
+            else:
+                failures.append(f"{device.platform.version.strip()} / "
+                                f"{device.name.strip()}: {reason}")
+    if working:
+        return max(working, key=compiled_float_lanes)        # max keeps the first of ties
     others = [device for _, _, device in devices if not _is_pocl_cpu(device)]
     if others:
         return others[0]
@@ -235,8 +242,8 @@ def _default_device(devices: list[tuple[int, int, cl.Device]]) -> cl.Device:
 
 
 def find_cl_device(spec: str | None = None) -> cl.Device:
-    """The device named by ``spec``, else by ``$BTFCL_DEVICE``, else the first PoCL CPU
-    device that compiles kernels (:func:`build_failure`).
+    """The device named by ``spec``, else by ``$BTFCL_DEVICE``, else the PoCL CPU device
+    that compiles kernels (:func:`build_failure`) for the widest vector registers.
 
     Parameters
     ----------
