@@ -75,14 +75,22 @@ def run_measured(arguments: list[str], env: dict[str, str] | None = None,
 
 
 def _processor() -> str:
+    """The CPU's model name, with its family and model numbers where /proc/cpuinfo has them
+    (a virtual machine's name, "AMD EPYC", may stand for several generations)."""
+    fields: dict[str, str] = {}
     try:
         with open("/proc/cpuinfo") as cpuinfo:
             for line in cpuinfo:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
+                key, _, value = line.partition(":")
+                if not key.strip():
+                    break                                  # the first processor's entry
+                fields.setdefault(key.strip(), value.strip())
     except OSError:
         pass
-    return platform.processor() or platform.machine()
+    name = fields.get("model name") or platform.processor() or platform.machine()
+    if "cpu family" in fields and "model" in fields:
+        name += f" (family {fields['cpu family']}, model {fields['model']})"
+    return name
 
 
 def _renderer() -> str:

@@ -79,9 +79,9 @@ def main() -> None:
         section_start = time.perf_counter()
         lines = SECTIONS[name].section(args.quick, args.output.parent)
         if args.only:
+            machine, device = (line.removeprefix("- ") for line in machine_lines()[:2])
             lines = [*lines, f"(This section re-run on its own: `python -m benchmarks.run{flags}"
-                     f" --only {name}`, {time.strftime('%Y-%m-%d')}, "
-                     f"{machine_lines()[0].removeprefix('- ')})", ""]
+                     f" --only {name}`, {time.strftime('%Y-%m-%d')}, {machine}; {device})", ""]
         blocks[name] = _block(name, lines)
         seconds.append(f"{name} {time.perf_counter() - section_start:.0f} s")
         print(f"section {seconds[-1]}", file=sys.stderr, flush=True)

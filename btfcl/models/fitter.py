@@ -5,9 +5,12 @@ workers of a cluster."""
 
 from __future__ import annotations
 
+import threading
 import time
 from abc import ABC, abstractmethod
+from collections import deque
 from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cached_property
@@ -37,10 +40,12 @@ TileErrors = dict[str, tuple[np.ndarray, float]]
 
 
 class Timer:
-    """Seconds spent per named phase."""
+    """Seconds spent per named phase, summed over the threads that time one (tiles that run
+    side by side each add their own)."""
 
     def __init__(self):
         self.seconds: dict[str, float] = {}
+        self._lock = threading.Lock()
 
     @contextmanager
     def phase(self, name: str):
@@ -48,7 +53,9 @@ class Timer:
         try:
             yield
         finally:
-            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
+            spent = time.perf_counter() - start
+            with self._lock:
+                self.seconds[name] = self.seconds.get(name, 0.0) + spent
 
     def rounded(self) -> dict[str, float]:
         """Seconds per phase, to the millisecond."""
@@ -61,6 +68,8 @@ class TileWork(ABC):
     OpenCL programs and solvers it builds stay in the process that built them, once per
     device). Calling it gives a picklable result."""
 
+    in_flight = 1       # tiles a process works on at once (threads, LocalTiles)
+
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
         state.pop("_built", None)
@@ -70,14 +79,17 @@ class TileWork(ABC):
     @property
     def scratch(self) -> Scratch:
         """Arrays this work reuses from tile to tile in this process (one set per thread)."""
-        return self.__dict__.setdefault("_scratch", Scratch())
+        per_thread = self.__dict__.setdefault("_scratch", {})
+        return per_thread.setdefault(threading.get_ident(), Scratch())
 
     def built(self, device: Device):
-        """What :meth:`build` made for ``device``, built on first use in this process."""
+        """What :meth:`build` made for ``device``, built on first use in this process and
+        thread (kernels hold their arguments: two threads cannot share one)."""
         cache = self.__dict__.setdefault("_built", {})
-        if id(device) not in cache:
-            cache[id(device)] = self.build(device)
-        return cache[id(device)]
+        key = id(device), threading.get_ident()
+        if key not in cache:
+            cache[key] = self.build(device)
+        return cache[key]
 
     def build(self, device: Device):
         """The device-bound parts (kernels, solvers) the work needs; none by default."""
@@ -163,18 +175,27 @@ class LocalTiles(TileExecutor):
 
     def map(self, run: FitRun, work: TileWork, description: str,
             grid: list[tuple[slice, slice]]) -> Iterator[tuple[slice, slice, object]]:
+        """The results in grid order; ``work.in_flight`` tiles at once, each in a thread of
+        its own (the device runs one tile's kernels while the host works on another's
+        results)."""
         btf = run.btf
         tiles = self._tiles(btf, grid)
+        running: deque[tuple[Tile, Future]] = deque()
         with tqdm(total=len(grid), desc=description, unit="tile",
-                  disable=not run.progress, leave=False) as bar:
+                  disable=not run.progress, leave=False) as bar, \
+                ThreadPoolExecutor(work.in_flight, "btfcl tile") as threads:
             while True:
                 with run.timer.phase("read"):
                     tile = next(tiles, None)
-                if tile is None:
+                if tile is not None:
+                    check_tile(tile, btf, run.tile_shape)
+                    running.append((tile, threads.submit(work, tile, run.device, run.timer)))
+                if running and (tile is None or len(running) >= work.in_flight):
+                    done, result = running.popleft()
+                    yield done.rows, done.cols, result.result()
+                    bar.update()
+                elif tile is None:
                     return
-                check_tile(tile, btf, run.tile_shape)
-                yield tile.rows, tile.cols, work(tile, run.device, run.timer)
-                bar.update()
 
 
 class FitRun:

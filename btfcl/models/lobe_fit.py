@@ -354,6 +354,10 @@ class LobeWork(TileWork):
     subclass builds its solvers for a device (:meth:`build`) and fits planar tiles with them
     (:meth:`fit_planar`)."""
 
+    # between its kernels a tile's host work (starts, colour solves) leaves the device idle:
+    # a second tile's kernels fill it
+    in_flight = 2
+
     def __init__(self, views: DirectionSet, lights: DirectionSet, options: dict):
         self.views, self.lights, self.options = views, lights, options
 
