@@ -219,3 +219,16 @@ def test_the_program_tells_the_solver_its_parameters_and_linearity(model, linear
     lm = solver(model, 3, 81, 2, device)
     assert (lm.parameters, lm.linear) == (12, linear)
     assert lm.groups == (2 if linear else 0)
+
+
+def test_the_reference_takes_the_gradient_step_where_a_pivot_is_below_tiny():
+    # lm.h's damped_step: a pivot must exceed 1e-7 of its damped diagonal and TINY; the
+    # second problem's pivot (1e-40 + 1e-3 * 1e-40) passes the first test but not the second
+    jtj = np.array([np.diag([1.0, 1.0]), np.diag([1.0, 1e-40])])
+    scale = np.array([[1.0, 1.0], [1.0, 1e-20]])
+    q = np.array([[2.0, 3.0], [2.0, 3e-40]])
+    lam = np.array([1e-3, 1e-3])
+    delta = ref._damped_step(jtj, q, scale, lam)
+    np.testing.assert_allclose(delta[0], q[0] / (1 + 1e-3), rtol=1e-12)     # Cholesky
+    np.testing.assert_allclose(delta[1], q[1] / np.maximum((1 + 1e-3) * scale[1] ** 2,
+                                                           ref.TINY), rtol=1e-12)

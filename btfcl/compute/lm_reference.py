@@ -9,6 +9,7 @@ from __future__ import annotations
 from typing import Protocol
 
 import numpy as np
+from scipy.linalg import solve_triangular
 
 from btfcl.compute.lm import (
     AT_BOUND,
@@ -23,6 +24,7 @@ from btfcl.compute.lm import (
 )
 
 LAMBDA_START, LAMBDA_MIN, LAMBDA_MAX = 1e-3, 1e-9, 1e9
+TINY = 1e-30            # lm.h's TINY: below it a pivot or a scale counts as zero
 
 
 class LmModel(Protocol):
@@ -53,7 +55,7 @@ def _optimal_coefficients(model: LmModel, theta: np.ndarray, y: np.ndarray,
     a = a.reshape(n, -1, group)
     r = (y - b).reshape(n, -1, group)
     saa = (a * a).sum(-1)
-    c = np.divide((a * r).sum(-1), saa, out=np.zeros_like(saa), where=saa > 1e-30)
+    c = np.divide((a * r).sum(-1), saa, out=np.zeros_like(saa), where=saa > TINY)
     return np.maximum(c, 0.0)
 
 
@@ -76,7 +78,7 @@ def _evaluate(model: LmModel, theta: np.ndarray, y: np.ndarray, group: int,
         groups = y.shape[1] // group
         ag = (a[:, :, None] * g).reshape(n, groups, group, -1).sum(2)        # (N, G, P)
         aa = (a * a).reshape(n, groups, group).sum(2)
-        weight = np.divide(1.0, aa, out=np.zeros_like(aa), where=(aa > 1e-30) & (c > 0))
+        weight = np.divide(1.0, aa, out=np.zeros_like(aa), where=(aa > TINY) & (c > 0))
         jtj -= np.einsum("ng,ngi,ngj->nij", weight, ag, ag)
     return cost, c, jtj, q
 
@@ -84,16 +86,19 @@ def _evaluate(model: LmModel, theta: np.ndarray, y: np.ndarray, group: int,
 def _damped_step(jtj: np.ndarray, q: np.ndarray, scale: np.ndarray,
                  lam: np.ndarray) -> np.ndarray:
     """Solve (J^T J + lambda D^2) delta = q by Cholesky; the scaled gradient step where the
-    damped matrix is not positive definite."""
-    delta = q / np.maximum((1 + lam[:, None]) * scale**2, 1e-30)
+    damped matrix is not positive definite: as lm.h's damped_step, a pivot (a squared
+    diagonal of the factor) must exceed 1e-7 of its column's damped diagonal and TINY."""
+    delta = q / np.maximum((1 + lam[:, None]) * scale**2, TINY)
     m = jtj + lam[:, None, None] * np.einsum("ni,ij->nij", scale**2, np.eye(jtj.shape[1]))
     for i in range(len(q)):
         try:
             factor = np.linalg.cholesky(m[i])
         except np.linalg.LinAlgError:
             continue
-        if np.all(np.diag(factor) ** 2 > 1e-7 * np.diag(m[i])):
-            delta[i] = np.linalg.solve(factor.T, np.linalg.solve(factor, q[i]))
+        pivots = np.diag(factor) ** 2
+        if np.all((pivots > 1e-7 * np.diag(m[i])) & (pivots > TINY)):
+            z = solve_triangular(factor, q[i], lower=True)
+            delta[i] = solve_triangular(factor.T, z, lower=False)
     return delta
 
 
@@ -134,7 +139,7 @@ def solve(model: LmModel, y: np.ndarray, theta: np.ndarray, group: int,
                        | (moved <= options.xtol * (size + options.xtol)))
         done |= ~kept & (promised <= options.ftol * cost[idx])
         with np.errstate(all="ignore"):      # a rejected step's gain may be huge: unused
-            gain = 2 * (cost[idx] - trial_cost) / np.maximum(promised, 1e-30) - 1
+            gain = 2 * (cost[idx] - trial_cost) / np.maximum(promised, TINY) - 1
             shrink = np.maximum(1 / 3, 1 - gain**3)
             lam[idx] = np.where(kept, np.maximum(lam[idx] * shrink, LAMBDA_MIN),
                                 lam[idx] * nu[idx])
