@@ -210,9 +210,10 @@ def _limits(found: dict[str, Table]) -> str:
     linear_size = _size(found, "PCA and LPCA at the paper's settings")
     lobe_size = _size(found, "LAF, SLAF and RF at the paper's settings")
     eval_s, eval_goal = number(evaluated["eval s"]), number(evaluated["goal s"])
+    eval_rate = number(evaluated["GiB/s"])
     rows.append((f"`btfcl eval` of the PCA fit, under {eval_goal:g} s and 1 GiB/s",
-                 f"{eval_s:.1f} s, {number(evaluated['GiB/s']):.2f} GiB/s at {linear_size}²",
-                 _over(eval_s, eval_goal, linear_size),
+                 f"{eval_s:.1f} s, {eval_rate:.2f} GiB/s at {linear_size}²",
+                 _over(max(eval_s / eval_goal, 1 / eval_rate), 1, linear_size),  # both
                  f"the cores ({_busy(number(evaluated['CPU s']), eval_s)}): the float64 "
                  "reference decoder, the "
                  "reading and the comparison share them"))
