@@ -108,12 +108,15 @@ def _estimate(rows: list[dict]) -> list[str]:
         unit_hours = r["worker_seconds"] * samples / 3600        # one material, one unit
         library_hours = unit_hours * LIBRARY["materials"] / LIBRARY["workers"]
         receive_hours = result_gib * LIBRARY["materials"] / NETWORK_GIB_S / 3600
+        faster = library_hours / receive_hours
+        limit = (f"workers {faster:.0f} times faster (GPUs) would make the client's link the "
+                 "limit" if faster >= 1 else "the client's link is the limit already, "
+                 f"{1 / faster:.1f} times the workers' time")
         lines.append(f"- {r['model'].upper()}: {result_gib:.2f} GiB of results per material; "
                      f"{unit_hours:.1f} h of one CPU compute unit per material, so "
                      f"{library_hours:.1f} h for the library on {LIBRARY['workers']} such "
                      f"workers, while receiving every result takes the client "
-                     f"{receive_hours:.2f} h: workers {library_hours / receive_hours:.0f} "
-                     "times faster (GPUs) would make the client's link the limit.")
+                     f"{receive_hours:.2f} h: {limit}.")
     return [*lines, ""]
 
 
