@@ -236,7 +236,7 @@ def _default_device(devices: list[tuple[int, int, cl.Device]]) -> cl.Device:
     raise DeviceError(
         "no OpenCL device here compiles kernels: " + "; ".join(failures)
         + ". A PoCL whose LLVM predates this CPU cannot compile for it: `apt-get install "
-        "pocl-opencl-icd` adds the system's PoCL (btfcl then uses the first that works), "
+        "pocl-opencl-icd` adds the system's PoCL (btfcl then takes one that works), "
         "or pick a device with --device / BTFCL_DEVICE"
     )
 
