@@ -110,9 +110,15 @@ def devices(as_json: bool) -> None:
         list_devices,
         selected_index,
     )
+    from btfcl.core.errors import DeviceError
 
     found = list_devices()
-    chosen = selected_index(click.get_current_context().obj["device"])
+    try:
+        chosen = selected_index(click.get_current_context().obj["device"])
+    except DeviceError as error:          # none compiles: list them, then say why
+        chosen, unusable = -1, error
+    else:
+        unusable = None
     if as_json:
         click.echo(json.dumps([d.__dict__ for d in found], indent=2))
         return
@@ -125,6 +131,8 @@ def devices(as_json: bool) -> None:
         failure = build_failure(find_cl_device(str(d.index)))
         if failure is not None:
             click.echo(f"     cannot compile kernels: {failure}")
+    if unusable is not None:
+        raise unusable
     profile = get_device(click.get_current_context().obj["device"]).profile.name
     click.echo(f"* the device btfcl uses, with the {profile} launch profile "
                "(--device / BTFCL_DEVICE to change; SPEC@cpu or SPEC@gpu for the profile)")

@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import os
 import re
+import threading
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
@@ -200,12 +201,15 @@ def build_failure(device: cl.Device) -> str | None:
     A PoCL whose LLVM does not know the host CPU (a CPU newer than that LLVM) names it
     "generic" and then fails to compile anything ("unknown target CPU 'generic'").
     """
-    program = cl.Program(cl.Context([device]), PROBE_KERNEL)
+    program = None
     try:
+        program = cl.Program(cl.Context([device]), PROBE_KERNEL)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", cl.CompilerWarning)
             program.build(options=["-w"])
     except cl.Error as error:
+        if program is None:                   # no context on the device
+            return " ".join(str(error).split())[:300]
         try:
             log = program.get_build_info(device, cl.program_build_info.LOG).strip()
         except cl.Error:
@@ -315,6 +319,7 @@ class Device:
     queue: cl.CommandQueue
     profile: LaunchProfile
     _programs: dict = field(default_factory=dict, repr=False)
+    _building: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     @property
     def info(self) -> DeviceInfo:
@@ -340,7 +345,10 @@ class Device:
         DeviceError
             The kernel does not compile; the message carries the compiler's build log.
         """
-        defines = dict(defines or {})
+        with self._building:         # threads that need one program build it once
+            return self._program(name, dict(defines or {}))
+
+    def _program(self, name: str, defines: dict[str, object]) -> cl.Program:
         key = (name, tuple(sorted((k, repr(v)) for k, v in defines.items())),
                _source_digest(kernel_dir()))
         if key in self._programs:

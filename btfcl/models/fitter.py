@@ -10,7 +10,7 @@ import time
 from abc import ABC, abstractmethod
 from collections import deque
 from collections.abc import Callable, Iterator
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cached_property
@@ -24,7 +24,7 @@ from btfcl.core.masking import count_masked
 from btfcl.core.memory import Scratch, aligned_empty
 from btfcl.core.metrics import NonFiniteError, check_finite
 from btfcl.core.precision import KINDS, stored
-from btfcl.core.threads import on_every_core
+from btfcl.core.threads import BackgroundThread, on_every_core
 from btfcl.output.model import TextureSet
 from btfcl.output.textures import SlotLayout
 
@@ -79,8 +79,7 @@ class TileWork(ABC):
     @property
     def scratch(self) -> Scratch:
         """Arrays this work reuses from tile to tile in this process (one set per thread)."""
-        per_thread = self.__dict__.setdefault("_scratch", {})
-        return per_thread.setdefault(threading.get_ident(), Scratch())
+        return self.__dict__.setdefault("_scratch", Scratch())
 
     def built(self, device: Device):
         """What :meth:`build` made for ``device``, built on first use in this process and
@@ -141,8 +140,9 @@ def _held_in_memory(btf: Btf) -> bool:
 
 
 class LocalTiles(TileExecutor):
-    """The tiles in grid order in this process, read ahead in a background thread; time
-    spent waiting for data counts as the "read" phase.
+    """The tiles in grid order in this process, read ahead in a background thread, and
+    ``work.in_flight`` of them worked on at once; time spent waiting for data counts as the
+    "read" phase.
 
     A material read from a file or store whose float32 values fit in ``memory_budget``
     bytes is read once: the first pass keeps its tiles, and later passes over them (PCA's
@@ -175,27 +175,51 @@ class LocalTiles(TileExecutor):
 
     def map(self, run: FitRun, work: TileWork, description: str,
             grid: list[tuple[slice, slice]]) -> Iterator[tuple[slice, slice, object]]:
-        """The results in grid order; ``work.in_flight`` tiles at once, each in a thread of
-        its own (the device runs one tile's kernels while the host works on another's
-        results)."""
-        btf = run.btf
-        tiles = self._tiles(btf, grid)
-        running: deque[tuple[Tile, Future]] = deque()
+        """The results in grid order."""
         with tqdm(total=len(grid), desc=description, unit="tile",
-                  disable=not run.progress, leave=False) as bar, \
-                ThreadPoolExecutor(work.in_flight, "btfcl tile") as threads:
-            while True:
-                with run.timer.phase("read"):
-                    tile = next(tiles, None)
-                if tile is not None:
-                    check_tile(tile, btf, run.tile_shape)
-                    running.append((tile, threads.submit(work, tile, run.device, run.timer)))
-                if running and (tile is None or len(running) >= work.in_flight):
-                    done, result = running.popleft()
-                    yield done.rows, done.cols, result.result()
-                    bar.update()
-                elif tile is None:
-                    return
+                  disable=not run.progress, leave=False) as bar:
+            for tile, result in _results(run, work, _checked(run, self._tiles(run.btf, grid))):
+                yield tile.rows, tile.cols, result
+                bar.update()
+
+
+def _checked(run: FitRun, tiles: Iterator[Tile]) -> Iterator[Tile]:
+    """``tiles`` checked against the run's data, the time waiting for them counted as the
+    "read" phase."""
+    while True:
+        with run.timer.phase("read"):
+            tile = next(tiles, None)
+        if tile is None:
+            return
+        yield check_tile(tile, run.btf, run.tile_shape)
+
+
+def _results(run: FitRun, work: TileWork, tiles: Iterator[Tile]
+             ) -> Iterator[tuple[Tile, object]]:
+    """(tile, ``work``'s result) in the order of ``tiles``: in this thread, or with
+    ``work.in_flight`` above 1 that many tiles at once, each on a thread of its own in turn
+    (the device runs one tile's kernels while the host works on another's results). The
+    threads are BackgroundThreads: a signal's exception is not held up by the tiles still
+    running (they end on their own)."""
+    if work.in_flight == 1:
+        for tile in tiles:
+            yield tile, work(tile, run.device, run.timer)
+        return
+    threads = [BackgroundThread(f"btfcl tile {i}") for i in range(work.in_flight)]
+    running: deque[tuple[Tile, Future]] = deque()
+    try:
+        for index, tile in enumerate(tiles):
+            thread = threads[index % len(threads)]
+            running.append((tile, thread.submit(work, tile, run.device, run.timer)))
+            if len(running) == len(threads):
+                tile, result = running.popleft()
+                yield tile, result.result()
+        while running:
+            tile, result = running.popleft()
+            yield tile, result.result()
+    finally:
+        for thread in threads:
+            thread.shutdown(wait=False)
 
 
 class FitRun:
