@@ -85,7 +85,7 @@ class Stopped(Exception):
     """What the test's signal handler raises (btfcl's CLI raises SystemExit on SIGTERM)."""
 
 
-def test_a_fit_stopped_by_a_signal_does_not_wait_for_the_running_tiles(monkeypatch):
+def test_a_fit_stopped_by_a_signal_does_not_wait_for_the_running_tiles():
     def stop(signum, frame):
         raise Stopped
 

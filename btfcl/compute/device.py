@@ -194,6 +194,22 @@ def _is_pocl_cpu(device: cl.Device) -> bool:
 PROBE_KERNEL = "__kernel void probe(__global float *x) { x[get_global_id(0)] = 1.0f; }"
 
 
+def _build_error(program: cl.Program, device: cl.Device, options: list[str]) -> str | None:
+    """Build ``program`` for ``device`` with ``options``; None where it builds, else the
+    compiler's log (the OpenCL error where there is none)."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", cl.CompilerWarning)
+            program.build(options=options)
+    except cl.Error as error:
+        try:
+            log = program.get_build_info(device, cl.program_build_info.LOG).strip()
+        except cl.Error:
+            log = ""
+        return log or str(error)
+    return None
+
+
 @cache
 def build_failure(device: cl.Device) -> str | None:
     """Why ``device``'s compiler cannot build a one-line kernel, or None where it can.
@@ -201,21 +217,13 @@ def build_failure(device: cl.Device) -> str | None:
     A PoCL whose LLVM does not know the host CPU (a CPU newer than that LLVM) names it
     "generic" and then fails to compile anything ("unknown target CPU 'generic'").
     """
-    program = None
     try:
         program = cl.Program(cl.Context([device]), PROBE_KERNEL)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", cl.CompilerWarning)
-            program.build(options=["-w"])
-    except cl.Error as error:
-        if program is None:                   # no context on the device
-            return " ".join(str(error).split())[:300]
-        try:
-            log = program.get_build_info(device, cl.program_build_info.LOG).strip()
-        except cl.Error:
-            log = ""
-        return " ".join((log or str(error)).split())[:300]
-    return None
+    except cl.Error as error:                  # no context on the device
+        failure = str(error)
+    else:
+        failure = _build_error(program, device, ["-w"])
+    return None if failure is None else " ".join(failure.split())[:300]
 
 
 def _default_device(devices: list[tuple[int, int, cl.Device]]) -> cl.Device:
@@ -359,19 +367,10 @@ class Device:
         # -w: PoCL prints its compiler warnings (vector ABI notes) to stderr otherwise
         options = ["-I", str(kernel_dir()), "-cl-std=CL1.2", "-w", *_define_options(defines)]
         program = cl.Program(self.context, path.read_text())
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", cl.CompilerWarning)
-                program.build(options=options)
-        except cl.Error as error:
-            try:
-                log = program.get_build_info(self.cl_device, cl.program_build_info.LOG)
-            except cl.Error:
-                log = str(error)
-            raise DeviceError(
-                f"kernel {path.name} failed to build on {self.info.label} "
-                f"with options {' '.join(options[3:])}:\n{log.strip() or error}"
-            ) from None
+        log = _build_error(program, self.cl_device, options)
+        if log is not None:
+            raise DeviceError(f"kernel {path.name} failed to build on {self.info.label} "
+                              f"with options {' '.join(options[3:])}:\n{log}")
         self._programs[key] = program
         return program
 
