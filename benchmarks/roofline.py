@@ -149,7 +149,7 @@ def _linear_rows(device: ProfiledDevice, quick: bool, repeats: int) -> list[Row]
                 + 12 * (components + 1))
     rows.append(Row("pca_project", f"{views} views x {texels} texels, {lights} lights, "
                     f"C = {components}", views * texels * per_pair,
-                    4 * views * texels * (3 * lights + 3 * components + 6),
+                    4 * views * texels * (3 * lights + 3 * (components + 1) + 6),
                     best["pca_project"]))
     clusters, components, dims, texels = (8, 8, 2187, 1024) if quick else (32, 8, 19683, 2048)
     means = rng.standard_normal((clusters, dims)).astype(np.float32)

@@ -96,12 +96,13 @@ inline float btfcl_hsum(vecf v) {
 #endif
 }
 
-// x stored as a signed normalised 8-bit code of a texture whose value 1 stands for `scale`
-// and read back: rint(x / scale * 127), clamped to +-127, times scale / 127 (0 where scale is
-// 0). Matches btfcl.core.precision.snorm_codes / snorm_values.
-inline vecf btfcl_round_snorm8(vecf x, float scale) {
-    if (scale <= 0.0f) return (vecf)(0.0f);
-    return clamp(rint(x * (127.0f / scale)), -127.0f, 127.0f) * (scale / 127.0f);
+// x stored as a signed normalised 8-bit code and read back, `multiplier` being 127 over the
+// value the texture's 1 stands for: rint(x * multiplier), clamped to +-127, over multiplier
+// (0 where multiplier is 0). The host computes the multipliers (snorm_multipliers in
+// btfcl.core.precision), so that these codes equal snorm_codes' to the bit.
+inline vecf btfcl_round_snorm8(vecf x, float multiplier) {
+    if (multiplier <= 0.0f) return (vecf)(0.0f);
+    return clamp(rint(x * multiplier), -127.0f, 127.0f) / multiplier;
 }
 
 // Round to the nearest half float (ties to even) and back without the fp16 extension: keep

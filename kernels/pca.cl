@@ -6,11 +6,12 @@
 //   textures E[c] = sum_l alpha[l][c] (X[l] - m)                  (the Eigen-Textures)
 //   error         = sum_l || X[l] - (m + sum_c alpha[l][c] E[c]) ||_RGB,  and its square sum,
 // once with m and E as computed, once rounded to half floats and once stored as signed
-// normalised 8-bit codes (scale[v][0] for m, scale[v][1 + c] for E[c]), as they would be
-// exported.
+// normalised 8-bit codes (code multipliers 127 / scale: multiplier[v][0] for m,
+// multiplier[v][1 + c] for E[c]), as they would be exported. m and E are written out as the
+// view's slots (m first), so that the exported mean image is the one measured here.
 //
 // Layouts (n texels per channel plane, a multiple of VW):
-//   data  [V][L][3][n]      alpha [V][L][C]      scale [V][C + 1]      eigen (out) [V][C][3][n]
+//   data [V][L][3][n]   alpha [V][L][C]   multiplier [V][C + 1]   slots (out) [V][C + 1][3][n]
 //   errors (out) [6][V][n]: float eps, float squares, half eps, half squares, 8-bit eps,
 //                           8-bit squares
 // Build options: VW (btfcl_vector.h), COMPONENTS (a multiple of 4; the host pads alpha with
@@ -18,15 +19,15 @@
 #include "btfcl_vector.h"
 
 __kernel void pca_project(__global const float *data, __global const float *alpha,
-                          __global const float *scale, const int lights, const int n,
-                          __global float *eigen, __global float *errors) {
+                          __global const float *multiplier, const int lights, const int n,
+                          __global float *slots, __global float *errors) {
     const int t = get_global_id(0) * VW;
     const int v = get_global_id(1);
     const int views = get_global_size(1);
     if (t >= n) return;
     __global const float *x = data + (long)v * lights * 3 * n;
     __global const float *a = alpha + v * lights * COMPONENTS;
-    __global const float *sc = scale + v * (COMPONENTS + 1);
+    __global const float *mult = multiplier + v * (COMPONENTS + 1);
     const float inverse = 1.0f / lights;
     vecf m[3], e[COMPONENTS][3];
     for (int ch = 0; ch < 3; ++ch) {
@@ -50,11 +51,13 @@ __kernel void pca_project(__global const float *data, __global const float *alph
     vecf mh[3], eh[COMPONENTS][3], mb[3], eb[COMPONENTS][3];
     for (int ch = 0; ch < 3; ++ch) {
         mh[ch] = btfcl_round_half(m[ch]);
-        mb[ch] = btfcl_round_snorm8(m[ch], sc[0]);
+        mb[ch] = btfcl_round_snorm8(m[ch], mult[0]);
+        BTFCL_STORE(slots, (v * (COMPONENTS + 1) * 3 + ch) * (long)n + t, m[ch]);
         for (int c = 0; c < COMPONENTS; ++c) {
             eh[c][ch] = btfcl_round_half(e[c][ch]);
-            eb[c][ch] = btfcl_round_snorm8(e[c][ch], sc[1 + c]);
-            BTFCL_STORE(eigen, ((v * COMPONENTS + c) * 3 + ch) * (long)n + t, e[c][ch]);
+            eb[c][ch] = btfcl_round_snorm8(e[c][ch], mult[1 + c]);
+            BTFCL_STORE(slots, ((v * (COMPONENTS + 1) + 1 + c) * 3 + ch) * (long)n + t,
+                        e[c][ch]);
         }
     }
     vecf eps = (vecf)(0.0f), sq = (vecf)(0.0f), eps_h = (vecf)(0.0f), sq_h = (vecf)(0.0f);

@@ -195,9 +195,10 @@ def test_bad_parameters(rng):
 
 
 def test_projection_kernel_matches_numpy_including_half_and_8_bit_rounding(rng, device):
-    """pca_project against NumPy: Eigen-Textures, and errors with float, half-rounded and
-    8-bit textures (the kernel's float16 rounding must equal numpy's, subnormals included;
-    its 8-bit codes btfcl.core.precision.snorm_codes, values beyond the scale clamped)."""
+    """pca_project against NumPy: the mean images and Eigen-Textures, and errors with float,
+    half-rounded and 8-bit textures (the kernel's float16 rounding must equal numpy's,
+    subnormals included; its 8-bit codes btfcl.core.precision.snorm_codes of its own mean
+    and Eigen-Textures, values beyond the scale clamped)."""
     from btfcl.compute.gemm import Gemm
     from btfcl.core.precision import snorm_codes, snorm_values
 
@@ -213,11 +214,14 @@ def test_projection_kernel_matches_numpy_including_half_and_8_bit_rounding(rng, 
                              np.abs(expected).max(axis=(2, 3))], axis=1)
     scales *= rng.choice([1.0, 0.5], size=scales.shape)
     scales[0, 2] = 0.0
-    textures, residuals = pca._Projection(Gemm(device), c, basis, scales)(planar)
+    slots, residuals = pca._Projection(Gemm(device), c, basis, scales)(planar)
+    assert slots.shape == (nv, c + 1, 3, n)
+    np.testing.assert_allclose(slots[:, 0], mean, rtol=1e-5, atol=1e-6 * np.abs(x).max())
+    textures = slots[:, 1:]
     np.testing.assert_allclose(textures, expected, rtol=1e-4, atol=1e-4 * np.abs(x).max())
     computed = textures.astype(np.float64)
-    eight = (snorm_values(snorm_codes(mean, scales[:, :1, None])) * scales[:, :1, None],
-             snorm_values(snorm_codes(computed, scales[:, 1:, None, None]))
+    eight = (snorm_values(snorm_codes(slots[:, 0], scales[:, :1, None])) * scales[:, :1, None],
+             snorm_values(snorm_codes(textures, scales[:, 1:, None, None]))
              * scales[:, 1:, None, None])
     for kind, (m, e) in {"float": (mean, computed),
                          "half": (mean.astype(np.float32).astype(np.float16),
@@ -236,7 +240,9 @@ def test_projection_kernel_matches_numpy_including_half_and_8_bit_rounding(rng, 
 def test_8_bit_textures_decode_as_the_fit_measured(rng, tmp_path):
     """snorm8: codes of at most 127 in size, the decoder's eps (the weight table carrying
     each slot's scale) equal to the fit's, above float's but within 2x of it on this
-    low-rank material (+25% here: its noise is small beside the steps of 127 codes)."""
+    low-rank material (+25% here: its noise is small beside the steps of 127 codes). Equal
+    to 1e-6: the exported codes are the ones the kernel measured; a single code rounded the
+    other way at a tie moves eps by about 1e-4 here (seen up to 2e-7 over 200 seeds)."""
     from btfcl.core.metrics import evaluate
 
     btf = low_rank_btf(rng, noise=1e-2)
@@ -247,7 +253,7 @@ def test_8_bit_textures_decode_as_the_fit_measured(rng, tmp_path):
     assert fit["as_float"]["eps_avg"] < fit["eps_avg"] < 2 * fit["as_float"]["eps_avg"]
     write_model(output, tmp_path / "m")
     report = evaluate(load_model(tmp_path / "m").btf(), btf, ciede2000=False)
-    assert report.eps_avg == pytest.approx(fit["eps_avg"], rel=1e-4)
+    assert report.eps_avg == pytest.approx(fit["eps_avg"], rel=1e-6)
     with pytest.raises(BtfclError, match="stores rgb9e5, half, float textures, not snorm8"):
         fit_model("laf", btf, lobes=1, iterations=2, precision="snorm8")
     with pytest.raises(BtfclError, match="stores snorm8, half, float textures, not rgb9e5"):

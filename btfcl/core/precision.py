@@ -36,15 +36,24 @@ def check_precision(precision: str) -> None:
         raise BtfclError(f"precision must be {', '.join(CHOOSABLE)}, got {precision!r}")
 
 
+def snorm_multipliers(scale: np.ndarray | float) -> np.ndarray:
+    """The float32 factors 127 / ``scale`` that turn values into signed normalised 8-bit
+    codes (0 where the scale is 0, float32's largest below a scale so small that 127 / scale
+    overflows). The PCA projection kernel gets these very numbers, so that its codes and
+    :func:`snorm_codes`' agree to the bit, ties included."""
+    scale = np.asarray(scale, np.float64)
+    factor = np.where(scale > 0, SNORM_MAX / np.where(scale > 0, scale, 1.0), 0.0)
+    return np.minimum(factor, np.finfo(np.float32).max).astype(np.float32)
+
+
 def snorm_codes(values: np.ndarray, scale: np.ndarray | float) -> np.ndarray:
     """Signed normalised 8-bit codes (int8) of ``values`` in a texture whose value 1 stands
-    for ``scale`` (broadcast against ``values``; 0 where the scale is 0): rint(values / scale
-    * 127), clamped to +-127 (``btfcl_round_snorm8`` in the kernels)."""
-    scale = np.asarray(scale, np.float64)
-    safe = np.where(scale > 0, scale, 1.0)
-    codes = np.clip(np.rint(np.asarray(values, np.float64) / safe * SNORM_MAX),
-                    -SNORM_MAX, SNORM_MAX)
-    return np.where(scale > 0, codes, 0).astype(np.int8)
+    for ``scale`` (broadcast against ``values``; 0 where the scale is 0): rint(values *
+    :func:`snorm_multipliers`) in float32, clamped to +-127, as ``btfcl_round_snorm8`` in
+    the kernels rounds them."""
+    with np.errstate(over="ignore"):            # beyond float32: clamped like the rest
+        product = np.asarray(values, np.float32) * snorm_multipliers(scale)
+    return np.clip(np.rint(product), -SNORM_MAX, SNORM_MAX).astype(np.int8)
 
 
 def snorm_values(codes: np.ndarray) -> np.ndarray:

@@ -37,6 +37,7 @@ from btfcl.core.precision import (
     SNORM_KINDS,
     largest_magnitude,
     snorm_codes,
+    snorm_multipliers,
     snorm_values,
     stored,
 )
@@ -81,9 +82,9 @@ def _layouts(components: int, views: int, lights: int, height: int,
 
 
 class _Projection:
-    """``pca_project`` (kernels/pca.cl): Eigen-Textures of a planar tile, and per texel the
-    error of the model stored as float, as half and as 8-bit codes of ``scales`` (V, C + 1:
-    the mean image's, then each Eigen-Texture's)."""
+    """``pca_project`` (kernels/pca.cl): a planar tile's slots (the mean image, then the
+    Eigen-Textures), and per texel the error of the model stored as float, as half and as
+    8-bit codes of ``scales`` (V, C + 1: the mean image's, then each Eigen-Texture's)."""
 
     def __init__(self, gemm: Gemm, components: int, basis: np.ndarray, scales: np.ndarray):
         self.device, self.vw, self.components = gemm.device, gemm.vw, components
@@ -95,19 +96,20 @@ class _Projection:
         mf = cl.mem_flags
         self.basis = cl.Buffer(self.device.context, mf.READ_ONLY | mf.COPY_HOST_PTR,
                                hostbuf=padded)
-        padded_scales = np.zeros((basis.shape[0], self.padded + 1), dtype=np.float32)
-        padded_scales[:, :components + 1] = scales
-        self.scales = cl.Buffer(self.device.context, mf.READ_ONLY | mf.COPY_HOST_PTR,
-                                hostbuf=padded_scales)
+        multipliers = np.zeros((basis.shape[0], self.padded + 1), dtype=np.float32)
+        multipliers[:, :components + 1] = snorm_multipliers(scales)
+        self.multipliers = cl.Buffer(self.device.context, mf.READ_ONLY | mf.COPY_HOST_PTR,
+                                     hostbuf=multipliers)
 
     def __call__(self, planar: np.ndarray) -> tuple[np.ndarray, dict]:
-        """Eigen-Textures (V, C, 3, n) and {"float" | "half" | "snorm8": (eps summed over
-        (v, l) per texel (n,), squared errors summed per texel (n,))}."""
+        """Slots (V, C + 1, 3, n): the mean image, then the Eigen-Textures; and
+        {"float" | "half" | "snorm8": (eps summed over (v, l) per texel (n,), squared errors
+        summed per texel (n,))}."""
         device, mf = self.device, cl.mem_flags
         nv, nl, _, n = planar.shape
-        eigen = np.empty((nv, self.padded, 3, n), np.float32)
+        slots = np.empty((nv, self.padded + 1, 3, n), np.float32)
         errors = np.empty((6, nv, n), np.float32)
-        eigen_buffer = cl.Buffer(device.context, mf.WRITE_ONLY, size=eigen.nbytes)
+        slot_buffer = cl.Buffer(device.context, mf.WRITE_ONLY, size=slots.nbytes)
         error_buffer = cl.Buffer(device.context, mf.WRITE_ONLY, size=errors.nbytes)
         # where the profile says so (CPUs), the kernel reads an aligned tile in place (its
         # vector loads need the alignment); others are copied to a buffer of the device's
@@ -116,14 +118,14 @@ class _Projection:
         data = cl.Buffer(device.context, mf.READ_ONLY | host, hostbuf=planar)
         # (the CPU profile's work-group of one: PoCL keeps every work-item's private arrays,
         # the Eigen-Texture accumulators, on one stack, which a large group overflows)
-        device.launch(self.kernel, (n // self.vw, nv), data, self.basis, self.scales,
-                      np.int32(nl), np.int32(n), eigen_buffer, error_buffer)
-        cl.enqueue_copy(device.queue, eigen, eigen_buffer)
+        device.launch(self.kernel, (n // self.vw, nv), data, self.basis, self.multipliers,
+                      np.int32(nl), np.int32(n), slot_buffer, error_buffer)
+        cl.enqueue_copy(device.queue, slots, slot_buffer)
         cl.enqueue_copy(device.queue, errors, error_buffer)
         sums = errors.sum(axis=1, dtype=np.float64)
         residuals = {"float": (sums[0], sums[1]), "half": (sums[2], sums[3]),
                      "snorm8": (sums[4], sums[5])}
-        return eigen[:, : self.components], residuals
+        return slots[:, : self.components + 1], residuals
 
 
 def leading_eigenvectors(gram: np.ndarray, components: int) -> tuple[np.ndarray, np.ndarray]:
@@ -154,8 +156,9 @@ class GramWork(TileWork):
 
 
 class ProjectionWork(TileWork):
-    """A tile's Eigen-Textures (V, C, h, w, 3) on the basis alpha (V, L, C), and its errors
-    as float, half and 8-bit model (8-bit ``scales`` (V, C + 1))."""
+    """A tile's slots (V, C + 1, h, w, 3): its mean images and its Eigen-Textures on the
+    basis alpha (V, L, C); and its errors as float, half and 8-bit model (8-bit ``scales``
+    (V, C + 1))."""
 
     def __init__(self, basis: np.ndarray, scales: np.ndarray):
         self.basis, self.scales = basis, scales
@@ -167,10 +170,10 @@ class ProjectionWork(TileWork):
         project = self.built(device)
         h, w = tile.data.shape[2:4]
         with timer.phase("projection"):
-            textures, residuals = project(planar_tile(tile.data, project.vw, self.scratch))
+            slots, residuals = project(planar_tile(tile.data, project.vw, self.scratch))
         errors = {kind: (residuals[kind][0][: h * w].reshape(h, w),
                          float(residuals[kind][1][: h * w].sum())) for kind in SNORM_KINDS}
-        return TilePart(errors, planar_images(textures, h, w))
+        return TilePart(errors, planar_images(slots, h, w))
 
 
 class PcaFitter(ModelFitter):
@@ -216,10 +219,11 @@ class PcaFitter(ModelFitter):
         return ProjectionWork(self.basis, self.scales)
 
     def keep(self, rows: slice, cols: slice, values: np.ndarray) -> None:
+        # the projection's mean images replace the Gram pass's: they are the ones its 8-bit
+        # errors were measured with (the two sum the lights in different orders)
         def keep_views(views: slice) -> None:     # a gigabyte per fit: slabs on every core
-            slots = (np.arange(views.start, views.stop)[:, None] * self.stride
-                     + np.arange(1, self.stride))
-            self.slots.put_many(self.eigen, slots.ravel(), rows, cols,
+            slots = np.arange(views.start * self.stride, views.stop * self.stride)
+            self.slots.put_many(self.eigen, slots, rows, cols,
                                 values[views].reshape(-1, *values.shape[2:]))
 
         on_every_core(keep_views, values.shape[0], nbytes=values.nbytes)
