@@ -8,15 +8,57 @@ import time
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from benchmarks import store_read
 from benchmarks.common import run_measured, timed
 from btfcl.compute.device import get_device
+from btfcl.core.ciede2000 import delta_e_2000
+from btfcl.core.colorspace import luminance
 from btfcl.core.directions import ubo2003, ubo2014
+from btfcl.core.metrics import CIEDE_BLOCK
 from btfcl.io import open_btf, save_btf
 from btfcl.io.store import StoreWriter
 from btfcl.synth.materials import material_maps, material_names
 from btfcl.synth.render import provenance, render_views, synthesize
+
+
+def ciede2000_lines(store, pairs: int) -> list[str]:
+    """A table row each for ``btfcl eval``'s float32 CIEDE2000 and colour-science's float64
+    one, one thread each, on ``pairs`` of the material's colours (brightest luminance about
+    1) against the same colours with 2% noise, in eval's blocks; the largest difference."""
+    import colour
+
+    rng = np.random.default_rng(0)
+    first = np.asarray(store.read(slice(0, 64), slice(0, 64)), np.float32).reshape(-1, 3)
+    first = first[rng.choice(len(first), pairs, replace=False)]
+    first /= np.quantile(luminance(first), 0.999)
+    second = first * rng.normal(1, 0.02, first.shape).astype(np.float32)
+    srgb = colour.RGB_COLOURSPACES["sRGB"]
+
+    def colour_science(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        def lab(rgb: np.ndarray) -> np.ndarray:
+            return colour.XYZ_to_Lab(rgb @ srgb.matrix_RGB_to_XYZ.T, illuminant=srgb.whitepoint)
+
+        return colour.delta_E(lab(a), lab(b), method="CIE 2000")
+
+    rows, results, seconds = [], {}, {}
+    with threadpool_limits(limits=1, user_api="blas"):
+        for name, function in (("btfcl.core.ciede2000, float32", delta_e_2000),
+                               ("colour-science `delta_E`, float64", colour_science)):
+            function(first[:CIEDE_BLOCK], second[:CIEDE_BLOCK])      # imports and caches
+            start = time.perf_counter()
+            results[name] = np.concatenate([
+                function(first[i:i + CIEDE_BLOCK], second[i:i + CIEDE_BLOCK])
+                for i in range(0, pairs, CIEDE_BLOCK)])
+            seconds[name] = time.perf_counter() - start
+            rows.append(f"| CIEDE2000 of {pairs:.3g} colour pairs, one thread: {name} | "
+                        f"{seconds[name]:.2f} | {pairs * 24 / 2**30 / seconds[name]:.2f} |")
+    (ours, theirs), (our_s, their_s) = results.values(), seconds.values()
+    rows.append(f"| (the two differ by at most {np.abs(ours - theirs).max():.1e} per pair, "
+                f"{abs(ours.mean() / theirs.mean() - 1):.1e} in the mean, relative; float32 "
+                f"{their_s / our_s:.1f}x faster) | | |")
+    return rows
 
 
 def section(quick: bool, pages: Path) -> list[str]:
@@ -66,6 +108,7 @@ def section(quick: bool, pages: Path) -> list[str]:
         samples = json.loads(full.stdout)["ciede2000_samples"]
         lines.append(f"| `btfcl eval` with CIEDE2000 on {samples:.3g} samples (the process) "
                      f"| {full.seconds:.1f} | {store.nbytes / 2**30 / full.seconds:.2f} |")
+        lines += ciede2000_lines(store, 2**18 if quick else 2**21)
         small = synthesize("stone", sizes[0], device=device)
         _, npz_s = timed(save_btf, small, Path(scratch) / "s.npz")
         _, exr_s = timed(save_btf, small, Path(scratch) / "s_exr", half=True)

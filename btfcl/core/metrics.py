@@ -6,8 +6,8 @@ The paper's error (Meseth 2003, section 4.1) per texel x is
 
 on linear values in the source's scale; it is reported as average, minimum and maximum over
 texels. Beside it: RMSE over all values, PSNR with the reference's maximum as peak, and the mean
-CIEDE2000 colour difference (colour-science) after scaling both so that the reference's
-99.9th-percentile luminance is 1.
+CIEDE2000 colour difference (:mod:`btfcl.core.ciede2000`, float32) after scaling both so that
+the reference's 99.9th-percentile luminance is 1.
 
 Everything is accumulated tile by tile in float64, so memory stays bounded and the result does
 not depend on the tile size. The luminance percentile and CIEDE2000 use every texel up to
@@ -27,6 +27,7 @@ from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from btfcl.core.btf import Btf
+from btfcl.core.ciede2000 import delta_e_2000
 from btfcl.core.colorspace import luminance
 from btfcl.core.errors import BtfclError, ShapeError
 from btfcl.core.threads import BackgroundThread, on_every_core, usable_cores
@@ -212,19 +213,6 @@ def _subsample(tile: np.ndarray, rows: slice, cols: slice, width: int, stride: i
     return tile[:, :, keep]
 
 
-def _ciede2000(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """CIEDE2000 between linear sRGB colours a and b (N, 3), through CIE Lab (D65).
-    colour-science is imported here: it takes seconds to import, and only this needs it."""
-    import colour
-
-    srgb = colour.RGB_COLOURSPACES["sRGB"]
-
-    def lab(rgb: np.ndarray) -> np.ndarray:
-        return colour.XYZ_to_Lab(rgb @ srgb.matrix_RGB_to_XYZ.T, illuminant=srgb.whitepoint)
-
-    return colour.delta_E(lab(a), lab(b), method="CIE 2000")
-
-
 @dataclass
 class _SlabErrors:
     """The error measures of a slab of a tile's views: per texel the sums of the RGB error
@@ -361,12 +349,13 @@ def _evaluate(candidate: Btf, reference: Btf, tile_shape: tuple[int, int] | None
         keep = np.isfinite(a).all(axis=-1)           # masked samples are left out
         a, b = a[keep], b[keep]
         delta_count = len(a)
-        if delta_count:      # in blocks (colour's temporaries stay small) on every core
+        if delta_count:      # in blocks (the temporaries stay small) on every core
             starts = range(0, delta_count, CIEDE_BLOCK)
 
             def block_sums(blocks: slice) -> list[float]:
-                return [float(np.sum(_ciede2000(a[i:i + CIEDE_BLOCK] * scale,
-                                                b[i:i + CIEDE_BLOCK] * scale)))
+                return [float(np.sum(delta_e_2000(a[i:i + CIEDE_BLOCK] * scale,
+                                                  b[i:i + CIEDE_BLOCK] * scale),
+                                     dtype=np.float64))
                         for i in starts[blocks]]
 
             # summed in block order, whatever the number of cores
