@@ -59,8 +59,9 @@ def _fit_table(size: int, evaluated: tuple[str, ...]) -> list[str]:
             f"## Evaluating the fits ({size}² texels)", "",
             "`btfcl eval FIT STORE` of each fit above against the material (its own process: "
             "eps, RMSE, PSNR, and CIEDE2000 on its documented sample); *GiB/s*: the "
-            "material's float32 bytes over the wall time (the fit is decoded by the float64 "
-            "NumPy reference decoder as the material is read).", "",
+            "material's float32 bytes over the wall time (the fit is decoded by the NumPy "
+            "reference decoder as the material is read, in float32 like the data: "
+            "`btfcl.models.decoder.computing_dtype`).", "",
             "| fit | eval s | goal s | CPU s | GiB/s | peak GiB |", "|---|---|---|---|---|---|",
             *evaluations, ""]
 

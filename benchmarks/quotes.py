@@ -214,9 +214,8 @@ def _limits(found: dict[str, Table]) -> str:
     rows.append((f"`btfcl eval` of the PCA fit, under {eval_goal:g} s and 1 GiB/s",
                  f"{eval_s:.1f} s, {eval_rate:.2f} GiB/s at {linear_size}²",
                  _over(max(eval_s / eval_goal, 1 / eval_rate), 1, linear_size),  # both
-                 f"the cores ({_busy(number(evaluated['CPU s']), eval_s)}): the float64 "
-                 "reference decoder, the "
-                 "reading and the comparison share them"))
+                 f"the cores ({_busy(number(evaluated['CPU s']), eval_s)}): the "
+                 "reference decoder, the reading and the comparison share them"))
     for model in ("PCA 16", "LPCA 32 x 8"):
         fit = row(linear, "model", model)
         seconds, goal = number(fit["fit s"]), number(fit["goal s"])

@@ -4,6 +4,7 @@ normalised 8-bit codes, shared-exponent RGB (RGB9E5), and the rule that chooses 
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 from btfcl.core.errors import BtfclError
 from btfcl.core.threads import assign
@@ -56,9 +57,10 @@ def snorm_codes(values: np.ndarray, scale: np.ndarray | float) -> np.ndarray:
     return np.clip(np.rint(product), -SNORM_MAX, SNORM_MAX).astype(np.int8)
 
 
-def snorm_values(codes: np.ndarray) -> np.ndarray:
-    """What a GPU samples from signed normalised 8-bit codes: max(k / 127, -1), float64."""
-    return np.maximum(np.asarray(codes, np.float64) / SNORM_MAX, -1.0)
+def snorm_values(codes: np.ndarray, dtype: npt.DTypeLike = np.float64) -> np.ndarray:
+    """What a GPU samples from signed normalised 8-bit codes: max(k / 127, -1), in
+    ``dtype``."""
+    return np.maximum(np.asarray(codes, dtype) / SNORM_MAX, -1.0)
 
 
 def texel_bytes(precision: str, channels: int) -> int:

@@ -16,11 +16,19 @@ from btfcl.core.interpolation import CandidateLookup, lookup_weights
 from btfcl.output.model import TextureSet, direction_texture_names
 
 
+def computing_dtype(out: np.ndarray) -> type[np.floating]:
+    """The precision a decoder computes in to fill ``out``: float32 for a float32 array
+    (``btfcl eval`` compares float32 data: float32 products are as exact as those), float64
+    for every other."""
+    return np.float32 if out.dtype == np.float32 else np.float64
+
+
 class FittedModel(ABC):
     """A model read back from its output folder: the NumPy reference decoder.
 
-    Values are computed in float64 from the exported (quantized) textures, and returned in
-    float64 unless the caller asks for another dtype (``measured``).
+    Values are computed from the exported (quantized) textures in float64, and returned in
+    float64 unless the caller asks for another dtype (``measured``); a decoder filling a
+    float32 array may compute in float32 (:func:`computing_dtype`).
     """
 
     def __init__(self, path: Path, manifest: dict, textures: dict[str, TextureSet]):
@@ -50,7 +58,8 @@ class FittedModel(ABC):
     def decode(self, rows: slice, cols: slice, views: np.ndarray, lights: np.ndarray,
                out: np.ndarray | None = None) -> np.ndarray:
         """Values at measured index pairs (views[p], lights[p]): shape (P, h, w, 3), computed
-        in float64 and written into ``out`` where given (of any float dtype)."""
+        in float64 and written into ``out`` where given (of any float dtype; float32 ones
+        may be computed in float32, :func:`computing_dtype`)."""
 
     def measured(self, rows: slice, cols: slice, dtype: npt.DTypeLike = np.float64
                  ) -> np.ndarray:

@@ -47,7 +47,7 @@ from btfcl.core.precision import (
     snorm_values,
     stored,
 )
-from btfcl.models.decoder import FittedModel
+from btfcl.models.decoder import FittedModel, computing_dtype
 from btfcl.models.fitter import FitRun, ModelFitter, TilePart, TileWork, Timer
 from btfcl.models.spec import LIGHTS, SIZE, VIEWS, GlslSide, ModelSpec, Option, Texture, parameter
 from btfcl.output.model import TextureSet
@@ -562,6 +562,7 @@ class LpcaModel(FittedModel):
             means.layout.unpack(means.arrays[0]).reshape(self.clusters, 1, nv, nl, 3),
             values.reshape(self.clusters, self.components, nv, nl, 3)], axis=1
         ).astype(np.float64)                                   # (K, C + 1, V, L, 3)
+        self._bases_of = {np.float64: self._bases}             # ... in each dtype used
         self._ids = self.textures["clusters"]
         self._weights = self.textures["weights"]
 
@@ -572,10 +573,19 @@ class LpcaModel(FittedModel):
         w = np.concatenate([slots.get(self._weights.arrays, q, rows, cols)
                             for q in range(slots.count)], axis=-1)[..., :self.components]
         out = np.empty((len(views), *ids.shape, 3)) if out is None else out
+        dtype = computing_dtype(out)
+        if dtype not in self._bases_of:
+            self._bases_of[dtype] = self._bases.astype(dtype)
+        bases = self._bases_of[dtype]
+        nv, nl = bases.shape[2:4]
+        # every measured pair in order (``measured``): the tables as they are, not gathered
+        every = len(views) == nv * nl and np.array_equal(views * nl + lights,
+                                                         np.arange(nv * nl))
         for k in np.unique(ids):                               # one cluster at a time
             texels = ids == k
-            table = self._bases[k][:, views, lights]           # (C+1, P, 3)
-            values = w[texels].astype(np.float64) @ table[1:].reshape(self.components, -1)
+            table = (bases[k].reshape(self.components + 1, nv * nl, 3) if every
+                     else bases[k][:, views, lights])          # (C+1, P, 3)
+            values = w[texels].astype(dtype) @ table[1:].reshape(self.components, -1)
             out[:, texels] = table[0][:, None] + values.reshape(-1, *table.shape[1:]
                                                                 ).transpose(1, 0, 2)
         return out

@@ -42,7 +42,7 @@ from btfcl.core.precision import (
     stored,
 )
 from btfcl.core.threads import on_every_core
-from btfcl.models.decoder import FittedModel
+from btfcl.models.decoder import FittedModel, computing_dtype
 from btfcl.models.fitter import (
     FitRun,
     ModelFitter,
@@ -301,6 +301,8 @@ class PcaModel(FittedModel):
         stride = self.components + 1
         h, w = rows.stop - rows.start, cols.stop - cols.start
         out = np.empty((len(views), h, w, 3)) if out is None else out
+        dtype = computing_dtype(out)
+        weights = self._weights.astype(dtype, copy=False)
         unique = np.unique(views)
 
         def decode_views(part: slice) -> None:
@@ -308,9 +310,9 @@ class PcaModel(FittedModel):
                 pick = np.nonzero(views == v)[0]
                 images = np.stack([self._slots.get(self._eigen, v * stride + c, rows, cols)
                                    for c in range(stride)])                 # (C+1, h, w, 3)
-                images = snorm_values(images) if self._precision == "snorm8" \
-                    else images.astype(np.float64)
-                values = self._weights[v, lights[pick]] @ images.reshape(stride, -1)
+                images = snorm_values(images, dtype) if self._precision == "snorm8" \
+                    else images.astype(dtype, copy=False)
+                values = weights[v, lights[pick]] @ images.reshape(stride, -1)
                 out[pick] = values.reshape(len(pick), h, w, 3)
 
         # views are independent: slabs of them on every core (NumPy releases the GIL)
