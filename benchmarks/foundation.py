@@ -30,8 +30,10 @@ def ciede2000_lines(store, pairs: int) -> list[str]:
     import colour
 
     rng = np.random.default_rng(0)
-    first = np.asarray(store.read(slice(0, 64), slice(0, 64)), np.float32).reshape(-1, 3)
-    first = first[rng.choice(len(first), pairs, replace=False)]
+    side = min(64, store.height, store.width)
+    first = np.asarray(store.read(slice(0, side), slice(0, side)), np.float32).reshape(-1, 3)
+    first = first[rng.choice(len(first), min(pairs, len(first)), replace=False)]
+    pairs = len(first)
     first /= np.quantile(luminance(first), 0.999)
     second = first * rng.normal(1, 0.02, first.shape).astype(np.float32)
     srgb = colour.RGB_COLOURSPACES["sRGB"]
