@@ -139,20 +139,21 @@ def leading_eigenvectors(gram: np.ndarray, components: int) -> tuple[np.ndarray,
 
 
 class GramWork(TileWork):
-    """A tile's share of the Gram pass: per view its mean images (V, h, w, 3) and the Gram
-    matrix of its centred light images (V, L, L), float32 partial products summed in
-    float64."""
+    """A tile's share of the Gram pass: per view the largest magnitude of its mean image
+    (V,), the 8-bit mean images' scale, and the Gram matrix of its centred light images
+    (V, L, L), float32 partial products summed in float64. (The mean images themselves
+    come from the projection.)"""
 
     def build(self, device: Device) -> Gemm:
         return Gemm(device)
 
     def __call__(self, tile: Tile, device: Device, timer: Timer) -> tuple:
-        nv, nl, h, w, _ = tile.data.shape
+        nv, nl = tile.data.shape[:2]
         with timer.phase("gram"):
             x = tile.data.reshape(nv, nl, -1)       # column order does not matter here
             mean = x.mean(axis=1, dtype=np.float32)    # L terms: float32 rounding only
             gram = self.built(device).nt(x, split=GRAM_SPLIT, offsets=mean)
-        return mean.reshape(nv, h, w, 3), gram
+        return np.abs(mean).max(axis=1), gram
 
 
 class ProjectionWork(TileWork):
@@ -200,27 +201,24 @@ class PcaFitter(ModelFitter):
         order = {(rows.start, cols.start): index for index, (rows, cols)
                  in enumerate(self.run.btf.tile_grid(self.run.tile_shape))}
         waiting, added = {}, 0
-        for rows, cols, (mean, partial) in self.run.map_tiles(GramWork(), "PCA 1/2 Gram"):
+        self.scales = np.zeros((nv, self.stride))       # the mean's, then each texture's
+        for rows, cols, (largest, partial) in self.run.map_tiles(GramWork(), "PCA 1/2 Gram"):
             waiting[order[rows.start, cols.start]] = partial
             while added in waiting:
                 gram += waiting.pop(added)
                 added += 1
-            self.slots.put_many(self.eigen, np.arange(nv) * self.stride, rows, cols, mean)
+            np.maximum(self.scales[:, 0], largest, out=self.scales[:, 0])
         with self.run.timer.phase("eigen"):
             self.eigenvalues, self.basis = leading_eigenvectors(gram, self.components)
         _, _, height, width, _ = self.run.btf.shape
-        self.scales = np.zeros((nv, self.stride))
-        everywhere = slice(0, height), slice(0, width)
-        self.scales[:, 0] = [np.abs(self.slots.get(self.eigen, v * self.stride, *everywhere)).max()
-                             for v in range(nv)]
         self.scales[:, 1:] = SIGMAS * np.sqrt(self.eigenvalues / (height * width * 3))
 
     def tile_work(self) -> ProjectionWork:
         return ProjectionWork(self.basis, self.scales)
 
     def keep(self, rows: slice, cols: slice, values: np.ndarray) -> None:
-        # the projection's mean images replace the Gram pass's: they are the ones its 8-bit
-        # errors were measured with (the two sum the lights in different orders)
+        # every slot of the views, the mean images included: the projection's, with which
+        # its 8-bit errors were measured
         def keep_views(views: slice) -> None:     # a gigabyte per fit: slabs on every core
             slots = np.arange(views.start * self.stride, views.stop * self.stride)
             self.slots.put_many(self.eigen, slots, rows, cols,
