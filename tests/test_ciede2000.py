@@ -1,5 +1,10 @@
 """btfcl.core.ciede2000 against colour-science's CIEDE2000 (its float64 reference)."""
 
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
 import colour
 import numpy as np
 import pytest
@@ -81,3 +86,25 @@ def test_equal_colours_differ_by_zero_and_extremes_stay_finite(rng):
     assert np.isfinite(ours).all()
     np.testing.assert_allclose(ours, colour_delta_e(huge, huge * np.float32(1.01)), rtol=0,
                                atol=1e-3)
+
+
+def test_eval_runs_without_importing_colour_science():
+    """colour-science is a test and bench extra: ``btfcl eval``'s measures must not need it
+    (nor pay its import)."""
+    script = ("import sys, numpy as np\n"
+              "from btfcl.core.metrics import evaluate\n"
+              "from tests.conftest import random_btf\n"
+              "btf = random_btf(np.random.default_rng(0), 2, 3, 4, 5)\n"
+              "assert evaluate(btf, btf).ciede2000_mean == 0.0\n"
+              "print('colour' in sys.modules)\n")
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         cwd=Path(__file__).parent.parent, timeout=120, check=False)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip() == "False"
+
+
+def test_huge_linear_values_give_lab_without_warnings():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        lightness, _, _ = srgb_to_lab(np.full((4, 3), 1e36, np.float32), np.float32)
+    assert np.isfinite(lightness).all()

@@ -1,6 +1,6 @@
 """The linear models' decoders fill a float32 array (what ``btfcl eval`` reads) in float32:
 equal to their float64 values within float32 rounding, and LPCA's ungathered tables (every
-measured pair in order) equal to its gathered ones."""
+measured pair in order) equal to its gathered ones, in float64 and in float32."""
 
 import numpy as np
 import pytest
@@ -36,3 +36,6 @@ def test_lpca_decodes_pairs_in_any_order_as_in_measured_order(rng, tmp_path):
     order = rng.permutation(12)
     shuffled = decoder.decode(rows, cols, order // 4, order % 4)
     np.testing.assert_allclose(shuffled, measured[order], rtol=1e-12, atol=1e-12)
+    single = decoder.decode(rows, cols, order // 4, order % 4,
+                            np.empty(shuffled.shape, np.float32))
+    np.testing.assert_allclose(single, shuffled, rtol=0, atol=1e-6 * np.abs(shuffled).max())

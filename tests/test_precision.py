@@ -1,5 +1,8 @@
 """Storage precisions: RGB9E5 rounding and packing against the OpenGL specification's
-encoding, its byte count, and the rule that chooses a precision."""
+encoding, its byte count, signed normalised 8-bit codes at their edges, and the rule that
+chooses a precision."""
+
+import warnings
 
 import numpy as np
 import pytest
@@ -10,6 +13,8 @@ from btfcl.core.precision import (
     choose_precision,
     rgb9e5_values,
     rgb9e5_words,
+    snorm_codes,
+    snorm_multipliers,
     stored,
     texel_bytes,
 )
@@ -69,3 +74,15 @@ def test_auto_takes_the_fewest_bytes_within_one_percent_and_in_range():
         choose_precision("rgb9e5", eps, fits_half=False)
     with pytest.raises(BtfclError, match="stores rgb9e5, half, float textures, not snorm8"):
         choose_precision("snorm8", eps, fits_half=True)
+
+
+def test_snorm_codes_at_the_edges():
+    """A scale of 0 codes everything 0, infinities included, without warnings; values beyond
+    the scale clamp to +-127; a multiplier is float32's 127 / scale."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        codes = snorm_codes(np.array([np.inf, -np.inf, 1.0, 3e38]),
+                            np.array([0.0, 0.0, 0.0, 1.0]))
+    np.testing.assert_array_equal(codes, [0, 0, 0, 127])
+    np.testing.assert_array_equal(snorm_codes(np.array([-2.0, 0.5, 2.0]), 1.0), [-127, 64, 127])
+    assert snorm_multipliers(2.0) == np.float32(63.5) and snorm_multipliers(0.0) == 0

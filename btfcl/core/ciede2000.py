@@ -3,9 +3,9 @@
 The formula is Sharma, Wu and Dalal (2005) with kL = kC = kH = 1, the one colour-science's
 ``delta_E(..., method="CIE 2000")`` implements; computed in float64, this code equals that one
 to 1e-10 (tests/test_ciede2000.py). ``btfcl eval`` takes it in float32, where NumPy's
-transcendentals are SIMD: on 2.1M of the stone's colour pairs, one thread, 0.14 s against
-colour-science's 0.62 s, within 2e-4 per pair and 4e-8 (relative) in the mean
-(``python -m benchmarks.run --only foundation``, docs/benchmarks.md).
+transcendentals are SIMD: about 4.5 times faster than colour-science's code, within 2e-4
+per pair and 4e-8 (relative) in the mean on 2.1M of the stone's colour pairs (the table of
+``python -m benchmarks.run --only foundation`` in docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -26,7 +26,8 @@ def _chroma_share(chroma: np.ndarray) -> np.ndarray:
 
 
 def _hue_degrees(b: np.ndarray, a: np.ndarray) -> np.ndarray:
-    """atan2(b, a) in degrees, in [0, 360)."""
+    """atan2(b, a) in degrees, in [0, 360] (360 only where float32 rounds a tiny negative
+    angle plus 360 up to it, the same hue as 0)."""
     hue = np.degrees(np.arctan2(b, a))
     return np.where(hue < 0, hue + 360, hue)
 

@@ -40,6 +40,7 @@ def srgb_to_lab(rgb: np.ndarray, dtype: type[np.floating] = np.float64) -> tuple
     :data:`SRGB_TO_XYZ` gives, computed in ``dtype``."""
     to_relative = (SRGB_TO_XYZ / D65_XYZ[:, None]).T.astype(dtype)
     xyz = np.asarray(rgb, dtype) @ to_relative             # X / Xn, Y / Yn, Z / Zn
-    cube_root = np.cbrt(xyz)
-    f = np.where(xyz > LAB_EPSILON, cube_root, (LAB_KAPPA * xyz + 16) / 116).astype(dtype)
+    # the linear part only below LAB_EPSILON, where it is taken (no overflow beyond)
+    linear = (LAB_KAPPA * np.minimum(xyz, LAB_EPSILON) + 16) / 116
+    f = np.where(xyz > LAB_EPSILON, np.cbrt(xyz), linear).astype(dtype)
     return 116 * f[:, 1] - 16, 500 * (f[:, 0] - f[:, 1]), 200 * (f[:, 1] - f[:, 2])

@@ -39,9 +39,9 @@ def check_precision(precision: str) -> None:
 
 def snorm_multipliers(scale: np.ndarray | float) -> np.ndarray:
     """The float32 factors 127 / ``scale`` that turn values into signed normalised 8-bit
-    codes (0 where the scale is 0, float32's largest below a scale so small that 127 / scale
-    overflows). The PCA projection kernel gets these very numbers, so that its codes and
-    :func:`snorm_codes`' agree to the bit, ties included."""
+    codes (0 where the scale is 0; float32's largest for a scale below 127 / that, 3.7e-37,
+    whose codes then stay short of +-127). The PCA projection kernel gets these very
+    numbers, so that its codes and :func:`snorm_codes`' agree to the bit, ties included."""
     scale = np.asarray(scale, np.float64)
     factor = np.where(scale > 0, SNORM_MAX / np.where(scale > 0, scale, 1.0), 0.0)
     return np.minimum(factor, np.finfo(np.float32).max).astype(np.float32)
@@ -52,9 +52,12 @@ def snorm_codes(values: np.ndarray, scale: np.ndarray | float) -> np.ndarray:
     for ``scale`` (broadcast against ``values``; 0 where the scale is 0): rint(values *
     :func:`snorm_multipliers`) in float32, clamped to +-127, as ``btfcl_round_snorm8`` in
     the kernels rounds them."""
-    with np.errstate(over="ignore"):            # beyond float32: clamped like the rest
-        product = np.asarray(values, np.float32) * snorm_multipliers(scale)
-    return np.clip(np.rint(product), -SNORM_MAX, SNORM_MAX).astype(np.int8)
+    multipliers = snorm_multipliers(scale)
+    # beyond float32: clamped like the rest; infinity times a scale of 0: code 0 below
+    with np.errstate(over="ignore", invalid="ignore"):
+        product = np.asarray(values, np.float32) * multipliers
+    codes = np.clip(np.rint(product), -SNORM_MAX, SNORM_MAX)
+    return np.where(multipliers > 0, codes, 0).astype(np.int8)
 
 
 def snorm_values(codes: np.ndarray, dtype: npt.DTypeLike = np.float64) -> np.ndarray:

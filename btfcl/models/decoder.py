@@ -18,17 +18,17 @@ from btfcl.output.model import TextureSet, direction_texture_names
 
 def computing_dtype(out: np.ndarray) -> type[np.floating]:
     """The precision a decoder computes in to fill ``out``: float32 for a float32 array
-    (``btfcl eval`` compares float32 data: float32 products are as exact as those), float64
-    for every other."""
+    (every read of :meth:`FittedModel.btf`, which ``btfcl eval`` compares with float32 data:
+    float32 products are as exact as those), float64 for every other."""
     return np.float32 if out.dtype == np.float32 else np.float64
 
 
 class FittedModel(ABC):
     """A model read back from its output folder: the NumPy reference decoder.
 
-    Values are computed from the exported (quantized) textures in float64, and returned in
-    float64 unless the caller asks for another dtype (``measured``); a decoder filling a
-    float32 array may compute in float32 (:func:`computing_dtype`).
+    Values are computed from the exported (quantized) textures and returned in float64,
+    unless the caller asks for float32 (``measured``, and every read of :meth:`btf`): then
+    PCA and LPCA compute in float32 (:func:`computing_dtype`).
     """
 
     def __init__(self, path: Path, manifest: dict, textures: dict[str, TextureSet]):
@@ -58,8 +58,8 @@ class FittedModel(ABC):
     def decode(self, rows: slice, cols: slice, views: np.ndarray, lights: np.ndarray,
                out: np.ndarray | None = None) -> np.ndarray:
         """Values at measured index pairs (views[p], lights[p]): shape (P, h, w, 3), computed
-        in float64 and written into ``out`` where given (of any float dtype; float32 ones
-        may be computed in float32, :func:`computing_dtype`)."""
+        in float64, or in float32 where ``out`` is float32 and the decoder says so
+        (:func:`computing_dtype`), and written into ``out`` where given (any float dtype)."""
 
     def measured(self, rows: slice, cols: slice, dtype: npt.DTypeLike = np.float64
                  ) -> np.ndarray:

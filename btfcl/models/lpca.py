@@ -574,9 +574,9 @@ class LpcaModel(FittedModel):
                             for q in range(slots.count)], axis=-1)[..., :self.components]
         out = np.empty((len(views), *ids.shape, 3)) if out is None else out
         dtype = computing_dtype(out)
-        if dtype not in self._bases_of:
-            self._bases_of[dtype] = self._bases.astype(dtype)
-        bases = self._bases_of[dtype]
+        bases = self._bases_of.get(dtype)
+        if bases is None:          # two threads asking at once make the same copy
+            bases = self._bases_of.setdefault(dtype, self._bases.astype(dtype))
         nv, nl = bases.shape[2:4]
         # every measured pair in order (``measured``): the tables as they are, not gathered
         every = len(views) == nv * nl and np.array_equal(views * nl + lights,
