@@ -97,12 +97,13 @@ inline float btfcl_hsum(vecf v) {
 }
 
 // x stored as a signed normalised 8-bit code and read back, `multiplier` being 127 over the
-// value the texture's 1 stands for: rint(x * multiplier), clamped to +-127, over multiplier
-// (0 where multiplier is 0). The host computes the multipliers (snorm_multipliers in
-// btfcl.core.precision), so that these codes equal snorm_codes' to the bit.
+// value the texture's 1 stands for: rint(x * multiplier), clamped to +-127, times the
+// step 1 / multiplier (one scalar division, not one per lane; 0 where multiplier is 0). The
+// host computes the multipliers (snorm_multipliers in btfcl.core.precision), so that these
+// codes equal snorm_codes' to the bit.
 inline vecf btfcl_round_snorm8(vecf x, float multiplier) {
     if (multiplier <= 0.0f) return (vecf)(0.0f);
-    return clamp(rint(x * multiplier), -127.0f, 127.0f) / multiplier;
+    return clamp(rint(x * multiplier), -127.0f, 127.0f) * (1.0f / multiplier);
 }
 
 // Round to the nearest half float (ties to even) and back without the fp16 extension: keep

@@ -42,5 +42,5 @@ def srgb_to_lab(rgb: np.ndarray, dtype: type[np.floating] = np.float64) -> tuple
     xyz = np.asarray(rgb, dtype) @ to_relative             # X / Xn, Y / Yn, Z / Zn
     # the linear part only below LAB_EPSILON, where it is taken (no overflow beyond)
     linear = (LAB_KAPPA * np.minimum(xyz, LAB_EPSILON) + 16) / 116
-    f = np.where(xyz > LAB_EPSILON, np.cbrt(xyz), linear).astype(dtype)
+    f = np.where(xyz > LAB_EPSILON, np.cbrt(xyz), linear).astype(dtype, copy=False)
     return 116 * f[:, 1] - 16, 500 * (f[:, 0] - f[:, 1]), 200 * (f[:, 1] - f[:, 2])
