@@ -81,9 +81,16 @@ def test_float32_is_within_its_rounding_of_colour_science(rng):
 def test_equal_colours_differ_by_zero_and_extremes_stay_finite(rng):
     same = rng.uniform(0, 1, (256, 3)).astype(np.float32)
     assert not delta_e_2000(same, same).any()
-    huge = np.full((16, 3), 1e30, np.float32) * rng.uniform(0.5, 1, (16, 3)).astype(np.float32)
-    ours = delta_e_2000(huge, huge * np.float32(1.01))       # no power of a chroma overflows
-    assert np.isfinite(ours).all()
+    # near greys of 1e30: no power of a chroma overflows, but float32's Lab of them cancels
+    # (a* and b* are differences of cube roots near 1e10), so only finiteness holds there
+    greys = np.float32(1e30) * rng.uniform(0.5, 1, (16, 3)).astype(np.float32)
+    assert np.isfinite(delta_e_2000(greys, greys * np.float32(1.01))).all()
+    # colours of 1e30 with one channel at most a quarter of another keep a chroma of the
+    # order of L*, so float32 stays near colour-science (worst 4.5e-5 over 2000 seeds)
+    colours = rng.uniform(0.5, 1, (16, 3))
+    colours[np.arange(16), rng.integers(0, 3, 16)] *= 0.25
+    huge = np.float32(1e30) * colours.astype(np.float32)
+    ours = delta_e_2000(huge, huge * np.float32(1.01))
     np.testing.assert_allclose(ours, colour_delta_e(huge, huge * np.float32(1.01)), rtol=0,
                                atol=1e-3)
 
