@@ -74,7 +74,12 @@ def test_sigterm_removes_partial_output(tmp_path):
     target = tmp_path / "big.npz"
     process = subprocess.Popen([sys.executable, "-m", "btfcl.cli", "-q", "synth", "stone",
                                 "-o", str(target), "--size", "96"], cwd=tmp_path)
-    time.sleep(4.0)
+    # the signal comes while the output is half-written: once its partial file appears
+    # (the data are synthesised first, seconds whatever the machine's speed)
+    deadline = time.monotonic() + 120
+    while not any(tmp_path.iterdir()) and process.poll() is None:
+        assert time.monotonic() < deadline, "synth wrote nothing within 120 s"
+        time.sleep(0.01)
     process.send_signal(signal.SIGTERM)
     assert process.wait(timeout=60) != 0
     assert list(tmp_path.iterdir()) == []
