@@ -1,7 +1,9 @@
 """Roofline: every kernel's floating-point operations and compulsory bytes per call, counted
 from its source, its time on the device (OpenCL profiling events, kernels alone) and so its
 GFLOP/s and GB/s, against this machine's limits measured in the same run: NumPy float32
-GEMM for arithmetic, a large copy for memory bandwidth.
+GEMM for arithmetic, a large copy for memory bandwidth; and what a process pays for the
+first write to memory new to it (:func:`first_touch_rates`), which the fits' end-to-end
+times include.
 
 Counting rule: an add, multiply, divide or square root is one operation, a multiply-add two;
 compares, selects and integer work are none. The compulsory bytes are each input read once
@@ -10,6 +12,8 @@ and each output written once; a kernel that re-reads its input from cache moves 
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -118,6 +122,35 @@ def machine_limits(repeats: int) -> tuple[float, float]:
     np.copyto(target, source)
     copy = min(_wall(lambda: np.copyto(target, source)) for _ in range(repeats))
     return 2 * 2048**3 / gemm / 1e9, 2 * source.nbytes / copy / 1e9
+
+
+# a child process writes once to every 4 KiB page of a new array, twice: the first time the
+# pages come from the system's free memory, the second time they are the ones it just freed
+FIRST_TOUCH = """
+import sys, time
+import numpy as np
+count = int(float(sys.argv[1]) * 2**28)
+rates = []
+for _ in range(2):
+    start = time.perf_counter()
+    pages = np.empty(count, np.float32)
+    pages[::1024] = 1
+    rates.append(count * 4 / 2**30 / (time.perf_counter() - start))
+    del pages
+print(*rates)
+"""
+
+
+def first_touch_rates(gib: float, idle_seconds: float) -> tuple[float, float]:
+    """GiB/s at which a new process first writes ``gib`` GiB it has just allocated, after
+    ``idle_seconds`` of this machine's memory lying free (a virtual machine's host may take
+    free memory back meanwhile, and back it again page by page), and again right after
+    freeing it."""
+    time.sleep(idle_seconds)
+    out = subprocess.run([sys.executable, "-c", FIRST_TOUCH, str(gib)], check=True,
+                         capture_output=True, text=True).stdout
+    fresh, reused = map(float, out.split())
+    return fresh, reused
 
 
 def _wall(run) -> float:
@@ -253,6 +286,7 @@ def section(quick: bool, pages: Path) -> list[str]:
     """Markdown lines of the roofline table."""
     repeats = 2 if quick else 3
     flops_limit, bytes_limit = machine_limits(repeats)
+    fresh, reused = first_touch_rates(1.0, idle_seconds=5 if quick else 30)
     device = ProfiledDevice()
     rows = (_linear_rows(device, quick, repeats) + _lobe_rows(device, quick, repeats)
             + _synthesis_rows(device, quick, repeats))
@@ -267,6 +301,15 @@ def section(quick: bool, pages: Path) -> list[str]:
              f"the best of {repeats} calls), PoCL's CPU device on both cores. *attainable*: "
              "the roofline's bound at the kernel's intensity, min(GEMM, intensity x copy); "
              "*share*: achieved over attainable.", "",
+             "Memory new to a process, the first write to each of its pages (a child "
+             "process writing one float per 4 KiB page of 1 GiB it has just allocated, "
+             f"`first_touch_rates`): {fresh:.2f} GiB/s after {5 if quick else 30} s with "
+             f"the memory lying free, {reused:.1f} GiB/s for the pages the same process freed "
+             "a moment before. Where the first is far below the second (a virtual machine "
+             "whose host takes free memory back within seconds and backs it again page by "
+             "page), every GiB a fit's process allocates beyond the memory it reuses costs "
+             f"{1 / fresh:.1f} s of its wall time; no kernel is timed on such memory here "
+             "(the buffers are reused from call to call).", "",
              "| kernel | call | GFLOP | MB | FLOP/byte | ms | GFLOP/s | GB/s | bound | "
              "attainable GFLOP/s | share | note |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
