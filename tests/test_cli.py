@@ -192,3 +192,45 @@ def test_fit_with_mipmaps_writes_and_reports_the_levels(material, tmp_path):
     code, output = run("fit", material, "--model", "pca", "--mipmaps", "--mask-nonfinite",
                        "-o", tmp_path / "masked")
     assert code == 2 and "--mipmaps and --mask-nonfinite do not combine" in output
+
+
+def test_outputs_that_would_destroy_input_or_a_folder_are_refused_before_any_work(
+        material, tmp_path, monkeypatch):
+    import btfcl.models
+    import btfcl.synth.render
+
+    def never(*args, **kwargs):
+        raise AssertionError("the work started before the output was checked")
+
+    store = tmp_path / "s.zarr"
+    assert run("-q", "convert", material, store)[0] == 0
+    monkeypatch.setattr(btfcl.models, "fit_model", never)
+    monkeypatch.setattr(btfcl.synth.render, "synthesize", never)
+    kept = material.read_bytes()
+    code, output = run("-q", "fit", store, "--model", "pca", "-o", store)
+    assert code == 1 and f"the output {store} is the input {store}" in output
+    for source, target in ((material, material), (store, store)):
+        code, output = run("-q", "convert", source, target)
+        assert code == 1 and "is the input" in output
+    assert material.read_bytes() == kept
+    np.testing.assert_array_equal(open_btf(store).to_array(), open_btf(material).to_array())
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("a folder of the user's")
+    code, output = run("-q", "fit", material, "--model", "laf", "-o", mine)
+    assert code == 1 and "mine exists and is not a btfcl output" in output
+    code, output = run("-q", "fit", material, "--model", "laf", "-o", tmp_path / "x" / "..")
+    assert code == 1 and "is not a file or folder name" in output
+    for target, message in ((mine, "mine exists and is not a btfcl output"),
+                            (tmp_path / "s.png", "cannot write '.png'")):
+        code, output = run("-q", "synth", "stone", "--size", "8", "-o", target)
+        assert code == 1 and message in output
+    assert (mine / "notes.txt").read_text() == "a folder of the user's"
+    monkeypatch.undo()
+    assert run("-q", "fit", material, "--model", "pca", "--components", "2", "-o",
+               tmp_path / "pca")[0] == 0
+    code, output = run("-q", "web", tmp_path / "pca", "-o", tmp_path / "pca")
+    assert code == 1 and "is the input" in output
+    code, output = run("-q", "web", tmp_path / "pca", "-o", tmp_path / "pca" / "web")
+    assert code == 1 and "lies inside the input" in output
+    assert (tmp_path / "pca" / "manifest.json").is_file()

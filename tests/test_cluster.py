@@ -6,6 +6,7 @@ Dask."""
 import importlib
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -101,6 +102,17 @@ def test_an_unreachable_scheduler_is_reported_in_bounded_time():
             pass
 
 
+@pytest.mark.parametrize(("address", "message"), [
+    ("local:abc", "local:N takes a whole number of workers N, not 'abc'"),
+    ("local:-2", "local:N takes a whole number of workers N, not '-2'"),
+    ("local:0", "a local cluster needs at least 1 worker"),
+    ("tcp://127.0.0.1:abc", "not a scheduler address such as tcp://HOST:PORT")])
+def test_malformed_addresses_are_refused_at_once(address, message):
+    with pytest.raises(ClusterError, match=re.escape(f"--cluster {address}: {message}")):
+        with connect(address, timeout=2):
+            pass
+
+
 def test_without_dask_the_cluster_says_how_to_install_it(monkeypatch):
     monkeypatch.setitem(sys.modules, "distributed", None)
     monkeypatch.delitem(sys.modules, "btfcl.cluster.connect")
@@ -186,6 +198,11 @@ options = {{ components = 99 }}
 source = "{store}"
 model = "pca"
 options = {{ components = 2 }}
+
+[[jobs]]
+name = "missing"
+source = "missing.zarr"
+model = "laf"
 """
 
 
@@ -197,9 +214,10 @@ def test_a_batch_reports_a_failing_job_and_fits_the_others(store, tmp_path, clus
                                        "--json", *cluster])
     assert result.exit_code == 1, result.output
     rows = {row["name"]: row for row in json.loads(result.output)}
-    assert [rows[n]["status"] for n in ("stone-laf", "too-many", "stone-pca")] == [
-        "fitted", "failed", "fitted"]
+    assert [rows[n]["status"] for n in ("stone-laf", "too-many", "stone-pca", "missing")] == [
+        "fitted", "failed", "fitted", "failed"]
     assert "99 PCA components, but the data has 81 measured lights" in rows["too-many"]["error"]
+    assert rows["missing"]["error"] == f"{tmp_path / 'missing.zarr'}: no such file or folder"
     assert read_manifest(tmp_path / "out" / "stone-pca")["parameters"] == {"components": 2}
     assert not (tmp_path / "out" / "too-many").exists()
 

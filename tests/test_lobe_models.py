@@ -224,7 +224,7 @@ def test_the_status_map_is_a_map_whatever_is_logged(material):
 def test_bad_parameters_are_refused(material):
     with pytest.raises(BtfclError, match="lobes: expected an integer from 1 to 4, got 5"):
         fit_model("laf", material, lobes=5)
-    with pytest.raises(BtfclError, match="starts: expected an integer from 1"):
+    with pytest.raises(BtfclError, match="starts: expected an integer >= 1, got 0"):
         fit_model("rf", material, starts=0)
     with pytest.raises(BtfclError, match="precision must be"):
         fit_model("slaf", material, precision="double")

@@ -168,7 +168,7 @@ def test_bad_parameters(rng):
         fit_model("lpca", btf, clusters=20, components=2, training_texels=10)
     with pytest.raises(BtfclError, match="exceed the 36 values per texel"):
         fit_model("lpca", btf, clusters=2, components=40)
-    with pytest.raises(BtfclError, match="clusters: expected an integer from 1"):
+    with pytest.raises(BtfclError, match="clusters: expected an integer >= 1, got 0"):
         fit_model("lpca", btf, clusters=0)
 
 

@@ -77,7 +77,10 @@ def _tile_shape(text: str | None) -> tuple[int, int] | None:
     try:
         rows, cols = (int(part) for part in text.lower().split("x"))
     except ValueError:
-        raise click.BadParameter(f"{text!r}: expected ROWSxCOLS, e.g. 16x64") from None
+        rows = cols = 0
+    if rows < 1 or cols < 1:
+        raise click.BadParameter(f"{text!r}: expected ROWSxCOLS of at least 1 texel each, "
+                                 "e.g. 16x64", param_hint="'--tile'")
     return rows, cols
 
 
@@ -155,11 +158,12 @@ def synth(ctx: click.Context, name: str, output: Path, size: int, directions: st
     """Render a synthetic BTF of material NAME on OpenCL."""
     from btfcl.compute.device import get_device
     from btfcl.core.directions import named
-    from btfcl.io import save_btf
+    from btfcl.io import check_btf_output, save_btf
     from btfcl.io.store import StoreWriter
     from btfcl.synth.materials import material_maps
     from btfcl.synth.render import provenance, render_views, synthesize
 
+    check_btf_output(output)
     device = get_device(ctx.obj["device"])
     d = named(directions)
     start = time.perf_counter()
@@ -340,6 +344,8 @@ def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precisi
     """Fit MODEL to the BTF at SOURCE and write its textures and manifest."""
     from btfcl.cli.summary import format_levels, format_lm
     from btfcl.compute.device import get_device
+    from btfcl.core.atomic import check_output
+    from btfcl.io.store import is_url
     from btfcl.models import fit_model, get_spec, open_btf_or_model, specs
     from btfcl.output.model import write_model
 
@@ -349,6 +355,7 @@ def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precisi
             takers = [m for m, spec in specs().items() if name in spec.option_names]
             raise click.UsageError(f"--{name.replace('_', '-')} applies to --model "
                                    f"{_either(takers)}")
+    check_output(output, directory=True, reads=[] if is_url(source) else [source])
     device = get_device(ctx.obj["device"])
     btf = open_btf_or_model(source, progress=_progress(ctx))
     log = None if ctx.obj["quiet"] or as_json else (lambda line: click.echo(line, err=True))
@@ -457,10 +464,11 @@ def evaluate_command(ctx: click.Context, candidate: Path, reference: Path, as_js
 @click.pass_context
 def convert(ctx: click.Context, source: Path, target: Path, half: bool) -> None:
     """Convert SOURCE to TARGET (.npz, .zarr, or a folder of EXR images)."""
+    from btfcl.io import check_btf_output, describe_format
     from btfcl.io import convert as convert_btf
-    from btfcl.io import describe_format
     from btfcl.models import load_model
 
+    check_btf_output(target, reads=[source])
     if describe_format(source) == "model":
         source = load_model(source).btf()
     btf = convert_btf(source, target, half=half, progress=_progress(ctx))
@@ -567,9 +575,11 @@ def build(ctx: click.Context, manifest: Path, output: Path, cache_dir: Path | No
 def web(sources: tuple[Path, ...], output: Path, max_lights: int, filtering: str) -> None:
     """Export model outputs or scene builds (SOURCES) for WebGL2 hosts: raw texture files,
     materials.json and GLSL ES 3.0 shaders (examples/web renders them with three.js)."""
+    from btfcl.core.atomic import check_output
     from btfcl.glsl.web import export_web
     from btfcl.scene.output import read_built_scene, read_scene_summary
 
+    check_output(output, directory=True, reads=sources)
     outputs: dict[str, Path] = {}
     for source in sources:
         found = (read_built_scene(source)[1] if read_scene_summary(source)

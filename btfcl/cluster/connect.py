@@ -26,7 +26,7 @@ except ModuleNotFoundError:       # the optional "cluster" extra
 
 CONNECT_SECONDS = 30          # to reach a scheduler, or to start a local cluster
 WORKER_ENVIRON = {"MALLOC_ARENA_MAX": "1"}   # a local worker's environment from its start
-_LOCAL = re.compile(r"^local(?::(\d+))?$")
+_LOCAL = re.compile(r"^local(?::(.*))?$")
 
 
 class ClusterError(BtfclError):
@@ -62,7 +62,11 @@ def _client(address: str, timeout: float) -> distributed.Client:
     module = distributed
     local = _LOCAL.match(address)
     if local:
-        workers = int(local.group(1) or usable_cores())
+        count = local.group(1)
+        if count is not None and not count.isdigit():
+            raise ClusterError(f"--cluster {address}: local:N takes a whole number of "
+                               f"workers N, not {count!r}")
+        workers = int(count or usable_cores())
         if workers < 1:
             raise ClusterError(f"--cluster {address}: a local cluster needs at least 1 worker")
         # one PoCL compute unit a worker, so N workers share the cores instead of each
@@ -80,6 +84,9 @@ def _client(address: str, timeout: float) -> distributed.Client:
         return module.Client(cluster, timeout=timeout)
     try:
         return module.Client(address, timeout=timeout)
+    except ValueError as error:         # Dask's parse of the address
+        raise ClusterError(f"--cluster {address}: not a scheduler address such as "
+                           f"tcp://HOST:PORT, nor local / local:N ({error})") from None
     except (OSError, TimeoutError) as error:
         raise ClusterError(f"cannot reach the Dask scheduler at {address} within "
                            f"{timeout:g} s ({error})") from None

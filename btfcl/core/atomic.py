@@ -7,7 +7,7 @@ import json
 import os
 import shutil
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -116,6 +116,23 @@ def _check_target(target: Path, directory: bool) -> None:
         raise OutputError(f"cannot write {target}: {existing} is not a folder")
     if not os.access(existing, os.W_OK | os.X_OK):
         raise OutputError(f"cannot write {target}: {existing} is not writable")
+
+
+def check_output(target: str | os.PathLike, directory: bool,
+                 reads: Iterable[str | os.PathLike] = ()) -> None:
+    """OutputError now, before any work, where :func:`atomic_output` would refuse ``target``
+    (a file, or with ``directory`` a folder), or where ``target`` is, holds or lies inside
+    one of the local paths the command ``reads``."""
+    target = Path(target)
+    _check_target(target, directory)
+    written = target.resolve()
+    for source in reads:
+        read = Path(source).resolve()
+        if written == read or read.is_relative_to(written) or written.is_relative_to(read):
+            relation = ("is" if written == read else
+                        "holds" if read.is_relative_to(written) else "lies inside")
+            raise OutputError(f"the output {target} {relation} the input {source}, which "
+                              "writing it would destroy; choose another output")
 
 
 def _write_error(target: Path, error: OSError) -> OutputError:

@@ -10,8 +10,10 @@ recognised (``describe_format`` says ``model``) but decoded by the models layer:
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
 
+from btfcl.core.atomic import check_output
 from btfcl.core.btf import Btf
 from btfcl.core.errors import FormatError
 from btfcl.io.imageset import ImageSet, read_image_set, write_exr_folder
@@ -19,7 +21,10 @@ from btfcl.io.npz import read_npz, write_npz
 from btfcl.io.store import StoreWriter, is_store, is_url, read_store, write_store
 from btfcl.io.ubo_btf import read_ubo_btf
 
-__all__ = ["convert", "describe_format", "open_btf", "save_btf"]
+__all__ = ["check_btf_output", "convert", "describe_format", "open_btf", "output_format",
+           "save_btf"]
+# the suffixes save_btf writes, and the formats they name
+WRITTEN_FORMATS = {".npz": "npz", ".zarr": "store", "": "exr-folder", ".exr": "exr-folder"}
 
 
 def describe_format(path: str | Path) -> str:
@@ -67,21 +72,36 @@ def open_btf(path: str | Path, progress: bool = False) -> Btf:
     return read_image_set(path, progress=progress)  # image-set and exr-folder
 
 
-def save_btf(btf: Btf, path: str | Path, half: bool = False, progress: bool = False) -> None:
-    """Write ``btf`` in the format its name implies: .npz, .zarr, or else an EXR folder."""
+def output_format(path: str | Path) -> str:
+    """The format :func:`save_btf` writes at ``path`` ("npz", "store" or "exr-folder"), from
+    its suffix; FormatError for a suffix it does not write."""
     path = Path(path)
     suffix = path.suffix.lower()
-    if suffix == ".npz":
-        write_npz(btf, path, half=half)
-    elif suffix == ".zarr":
-        write_store(btf, path, dtype="float16" if half else "float32")
-    elif suffix in ("", ".exr"):
-        write_exr_folder(btf, path, half=half, progress=progress)
-    else:
+    if suffix not in WRITTEN_FORMATS:
         raise FormatError(
             f"{path}: cannot write {suffix!r}; use .npz, .zarr (chunked store) or a folder "
             "name without suffix or ending in .exr (EXR images)"
         )
+    return WRITTEN_FORMATS[suffix]
+
+
+def check_btf_output(path: str | Path, reads: Iterable[str | Path] = ()) -> None:
+    """Before any work: BtfclError where :func:`save_btf` would refuse ``path`` (its suffix,
+    an existing target it must not replace), or where ``path`` is, holds or lies inside one
+    of the local paths ``reads`` (a URL is never one)."""
+    check_output(path, output_format(path) != "npz",
+                 [read for read in reads if not is_url(read)])
+
+
+def save_btf(btf: Btf, path: str | Path, half: bool = False, progress: bool = False) -> None:
+    """Write ``btf`` in the format its name implies: .npz, .zarr, or else an EXR folder."""
+    kind = output_format(path)
+    if kind == "npz":
+        write_npz(btf, path, half=half)
+    elif kind == "store":
+        write_store(btf, path, dtype="float16" if half else "float32")
+    else:
+        write_exr_folder(btf, path, half=half, progress=progress)
 
 
 def convert(source: str | Path | Btf, target: str | Path, half: bool = False,

@@ -8,6 +8,7 @@ read into memory; use the chunked store for materials larger than memory.
 from __future__ import annotations
 
 import json
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -45,6 +46,9 @@ def _provenance(archive, path: Path) -> dict:
 def read_npz(path: str | Path) -> Btf:
     """Read an npz BTF into memory, checking every field."""
     path = Path(path)
+    if path.is_file() and not zipfile.is_zipfile(path):      # np.load would try a pickle
+        raise FormatError(f"{path}: not a readable npz file (no zip directory: "
+                          "truncated, or not an npz)")
     try:
         with np.load(path, allow_pickle=False) as archive:
             missing = [k for k in ("data", "views", "lights") if k not in archive.files]

@@ -64,7 +64,7 @@ OPTIONS = (
            low=0),
     Option("iterations", int, 30, "most Lloyd iterations", low=1),
     Option("tolerance", float, 1e-4,
-           "stop when the mean squared error changes by less than this, relative", low=0),
+           "stop when the mean squared error per texel changes by less than this, relative", low=0),
     Option("seed", int, 0, "seed of the training subset and the seeding", low=0),
 )
 
@@ -464,8 +464,9 @@ class LpcaFitter(ModelFitter):
             objective = float(errors.mean(dtype=np.float64))
             self.history.append(objective)
             bar.set_postfix(mse=f"{objective:.5g}")
-            self.run.log(f"LPCA iteration {len(self.history)}: mean squared error "
-                         f"{objective:.6g}")
+            self.run.log(f"LPCA iteration {len(self.history)}: squared error per texel "
+                         f"{objective:.6g} (the mean over the training texels of the sum over "
+                         f"each one's {x.shape[1]} values)")
             if (len(self.history) > 1 and abs(self.history[-2] - objective)
                     <= self.options["tolerance"] * self.history[-2]):
                 self.status = "converged"

@@ -46,12 +46,11 @@ class Option:
         return "--" + self.name.replace("_", "-")
 
     def describe_range(self) -> str:
-        upper = "any" if self.high == math.inf else f"{self.high:g}"
-        if self.kind is int:
-            return f"an integer from {self.low:g} to {upper}"
+        kind = "an integer" if self.kind is int else "a number"
         if self.high == math.inf:
-            return f"a finite number >= {self.low:g}"
-        return f"a number from {self.low:g} to {upper}"
+            return f"{kind} >= {self.low:g}" if self.kind is int else \
+                f"a finite number >= {self.low:g}"
+        return f"{kind} from {self.low:g} to {self.high:g}"
 
     def check(self, value) -> int | float:
         """``value`` converted to the option's kind; OptionError naming the option when it is

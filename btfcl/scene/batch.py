@@ -21,6 +21,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+from btfcl.core.atomic import check_output
 from btfcl.core.errors import BtfclError
 from btfcl.models import fit_model, get_spec, open_btf_or_model, specs
 from btfcl.output.model import write_model
@@ -62,9 +63,7 @@ class JobResult:
 
 def _job(entry, index: int, base: Path, output: Path, where: Locator) -> Job:
     where.check_entry(entry, index, JOB_KEYS, ("source", "model"), "a job")
-    source = (base / str(entry["source"])).resolve()
-    if not source.exists():
-        raise where.error(f"{source} does not exist", "source", index)
+    source = (base / str(entry["source"])).resolve()     # a missing one fails its job alone
     if entry["model"] not in specs():
         raise where.error(f"{entry['model']!r} is not one of {', '.join(specs())}", "model",
                           index)
@@ -127,6 +126,7 @@ def run_batch(jobs: list[Job], client=None, device: str | None = None,
         opened = get_device(device)
 
         def fit(job: Job):
+            check_output(job.output, directory=True, reads=[job.source])
             output = fit_model(job.model, open_btf_or_model(job.source), device=opened,
                                **job.options)
             write_model(output, job.output)
@@ -135,6 +135,7 @@ def run_batch(jobs: list[Job], client=None, device: str | None = None,
         from btfcl.cluster.fit import fit_on_cluster
 
         def fit(job: Job):
+            check_output(job.output, directory=True, reads=[job.source])
             return fit_on_cluster(job.model, open_btf_or_model(job.source), job.source,
                                   job.output, client, **job.options)[0]
 
