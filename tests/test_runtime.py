@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from gl_support import check_compiles, context, render_tolerance
+from gl_support import between_measured, check_compiles, context, render_tolerance, unit
 
 from btfcl import Btf
 from btfcl.core.directions import ubo2003, ubo2014
@@ -183,11 +183,6 @@ def test_snippets_declare_no_resources_and_no_version():
         assert "#ifndef BTF_" in text and "#endif  // BTF_" in text
 
 
-def unit(v):
-    v = np.asarray(v, dtype=np.float64)
-    return v / np.linalg.norm(v)
-
-
 @pytest.mark.parametrize(("model", "data"), [
     ("pca", "data"), ("pca8", "data"), ("lpca", "data"), ("lpca8", "data"),
     ("pca_ubo2014", "wide"),
@@ -206,8 +201,7 @@ def test_gpu_rendering_matches_the_reference_decoder(outputs, model, data, rng):
              (unit([0.9, 0.1, 0.2]), unit([0.2, 0.97, 0.1])),        # outside the hull
              (unit([0.1, 0.0, -1.0]), unit([0.3, 0.2, 0.9]))]         # view below horizon
     for _ in range(4):                                                # between measured ones
-        pairs.append((unit(rng.normal(size=3) * [1, 1, 0.3] + [0, 0, 1]),
-                      unit(rng.normal(size=3) * [1, 1, 0.3] + [0, 0, 1])))
+        pairs.append((between_measured(rng), between_measured(rng)))
     data_range = float(outputs[data].to_array().max())
     for view, light in pairs:
         expected = decoder.render(view, light)

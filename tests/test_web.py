@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from gl_support import IN_CI
+from gl_support import IN_CI, between_measured
 
 from btfcl.cli import main
 from btfcl.core.directions import ubo2003
@@ -132,11 +132,6 @@ def test_exporting_something_that_is_not_a_model_names_it(tmp_path):
             export_web({name: tmp_path / "empty"}, tmp_path / "out")
 
 
-def unit(v):
-    v = np.asarray(v, np.float64)
-    return v / np.linalg.norm(v)
-
-
 def _ready(driver, url: str, page_name: str) -> list[str]:
     driver.get(f"{url}/{page_name}?export=export/")
     names = driver.execute_async_script(
@@ -154,8 +149,7 @@ def test_three_js_in_chromium_renders_what_the_decoder_does(page, exported, mode
     d = decoder.views
     pairs = [(d.vectors[0], d.vectors[0]), (d.vectors[30], d.vectors[61])]
     for _ in range(3):                                  # between measured directions
-        pairs.append((unit(rng.normal(size=3) * [1, 1, 0.3] + [0, 0, 1]),
-                      unit(rng.normal(size=3) * [1, 1, 0.3] + [0, 0, 1])))
+        pairs.append((between_measured(rng), between_measured(rng)))
     data_range = float(exported["data"].to_array().max())
     for view, light in pairs:
         pixels = driver.execute_script("return window.btfclProbe(...arguments);", model,
