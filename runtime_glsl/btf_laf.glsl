@@ -14,6 +14,24 @@
 #error "BTF_MAX_LOBES must be 1 to 4"
 #endif
 
+// The largest elevation of the materials' measured views and lights, whole degrees from the
+// normal (hosts define it from the manifest, btfcl.glsl.source.defines; 75 for UBO2003 and
+// UBO2014). The lobes take a direction beyond it at it (btf_measured): beyond, the data
+// never constrained them, and a lobe of coefficients above 1 grows as (C . l)^n past
+// float's range.
+#ifndef BTF_MEASURED_THETA
+#define BTF_MEASURED_THETA 75
+#endif
+
+// Unit direction `d`, moved to BTF_MEASURED_THETA from the normal at its own azimuth where it
+// lies beyond (the lobes' direction; the cosine stays the query's).
+vec3 btf_measured(vec3 d) {
+    const float lowest = cos(radians(float(BTF_MEASURED_THETA)));
+    float across = length(d.xy);
+    if (d.z >= lowest || across == 0.0) return d;
+    return vec3(d.xy * (sqrt(1.0 - lowest * lowest) / across), lowest);
+}
+
 // The Lafortune lobe max(dot(C, w), 0)^n of lobe = (Cx, Cy, Cz, n).
 float btf_lobe(vec4 lobe, vec3 w) {
     float base = dot(lobe.xyz, w);
@@ -47,7 +65,8 @@ float btf_lobe_sum(vec4 values[BTF_MAX_LOBES], int lobe_count, vec3 w) {
 // Mean of LAF over `taps` texels of mip level `level` along the uv segment `span` centred on
 // uv (btf_tap_texel; a filter's taps along a pixel's footprint), for unit local directions
 // `view` and `light`: linear RGB, cosine included (do not multiply by n . l again); 0 for
-// light.z <= 0. The lobes are evaluated at the query directions themselves. albedo, lobes:
+// light.z <= 0. The lobes are evaluated at the query directions themselves, within the
+// measured elevation (btf_measured). albedo, lobes:
 // the output's textures of those names; size: material (W, H) at level 0; lobe_count: K (the
 // manifest's parameters.lobes); level: 0 to the manifest's mip_levels.
 vec3 btf_laf_taps(sampler2DArray albedo, sampler2DArray lobes, ivec2 size, int lobe_count,
@@ -58,6 +77,7 @@ vec3 btf_laf_taps(sampler2DArray albedo, sampler2DArray lobes, ivec2 size, int l
     ivec3 specular = btf_slot_origin(albedo, at, 1, level);
     ivec3 origins[BTF_MAX_LOBES];
     btf_lobe_origins(lobes, at, 0, lobe_count, level, origins);
+    vec3 w = btf_measured(view) * btf_measured(light);
     vec3 sum = vec3(0.0);
     for (int t = 0; t < taps; ++t) {
         ivec3 texel = ivec3(btf_tap_texel(uv, span, t, taps, at), 0);
@@ -65,7 +85,7 @@ vec3 btf_laf_taps(sampler2DArray albedo, sampler2DArray lobes, ivec2 size, int l
         btf_lobe_fetch(lobes, origins, lobe_count, texel.xy, level, values);
         sum += texelFetch(albedo, diffuse + texel, level).rgb
                + texelFetch(albedo, specular + texel, level).rgb
-                 * btf_lobe_sum(values, lobe_count, view * light);
+                 * btf_lobe_sum(values, lobe_count, w);
     }
     return light.z * sum / float(taps);
 }

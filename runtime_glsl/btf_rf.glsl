@@ -7,7 +7,8 @@
 // Mean of RF over `taps` texels of mip level `level` along the uv segment `span` centred on
 // uv (btf_tap_texel), for unit local directions `view` and `light`: linear RGB, cosine
 // included (do not multiply by n . l again); 0 for light.z <= 0. The per-view outputs
-// lz (rho_d + rho_v sum_k s_vk(light)) at the three measured views around `view` are
+// lz (rho_d + rho_v sum_k s_vk(light)) at the three measured views around `view` (the
+// lobes at `light` within the measured elevation, btf_measured) are
 // blended with the view lookup's weights (which sum to 1, so rho_d is taken once); the
 // lookup is made once for all taps. albedo (slot 0: rho_d, slot 1 + v: rho_v) and lobes
 // (slot v K + k: lobe k of view v): the output's textures of those names; view_lut /
@@ -21,6 +22,7 @@ vec3 btf_rf_taps(sampler2DArray albedo, sampler2DArray lobes, usampler2D view_lu
     btf_direction_weights(view_lut, view_triangles, view, vi, vw);
     ivec2 at = btf_level_size(size, level);
     ivec3 diffuse = btf_slot_origin(albedo, at, 0, level);
+    vec3 lobe_light = btf_measured(light);
     vec3 sum = vec3(0.0);
     for (int t = 0; t < taps; ++t)
         sum += texelFetch(albedo, diffuse + ivec3(btf_tap_texel(uv, span, t, taps, at), 0),
@@ -35,7 +37,7 @@ vec3 btf_rf_taps(sampler2DArray albedo, sampler2DArray lobes, usampler2D view_lu
                 vec4 values[BTF_MAX_LOBES];
                 btf_lobe_fetch(lobes, origins, lobe_count, texel.xy, level, values);
                 sum += vw[a] * texelFetch(albedo, specular + texel, level).rgb
-                       * btf_lobe_sum(values, lobe_count, light);
+                       * btf_lobe_sum(values, lobe_count, lobe_light);
             }
         }
     }

@@ -8,7 +8,8 @@
 // on uv (btf_tap_texel), for unit local directions `view` and `light`: linear RGB, cosine
 // included (do not multiply by n . l again); 0 for light.z <= 0. The per-view outputs
 // T_v LAF(v, light) at the three measured views around `view` are blended with the view
-// lookup's weights, each evaluated at `light` itself; the measured views come from the
+// lookup's weights, each evaluated at `light` itself (within the measured elevation,
+// btf_measured); the measured views come from the
 // triangle table's disc points. The lookup is made once for all taps. albedo, lobes, scale:
 // the output's textures of those names; view_lut / view_triangles: its view lookup
 // textures; size: material (W, H) at level 0; lobe_count: K.
@@ -29,9 +30,10 @@ vec3 btf_slaf_taps(sampler2DArray albedo, sampler2DArray lobes, sampler2DArray s
     btf_lobe_origins(lobes, at, 0, lobe_count, level, origins);
     ivec3 scales[3];
     vec3 products[3];                      // measured view times light, per blended view
+    vec3 lobe_light = btf_measured(light);
     for (int a = 0; a < 3; ++a) {
         scales[a] = btf_slot_origin(scale, at, vi[a], level);
-        products[a] = btf_unparabolic(points[a]) * light;
+        products[a] = btf_unparabolic(points[a]) * lobe_light;
     }
     vec3 sum = vec3(0.0);
     for (int t = 0; t < taps; ++t) {

@@ -66,22 +66,12 @@ def render_tolerance(model: str, scale: float) -> float:
     return (EXPONENT_MAX * 2.0 ** -23 if model in LOBE_MODELS else 1e-5) * scale
 
 
-# the largest elevation of UBO2003's and UBO2014's measured directions: a lobe model, which is
-# evaluated at the query directions themselves, is compared with the GPU's only up to it
-# (beyond, a fitted RF lobe of coefficients above 1 may grow past float32's range:
-# docs/glsl-runtime.md, "Beyond the measured elevation")
-MEASURED_THETA_DEG = 75.0
-
-
 def unit(v) -> np.ndarray:
     v = np.asarray(v, dtype=np.float64)
     return v / np.linalg.norm(v)
 
 
-def between_measured(rng: np.random.Generator) -> np.ndarray:
-    """A random direction among the measured ones (elevation at most MEASURED_THETA_DEG),
-    mostly between them: (3,)."""
-    while True:
-        direction = unit(rng.normal(size=3) * [1, 1, 0.3] + [0, 0, 1])
-        if direction[2] >= np.cos(np.radians(MEASURED_THETA_DEG)):
-            return direction
+def random_direction(rng: np.random.Generator) -> np.ndarray:
+    """A random unit direction (3,): mostly between the measured ones, some beyond their
+    elevation (75 degrees), a few below the horizon."""
+    return unit(rng.normal(size=3) * [1, 1, 0.3] + [0, 0, 1])

@@ -15,7 +15,7 @@ from btfcl.core.precision import RGB9E5_MAX
 from btfcl.models import fit_model, get_spec, load_model, lobe_fit
 from btfcl.models import slaf as slaf_module
 from btfcl.models.lobe_fit import LOBE_PRECISION, LobeKernels, light_geometry, nonnegative_pair
-from btfcl.models.lobes import lobe_sum, per_view_lobes
+from btfcl.models.lobes import lobe_sum, per_view_lobes, within_measured
 from btfcl.output.model import write_model
 from btfcl.synth.materials import material_names
 from btfcl.synth.render import synthesize
@@ -276,3 +276,37 @@ def test_more_lobes_never_fit_worse_on_any_texel(model):
         for fewer, more in itertools.pairwise(eps):
             assert np.all(more <= fewer * (1 + 1e-6)), name
         assert eps[2].mean() < eps[0].mean(), name
+
+
+def test_directions_beyond_the_measured_elevation_move_to_it(rng):
+    inside = rng.normal(size=(50, 3)) * [1, 1, 0.2] + [0, 0, 1]
+    inside /= np.linalg.norm(inside, axis=1, keepdims=True)
+    inside = inside[inside[:, 2] >= np.cos(np.radians(75))]
+    np.testing.assert_array_equal(within_measured(inside, 75), inside)
+    theta = np.radians(rng.uniform(75.5, 180, 50))
+    phi = rng.uniform(0, 2 * np.pi, 50)
+    beyond = np.column_stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi),
+                              np.cos(theta)])
+    moved = within_measured(beyond, 75)
+    np.testing.assert_allclose(np.linalg.norm(moved, axis=1), 1, atol=1e-12)
+    np.testing.assert_allclose(moved[:, 2], np.cos(np.radians(75)), atol=1e-12)
+    np.testing.assert_allclose(np.arctan2(moved[:, 1], moved[:, 0]),
+                               np.arctan2(beyond[:, 1], beyond[:, 0]), atol=1e-12)
+    np.testing.assert_array_equal(within_measured(np.array([[0.0, 0.0, -1.0]]), 75),
+                                  [[0.0, 0.0, -1.0]])
+
+
+@pytest.mark.parametrize("model", LOBE_MODELS)
+def test_lobes_take_a_grazing_light_at_the_measured_elevation(fitted, model, rng):
+    """At a light beyond 75 degrees the model is its value at the light moved to 75 degrees
+    (same azimuth), times the cosine's ratio: the lobes never extrapolate."""
+    decoder = load_model(fitted[model][1])
+    assert decoder.measured_theta == 75
+    view = decoder.views.vectors[20]
+    for theta in rng.uniform(75.5, 89.5, 3):
+        phi = rng.uniform(0, 2 * np.pi)
+        light = np.array([np.sin(np.radians(theta)) * np.cos(phi),
+                          np.sin(np.radians(theta)) * np.sin(phi), np.cos(np.radians(theta))])
+        rim = within_measured(light[None], 75)[0]
+        np.testing.assert_allclose(decoder.render(view, light),
+                                   decoder.render(view, rim) * light[2] / rim[2], rtol=1e-12)

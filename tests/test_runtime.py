@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from gl_support import between_measured, check_compiles, context, render_tolerance, unit
+from gl_support import check_compiles, context, random_direction, render_tolerance, unit
 
 from btfcl import Btf
 from btfcl.core.directions import ubo2003, ubo2014
@@ -199,9 +199,12 @@ def test_gpu_rendering_matches_the_reference_decoder(outputs, model, data, rng):
     d = decoder.views
     pairs = [(d.vectors[0], d.vectors[0]), (d.vectors[30], d.vectors[61 % len(d)]),
              (unit([0.9, 0.1, 0.2]), unit([0.2, 0.97, 0.1])),        # outside the hull
-             (unit([0.1, 0.0, -1.0]), unit([0.3, 0.2, 0.9]))]         # view below horizon
+             (unit([0.1, 0.0, -1.0]), unit([0.3, 0.2, 0.9])),         # view below horizon
+             # a light 86 degrees from the normal, where an RF lobe of this fit decoded to
+             # 8e172 before lobes took directions within the measured elevation
+             (unit([-0.455, -0.579, 0.677]), unit([-0.096, 0.993, 0.073]))]
     for _ in range(4):                                                # between measured ones
-        pairs.append((between_measured(rng), between_measured(rng)))
+        pairs.append((random_direction(rng), random_direction(rng)))
     data_range = float(outputs[data].to_array().max())
     for view, light in pairs:
         expected = decoder.render(view, light)

@@ -173,11 +173,15 @@ def test_snippet_lists_merge_in_an_order_every_model_keeps(tmp_path):
 def test_a_library_defines_each_macro_at_its_largest_material():
     from btfcl.glsl.library import scene_macros
 
-    manifests = [{"model": "laf", "parameters": {"lobes": 1}},
-                 {"model": "rf", "parameters": {"lobes": 3}},
+    def measured(views: list[float], lights: list[float]) -> dict:
+        return {"views": {"theta_deg": views}, "lights": {"theta_deg": lights}}
+
+    manifests = [{"model": "laf", "parameters": {"lobes": 1}, **measured([0, 75], [0, 72.5])},
+                 {"model": "rf", "parameters": {"lobes": 3}, **measured([0, 60], [0, 80.2])},
                  {"model": "pca", "textures": {"eigen": {"files": ["a.exr", "b.exr"]}}}]
     macros = scene_macros(manifests)
-    assert macros == {"BTF_MAX_LOBES": 3, "BTF_PCA_ARRAYS": 2}
+    assert macros == {"BTF_MAX_LOBES": 3, "BTF_PCA_ARRAYS": 2, "BTF_MEASURED_THETA": 81}
     library = scene_library({"laf", "rf", "pca"}, macros)
     assert "#define BTF_MAX_LOBES 3" in library and "#define BTF_PCA_ARRAYS 2" in library
+    assert "#define BTF_MEASURED_THETA 81" in library
     assert "BTF_MAX_LOBES" not in scene_library({"pca"}, scene_macros(manifests[2:]))

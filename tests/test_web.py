@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from gl_support import IN_CI, between_measured
+from gl_support import IN_CI, random_direction
 
 from btfcl.cli import main
 from btfcl.core.directions import ubo2003
@@ -149,7 +149,7 @@ def test_three_js_in_chromium_renders_what_the_decoder_does(page, exported, mode
     d = decoder.views
     pairs = [(d.vectors[0], d.vectors[0]), (d.vectors[30], d.vectors[61])]
     for _ in range(3):                                  # between measured directions
-        pairs.append((between_measured(rng), between_measured(rng)))
+        pairs.append((random_direction(rng), random_direction(rng)))
     data_range = float(exported["data"].to_array().max())
     for view, light in pairs:
         pixels = driver.execute_script("return window.btfclProbe(...arguments);", model,

@@ -121,7 +121,8 @@ def scene_library(models: set[str], macros: dict[str, int] | None = None,
                            if t.arrays_macro)
     bounds = dict.fromkeys(s.bound_macro for side in sides for s in side.scalars
                            if s.bound_macro in given)
-    out += [f"#define {macro} {given.get(macro, 1)}" for macro in [*arrays, *bounds]]
+    own = dict.fromkeys(m.name for side in sides for m in side.macros if m.name in given)
+    out += [f"#define {macro} {given.get(macro, 1)}" for macro in [*arrays, *bounds, *own]]
     for path in files:
         out.append("")
         out += [line for s in parsed[path] if not s.name or s.name in kept for line in s.lines]

@@ -76,14 +76,19 @@ def library_arrays(library: str, macro: str, needed: int) -> int:
 
 
 def check_library_bounds(manifest: dict, library: str) -> None:
-    """BtfclError where a scene library bounds a loop of the model below the material's size
-    (a library without the macro keeps the snippet's default, the largest allowed)."""
-    for scalar in glsl_side(manifest).scalars:
-        if scalar.bound_macro:
-            bound, needed = library_macro(library, scalar.bound_macro), scalar.value(manifest)
-            if bound is not None and bound < needed:
-                raise BtfclError(f"the scene library's {scalar.bound_macro} is {bound}; the "
-                                 f"material has {scalar.name} {needed}")
+    """BtfclError where a scene library bounds a loop of the model below the material's size,
+    or defines one of the model's macros below the material's value (a library without the
+    macro keeps the snippet's default)."""
+    side = glsl_side(manifest)
+    needs = [(s.bound_macro, f"{s.name} {s.value(manifest)}", s.value(manifest))
+             for s in side.scalars if s.bound_macro]
+    needs += [(m.name, f"{m.name} {m.value(manifest)}", m.value(manifest))
+              for m in side.macros]
+    for macro, what, needed in needs:
+        bound = library_macro(library, macro)
+        if bound is not None and bound < needed:
+            raise BtfclError(f"the scene library's {macro} is {bound}; the material has "
+                             f"{what}")
 
 
 def samplers(manifest: dict, library: str | None = None) -> list[Sampler]:
@@ -146,11 +151,12 @@ def snippets(model: str) -> str:
 
 def snippet_macros(manifest: dict) -> dict[str, int]:
     """The snippets' configuration macros for one output, from its manifest: the length of
-    each sampler array and each loop bound."""
+    each sampler array, each loop bound and the model's own macros."""
     side = glsl_side(manifest)
     macros = {t.arrays_macro: texture_arrays(manifest, t.name)
               for t in side.textures if t.arrays_macro}
     macros.update({s.bound_macro: s.value(manifest) for s in side.scalars if s.bound_macro})
+    macros.update({m.name: m.value(manifest) for m in side.macros})
     return macros
 
 

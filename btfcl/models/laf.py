@@ -50,7 +50,13 @@ from btfcl.models.lobe_fit import (
     seed_lobe,
     starting_lobes,
 )
-from btfcl.models.lobes import LobeDecoder, exponent_form, lobe_spec, per_view_lobes
+from btfcl.models.lobes import (
+    LobeDecoder,
+    exponent_form,
+    lobe_spec,
+    per_view_lobes,
+    within_measured,
+)
 
 START_ITERATIONS = 8        # LM iterations of each start before the best one continues
 START_SAMPLES = 1 / 3       # about this fraction of the samples ranks the starts
@@ -287,14 +293,17 @@ class LafModel(LobeDecoder):
 
     def render(self, view, light, rows: slice | None = None,
                cols: slice | None = None) -> np.ndarray:
-        """LAF at the unit directions themselves (no blending); 0 for light.z <= 0."""
+        """LAF at the unit directions themselves (no blending; its lobes within the measured
+        elevation); 0 for light.z <= 0."""
         rows = rows or slice(0, self.height)
         cols = cols or slice(0, self.width)
         light = np.asarray(light, dtype=np.float64)
         if light[2] <= 0:
             return np.zeros((rows.stop - rows.start, cols.stop - cols.start, 3))
-        terms = laf_terms(self, rows, cols, np.asarray(view, np.float64))
-        return self._values(terms, light[None])[0]
+        view = within_measured(np.asarray(view, np.float64)[None], self.measured_theta)[0]
+        terms = laf_terms(self, rows, cols, view)
+        return self._values(terms, light[None],
+                            within_measured(light[None], self.measured_theta))[0]
 
 
 SPEC = lobe_spec("laf", "Lafortune lobes", LafFitter, LafModel, storage,

@@ -10,17 +10,24 @@ Every lobe model is evaluated in a per-view form: for measured view v the value 
 is lz (D_v + A_v S_v(l)) with S_v(l) = sum_k max(a_k lx + b_k ly + c_k lz, 0)^n_k. LAF has
 D_v = rho_d, A_v = rho_s and (a, b, c) = (Cx vx, Cy vy, Cz vz); SLAF scales both by T_v; RF
 stores its own A_v and lobes per view.
+
+The lobes take a query direction beyond the measured elevation (the largest theta of the
+views and lights, in whole degrees up: BTF_MEASURED_THETA) at that elevation, the same
+azimuth (:func:`within_measured`), the cosine lz staying the query's: beyond it the data
+never constrained them, and a lobe of coefficients above 1 grows as (C . l)^n, past
+float32's range for n near EXPONENT_MAX.
 """
 
 from __future__ import annotations
 
+import math
 from abc import abstractmethod
 
 import numpy as np
 
 from btfcl.core.interpolation import lookup_weights
 from btfcl.models.decoder import FittedModel
-from btfcl.models.spec import SIZE, GlslSide, ModelSpec, Option, Texture, parameter
+from btfcl.models.spec import SIZE, GlslSide, Macro, ModelSpec, Option, Texture, parameter
 
 EXPONENT_MAX = 1000.0      # lobe exponents lie in (0, EXPONENT_MAX)
 C_MAX = 10.0               # steps keep |C_j| <= C_MAX (on luminance normalised to max 1)
@@ -32,6 +39,28 @@ LOBE_OPTIONS = (
 )
 # the GLSL arguments after a lobe model's samplers (btf_laf.glsl, btf_slaf.glsl, btf_rf.glsl)
 LOBE_SCALARS = (SIZE, parameter("lobe_count", "lobes", bound_macro="BTF_MAX_LOBES"))
+
+
+def measured_theta(manifest: dict) -> int:
+    """The largest elevation of an output's measured views and lights, whole degrees from
+    the normal, rounded up."""
+    return math.ceil(max(max(manifest[s]["theta_deg"]) for s in ("views", "lights")) - 1e-9)
+
+
+MEASURED_THETA = Macro("BTF_MEASURED_THETA", measured_theta)
+
+
+def within_measured(directions: np.ndarray, theta_deg: float) -> np.ndarray:
+    """Unit directions (p, 3) with those beyond ``theta_deg`` from the normal moved to it,
+    at the same azimuth (btf_measured in btf_laf.glsl)."""
+    directions = np.asarray(directions, dtype=np.float64)
+    lowest = np.cos(np.radians(theta_deg))
+    across = np.hypot(directions[:, 0], directions[:, 1])
+    beyond = (directions[:, 2] < lowest) & (across > 0)
+    scale = np.sqrt(1 - lowest * lowest) / np.where(beyond, across, 1.0)
+    moved = np.column_stack([directions[:, :2] * scale[:, None],
+                             np.full(len(directions), lowest)])
+    return np.where(beyond[:, None], moved, directions)
 
 
 def lobe_spec(name: str, title: str, fitter: type, decoder: type, storage, snippets: tuple,
@@ -48,7 +77,7 @@ def lobe_spec(name: str, title: str, fitter: type, decoder: type, storage, snipp
         storage=storage, label=label,
         glsl=GlslSide(function=f"btf_{name}", snippets=snippets,
                       textures=tuple(Texture(t) for t in textures), directions=directions,
-                      scalars=LOBE_SCALARS),
+                      scalars=LOBE_SCALARS, macros=(MEASURED_THETA,)),
         trials=trials, trial_texels=256)
 
 
@@ -109,6 +138,7 @@ class LobeDecoder(FittedModel):
     def __init__(self, *args):
         super().__init__(*args)
         self.lobes = int(self.parameters["lobes"])
+        self.measured_theta = measured_theta(self.manifest)
 
     def slot(self, texture: str, slot: int, rows: slice, cols: slice) -> np.ndarray:
         t = self.textures[texture]
@@ -123,9 +153,12 @@ class LobeDecoder(FittedModel):
     def view_terms(self, rows: slice, cols: slice, v: int) -> tuple:
         """(D, A, lobes) of measured view v."""
 
-    def _values(self, terms: tuple, light: np.ndarray) -> np.ndarray:
+    def _values(self, terms: tuple, light: np.ndarray, lobe_light: np.ndarray | None = None
+                ) -> np.ndarray:
+        """The per-view form at lights (p, 3), its lobes at ``lobe_light`` (default the
+        lights)."""
         diffuse, albedo, lobes = terms
-        s = lobe_sum(lobes, light)                                   # (p, h, w)
+        s = lobe_sum(lobes, light if lobe_light is None else lobe_light)       # (p, h, w)
         return light[:, 2, None, None, None] * (diffuse + albedo * s[..., None])
 
     def decode(self, rows: slice, cols: slice, views: np.ndarray, lights: np.ndarray,
@@ -143,7 +176,8 @@ class LobeDecoder(FittedModel):
                cols: slice | None = None) -> np.ndarray:
         """BTF(x, v, l) for unit directions: the per-view outputs at the three measured views
         around ``view`` blended with the lookup weights (as the GLSL runtime does), each
-        evaluated at ``light`` itself; 0 for a light at or below the horizon."""
+        evaluated at ``light`` itself (its lobes within the measured elevation); 0 for a light
+        at or below the horizon."""
         rows = rows or slice(0, self.height)
         cols = cols or slice(0, self.width)
         light = np.asarray(light, dtype=np.float64)
@@ -153,8 +187,9 @@ class LobeDecoder(FittedModel):
         ids, weights = lookup_weights(*self.lookup("views"),
                                       np.asarray(view, np.float64)[None])
         out = np.zeros(shape)
+        lobe_light = within_measured(light[None], self.measured_theta)
         for v, weight in zip(ids[0], weights[0], strict=True):
             if weight > 0:
                 out += weight * self._values(self.view_terms(rows, cols, int(v)),
-                                             light[None])[0]
+                                             light[None], lobe_light)[0]
         return out

@@ -87,6 +87,16 @@ class Scalar:
     bound_macro: str = ""
 
 
+@dataclass(frozen=True)
+class Macro:
+    """A configuration macro of the model's snippets, not an argument: its name and its
+    value for one output, read from the manifest. A host defines it per shader; a scene
+    library as the largest value among its materials, which no material's may exceed."""
+
+    name: str
+    value: Callable[[dict], int]
+
+
 SIZE = Scalar("size", "ivec2", lambda m: (int(m["width"]), int(m["height"])))
 VIEWS = Scalar("views", "int", lambda m: len(m["views"]["theta_deg"]))
 LIGHTS = Scalar("lights", "int", lambda m: len(m["lights"]["theta_deg"]))
@@ -102,13 +112,15 @@ class GlslSide:
     """How the GLSL runtime evaluates the model: ``function`` in the ``snippets`` (file names
     in ``runtime_glsl/``, or paths, in include order) takes the model's ``textures``, then
     the lookup and triangle textures of each direction set in ``directions`` ("views",
-    "lights"), then the ``scalars``, then ``uv, view, light``."""
+    "lights"), then the ``scalars``, then ``uv, view, light``; the snippets read the
+    ``macros`` too."""
 
     function: str
     snippets: tuple[str | Path, ...]
     textures: tuple[Texture, ...]
     directions: tuple[str, ...]
     scalars: tuple[Scalar, ...]
+    macros: tuple[Macro, ...] = ()
 
     def snippet_paths(self) -> list[Path]:
         """The snippet files, in include order."""
