@@ -125,7 +125,8 @@ def machine_limits(repeats: int) -> tuple[float, float]:
 
 
 # a child process writes once to every 4 KiB page of a new array, twice: the first time the
-# pages come from the system's free memory, the second time they are the ones it just freed
+# pages come from the system's free memory, the second time (a new mapping too) from the
+# physical pages the system has just taken back from the first
 FIRST_TOUCH = """
 import sys, time
 import numpy as np
@@ -145,7 +146,7 @@ def first_touch_rates(gib: float, idle_seconds: float) -> tuple[float, float]:
     """GiB/s at which a new process first writes ``gib`` GiB it has just allocated, after
     ``idle_seconds`` of this machine's memory lying free (a virtual machine's host may take
     free memory back meanwhile, and back it again page by page), and again right after
-    freeing it."""
+    freeing it (pages the system just recycled)."""
     time.sleep(idle_seconds)
     out = subprocess.run([sys.executable, "-c", FIRST_TOUCH, str(gib)], check=True,
                          capture_output=True, text=True).stdout
@@ -304,10 +305,11 @@ def section(quick: bool, pages: Path) -> list[str]:
              "Memory new to a process, the first write to each of its pages (a child "
              "process writing one float per 4 KiB page of 1 GiB it has just allocated, "
              f"`first_touch_rates`): {fresh:.2f} GiB/s after {5 if quick else 30} s with "
-             f"the memory lying free, {reused:.1f} GiB/s for the pages the same process freed "
-             "a moment before. Where the first is far below the second (a virtual machine "
-             "whose host takes free memory back within seconds and backs it again page by "
-             "page), every GiB a fit's process allocates beyond the memory it reuses costs "
+             f"the memory lying free, {reused:.1f} GiB/s for a second such array allocated "
+             "right after the first was freed (physical pages the system just took back). "
+             "Where the first is far below the second (a virtual machine whose host takes "
+             "free memory back within seconds and backs it again page by page), every GiB "
+             "a fit's process allocates beyond the memory it reuses costs "
              f"{1 / fresh:.1f} s of its wall time; no kernel is timed on such memory here "
              "(the buffers are reused from call to call).", "",
              "| kernel | call | GFLOP | MB | FLOP/byte | ms | GFLOP/s | GB/s | bound | "

@@ -24,12 +24,14 @@
 #endif
 
 // Unit direction `d`, moved to BTF_MEASURED_THETA from the normal at its own azimuth where it
-// lies beyond (the lobes' direction; the cosine stays the query's).
+// lies beyond (azimuth 0 within 1e-6 of straight down; the lobes' direction, the cosine
+// staying the query's).
 vec3 btf_measured(vec3 d) {
     const float lowest = cos(radians(float(BTF_MEASURED_THETA)));
+    if (d.z >= lowest) return d;
     float across = length(d.xy);
-    if (d.z >= lowest || across == 0.0) return d;
-    return vec3(d.xy * (sqrt(1.0 - lowest * lowest) / across), lowest);
+    vec2 toward = across > 1e-6 ? d.xy / across : vec2(1.0, 0.0);
+    return vec3(toward * sqrt(1.0 - lowest * lowest), lowest);
 }
 
 // The Lafortune lobe max(dot(C, w), 0)^n of lobe = (Cx, Cy, Cz, n).

@@ -72,6 +72,6 @@ def unit(v) -> np.ndarray:
 
 
 def random_direction(rng: np.random.Generator) -> np.ndarray:
-    """A random unit direction (3,): mostly between the measured ones, some beyond their
-    elevation (75 degrees), a few below the horizon."""
+    """A random unit direction (3,): mostly between the measured ones, 3% beyond their
+    elevation (75 degrees), 0.05% below the horizon."""
     return unit(rng.normal(size=3) * [1, 1, 0.3] + [0, 0, 1])

@@ -85,7 +85,7 @@ def test_equal_colours_differ_by_zero_and_extremes_stay_finite(rng):
     # (a* and b* are differences of cube roots near 1e10), so only finiteness holds there
     greys = np.float32(1e30) * rng.uniform(0.5, 1, (16, 3)).astype(np.float32)
     assert np.isfinite(delta_e_2000(greys, greys * np.float32(1.01))).all()
-    # colours of 1e30 with one channel at most a quarter of another keep a chroma of the
+    # colours of 1e30 with one channel at most half of another keep a chroma of the
     # order of L*, so float32 stays near colour-science (worst 4.5e-5 over 2000 seeds)
     colours = rng.uniform(0.5, 1, (16, 3))
     colours[np.arange(16), rng.integers(0, 3, 16)] *= 0.25

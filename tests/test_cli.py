@@ -209,7 +209,7 @@ def test_outputs_that_would_destroy_input_or_a_folder_are_refused_before_any_wor
     kept = material.read_bytes()
     code, output = run("-q", "fit", store, "--model", "pca", "-o", store)
     assert code == 1 and f"the output {store} is the input {store}" in output
-    for source, target in ((material, material), (store, store)):
+    for source, target in ((material, material), (store, store), (store.as_uri(), store)):
         code, output = run("-q", "convert", source, target)
         assert code == 1 and "is the input" in output
     assert material.read_bytes() == kept

@@ -217,7 +217,8 @@ def test_a_batch_reports_a_failing_job_and_fits_the_others(store, tmp_path, clus
     assert [rows[n]["status"] for n in ("stone-laf", "too-many", "stone-pca", "missing")] == [
         "fitted", "failed", "fitted", "failed"]
     assert "99 PCA components, but the data has 81 measured lights" in rows["too-many"]["error"]
-    assert rows["missing"]["error"] == f"{tmp_path / 'missing.zarr'}: no such file or folder"
+    missing = tmp_path.resolve() / "missing.zarr"
+    assert rows["missing"]["error"] == f"{missing}: no such file or folder"
     assert read_manifest(tmp_path / "out" / "stone-pca")["parameters"] == {"components": 2}
     assert not (tmp_path / "out" / "too-many").exists()
 

@@ -292,8 +292,9 @@ def test_directions_beyond_the_measured_elevation_move_to_it(rng):
     np.testing.assert_allclose(moved[:, 2], np.cos(np.radians(75)), atol=1e-12)
     np.testing.assert_allclose(np.arctan2(moved[:, 1], moved[:, 0]),
                                np.arctan2(beyond[:, 1], beyond[:, 0]), atol=1e-12)
-    np.testing.assert_array_equal(within_measured(np.array([[0.0, 0.0, -1.0]]), 75),
-                                  [[0.0, 0.0, -1.0]])
+    rim = [np.sin(np.radians(75)), 0.0, np.cos(np.radians(75))]    # azimuth 0 straight down
+    np.testing.assert_allclose(within_measured(np.array([[0.0, 0.0, -1.0], [1e-9, 0, -1]]), 75),
+                               [rim, rim], atol=1e-15)
 
 
 @pytest.mark.parametrize("model", LOBE_MODELS)

@@ -78,8 +78,11 @@ def test_sigterm_removes_partial_output(tmp_path):
     # (the data are synthesised first, seconds whatever the machine's speed)
     deadline = time.monotonic() + 120
     while not any(tmp_path.iterdir()) and process.poll() is None:
-        assert time.monotonic() < deadline, "synth wrote nothing within 120 s"
+        if time.monotonic() > deadline:
+            process.kill()
+            pytest.fail("synth wrote nothing within 120 s")
         time.sleep(0.01)
+    assert process.poll() is None, "synth ended before it was signalled"
     process.send_signal(signal.SIGTERM)
     assert process.wait(timeout=60) != 0
     assert list(tmp_path.iterdir()) == []

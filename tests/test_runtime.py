@@ -283,9 +283,11 @@ def test_a_library_bounds_the_lobe_loops_at_its_largest_material(outputs, model)
     with pytest.raises(BtfclError, match="BTF_MAX_LOBES is 1; the material has lobe_count 2"):
         fragment_source(manifest, library=scene_library({model}, {"BTF_MAX_LOBES": 1}))
     assert "#define BTF_MEASURED_THETA 75" in defines(manifest)
-    with pytest.raises(BtfclError, match="BTF_MEASURED_THETA is 60; the material has "
-                                         "BTF_MEASURED_THETA 75"):
-        fragment_source(manifest, library=scene_library({model}, {"BTF_MEASURED_THETA": 60}))
+    for other in (60, 80):           # an elevation other than the material's, either way
+        with pytest.raises(BtfclError, match=f"BTF_MEASURED_THETA is {other}; the material "
+                                             "has 75"):
+            fragment_source(manifest,
+                            library=scene_library({model}, {"BTF_MEASURED_THETA": other}))
 
 
 def test_the_lobe_bound_defaults_to_the_most_lobes_a_fit_takes():

@@ -176,7 +176,7 @@ def test_a_library_defines_each_macro_at_its_largest_material():
     def measured(views: list[float], lights: list[float]) -> dict:
         return {"views": {"theta_deg": views}, "lights": {"theta_deg": lights}}
 
-    manifests = [{"model": "laf", "parameters": {"lobes": 1}, **measured([0, 75], [0, 72.5])},
+    manifests = [{"model": "laf", "parameters": {"lobes": 1}, **measured([0, 80.2], [0, 72.5])},
                  {"model": "rf", "parameters": {"lobes": 3}, **measured([0, 60], [0, 80.2])},
                  {"model": "pca", "textures": {"eigen": {"files": ["a.exr", "b.exr"]}}}]
     macros = scene_macros(manifests)
@@ -184,4 +184,8 @@ def test_a_library_defines_each_macro_at_its_largest_material():
     library = scene_library({"laf", "rf", "pca"}, macros)
     assert "#define BTF_MAX_LOBES 3" in library and "#define BTF_PCA_ARRAYS 2" in library
     assert "#define BTF_MEASURED_THETA 81" in library
+    # one library takes one elevation: materials measured up to others are refused
+    manifests[0].update(measured([0, 75], [0, 75]))
+    with pytest.raises(BtfclError, match="need BTF_MEASURED_THETA 75 and 81: one scene library"):
+        scene_macros(manifests)
     assert "BTF_MAX_LOBES" not in scene_library({"pca"}, scene_macros(manifests[2:]))

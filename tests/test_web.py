@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from gl_support import IN_CI, random_direction
+from gl_support import IN_CI, random_direction, unit
 
 from btfcl.cli import main
 from btfcl.core.directions import ubo2003
@@ -147,7 +147,9 @@ def test_three_js_in_chromium_renders_what_the_decoder_does(page, exported, mode
     assert model in _ready(driver, url, "probe.html")
     decoder = load_model(exported["outputs"][model])
     d = decoder.views
-    pairs = [(d.vectors[0], d.vectors[0]), (d.vectors[30], d.vectors[61])]
+    pairs = [(d.vectors[0], d.vectors[0]), (d.vectors[30], d.vectors[61]),
+             (unit([-0.455, -0.579, 0.677]), unit([-0.096, 0.993, 0.073])),  # an 86-degree light
+             (unit([0.1, 0.0, -1.0]), unit([0.3, 0.2, 0.9]))]                 # view below horizon
     for _ in range(3):                                  # between measured directions
         pairs.append((random_direction(rng), random_direction(rng)))
     data_range = float(exported["data"].to_array().max())

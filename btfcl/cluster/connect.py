@@ -63,7 +63,7 @@ def _client(address: str, timeout: float) -> distributed.Client:
     local = _LOCAL.match(address)
     if local:
         count = local.group(1)
-        if count is not None and not count.isdigit():
+        if count is not None and not (count.isascii() and count.isdecimal()):
             raise ClusterError(f"--cluster {address}: local:N takes a whole number of "
                                f"workers N, not {count!r}")
         workers = int(count or usable_cores())

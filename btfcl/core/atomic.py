@@ -125,7 +125,7 @@ def check_output(target: str | os.PathLike, directory: bool,
     one of the local paths the command ``reads``."""
     target = Path(target)
     _check_target(target, directory)
-    written = target.resolve()
+    written = target.parent.resolve() / target.name     # a link there is replaced, not followed
     for source in reads:
         read = Path(source).resolve()
         if written == read or read.is_relative_to(written) or written.is_relative_to(read):

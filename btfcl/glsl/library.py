@@ -15,7 +15,7 @@ from itertools import pairwise
 from pathlib import Path
 
 from btfcl.core.errors import BtfclError
-from btfcl.glsl.source import snippet_macros
+from btfcl.glsl.source import glsl_side, snippet_macros
 from btfcl.models import get_spec
 
 _DEFINITION = re.compile(r"^[A-Za-z_]\w*\s+(btf_\w+)\s*\(")
@@ -89,12 +89,20 @@ def _include_order(lists: list[list[Path]]) -> list[Path]:
 
 
 def scene_macros(manifests: list[dict]) -> dict[str, int]:
-    """Per configuration macro of the materials' models (``BTF_PCA_ARRAYS``,
-    ``BTF_MAX_LOBES``, say) the largest value any material needs."""
+    """Per configuration macro of the materials' models the value of the scene library:
+    for a sampler-array length or a loop bound (``BTF_PCA_ARRAYS``, ``BTF_MAX_LOBES``) the
+    largest any material needs; a model's own macro (``BTF_MEASURED_THETA``) the value
+    every material shares, BtfclError where they differ."""
+    own = {m.name for manifest in manifests for m in glsl_side(manifest).macros}
     macros: dict[str, int] = {}
     for manifest in manifests:
         for name, value in snippet_macros(manifest).items():
-            macros[name] = max(macros.get(name, 1), value)
+            if name in own and macros.get(name, value) != value:
+                raise BtfclError(f"the scene's materials need {name} {macros[name]} and "
+                                 f"{value}: one scene library takes one value (for "
+                                 "BTF_MEASURED_THETA, materials measured up to one "
+                                 "elevation); build them as separate scenes")
+            macros[name] = value if name in own else max(macros.get(name, 1), value)
     return macros
 
 

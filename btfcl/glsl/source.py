@@ -76,19 +76,23 @@ def library_arrays(library: str, macro: str, needed: int) -> int:
 
 
 def check_library_bounds(manifest: dict, library: str) -> None:
-    """BtfclError where a scene library bounds a loop of the model below the material's size,
-    or defines one of the model's macros below the material's value (a library without the
-    macro keeps the snippet's default)."""
+    """BtfclError where a scene library bounds a loop of the model below the material's size
+    (a library without the macro keeps the snippet's default, the largest allowed), or
+    where one of the model's own macros differs from the material's value (a library
+    without it has the snippet's default)."""
     side = glsl_side(manifest)
-    needs = [(s.bound_macro, f"{s.name} {s.value(manifest)}", s.value(manifest))
-             for s in side.scalars if s.bound_macro]
-    needs += [(m.name, f"{m.name} {m.value(manifest)}", m.value(manifest))
-              for m in side.macros]
-    for macro, what, needed in needs:
-        bound = library_macro(library, macro)
-        if bound is not None and bound < needed:
-            raise BtfclError(f"the scene library's {macro} is {bound}; the material has "
-                             f"{what}")
+    for scalar in side.scalars:
+        if scalar.bound_macro:
+            bound, needed = library_macro(library, scalar.bound_macro), scalar.value(manifest)
+            if bound is not None and bound < needed:
+                raise BtfclError(f"the scene library's {scalar.bound_macro} is {bound}; the "
+                                 f"material has {scalar.name} {needed}")
+    for macro in side.macros:
+        defined, needed = library_macro(library, macro.name), macro.value(manifest)
+        if (macro.default if defined is None else defined) != needed:
+            raise BtfclError(f"the scene library's {macro.name} is "
+                             f"{macro.default if defined is None else defined}; the material "
+                             f"has {needed}")
 
 
 def samplers(manifest: dict, library: str | None = None) -> list[Sampler]:

@@ -10,6 +10,7 @@ group attributes hold the direction sets (with their triangulations), ``value_sc
 from __future__ import annotations
 
 import sys
+import urllib.parse
 from pathlib import Path
 
 import numpy as np
@@ -95,6 +96,15 @@ def is_url(location: str | Path) -> bool:
     """Whether ``location`` is a URL (``s3://bucket/stone.zarr``, ``file:///...``) rather
     than a path."""
     return "://" in str(location)
+
+
+def local_path(location: str | Path) -> Path | None:
+    """The path of a local ``location``: a path, or a ``file://`` URL's; None for a URL of
+    another scheme."""
+    if not is_url(location):
+        return Path(location)
+    parsed = urllib.parse.urlparse(str(location))
+    return Path(urllib.parse.unquote(parsed.path)) if parsed.scheme == "file" else None
 
 
 def read_store(path: str | Path) -> Btf:

@@ -47,20 +47,22 @@ def measured_theta(manifest: dict) -> int:
     return math.ceil(max(max(manifest[s]["theta_deg"]) for s in ("views", "lights")) - 1e-9)
 
 
-MEASURED_THETA = Macro("BTF_MEASURED_THETA", measured_theta)
+MEASURED_THETA = Macro("BTF_MEASURED_THETA", measured_theta, default=75)
+ACROSS_TINY = 1e-6      # below it a direction's azimuth is taken as 0 (btf_measured too)
 
 
 def within_measured(directions: np.ndarray, theta_deg: float) -> np.ndarray:
     """Unit directions (p, 3) with those beyond ``theta_deg`` from the normal moved to it,
-    at the same azimuth (btf_measured in btf_laf.glsl)."""
+    at the same azimuth (azimuth 0 for one within ACROSS_TINY of straight down; btf_measured
+    in btf_laf.glsl)."""
     directions = np.asarray(directions, dtype=np.float64)
     lowest = np.cos(np.radians(theta_deg))
     across = np.hypot(directions[:, 0], directions[:, 1])
-    beyond = (directions[:, 2] < lowest) & (across > 0)
-    scale = np.sqrt(1 - lowest * lowest) / np.where(beyond, across, 1.0)
-    moved = np.column_stack([directions[:, :2] * scale[:, None],
+    toward = np.where((across > ACROSS_TINY)[:, None],
+                      directions[:, :2] / np.maximum(across, ACROSS_TINY)[:, None], [1.0, 0.0])
+    moved = np.column_stack([toward * np.sqrt(1 - lowest * lowest),
                              np.full(len(directions), lowest)])
-    return np.where(beyond[:, None], moved, directions)
+    return np.where((directions[:, 2] < lowest)[:, None], moved, directions)
 
 
 def lobe_spec(name: str, title: str, fitter: type, decoder: type, storage, snippets: tuple,

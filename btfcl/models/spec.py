@@ -89,12 +89,13 @@ class Scalar:
 
 @dataclass(frozen=True)
 class Macro:
-    """A configuration macro of the model's snippets, not an argument: its name and its
-    value for one output, read from the manifest. A host defines it per shader; a scene
-    library as the largest value among its materials, which no material's may exceed."""
+    """A configuration macro of the model's snippets, not an argument: its name, its value
+    for one output (read from the manifest) and the snippets' ``default`` where a shader
+    does not define it. Every material a shader evaluates must have the shader's value."""
 
     name: str
     value: Callable[[dict], int]
+    default: int
 
 
 SIZE = Scalar("size", "ivec2", lambda m: (int(m["width"]), int(m["height"])))
