@@ -345,7 +345,7 @@ def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precisi
     from btfcl.cli.summary import format_levels, format_lm
     from btfcl.compute.device import get_device
     from btfcl.core.atomic import check_output
-    from btfcl.io.store import local_path
+    from btfcl.io.store import local_paths
     from btfcl.models import fit_model, get_spec, open_btf_or_model, specs
     from btfcl.output.model import write_model
 
@@ -355,8 +355,7 @@ def fit(ctx: click.Context, source: Path, model_name: str, output: Path, precisi
             takers = [m for m, spec in specs().items() if name in spec.option_names]
             raise click.UsageError(f"--{name.replace('_', '-')} applies to --model "
                                    f"{_either(takers)}")
-    check_output(output, directory=True,
-                 reads=[local for local in [local_path(source)] if local is not None])
+    check_output(output, directory=True, reads=local_paths([source]))
     device = get_device(ctx.obj["device"])
     btf = open_btf_or_model(source, progress=_progress(ctx))
     log = None if ctx.obj["quiet"] or as_json else (lambda line: click.echo(line, err=True))

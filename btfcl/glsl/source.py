@@ -89,10 +89,10 @@ def check_library_bounds(manifest: dict, library: str) -> None:
                                  f"material has {scalar.name} {needed}")
     for macro in side.macros:
         defined, needed = library_macro(library, macro.name), macro.value(manifest)
-        if (macro.default if defined is None else defined) != needed:
-            raise BtfclError(f"the scene library's {macro.name} is "
-                             f"{macro.default if defined is None else defined}; the material "
-                             f"has {needed}")
+        value = macro.default if defined is None else defined
+        if value != needed:
+            raise BtfclError(f"the scene library's {macro.name} is {value}; the material has "
+                             f"{needed}")
 
 
 def samplers(manifest: dict, library: str | None = None) -> list[Sampler]:

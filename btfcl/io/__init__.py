@@ -18,7 +18,7 @@ from btfcl.core.btf import Btf
 from btfcl.core.errors import FormatError
 from btfcl.io.imageset import ImageSet, read_image_set, write_exr_folder
 from btfcl.io.npz import read_npz, write_npz
-from btfcl.io.store import StoreWriter, is_store, is_url, local_path, read_store, write_store
+from btfcl.io.store import StoreWriter, is_store, is_url, local_paths, read_store, write_store
 from btfcl.io.ubo_btf import read_ubo_btf
 
 __all__ = ["check_btf_output", "convert", "describe_format", "open_btf", "output_format",
@@ -90,8 +90,7 @@ def check_btf_output(path: str | Path, reads: Iterable[str | Path] = ()) -> None
     an existing target it must not replace), or where ``path`` is, holds or lies inside one
     of the local paths ``reads`` (a ``file://`` URL's path among them; other URLs are
     never one)."""
-    check_output(path, output_format(path) != "npz",
-                 [local for local in map(local_path, reads) if local is not None])
+    check_output(path, output_format(path) != "npz", local_paths(reads))
 
 
 def save_btf(btf: Btf, path: str | Path, half: bool = False, progress: bool = False) -> None:

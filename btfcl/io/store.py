@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import sys
 import urllib.parse
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -98,13 +99,17 @@ def is_url(location: str | Path) -> bool:
     return "://" in str(location)
 
 
-def local_path(location: str | Path) -> Path | None:
-    """The path of a local ``location``: a path, or a ``file://`` URL's; None for a URL of
-    another scheme."""
-    if not is_url(location):
-        return Path(location)
-    parsed = urllib.parse.urlparse(str(location))
-    return Path(urllib.parse.unquote(parsed.path)) if parsed.scheme == "file" else None
+def local_paths(locations: Iterable[str | Path]) -> list[Path]:
+    """The paths of the local ``locations``: the paths, and the paths of ``file://`` URLs;
+    URLs of other schemes are left out."""
+    paths = []
+    for location in locations:
+        parsed = urllib.parse.urlparse(str(location)) if is_url(location) else None
+        if parsed is None:
+            paths.append(Path(location))
+        elif parsed.scheme == "file":
+            paths.append(Path(urllib.parse.unquote(parsed.path)))
+    return paths
 
 
 def read_store(path: str | Path) -> Btf:

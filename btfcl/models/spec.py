@@ -47,10 +47,9 @@ class Option:
 
     def describe_range(self) -> str:
         kind = "an integer" if self.kind is int else "a number"
-        if self.high == math.inf:
-            return f"{kind} >= {self.low:g}" if self.kind is int else \
-                f"a finite number >= {self.low:g}"
-        return f"{kind} from {self.low:g} to {self.high:g}"
+        if self.high < math.inf:
+            return f"{kind} from {self.low:g} to {self.high:g}"
+        return f"{'an integer' if self.kind is int else 'a finite number'} >= {self.low:g}"
 
     def check(self, value) -> int | float:
         """``value`` converted to the option's kind; OptionError naming the option when it is

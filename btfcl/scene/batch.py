@@ -103,6 +103,7 @@ def read_jobs(path: str | Path, output: str | Path) -> list[Job]:
 def _run(job: Job, fit: Callable[[Job], object]) -> JobResult:
     start = time.perf_counter()
     try:
+        check_output(job.output, directory=True, reads=[job.source])
         output = fit(job)
     except (BtfclError, OSError) as error:
         return JobResult(job, "failed", time.perf_counter() - start, error=str(error))
@@ -126,7 +127,6 @@ def run_batch(jobs: list[Job], client=None, device: str | None = None,
         opened = get_device(device)
 
         def fit(job: Job):
-            check_output(job.output, directory=True, reads=[job.source])
             output = fit_model(job.model, open_btf_or_model(job.source), device=opened,
                                **job.options)
             write_model(output, job.output)
@@ -135,7 +135,6 @@ def run_batch(jobs: list[Job], client=None, device: str | None = None,
         from btfcl.cluster.fit import fit_on_cluster
 
         def fit(job: Job):
-            check_output(job.output, directory=True, reads=[job.source])
             return fit_on_cluster(job.model, open_btf_or_model(job.source), job.source,
                                   job.output, client, **job.options)[0]
 
