@@ -12,6 +12,7 @@ import subprocess
 import sys
 import time
 
+import dask
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -93,6 +94,13 @@ def test_a_source_that_is_not_a_store_is_converted_for_the_workers(store, tmp_pa
     assert result.exit_code == 0, result.output
     assert read_manifest(tmp_path / "out")["model"] == "pca"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "stone.npz"]
+
+
+def test_results_come_straight_from_the_workers_unless_dask_is_told_otherwise(client):
+    assert client.direct_to_workers is True
+    with dask.config.set({"distributed.client.direct-to-workers": False}):
+        with connect("local:1") as through_scheduler:
+            assert through_scheduler.direct_to_workers is False
 
 
 def test_an_unreachable_scheduler_is_reported_in_bounded_time():

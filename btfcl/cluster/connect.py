@@ -58,6 +58,14 @@ class OpenClDevice(distributed.WorkerPlugin):
         worker.btfcl_device = device.info.label
 
 
+def _direct() -> bool:
+    """Whether the client takes results straight from the workers: Dask's
+    ``distributed.client.direct-to-workers`` where set, else yes (through the scheduler,
+    every result would cross the network twice and the scheduler would re-pickle it)."""
+    direct = dask.config.get("distributed.client.direct-to-workers", None)
+    return True if direct is None else bool(direct)
+
+
 def _client(address: str, timeout: float) -> distributed.Client:
     module = distributed
     local = _LOCAL.match(address)
@@ -81,9 +89,9 @@ def _client(address: str, timeout: float) -> distributed.Client:
                                           processes=True, dashboard_address=":0",
                                           silence_logs=logging.ERROR,
                                           env={"POCL_MAX_PTHREAD_COUNT": "1"})
-        return module.Client(cluster, timeout=timeout)
+        return module.Client(cluster, timeout=timeout, direct_to_workers=_direct())
     try:
-        return module.Client(address, timeout=timeout)
+        return module.Client(address, timeout=timeout, direct_to_workers=_direct())
     except ValueError as error:         # Dask's parse of the address
         raise ClusterError(f"--cluster {address}: not a scheduler address such as "
                            f"tcp://HOST:PORT, nor local / local:N ({error})") from None

@@ -157,9 +157,10 @@ class GramWork(TileWork):
 
 
 class ProjectionWork(TileWork):
-    """A tile's slots (V, C + 1, h, w, 3): its mean images and its Eigen-Textures on the
+    """A tile's slots, planar as the kernel writes them (V, C + 1, 3, n; its first h w
+    columns are its texels, in row order): its mean images and its Eigen-Textures on the
     basis alpha (V, L, C); and its errors as float, half and 8-bit model (8-bit ``scales``
-    (V, C + 1))."""
+    (V, C + 1)). Contiguous, a cluster worker sends the slots without a copy."""
 
     def __init__(self, basis: np.ndarray, scales: np.ndarray):
         self.basis, self.scales = basis, scales
@@ -174,7 +175,7 @@ class ProjectionWork(TileWork):
             slots, residuals = project(planar_tile(tile.data, project.vw, self.scratch))
         errors = {kind: (residuals[kind][0][: h * w].reshape(h, w),
                          float(residuals[kind][1][: h * w].sum())) for kind in SNORM_KINDS}
-        return TilePart(errors, planar_images(slots, h, w))
+        return TilePart(errors, np.ascontiguousarray(slots))
 
 
 class PcaFitter(ModelFitter):
@@ -219,12 +220,14 @@ class PcaFitter(ModelFitter):
     def keep(self, rows: slice, cols: slice, values: np.ndarray) -> None:
         # every slot of the views, the mean images included: the projection's, with which
         # its 8-bit errors were measured
+        images = planar_images(values, rows.stop - rows.start, cols.stop - cols.start)
+
         def keep_views(views: slice) -> None:     # a gigabyte per fit: slabs on every core
             slots = np.arange(views.start * self.stride, views.stop * self.stride)
             self.slots.put_many(self.eigen, slots, rows, cols,
-                                values[views].reshape(-1, *values.shape[2:]))
+                                images[views].reshape(-1, *images.shape[2:]))
 
-        on_every_core(keep_views, values.shape[0], nbytes=values.nbytes)
+        on_every_core(keep_views, images.shape[0], nbytes=images.nbytes)
 
     def largest(self) -> float:
         return largest_magnitude(*self.eigen)
