@@ -6,6 +6,8 @@ beside its eps."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -15,12 +17,19 @@ from benchmarks.common import timed
 from benchmarks.lobe_search import REFERENCE_STARTS, WITHIN, reference_costs
 from btfcl.compute.device import get_device
 from btfcl.compute.lm import LmOptions, LmResult
+from btfcl.core.colorspace import luminance as luminance_of
 from btfcl.core.precision import as_stored
 from btfcl.models.fitter import planar_tile
 from btfcl.models.laf import NESTED_SEEDS, START_ITERATIONS, LafSolver, theta_slots
-from btfcl.models.lobe_fit import best_of, luminance, normalisation, starting_lobes
+from btfcl.models.lobe_fit import (
+    best_of,
+    lobe_solver,
+    luminance,
+    normalisation,
+    starting_lobes,
+)
 from btfcl.models.lobe_reference import lobes as lobes_and_derivatives
-from btfcl.models.lobes import exponent, lafortune
+from btfcl.models.lobes import exponent, lafortune, per_view_lobes
 from btfcl.synth.render import synthesize
 
 STARTS = 3             # btfcl's default, and scipy's starts
@@ -28,45 +37,78 @@ BEST_STARTS = 32       # btfcl's best setting in the search table (benchmarks/lo
 LONG = LmOptions(max_iterations=200)    # every start to convergence, on both sides
 
 
-class ReducedLaf:
-    """The LAF luminance problem of one texel as btfcl solves it, in float64: Y ~ lz (c +
-    sum_k s_k) with c >= 0 in closed form for each theta (variable projection). ``y`` (S,),
-    ``geometry`` (S, 4): the weights w and lz of each sample."""
+class ReducedLobes:
+    """One problem of a lobe model's LM program (``kernels/lm_<model>.cl``, the float64
+    :mod:`btfcl.models.lobe_reference`): luminance y (S,) ~ c_g A + B over each group g of
+    ``group`` consecutive samples, the coefficients c_g >= 0 solved in closed form for each
+    theta (variable projection) where the model has them. With the lobe term T = lz (d +
+    sum_k s_k) (d the held diffuse luminance, 0 for LAF): LAF's A is lz and B is T, SLAF's
+    A is T (c_g its view scales), RF's B is T without any A. ``geometry`` (S, 4): the
+    weights w and lz of each sample."""
 
-    def __init__(self, y: np.ndarray, geometry: np.ndarray):
+    def __init__(self, model: str, y: np.ndarray, geometry: np.ndarray, held: float = 0.0,
+                 group: int | None = None):
+        self.model, self.held = model, float(held)
         self.y = y.astype(np.float64)
         self.w = geometry[:, :3].astype(np.float64)
         self.lz = geometry[:, 3].astype(np.float64)
-        self.lz2 = self.lz @ self.lz
+        self.group = group or len(y)
 
-    def _lobes(self, theta: np.ndarray) -> np.ndarray:
-        total = np.zeros(len(self.w))
+    def _term(self, theta: np.ndarray) -> np.ndarray:
+        """T (S,), values only."""
+        total = self.held
         for k in range(len(theta) // 4):
-            total += lafortune(self.w @ theta[4 * k:4 * k + 3], exponent(theta[4 * k + 3]))
+            total = total + lafortune(self.w @ theta[4 * k:4 * k + 3],
+                                      exponent(theta[4 * k + 3]))
         return self.lz * total
 
-    def _diffuse(self, b: np.ndarray) -> float:
-        return max(0.0, float(self.lz @ (self.y - b)) / self.lz2)
+    def _parts(self, term: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
+        """A (None for RF) and B (S,) of the lobe term."""
+        if self.model == "slaf":
+            return term, np.zeros_like(term)
+        return (self.lz if self.model == "laf" else None), term
+
+    def _coefficients(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """c_g >= 0 (G,) minimising the cost for A and B."""
+        a, r = a.reshape(-1, self.group), (self.y - b).reshape(-1, self.group)
+        aa = (a * a).sum(1)
+        return np.maximum(np.divide((a * r).sum(1), aa, out=np.zeros_like(aa),
+                                    where=aa > 0), 0.0)
 
     def residual(self, theta: np.ndarray) -> np.ndarray:
-        """y - c lz - b(theta), values only."""
-        b = self._lobes(theta)
-        return self.y - self._diffuse(b) * self.lz - b
+        """y - c A - B (S,), values only."""
+        a, b = self._parts(self._term(theta))
+        if a is None:
+            return self.y - b
+        return self.y - np.repeat(self._coefficients(a, b), self.group) * a - b
 
     def jacobian(self, theta: np.ndarray) -> np.ndarray:
-        """d residual / d theta (S, 4K): -(I - lz lz^T / |lz|^2) db/dtheta where c > 0 (the
-        projection of the closed-form c), -db/dtheta where c is clamped at 0."""
+        """d residual / d theta (S, 4K), exactly, c_g(theta) included: from c_g |A_g|^2 =
+        <A_g, y_g - B_g>, dc_g = (<dA_g, y_g - B_g> - <A_g, dB_g> - 2 c_g <A_g, dA_g>) /
+        |A_g|^2 where c_g > 0, and 0 where it is clamped."""
         s, ds = lobes_and_derivatives(theta[None], self.w)
-        db = self.lz[:, None] * ds[0]
-        if self._diffuse(self.lz * s[0]) > 0:
-            db = db - np.outer(self.lz, self.lz @ db) / self.lz2
-        return -db
+        dterm = self.lz[:, None] * ds[0]                                   # (S, P)
+        a, b = self._parts(self.lz * (self.held + s[0]))
+        if a is None:
+            return -dterm
+        da, db = (dterm, np.zeros_like(dterm)) if self.model == "slaf" else \
+            (np.zeros_like(dterm), dterm)
+        c = self._coefficients(a, b)
+        groups, size = len(c), self.group
+        ag, rg = a.reshape(groups, size), (self.y - b).reshape(groups, size)
+        dag, dbg = da.reshape(groups, size, -1), db.reshape(groups, size, -1)
+        aa = (ag * ag).sum(1)
+        dc = (np.einsum("gsp,gs->gp", dag, rg) - np.einsum("gs,gsp->gp", ag, dbg)
+              - 2 * c[:, None] * np.einsum("gs,gsp->gp", ag, dag))
+        dc = np.where((c > 0)[:, None], dc / np.where(aa > 0, aa, 1.0)[:, None], 0.0)
+        return -(ag[..., None] * dc[:, None] + c[:, None, None] * dag + dbg).reshape(
+            len(self.y), -1)
 
 
-def scipy_fit(y: np.ndarray, geometry: np.ndarray, start: np.ndarray) -> tuple[float, np.ndarray]:
-    """MINPACK's final cost (sum of squared residuals) and theta (4K,) from ``start``, with
-    btfcl's tolerances and at most LONG.max_iterations evaluations of the residual."""
-    problem = ReducedLaf(y, geometry)
+def scipy_fit(problem: ReducedLobes, start: np.ndarray) -> tuple[float, np.ndarray]:
+    """MINPACK's final cost (sum of squared residuals) and theta (4K,) of ``problem`` from
+    ``start``, with btfcl's tolerances and at most LONG.max_iterations evaluations of the
+    residual."""
     solution = least_squares(problem.residual, start.astype(np.float64), jac=problem.jacobian,
                              method="lm", ftol=LONG.ftol, xtol=LONG.xtol, gtol=LONG.gtol,
                              max_nfev=LONG.max_iterations)
@@ -82,7 +124,7 @@ def _scipy_best(y: np.ndarray, geometry: np.ndarray, chosen: np.ndarray
     theta = np.zeros((len(chosen), starts_of[0].shape[1]))
     for starts in starts_of:
         for row, texel in enumerate(chosen):
-            cost, x = scipy_fit(y[:, texel], geometry, starts[row])
+            cost, x = scipy_fit(ReducedLobes("laf", y[:, texel], geometry), starts[row])
             if cost < costs[row]:
                 costs[row], theta[row] = cost, x
     return costs, theta
@@ -114,8 +156,112 @@ def _eps(fitter: LafSolver, planar: np.ndarray, theta: np.ndarray) -> float:
     return float(eps.sum(0).mean() / (nv * nl))
 
 
+@dataclass
+class ViewProblems:
+    """SLAF's or RF's LM problems of a tile, as its fit poses them from the tile's LAF
+    solution: btfcl's ``solve`` arguments (problems along columns) and, per problem, the
+    float64 :class:`ReducedLobes` and its start."""
+
+    arguments: tuple
+    linear: np.ndarray | None
+    problem: Callable[[int], ReducedLobes]
+    start: np.ndarray
+
+
+def view_problems(model: str, fitter: LafSolver, planar: np.ndarray) -> ViewProblems:
+    """The problems of ``model`` ("slaf": one a texel over all samples, a view scale per
+    view; "rf": one per view and texel, over the lights, problem v n + t) on a planar tile
+    (V, L, 3, n), started from ``fitter``'s LAF fit of it, as ``slaf.SlafWork.fit_from`` and
+    ``rf.RfWork.fit_from`` pose them."""
+    nv, nl, _, n = planar.shape
+    laf = fitter(planar)
+    y = luminance(planar) / laf.scale                                      # (V, L, n)
+    if model == "slaf":
+        y = y.reshape(nv * nl, n)
+        held = laf.diffuse.astype(np.float32)
+        return ViewProblems((y, fitter.geometry, held, laf.theta), np.ones((n, nv)),
+                            lambda j: ReducedLobes("slaf", y[:, j], fitter.geometry,
+                                                   held[j], nl), laf.theta)
+    y = y.transpose(1, 0, 2).reshape(nl, nv * n)
+    start = per_view_lobes(laf.theta, fitter.views).reshape(nv * n, -1)
+    held = np.tile((luminance_of(laf.rho["float"][..., 0]) / laf.scale).astype(np.float32), nv)
+    return ViewProblems((y, fitter.lights, held, start), None,
+                        lambda j: ReducedLobes("rf", y[:, j], fitter.lights, held[j]), start)
+
+
+def _cost(problem: ReducedLobes, theta: np.ndarray) -> float:
+    """The float64 cost of ``problem`` at ``theta``."""
+    residual = problem.residual(theta.astype(np.float64))
+    return float(residual @ residual)
+
+
+def _view_rows(model: str, name: str, fitter: LafSolver, planar: np.ndarray,
+               chosen: np.ndarray, cores: int, device) -> list[str]:
+    """Table rows of btfcl's SLAF or RF solve (under the fit's stopping rule and scipy's)
+    and scipy's, on the problems of the texels ``chosen`` of a planar tile."""
+    nv, nl, _, n = planar.shape
+    problems = view_problems(model, fitter, planar)
+    solver = (lobe_solver("lm_slaf", 2, nl, nv, device) if model == "slaf"
+              else lobe_solver("lm_rf", 2, nl, 1, device))
+    columns = chosen if model == "slaf" else (np.arange(nv)[:, None] * n + chosen).ravel()
+    y, geometry, held, start = problems.arguments
+    warm = columns[:16]
+    solver.solve(y[:, warm], geometry, held[warm], start[warm], LONG,
+                 None if problems.linear is None else problems.linear[warm])
+    rows = {}
+    for label, options in ((f"btfcl, the fit's rule (at most {LmOptions().max_iterations})",
+                            LmOptions()), ("btfcl, scipy's rule", LONG)):
+        result, seconds = timed(solver.solve, *problems.arguments, options, problems.linear)
+        costs = np.array([_cost(problems.problem(j), result.theta[j]) for j in columns])
+        rows[label] = (costs, seconds * cores / n)
+    fits, seconds = timed(lambda: [scipy_fit(problems.problem(j), problems.start[j])
+                                   for j in columns])
+    rows["scipy"] = (np.array([cost for cost, _ in fits]), seconds / len(chosen))
+    best = np.fmin.reduce([costs for costs, _ in rows.values()])
+    scipy_costs, scipy_rate = rows["scipy"]
+    return [f"| {name} | {model.upper()} | {label} | {1e3 * rate:.2f} | "
+            f"{scipy_rate / rate:.0f} | {100 * np.mean(costs <= best * (1 + WITHIN)):.1f}% | "
+            f"{costs.sum() / scipy_costs.sum():.4f} |" for label, (costs, rate) in rows.items()]
+
+
+def _view_section(materials: list[str], size: int, sample: int, cores: int) -> list[str]:
+    """The SLAF and RF table."""
+    lines = [f"## SLAF and RF against scipy ({size}² texels, 2 lobes, luminance)", "",
+             "SLAF's and RF's LM problems as their fits pose them from the tile's LAF fit "
+             "(`btfcl fit`'s default LAF: 2 lobes, "
+             f"{STARTS} starts), each started from the LAF solution: SLAF one problem a texel "
+             "over every (view, light) sample, the lobes shared and a view scale per view "
+             "solved in closed form inside the residual, the diffuse luminance held; RF one "
+             "problem per view and texel over the lights, the diffuse luminance held "
+             "(`benchmarks/lm_baseline.py`, `view_problems`). scipy: "
+             "`least_squares(method='lm')` (MINPACK, one core) on each problem with the "
+             "exact analytic Jacobian of its residual (the view scales' dependence on the "
+             "lobes included), a residual that computes values only, btfcl's tolerances and "
+             f"at most {LONG.max_iterations} evaluations. btfcl (OpenCL, float32, {cores} "
+             "compute units) solves every problem of the tile at once, under the fit's "
+             f"stopping rule (at most {LmOptions().max_iterations} iterations) and under "
+             "scipy's. Time per texel and core: btfcl's wall time over the tile's "
+             f"{size}² texels times its cores, scipy's over {sample} random texels (for RF "
+             "each texel's 81 view problems). *Within*: the share of those problems whose "
+             f"cost (float64, recomputed from each solver's lobes) is within {WITHIN:g} "
+             "(relative) of the lower of the three; *cost x scipy*: their summed cost over "
+             "scipy's.", "",
+             "| material | model | solver | ms/texel/core | speed-up over scipy | within "
+             f"{WITHIN:g} of the best here | cost x scipy |", "|---|---|---|---|---|---|---|"]
+    device = get_device()
+    rng = np.random.default_rng(1)
+    for name in materials:
+        btf = synthesize(name, size)
+        fitter = LafSolver(btf.views, btf.lights, 2, STARTS, LmOptions(), device)
+        planar = np.ascontiguousarray(planar_tile(btf.to_array(), 16)[..., : size * size])
+        chosen = rng.choice(size * size, sample, replace=False)
+        for model in ("slaf", "rf"):
+            lines += _view_rows(model, name, fitter, planar, chosen, cores, device)
+    return [*lines, ""]
+
+
 def section(quick: bool, pages: Path) -> list[str]:
-    """Markdown lines of the comparison with scipy."""
+    """Markdown lines of the comparisons with scipy."""
     materials = ["stone"] if quick else ["fabric", "stone", "metal", "leather"]
     size, sample = (16, 8) if quick else (32, 32)
     cores = get_device().info.compute_units
@@ -177,4 +323,4 @@ def section(quick: bool, pages: Path) -> list[str]:
                          f"{100 * share:.1f}% | {eps:.5f} |")
         lines.append(f"| {name} | float64 reference, {REFERENCE_STARTS} diverse starts | | | "
                      f"{100 * np.mean(reference <= best * (1 + WITHIN)):.1f}% | |")
-    return [*lines, ""]
+    return [*lines, "", *_view_section(materials, size, sample, cores)]

@@ -126,6 +126,30 @@ def _scipy(found: dict[str, Table]) -> str:
             f"{math.ceil(100 * _eps_gap(rows)) / 100:.2f}% of scipy's on every material.")
 
 
+def _scipy_views(found: dict[str, Table]) -> str:
+    rows = table(found, "SLAF and RF against scipy")
+    share = next(c for c in rows[0] if c.startswith("within"))
+
+    def of(model: str, solver: str, column: str) -> list[float]:
+        return [number(r[column]) for r in rows
+                if r["model"] == model and r["solver"].startswith(solver)]
+
+    def span(values: list[float], form: str = ".0f", unit: str = "") -> str:
+        low, high = f"{min(values):{form}}{unit}", f"{max(values):{form}}{unit}"
+        return low if low == high else f"{low} to {high}"
+
+    parts = []
+    for model in ("SLAF", "RF"):
+        fit = "btfcl, the fit's rule"
+        parts.append(f"{model}'s solve is {span(of(model, fit, 'speed-up over scipy'))} "
+                     "times faster per texel and core than scipy under the fit's stopping "
+                     f"rule, its summed cost {span(of(model, fit, 'cost x scipy'), '.3f')} "
+                     f"times scipy's; its problems end within 1e-3 of the lower cost on "
+                     f"{span(of(model, fit, share), '.0f', '%')}, scipy's on "
+                     f"{span(of(model, 'scipy', share), '.0f', '%')}")
+    return "; ".join(parts) + "."
+
+
 def _eps_gap(rows: Table) -> float:
     """The largest relative difference, in percent, between btfcl's default eps and scipy's
     on a material of the scipy table."""
@@ -181,6 +205,17 @@ def _busy(cpu: float, wall: float, cores: int = 2) -> str:
     return f"{cpu / wall:.1f} of {cores} cores busy"
 
 
+def _times_too_slow(speedups: list[float], goal: float) -> str:
+    """"met", or how many times too slow the fastest and the slowest of ``speedups`` are
+    (where some meet ``goal``, how many, and the slowest)."""
+    if min(speedups) >= goal:
+        return "met"
+    if max(speedups) >= goal:
+        met = sum(s >= goal for s in speedups)
+        return f"met on {met} of {len(speedups)}; the slowest {goal / min(speedups):.1f}x too slow"
+    return f"{goal / max(speedups):.1f}-{goal / min(speedups):.1f}x too slow"
+
+
 def _limits(found: dict[str, Table]) -> str:
     """The speed goals (the store, eval, each fit's wall time, the LM kernel's rate, the
     speed-up over scipy) against this page's measurements, and what bounds each."""
@@ -191,6 +226,7 @@ def _limits(found: dict[str, Table]) -> str:
     evaluated = row(table(found, "Evaluating the fits"), "fit", "PCA 16")
     roofline = table(found, "Roofline")
     scipy = table(found, "Levenberg-Marquardt against scipy")
+    views = table(found, "SLAF and RF against scipy")
     read = number(next(r for r in storage if r["step"].startswith("read all tiles"))
                   ["GiB/s of float32 data"])
     files, copy, uncompressed = (
@@ -240,11 +276,19 @@ def _limits(found: dict[str, Table]) -> str:
                  "separate multiplies and adds, a division per lobe and sample, the log2 / "
                  "exp2 series (the roofline's note)"))
     rows.append(("LAF 100x scipy's throughput per core", f"{min(speedups):.0f}-"
-                 f"{max(speedups):.0f}x", "met" if min(speedups) >= 100 else
-                 f"{100 / max(speedups):.1f}-{100 / min(speedups):.1f}x too slow",
+                 f"{max(speedups):.0f}x", _times_too_slow(speedups, 100),
                  f"the LM kernels' rate ({lm_span} of GEMM; at 100% it would be at most "
                  f"{100 / min(lm.values()):.1f}x faster) and the work btfcl's search does "
                  "beyond scipy's 3 starts"))
+    for model in ("SLAF", "RF"):
+        ups = [number(r["speed-up over scipy"]) for r in views
+               if r["model"] == model and r["solver"].startswith("btfcl, the fit's rule")]
+        shape = ("one problem a texel over every sample, so scipy's cost per problem "
+                 "weighs less than in RF's problem per view" if model == "SLAF" else
+                 "a problem per view and texel, over the lights")
+        rows.append((f"{model} 100x scipy's throughput per core (its LM solve)",
+                     f"{min(ups):.0f}-{max(ups):.0f}x", _times_too_slow(ups, 100),
+                     f"the LM kernels' rate ({lm_span} of GEMM); {shape}"))
     lines = ["", "| goal | measured | met, or how far | what bounds it |", "|---|---|---|---|",
              *(f"| {goal} | {value} | {far} | {bound} |" for goal, value, far, bound in rows),
              ""]
@@ -253,6 +297,7 @@ def _limits(found: dict[str, Table]) -> str:
 
 QUOTES: dict[str, Callable[[dict[str, Table]], str]] = {
     "fits": _fits, "optimum": _optimum, "growth": _growth, "scipy": _scipy,
+    "scipy-views": _scipy_views,
     "scales": _scales, "lobe-rounding": _lobe_rounding, "limits": _limits}
 PAGES = ("models.md", "stability.md")     # and the benchmark page itself (its goals table)
 

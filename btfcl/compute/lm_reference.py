@@ -136,7 +136,7 @@ def solve(model: LmModel, y: np.ndarray, theta: np.ndarray, group: int,
                                                      STALLED))
         iterations[idx] += 1
         done = kept & ((cost[idx] - trial_cost <= options.ftol * cost[idx])
-                       | (moved <= options.xtol * (size + options.xtol)))
+                       | ((1 + lam[idx]) * moved <= options.xtol * (size + options.xtol)))
         done |= ~kept & (promised <= options.ftol * cost[idx])
         with np.errstate(all="ignore"):      # a rejected step's gain may be huge: unused
             gain = 2 * (cost[idx] - trial_cost) / np.maximum(promised, TINY) - 1
