@@ -9,18 +9,24 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from scipy.optimize import least_squares
 
 from benchmarks.common import timed
 from benchmarks.lobe_search import REFERENCE_STARTS, WITHIN, reference_costs
-from btfcl.compute.device import get_device
+from btfcl.compute.device import Device, get_device
 from btfcl.compute.lm import LmOptions, LmResult
-from btfcl.core.colorspace import luminance as luminance_of
 from btfcl.core.precision import as_stored
 from btfcl.models.fitter import planar_tile
-from btfcl.models.laf import NESTED_SEEDS, START_ITERATIONS, LafSolver, theta_slots
+from btfcl.models.laf import (
+    NESTED_SEEDS,
+    START_ITERATIONS,
+    LafSolution,
+    LafSolver,
+    theta_slots,
+)
 from btfcl.models.lobe_fit import (
     best_of,
     lobe_solver,
@@ -29,12 +35,18 @@ from btfcl.models.lobe_fit import (
     starting_lobes,
 )
 from btfcl.models.lobe_reference import lobes as lobes_and_derivatives
-from btfcl.models.lobes import exponent, lafortune, per_view_lobes
+from btfcl.models.lobes import exponent, lafortune
+from btfcl.models.rf import RfWork
+from btfcl.models.slaf import SlafWork
 from btfcl.synth.render import synthesize
 
 STARTS = 3             # btfcl's default, and scipy's starts
 BEST_STARTS = 32       # btfcl's best setting in the search table (benchmarks/lobe_search.py)
 LONG = LmOptions(max_iterations=200)    # every start to convergence, on both sides
+
+
+LobeModel = Literal["laf", "slaf", "rf"]
+ViewModel = Literal["slaf", "rf"]
 
 
 class ReducedLobes:
@@ -46,8 +58,10 @@ class ReducedLobes:
     A is T (c_g its view scales), RF's B is T without any A. ``geometry`` (S, 4): the
     weights w and lz of each sample."""
 
-    def __init__(self, model: str, y: np.ndarray, geometry: np.ndarray, held: float = 0.0,
-                 group: int | None = None):
+    def __init__(self, model: LobeModel, y: np.ndarray, geometry: np.ndarray,
+                 held: float = 0.0, group: int | None = None):
+        if model not in ("laf", "slaf", "rf"):
+            raise ValueError(f"no reduced problem for model {model!r}")
         self.model, self.held = model, float(held)
         self.y = y.astype(np.float64)
         self.w = geometry[:, :3].astype(np.float64)
@@ -159,34 +173,27 @@ def _eps(fitter: LafSolver, planar: np.ndarray, theta: np.ndarray) -> float:
 @dataclass
 class ViewProblems:
     """SLAF's or RF's LM problems of a tile, as its fit poses them from the tile's LAF
-    solution: btfcl's ``solve`` arguments (problems along columns) and, per problem, the
-    float64 :class:`ReducedLobes` and its start."""
+    solution: btfcl's ``solve`` arguments (y (S, N), geometry (S, 4), held (N,), start
+    (N, 4K); problems along columns), SLAF's guess of the view scales (N, V) (None for RF)
+    and, per problem, the float64 :class:`ReducedLobes` and its start (4K,)."""
 
-    arguments: tuple
+    arguments: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
     linear: np.ndarray | None
     problem: Callable[[int], ReducedLobes]
     start: np.ndarray
 
 
-def view_problems(model: str, fitter: LafSolver, planar: np.ndarray) -> ViewProblems:
-    """The problems of ``model`` ("slaf": one a texel over all samples, a view scale per
-    view; "rf": one per view and texel, over the lights, problem v n + t) on a planar tile
-    (V, L, 3, n), started from ``fitter``'s LAF fit of it, as ``slaf.SlafWork.fit_from`` and
-    ``rf.RfWork.fit_from`` pose them."""
-    nv, nl, _, n = planar.shape
-    laf = fitter(planar)
-    y = luminance(planar) / laf.scale                                      # (V, L, n)
-    if model == "slaf":
-        y = y.reshape(nv * nl, n)
-        held = laf.diffuse.astype(np.float32)
-        return ViewProblems((y, fitter.geometry, held, laf.theta), np.ones((n, nv)),
-                            lambda j: ReducedLobes("slaf", y[:, j], fitter.geometry,
-                                                   held[j], nl), laf.theta)
-    y = y.transpose(1, 0, 2).reshape(nl, nv * n)
-    start = per_view_lobes(laf.theta, fitter.views).reshape(nv * n, -1)
-    held = np.tile((luminance_of(laf.rho["float"][..., 0]) / laf.scale).astype(np.float32), nv)
-    return ViewProblems((y, fitter.lights, held, start), None,
-                        lambda j: ReducedLobes("rf", y[:, j], fitter.lights, held[j]), start)
+def view_problems(model: ViewModel, fitter: LafSolver, planar: np.ndarray,
+                  laf: LafSolution) -> ViewProblems:
+    """The problems of ``model`` on a planar tile (V, L, 3, n) from ``fitter``'s LAF
+    solution ``laf`` of it, as the model's fit poses them (``SlafWork.lm_problems``: one a
+    texel over all samples, a view scale per view; ``RfWork.lm_problems``: one per view and
+    texel over the lights, problem v n + t)."""
+    work = SlafWork if model == "slaf" else RfWork
+    y, geometry, held, start, _, *linear = work.lm_problems(fitter, planar, laf)
+    group = planar.shape[1] if model == "slaf" else None
+    return ViewProblems((y, geometry, held, start), linear[0] if linear else None,
+                        lambda j: ReducedLobes(model, y[:, j], geometry, held[j], group), start)
 
 
 def _cost(problem: ReducedLobes, theta: np.ndarray) -> float:
@@ -195,12 +202,13 @@ def _cost(problem: ReducedLobes, theta: np.ndarray) -> float:
     return float(residual @ residual)
 
 
-def _view_rows(model: str, name: str, fitter: LafSolver, planar: np.ndarray,
-               chosen: np.ndarray, cores: int, device) -> list[str]:
+def _view_rows(model: ViewModel, name: str, fitter: LafSolver, planar: np.ndarray,
+               laf: LafSolution, chosen: np.ndarray, cores: int, device: Device) -> list[str]:
     """Table rows of btfcl's SLAF or RF solve (under the fit's stopping rule and scipy's)
-    and scipy's, on the problems of the texels ``chosen`` of a planar tile."""
+    and scipy's, on the problems of the texels ``chosen`` of a planar tile whose LAF
+    solution is ``laf``."""
     nv, nl, _, n = planar.shape
-    problems = view_problems(model, fitter, planar)
+    problems = view_problems(model, fitter, planar, laf)
     solver = (lobe_solver("lm_slaf", 2, nl, nv, device) if model == "slaf"
               else lobe_solver("lm_rf", 2, nl, 1, device))
     columns = chosen if model == "slaf" else (np.arange(nv)[:, None] * n + chosen).ravel()
@@ -233,7 +241,9 @@ def _view_section(materials: list[str], size: int, sample: int, cores: int) -> l
              "over every (view, light) sample, the lobes shared and a view scale per view "
              "solved in closed form inside the residual, the diffuse luminance held; RF one "
              "problem per view and texel over the lights, the diffuse luminance held "
-             "(`benchmarks/lm_baseline.py`, `view_problems`). scipy: "
+             "(`benchmarks/lm_baseline.py`, `view_problems`; the 2-lobe solve from the "
+             "2-lobe LAF fit, which the fit also repeats for 1 lobe from LAF's 1-lobe fit, "
+             "keeping the better per texel). scipy: "
              "`least_squares(method='lm')` (MINPACK, one core) on each problem with the "
              "exact analytic Jacobian of its residual (the view scales' dependence on the "
              "lobes included), a residual that computes values only, btfcl's tolerances and "
@@ -255,8 +265,9 @@ def _view_section(materials: list[str], size: int, sample: int, cores: int) -> l
         fitter = LafSolver(btf.views, btf.lights, 2, STARTS, LmOptions(), device)
         planar = np.ascontiguousarray(planar_tile(btf.to_array(), 16)[..., : size * size])
         chosen = rng.choice(size * size, sample, replace=False)
+        laf = fitter(planar)
         for model in ("slaf", "rf"):
-            lines += _view_rows(model, name, fitter, planar, chosen, cores, device)
+            lines += _view_rows(model, name, fitter, planar, laf, chosen, cores, device)
     return [*lines, ""]
 
 

@@ -12,6 +12,8 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from benchmarks.lobe_search import WITHIN
+
 Table = list[dict[str, str]]
 QUOTE = re.compile(r"<!-- quote (?P<name>[\w-]+) -->.*?<!-- /quote -->", re.DOTALL)
 
@@ -140,11 +142,11 @@ def _scipy_views(found: dict[str, Table]) -> str:
 
     parts = []
     for model in ("SLAF", "RF"):
-        fit = "btfcl, the fit's rule"
+        fit = "btfcl, scipy's rule"
         parts.append(f"{model}'s solve is {span(of(model, fit, 'speed-up over scipy'))} "
-                     "times faster per texel and core than scipy under the fit's stopping "
+                     "times faster per texel and core than scipy under scipy's stopping "
                      f"rule, its summed cost {span(of(model, fit, 'cost x scipy'), '.3f')} "
-                     f"times scipy's; its problems end within 1e-3 of the lower cost on "
+                     f"times scipy's; its problems end within {WITHIN:g} of the lower cost on "
                      f"{span(of(model, fit, share), '.0f', '%')}, scipy's on "
                      f"{span(of(model, 'scipy', share), '.0f', '%')}")
     return "; ".join(parts) + "."
@@ -282,11 +284,13 @@ def _limits(found: dict[str, Table]) -> str:
                  "beyond scipy's 3 starts"))
     for model in ("SLAF", "RF"):
         ups = [number(r["speed-up over scipy"]) for r in views
-               if r["model"] == model and r["solver"].startswith("btfcl, the fit's rule")]
-        shape = ("one problem a texel over every sample, so scipy's cost per problem "
-                 "weighs less than in RF's problem per view" if model == "SLAF" else
-                 "a problem per view and texel, over the lights")
-        rows.append((f"{model} 100x scipy's throughput per core (its LM solve)",
+               if r["model"] == model and r["solver"] == "btfcl, scipy's rule"]
+        shape = ("scipy's overhead per iteration is spread over the V L samples of a "
+                 "texel's one problem" if model == "SLAF" else
+                 "scipy's overhead per iteration weighs on each of a texel's V problems of "
+                 "L samples")
+        rows.append((f"{model} 100x scipy's throughput per core (its LM solve, scipy's "
+                     "stopping rule)",
                      f"{min(ups):.0f}-{max(ups):.0f}x", _times_too_slow(ups, 100),
                      f"the LM kernels' rate ({lm_span} of GEMM); {shape}"))
     lines = ["", "| goal | measured | met, or how far | what bounds it |", "|---|---|---|---|",

@@ -273,8 +273,9 @@ __kernel void lm_start(__global const float *y, __global const float4 *geometry,
 
 // Up to `steps` iterations of the lanes still RUNNING. A lane stops CONVERGED when a kept
 // step lowers the cost by at most ftol (relative), or moves theta by at most xtol
-// (relative, scaled, and times 1 + lambda: about the undamped step's length, since a run
-// of rejected steps grows lambda, and a step damping shrank has not converged), or leaves
+// (relative, scaled, and times 1 + lambda: under heavy damping about the scaled gradient
+// step's length, since a run of rejected steps grows lambda, and a step that damping
+// shrank has not converged), or leaves
 // a gradient below gtol (small_gradient), or when a rejected step promised at most ftol,
 // or when lambda exceeds LAMBDA_MAX (no step lowers the cost in float32); AT_BOUND
 // instead where the step it stops on was rejected for leaving the parameter bounds

@@ -18,6 +18,7 @@ import pytest
 from click.testing import CliRunner
 
 from btfcl.cli import main
+from btfcl.cluster import connect as connect_module
 from btfcl.cluster.checkpoint import SUFFIX, checkpoint_folder
 from btfcl.cluster.connect import ClusterError, connect
 from btfcl.cluster.fit import fit_on_cluster
@@ -96,11 +97,25 @@ def test_a_source_that_is_not_a_store_is_converted_for_the_workers(store, tmp_pa
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "stone.npz"]
 
 
-def test_results_come_straight_from_the_workers_unless_dask_is_told_otherwise(client):
+def test_results_come_straight_from_workers_the_client_reaches(client, monkeypatch):
     assert client.direct_to_workers is True
     with dask.config.set({"distributed.client.direct-to-workers": False}):
-        with connect("local:1") as through_scheduler:
-            assert through_scheduler.direct_to_workers is False
+        with connect("local:1") as told:
+            assert told.direct_to_workers is False
+    lines = []
+
+    async def unreachable(address, connection_args):
+        return False
+
+    monkeypatch.setattr(connect_module, "_reaches", unreachable)
+    with connect("local:1", log=lines.append) as through_scheduler:
+        assert through_scheduler.direct_to_workers is False
+        assert through_scheduler.submit(sum, [1, 2]).result() == 3
+    assert any("cannot be reached from here" in line for line in lines)
+
+
+def test_a_worker_address_nothing_listens_on_is_not_reached(client):
+    assert client.sync(connect_module._reaches, "tcp://127.0.0.1:9", {}) is False
 
 
 def test_an_unreachable_scheduler_is_reported_in_bounded_time():

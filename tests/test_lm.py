@@ -15,13 +15,13 @@ from btfcl.compute.lm import (
     LmOptions,
     worst_status,
 )
-from btfcl.core.colorspace import luminance as luminance_of
 from btfcl.core.errors import ShapeError
 from btfcl.models.fitter import planar_tile
 from btfcl.models.laf import LafSolver
-from btfcl.models.lobe_fit import light_geometry, lobe_solver, luminance, pair_geometry
+from btfcl.models.lobe_fit import light_geometry, lobe_solver, pair_geometry
 from btfcl.models.lobe_reference import LafLuminance, RfLuminance, SlafLuminance
-from btfcl.models.lobes import exponent, per_view_lobes
+from btfcl.models.lobes import exponent
+from btfcl.models.rf import RfWork
 from btfcl.synth.render import synthesize
 from tests.conftest import exponent_variable, random_directions
 
@@ -239,24 +239,23 @@ def test_the_reference_takes_the_gradient_step_where_a_pivot_is_below_tiny():
 
 
 def test_a_step_that_heavy_damping_shortened_does_not_stop_the_solve(device):
-    # RF's problem of view 75 at texel 166 of the 16² synthetic metal, started from LAF's
-    # lobes as the RF fit starts it: a lobe of exponent 436 whose first steps overflow, so a
+    # RF's problem of view 75 at texel 166 of the 16² synthetic metal, posed as the RF fit
+    # poses it from LAF's lobes: a lobe of exponent 436 whose first steps overflow, so a
     # run of rejected steps grows lambda to ~2e3 before one is kept. That step is short
     # because of the damping: counted by the xtol test, it stopped the solve (CONVERGED) at
     # 99.8% of the starting cost, where MINPACK from the same start ends at 0.35%
     btf = synthesize("metal", 16)
     laf_solver = LafSolver(btf.views, btf.lights, 2, 3, LmOptions(), device)
     planar = np.ascontiguousarray(planar_tile(btf.to_array(), 16)[..., :256])
-    laf = laf_solver(planar)
-    view, texel = 75, 166
-    y = luminance(planar)[view, :, texel:texel + 1] / laf.scale[texel]
-    start = per_view_lobes(laf.theta[texel:texel + 1], laf_solver.views[view])
-    held = luminance_of(laf.rho["float"][texel, :, 0])[None] / laf.scale[texel]
-    model = RfLuminance(laf_solver.lights, held)
-    start_cost = ref._evaluate(model, start, y.T, len(y), jacobian=False)[0]
-    result = solver("rf", 2, len(y), 1, device).solve(y, laf_solver.lights,
-                                                      held.astype(np.float32), start)
-    reference = ref.solve(model, y.T, start, len(y))
+    y, geometry, held, start, options = RfWork.lm_problems(laf_solver, planar,
+                                                           laf_solver(planar))
+    column = 75 * 256 + 166
+    y, held, start = y[:, column:column + 1], held[column:column + 1], start[column:column + 1]
     assert exponent(start[0, 3]) > 400
-    assert result.cost[0] < 0.1 * start_cost[0]
-    assert reference.cost[0] < 0.1 * start_cost[0]
+    model = RfLuminance(geometry, held)
+    _, lobe_term, _ = model.parts(start.astype(np.float64))
+    start_cost = ((y.T - lobe_term) ** 2).sum()
+    result = solver("rf", 2, len(y), 1, device).solve(y, geometry, held, start, options)
+    reference = ref.solve(model, y.T, start, len(y), options)
+    assert result.cost[0] < 0.1 * start_cost
+    assert reference.cost[0] < 0.1 * start_cost

@@ -58,12 +58,32 @@ class OpenClDevice(distributed.WorkerPlugin):
         worker.btfcl_device = device.info.label
 
 
-def _direct() -> bool:
-    """Whether the client takes results straight from the workers: Dask's
-    ``distributed.client.direct-to-workers`` where set, else yes (through the scheduler,
-    every result would cross the network twice and the scheduler would re-pickle it)."""
-    direct = dask.config.get("distributed.client.direct-to-workers", None)
-    return True if direct is None else bool(direct)
+PROBE_SECONDS = 5            # to open a connection to a worker from the client
+
+
+async def _reaches(address: str, connection_args: dict) -> bool:
+    """Whether this process can open a connection to ``address`` within PROBE_SECONDS."""
+    try:
+        comm = await distributed.comm.connect(address, timeout=PROBE_SECONDS,
+                                              **connection_args)
+    except (OSError, TimeoutError):
+        return False
+    comm.abort()
+    return True
+
+
+def _choose_transfers(client: distributed.Client, workers: list[str], log) -> None:
+    """Have the client send work to and take results from the workers directly where it
+    reaches them (through the scheduler, every result crosses the network twice and is
+    pickled again with protocol 4, which copies its arrays), else through the scheduler;
+    Dask's ``distributed.client.direct-to-workers`` decides where it is set."""
+    if dask.config.get("distributed.client.direct-to-workers", None) is not None:
+        return
+    direct = client.sync(_reaches, workers[0], client.connection_args)
+    client.direct_to_workers = direct
+    if not direct:
+        log(f"the worker {workers[0]} cannot be reached from here: work and results go "
+            "through the scheduler")
 
 
 def _client(address: str, timeout: float) -> distributed.Client:
@@ -81,20 +101,17 @@ def _client(address: str, timeout: float) -> distributed.Client:
         # starting a thread per core; one allocator arena, set before the process starts
         # (glibc fixes the number of arenas when a thread first needs its own, before the
         # plugin's reuse_freed_memory runs); the nanny also sets these variables in this
-        # process's environment, so that they reach any process it starts later. Dask's own
-        # log lines are silenced: btfcl reports every failure that reaches the client (a
-        # task's error, a worker that cannot start or dies), and at ERROR Dask also logs a
-        # heartbeat that a closing worker had in flight when the cluster shuts down
+        # process's environment, so that they reach any process it starts later
         environ = {**dask.config.get("distributed.nanny.pre-spawn-environ", {}),
                    **WORKER_ENVIRON}
         with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
             cluster = module.LocalCluster(n_workers=workers, threads_per_worker=1,
                                           processes=True, dashboard_address=":0",
-                                          silence_logs=logging.CRITICAL,
+                                          silence_logs=logging.ERROR,
                                           env={"POCL_MAX_PTHREAD_COUNT": "1"})
-        return module.Client(cluster, timeout=timeout, direct_to_workers=_direct())
+        return module.Client(cluster, timeout=timeout)
     try:
-        return module.Client(address, timeout=timeout, direct_to_workers=_direct())
+        return module.Client(address, timeout=timeout)
     except ValueError as error:         # Dask's parse of the address
         raise ClusterError(f"--cluster {address}: not a scheduler address such as "
                            f"tcp://HOST:PORT, nor local / local:N ({error})") from None
@@ -119,6 +136,7 @@ def connect(address: str, device: str | None = None, log=lambda line: None,
                                f"{client.scheduler.address}`") from None
         client.register_plugin(OpenClDevice(device), name="btfcl-device")
         devices = client.run(lambda dask_worker: dask_worker.btfcl_device)
+        _choose_transfers(client, sorted(devices), log)
         log(f"cluster {client.scheduler.address}: {len(devices)} workers "
             f"({', '.join(sorted(set(devices.values())))}); dashboard {client.dashboard_link}")
         yield client

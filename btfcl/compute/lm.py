@@ -46,10 +46,10 @@ COMPACT_BELOW = 0.75       # compact when fewer than this fraction of columns st
 
 @dataclass(frozen=True)
 class LmOptions:
-    """Stopping rules: relative cost change ``ftol``, relative scaled step ``xtol`` (the step
-    times 1 + lambda, about the length of the undamped step), scaled gradient ``gtol``, and
-    at most ``max_iterations`` trial steps; ``steps_per_launch`` iterations run between
-    compactions."""
+    """Stopping rules: relative cost change ``ftol``, relative scaled step ``xtol`` (the
+    step times 1 + lambda: under heavy damping about the scaled gradient step's), scaled
+    gradient ``gtol``, and at most ``max_iterations`` trial steps; ``steps_per_launch``
+    iterations run between compactions."""
 
     max_iterations: int = 50
     ftol: float = 1e-6

@@ -160,7 +160,8 @@ class ProjectionWork(TileWork):
     """A tile's slots, planar as the kernel writes them (V, C + 1, 3, n; its first h w
     columns are its texels, in row order): its mean images and its Eigen-Textures on the
     basis alpha (V, L, C); and its errors as float, half and 8-bit model (8-bit ``scales``
-    (V, C + 1)). Contiguous, a cluster worker sends the slots without a copy."""
+    (V, C + 1)). The slots are contiguous, so a cluster worker sends them as they are (the
+    kernel's own array where C is a multiple of 4, else a copy without the padding)."""
 
     def __init__(self, basis: np.ndarray, scales: np.ndarray):
         self.basis, self.scales = basis, scales

@@ -64,17 +64,28 @@ class RfWork(LobeWork):
         excess = moments[:, 6:9] - rho_d.T[None] * q1
         return np.maximum(np.divide(excess, q2, out=np.zeros_like(excess), where=q2 > 0), 0)
 
+    @staticmethod
+    def lm_problems(solver_laf: LafSolver, planar: np.ndarray, laf) -> tuple:
+        """The arguments of RF's LM solve (``LevenbergMarquardt.solve``) of a planar tile
+        (V, L, 3, n) from its LAF solution ``laf``: one problem per view and texel (problem
+        v n + t) over the lights, luminance y (L, V n) in units of LAF's normalisation, the
+        lights' geometry, the diffuse luminance held, and LAF's lobes in each view as the
+        start."""
+        nv, nl, _, n = planar.shape
+        y = lobe_fit.luminance(planar) / laf.scale
+        y = y.transpose(1, 0, 2).reshape(nl, nv * n)                            # (L, V n)
+        start = per_view_lobes(laf.theta, solver_laf.views).reshape(nv * n, 4 * laf.lobes)
+        rho_d = laf.rho["float"][..., 0]                                        # (n, 3)
+        held = np.tile((luminance_of(rho_d) / laf.scale).astype(np.float32), nv)
+        return y, solver_laf.lights, held, start, solver_laf.options
+
     def fit_from(self, solver_laf: LafSolver, solver, planar: np.ndarray, texels: int,
                  laf) -> TileFit:
         """RF started from the LAF solution ``laf`` of a planar tile."""
-        nv, nl, _, n = planar.shape
+        nv, _, _, n = planar.shape
         k = laf.lobes
         rho_d = laf.rho["float"][..., 0]                                        # (n, 3)
-        y = lobe_fit.luminance(planar) / laf.scale
-        y = y.transpose(1, 0, 2).reshape(nl, nv * n)                            # (L, V n)
-        start = per_view_lobes(laf.theta, solver_laf.views).reshape(nv * n, 4 * k)
-        held = np.tile((luminance_of(rho_d) / laf.scale).astype(np.float32), nv)
-        result = solver.solve(y, solver_laf.lights, held, start, solver_laf.options)
+        result = solver.solve(*self.lm_problems(solver_laf, planar, laf))
         lobes = exponent_form(result.theta.reshape(nv, n, 4 * k)).transpose(0, 2, 1)
         data = solver_laf.kernels.upload(planar)
 

@@ -86,13 +86,21 @@ class SlafWork(LobeWork):
         return {"rho": (rho * norm[:, None, None]).transpose(0, 2, 1),
                 "scale": scale / norm[None, :, None]}
 
+    @staticmethod
+    def lm_problems(solver_laf: LafSolver, planar: np.ndarray, laf) -> tuple:
+        """The arguments of SLAF's LM solve (``LevenbergMarquardt.solve``) of a planar tile
+        (V, L, 3, n) from its LAF solution ``laf``: one problem a texel over every sample,
+        luminance y (V L, n) in units of LAF's normalisation, the geometry, the diffuse
+        luminance held, LAF's lobes as the start, and view scales of 1 as the guess."""
+        nv, nl, _, n = planar.shape
+        y = luminance(planar).reshape(nv * nl, n) / laf.scale
+        return (y, solver_laf.geometry, laf.diffuse.astype(np.float32), laf.theta,
+                solver_laf.options, np.ones((n, nv)))
+
     def fit_from(self, solver_laf: LafSolver, solver, planar: np.ndarray, texels: int,
                  laf) -> TileFit:
         """SLAF started from the LAF solution ``laf`` of a planar tile."""
-        nv, nl, _, n = planar.shape
-        y = luminance(planar).reshape(nv * nl, n) / laf.scale
-        result = solver.solve(y, solver_laf.geometry, laf.diffuse.astype(np.float32),
-                                   laf.theta, solver_laf.options, linear=np.ones((n, nv)))
+        result = solver.solve(*self.lm_problems(solver_laf, planar, laf))
         slots = theta_slots(result.theta)
         lobes = {p: solver_laf.view_lobes(as_stored(slots, p))
                  for p in LOBE_TEXTURE_PRECISIONS}
