@@ -175,12 +175,11 @@ class ViewProblems:
     """SLAF's or RF's LM problems of a tile, as its fit poses them from the tile's LAF
     solution: btfcl's ``solve`` arguments (y (S, N), geometry (S, 4), held (N,), start
     (N, 4K); problems along columns), SLAF's guess of the view scales (N, V) (None for RF)
-    and, per problem, the float64 :class:`ReducedLobes` and its start (4K,)."""
+    and, per problem, the float64 :class:`ReducedLobes`."""
 
     arguments: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
     linear: np.ndarray | None
     problem: Callable[[int], ReducedLobes]
-    start: np.ndarray
 
 
 def view_problems(model: ViewModel, fitter: LafSolver, planar: np.ndarray,
@@ -193,7 +192,7 @@ def view_problems(model: ViewModel, fitter: LafSolver, planar: np.ndarray,
     y, geometry, held, start, _, *linear = work.lm_problems(fitter, planar, laf)
     group = planar.shape[1] if model == "slaf" else None
     return ViewProblems((y, geometry, held, start), linear[0] if linear else None,
-                        lambda j: ReducedLobes(model, y[:, j], geometry, held[j], group), start)
+                        lambda j: ReducedLobes(model, y[:, j], geometry, held[j], group))
 
 
 def _cost(problem: ReducedLobes, theta: np.ndarray) -> float:
@@ -222,8 +221,7 @@ def _view_rows(model: ViewModel, name: str, fitter: LafSolver, planar: np.ndarra
         result, seconds = timed(solver.solve, *problems.arguments, options, problems.linear)
         costs = np.array([_cost(problems.problem(j), result.theta[j]) for j in columns])
         rows[label] = (costs, seconds * cores / n)
-    fits, seconds = timed(lambda: [scipy_fit(problems.problem(j), problems.start[j])
-                                   for j in columns])
+    fits, seconds = timed(lambda: [scipy_fit(problems.problem(j), start[j]) for j in columns])
     rows["scipy"] = (np.array([cost for cost, _ in fits]), seconds / len(chosen))
     best = np.fmin.reduce([costs for costs, _ in rows.values()])
     scipy_costs, scipy_rate = rows["scipy"]

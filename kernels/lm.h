@@ -275,13 +275,12 @@ __kernel void lm_start(__global const float *y, __global const float4 *geometry,
 // step lowers the cost by at most ftol (relative), or moves theta by at most xtol
 // (relative, scaled, and times 1 + lambda: under heavy damping about the scaled gradient
 // step's length, since a run of rejected steps grows lambda, and a step that damping
-// shrank has not converged), or leaves
-// a gradient below gtol (small_gradient), or when a rejected step promised at most ftol,
-// or when lambda exceeds LAMBDA_MAX (no step lowers the cost in float32); AT_BOUND
-// instead where the step it stops on was rejected for leaving the parameter bounds
-// (model_valid) or the parameters it stops at lie on one (model_at_bound), STALLED where
-// that step's cost was not finite; SINGULAR when the Jacobian is zero (no_information);
-// ITERATION_CAP after max_iterations trial steps.
+// shrank has not converged), or leaves a gradient below gtol (small_gradient), or when a
+// rejected step promised at most ftol, or when lambda exceeds LAMBDA_MAX (no step lowers
+// the cost in float32); AT_BOUND instead where the step it stops on was rejected for
+// leaving the parameter bounds (model_valid) or the parameters it stops at lie on one
+// (model_at_bound), STALLED where that step's cost was not finite; SINGULAR when the
+// Jacobian is zero (no_information); ITERATION_CAP after max_iterations trial steps.
 __kernel void lm_iterate(__global const float *y, __global const float4 *geometry,
                          __global const float *held, const int samples, const int n,
                          __global float *theta, __global float *linear, __global float *trial,

@@ -72,17 +72,18 @@ async def _reaches(address: str, connection_args: dict) -> bool:
     return True
 
 
-def _choose_transfers(client: distributed.Client, workers: list[str], log) -> None:
+def _choose_transfers(client: distributed.Client, worker: str, log) -> None:
     """Have the client send work to and take results from the workers directly where it
-    reaches them (through the scheduler, every result crosses the network twice and is
-    pickled again with protocol 4, which copies its arrays), else through the scheduler;
-    Dask's ``distributed.client.direct-to-workers`` decides where it is set."""
+    reaches ``worker``, one of them (through the scheduler, every result crosses the
+    network twice and is pickled again with protocol 4, which copies its arrays), else
+    through the scheduler; Dask's ``distributed.client.direct-to-workers`` decides where it
+    is set."""
     if dask.config.get("distributed.client.direct-to-workers", None) is not None:
         return
-    direct = client.sync(_reaches, workers[0], client.connection_args)
+    direct = client.sync(_reaches, worker, client.connection_args)
     client.direct_to_workers = direct
     if not direct:
-        log(f"the worker {workers[0]} cannot be reached from here: work and results go "
+        log(f"the worker {worker} cannot be reached from here: work and results go "
             "through the scheduler")
 
 
@@ -136,7 +137,7 @@ def connect(address: str, device: str | None = None, log=lambda line: None,
                                f"{client.scheduler.address}`") from None
         client.register_plugin(OpenClDevice(device), name="btfcl-device")
         devices = client.run(lambda dask_worker: dask_worker.btfcl_device)
-        _choose_transfers(client, sorted(devices), log)
+        _choose_transfers(client, min(devices), log)
         log(f"cluster {client.scheduler.address}: {len(devices)} workers "
             f"({', '.join(sorted(set(devices.values())))}); dashboard {client.dashboard_link}")
         yield client
