@@ -107,6 +107,34 @@ def test_threads_reuse_freed_tiles_once_asked():
     assert later_faults("reuse") < huge_pages and later_faults("default") >= 4 * huge_pages
 
 
+RELEASE_PROBE = """
+import os
+import numpy as np
+from btfcl.core.memory import release_kept_memory, reuse_freed_memory
+reuse_freed_memory()
+def resident_mib():
+    with open("/proc/self/statm") as statm:
+        return int(statm.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+before = resident_mib()
+tile = np.ones(50 * 2**20, np.float32)                  # 200 MiB, touched, then freed
+del tile
+kept = resident_mib() - before
+release_kept_memory()
+print(kept, resident_mib() - before)
+"""
+
+
+@pytest.mark.skipif(platform.system() != "Linux" or platform.libc_ver()[0] != "glibc",
+                    reason="release_kept_memory trims glibc's heap, on Linux only")
+def test_kept_memory_goes_back_to_the_system_once_released():
+    environ = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+    done = subprocess.run([sys.executable, "-c", RELEASE_PROBE], capture_output=True,
+                          text=True, check=True, env=environ)
+    kept, released = map(float, done.stdout.split())
+    # the freed tile stays resident for the next one until released (MiB above the start)
+    assert kept > 150 and released < 50
+
+
 @pytest.mark.parametrize("length, cores", [(1, 4), (7, 2), (81, 2), (81, 3), (5, 8)])
 def test_slabs_cover_the_range_once_in_order(monkeypatch, length, cores):
     monkeypatch.setattr(threads, "usable_cores", lambda: cores)

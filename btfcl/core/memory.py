@@ -8,19 +8,31 @@ too and keep up to ``KEEP_BYTES`` of freed memory, so the next tile reuses the l
 pages, and serves every thread from one arena. It changes the allocator of the whole
 process, so the library never calls it on import; nothing happens where the C library is
 not glibc. Within the library, a large temporary made for every tile is kept for the next
-one (:class:`Scratch`)."""
+one (:class:`Scratch`). Once the tiles are done, :func:`release_kept_memory` gives the kept
+memory back, so that the output is written into pages just freed."""
 
 from __future__ import annotations
 
 import ctypes
 import ctypes.util
 import threading
+from functools import lru_cache
 
 import numpy as np
 
 M_TRIM_THRESHOLD, M_MMAP_MAX, M_ARENA_MAX = -1, -4, -8      # glibc's mallopt parameters
 KEEP_BYTES = 2**30                         # freed memory kept at the top of the heap
 ALIGNMENT = 64       # bytes; kernels read vectors through aligned pointer casts
+
+
+@lru_cache(maxsize=1)
+def _glibc() -> ctypes.CDLL | None:
+    """The C library where it is glibc (it has ``mallopt`` and ``malloc_trim``), else None."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+    except OSError:
+        return None
+    return libc if hasattr(libc, "mallopt") and hasattr(libc, "malloc_trim") else None
 
 
 def reuse_freed_memory() -> None:
@@ -30,13 +42,24 @@ def reuse_freed_memory() -> None:
     arena: another thread's arena grows in heaps of at most 64 MiB and unmaps a heap as soon
     as it is empty, whatever the trim threshold, so a read-ahead thread's tiles would come in
     fresh pages each time."""
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+    libc = _glibc()
+    if libc is not None:
         libc.mallopt(M_ARENA_MAX, 1)
         libc.mallopt(M_MMAP_MAX, 0)
         libc.mallopt(M_TRIM_THRESHOLD, KEEP_BYTES)
-    except (OSError, AttributeError):
-        pass
+
+
+def release_kept_memory() -> None:
+    """Hand the freed memory that :func:`reuse_freed_memory` keeps back to the system
+    (glibc's ``malloc_trim``), once a process has no more tiles to stream: the pages that
+    come next, its output's arrays and the page cache its files are written through, are
+    then pages it just freed, not fresh ones (on the development VM, a PCA fit over a local
+    cluster wrote its 0.5 GiB of textures in 0.6 s after it, against 1.7-1.9 s before, while
+    the host was taking free memory back; 0.8 s either way at other times). Nothing happens
+    where the C library is not glibc."""
+    libc = _glibc()
+    if libc is not None:
+        libc.malloc_trim(0)
 
 
 def aligned_empty(shape: tuple[int, ...], dtype: type[np.generic] = np.float32,

@@ -13,6 +13,7 @@ import numpy as np
 from btfcl.compute.device import Device
 from btfcl.core.btf import Btf
 from btfcl.core.errors import BtfclError
+from btfcl.core.memory import release_kept_memory
 from btfcl.core.precision import (
     HALF_MAX,
     KINDS,
@@ -203,6 +204,7 @@ def fit_model(model: str, btf: Btf, precision: str = "auto",
                  device, progress, log, executor)
     fitter = spec.fitter(run, options)
     errors = main_pass(spec, fitter)
+    release_kept_memory()       # the tiles are done: the textures take their pages
     chosen = choose_precision(precision, errors.mean_eps(), fitter.largest() < HALF_MAX,
                               fitter.half_ranged)
     report = errors.report(chosen)
@@ -231,4 +233,5 @@ def fit_model(model: str, btf: Btf, precision: str = "auto",
         output.manifest["mip_levels"] = len(fit["mip_levels"])
     output.maps.update(fitter.maps(chosen))
     output.maps["eps"] = errors.eps[chosen].astype(np.float32)   # the paper's eps per texel
+    release_kept_memory()       # and the page cache the output is written through
     return output
