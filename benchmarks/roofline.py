@@ -81,10 +81,13 @@ class ProfiledDevice(Device):
                                 properties=cl.command_queue_properties.PROFILING_ENABLE)
         super().__init__(base.cl_device, base.context, queue, base.profile)
         self.events: dict[str, list[cl.Event]] = {}
+        self.items: dict[str, int] = {}      # work-items launched, by kernel
 
     def launch(self, kernel, extent, *args, scalar: bool = False) -> cl.Event:
         event = super().launch(kernel, extent, *args, scalar=scalar)
-        self.events.setdefault(kernel.function_name, []).append(event)
+        name = kernel.function_name
+        self.events.setdefault(name, []).append(event)
+        self.items[name] = self.items.get(name, 0) + int(np.prod(extent))
         return event
 
     def seconds(self, name: str) -> float:
@@ -95,6 +98,7 @@ class ProfiledDevice(Device):
     def reset(self) -> None:
         self.queue.finish()
         self.events.clear()
+        self.items.clear()
 
 
 def _best(run, device: ProfiledDevice, names: tuple[str, ...],
@@ -242,7 +246,10 @@ def _lobe_rows(device: ProfiledDevice, quick: bool, repeats: int) -> list[Row]:
         result = fitter.solver.solve(y, fitter.geometry, held, start, LmOptions())
 
     repeats = max(repeats, 5)       # lm_start takes milliseconds
-    best = _best(solve, device, ("lm_start", "lm_iterate"), repeats)
+    gathers = ("gather_planes", "gather_blocks")
+    best = _best(solve, device, ("lm_start", "lm_iterate", *gathers), repeats)
+    # a gather's work-item reads its column's index and one word, and writes the word
+    moved = {name: 12 * device.items.get(name, 0) for name in gathers}
     # with a guess of the linear coefficient lm_start makes one cost pass instead of two:
     # the difference times one pass of cost_at, the rest is normal_equations
     guess = np.zeros((n, 1), np.float32)
@@ -267,8 +274,13 @@ def _lobe_rows(device: ProfiledDevice, quick: bool, repeats: int) -> list[Row]:
              Row("lm_iterate", f"the same, {trials} trial steps in all",
                  trials * samples * (cost + normal), 4 * trials * samples, best["lm_iterate"],
                  f"counted as if every step were kept ({cost + normal} per sample; a rejected "
-                 f"one costs {cost}), so an upper bound")]
-    return rows
+                 f"one costs {cost}), so an upper bound"),
+             Row("gather_planes", "the same solve's compactions: the state of the problems "
+                 "still running", 0, moved["gather_planes"], best["gather_planes"],
+                 "a copy: its share is of the copy rate"),
+             Row("gather_blocks", "the same: their data", 0, moved["gather_blocks"],
+                 best["gather_blocks"], "a copy: its share is of the copy rate")]
+    return [row for row in rows if row.bytes]      # (a solve that never compacted)
 
 
 def _synthesis_rows(device: ProfiledDevice, quick: bool, repeats: int) -> list[Row]:
@@ -319,11 +331,14 @@ def section(quick: bool, pages: Path) -> list[str]:
         intensity = row.flops / row.bytes
         attainable = min(flops_limit, intensity * bytes_limit)
         achieved = row.flops / row.seconds / 1e9
+        rate = row.bytes / row.seconds / 1e9
         bound = "arithmetic" if intensity >= ridge else "memory"
+        # a copy (no operations) against the copy rate instead
+        share = achieved / attainable if row.flops else rate / bytes_limit
         lines.append(f"| {row.kernel} | {row.call} | {row.flops / 1e9:.3f} | "
                      f"{row.bytes / 1e6:.1f} | {intensity:.1f} | {1e3 * row.seconds:.1f} | "
-                     f"{achieved:.1f} | {row.bytes / row.seconds / 1e9:.2f} | {bound} | "
-                     f"{attainable:.1f} | {100 * achieved / attainable:.0f}% | {row.note} |")
+                     f"{achieved:.1f} | {rate:.2f} | {bound} | "
+                     f"{attainable:.1f} | {100 * share:.0f}% | {row.note} |")
     shares = {row.kernel: row.flops / row.seconds / 1e9 / flops_limit for row in rows}
     lines += ["", "What bounds the Levenberg-Marquardt kernel: both of its passes are far above "
               "the ridge point, so memory does not; they reach "

@@ -2,6 +2,7 @@
 with known parameters and on noisy random data, for each of the three lobe models."""
 
 import numpy as np
+import pyopencl as cl
 import pytest
 
 from btfcl.compute import lm_reference as ref
@@ -178,6 +179,34 @@ def test_compaction_does_not_change_results(rng, device):
         np.testing.assert_array_equal(other.theta, results[0].theta)
         np.testing.assert_array_equal(other.iterations, results[0].iterations)
     assert len(np.unique(results[0].iterations)) > 1      # problems finished at different times
+
+
+def test_the_compaction_gathers_equal_numpys(rng, device):
+    # kernels/columns.cl: bit-for-bit copies of the kept columns, float bits and status
+    # codes alike; the data in blocks of the vector width (S, columns) -> (columns / VW, S, VW)
+    vw, planes, samples, width = device.profile.lm_width, 5, 7, 48
+    program = device.program("columns", {"VW": vw})
+    mf = cl.mem_flags
+    src = rng.integers(0, 2**32, (planes, 64), dtype=np.uint32)
+    keep = rng.choice(64, width, replace=False).astype(np.int32)
+    blocks = rng.integers(0, 2**32, (64 // vw, samples, vw), dtype=np.uint32)
+
+    def gathered(kernel: str, source: np.ndarray, extent: tuple[int, int], *sizes) -> np.ndarray:
+        out = np.zeros(width * extent[1], np.uint32)
+        buffers = [cl.Buffer(device.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=a)
+                   for a in (source, keep)]
+        target = cl.Buffer(device.context, mf.WRITE_ONLY, size=out.nbytes)
+        device.launch(cl.Kernel(program, kernel), extent, buffers[0], target, buffers[1],
+                      *map(np.int32, sizes), scalar=True)
+        cl.enqueue_copy(device.queue, out, target)
+        return out
+
+    np.testing.assert_array_equal(gathered("gather_planes", src, (width, planes), 64, width),
+                                  src[:, keep].ravel())
+    columns = blocks.transpose(1, 0, 2).reshape(samples, 64)
+    expected = columns[:, keep].reshape(samples, width // vw, vw).transpose(1, 0, 2)
+    np.testing.assert_array_equal(
+        gathered("gather_blocks", blocks, (width, samples), samples, width), expected.ravel())
 
 
 def test_statuses_and_no_nan_written(rng, device):

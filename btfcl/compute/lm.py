@@ -153,10 +153,9 @@ class LevenbergMarquardt:
             state["linear"][:] = np.asarray(linear, np.float32).T
         state["status"] = np.zeros((1, n), np.int32)
         state["iterations"] = np.zeros((1, n), np.int32)
-        columns = np.arange(n)                           # the problem in each column
-        result = {name: np.empty_like(array) for name, array in state.items()}
-        data = _Columns(self, y, np.asarray(geometry, np.float32),
-                        np.asarray(held, np.float32), state, columns)
+        result = {name: np.empty_like(state[name]) for name in RESULT}
+        data = _Columns.uploaded(self, y, np.asarray(geometry, np.float32),
+                                 np.asarray(held, np.float32), state)
         data.start(options, passes=1 if linear is not None else 2)
         while True:
             data.iterate(options)
@@ -175,35 +174,50 @@ class LevenbergMarquardt:
 
 STATE = ("theta", "linear", "trial", "cost", "lambda", "nu", "scale", "jtj", "gradient",
          "status", "iterations")     # the kernels' state arguments, in order
+RESULT = ("theta", "linear", "cost", "iterations", "status")    # what a solve returns of it
 
 
 class _Columns:
-    """The solver state of a set of problems on the device, padded to the vector width."""
+    """The solver state of a set of problems on the device (``state``: a buffer per STATE
+    name, ``inputs``: the data, geometry and held inputs), one problem per column, padded to
+    ``width``, a multiple of the vector width, with columns that do not run; ``columns``:
+    the problem of each column. Compacted on the device (``kernels/columns.cl``)."""
 
-    def __init__(self, solver: LevenbergMarquardt, y: np.ndarray, geometry: np.ndarray,
-                 held: np.ndarray, state: dict[str, np.ndarray], columns: np.ndarray):
-        self.solver, self.columns = solver, columns
-        self.y, self.geometry, self.held = y, geometry, held
-        device, vw = solver.device, solver.vw
-        n = len(columns)
-        self.width = max(vw, -(-n // vw) * vw)
-        mf = cl.mem_flags
+    def __init__(self, solver: LevenbergMarquardt, columns: np.ndarray, width: int,
+                 state: dict[str, cl.Buffer], inputs: dict[str, cl.Buffer],
+                 planes: dict[str, int]):
+        self.solver, self.columns, self.width = solver, columns, width
+        self.buffers, self.inputs, self.planes = state, inputs, planes
+        self.host = {name: np.empty((planes[name], width),
+                                    np.int32 if name in ("status", "iterations") else np.float32)
+                     for name in RESULT}
+
+    @classmethod
+    def uploaded(cls, solver: LevenbergMarquardt, y: np.ndarray, geometry: np.ndarray,
+                 held: np.ndarray, state: dict[str, np.ndarray]) -> _Columns:
+        """Every problem of ``y`` (S, N) with its ``state`` (name: (planes, N)), copied to
+        the device."""
+        n, vw = y.shape[1], solver.vw
+        width = max(vw, -(-n // vw) * vw)
+        context, mf = solver.device.context, cl.mem_flags
+
+        def upload(array: np.ndarray, flags=mf.READ_WRITE) -> cl.Buffer:
+            return cl.Buffer(context, flags | mf.COPY_HOST_PTR,
+                             hostbuf=np.ascontiguousarray(array))
 
         def padded(array: np.ndarray, fill=0) -> np.ndarray:
-            out = np.full((array.shape[0], self.width), fill, array.dtype)
+            out = np.full((array.shape[0], width), fill, array.dtype)
             out[:, :n] = array
             return out
 
-        self.host = {name: padded(array, CONVERGED if name == "status" else 0)
-                     for name, array in state.items()}
-        self.buffers = {name: cl.Buffer(device.context, mf.READ_WRITE | mf.COPY_HOST_PTR,
-                                        hostbuf=array) for name, array in self.host.items()}
-        blocks = padded(y[:, columns]).reshape(len(y), -1, vw).transpose(1, 0, 2)
-        inputs = {"y": blocks, "held": padded(held[None, columns]),
-                  "geometry": geometry}
-        self.inputs = {name: cl.Buffer(device.context, mf.READ_ONLY | mf.COPY_HOST_PTR,
-                                       hostbuf=np.ascontiguousarray(array))
-                       for name, array in inputs.items()}
+        buffers = {name: upload(padded(array, CONVERGED if name == "status" else 0))
+                   for name, array in state.items()}
+        blocks = padded(y).reshape(len(y), -1, vw).transpose(1, 0, 2)
+        inputs = {"y": upload(blocks, mf.READ_ONLY),
+                  "held": upload(padded(held[None]), mf.READ_ONLY),
+                  "geometry": upload(geometry, mf.READ_ONLY)}
+        return cls(solver, np.arange(n), width, buffers, inputs,
+                   {name: len(array) for name, array in state.items()})
 
     def _common(self) -> list:
         i = self.inputs
@@ -216,14 +230,14 @@ class _Columns:
     def start(self, options: LmOptions, passes: int) -> None:
         self.solver.device.launch(self.solver._start, (self.width // self.solver.vw,),
                                   *self._common(), *self._state(STATE), np.int32(passes),
-                           np.float32(options.gtol))
+                                  np.float32(options.gtol))
 
     def iterate(self, options: LmOptions) -> None:
         self.solver.device.launch(self.solver._iterate, (self.width // self.solver.vw,),
                                   *self._common(), *self._state(STATE),
-                             np.int32(options.max_iterations),
-                             np.int32(options.steps_per_launch), np.float32(options.ftol),
-                             np.float32(options.xtol), np.float32(options.gtol))
+                                  np.int32(options.max_iterations),
+                                  np.int32(options.steps_per_launch), np.float32(options.ftol),
+                                  np.float32(options.xtol), np.float32(options.gtol))
 
     def running(self) -> np.ndarray:
         """Which of the columns' problems still run (bool per column)."""
@@ -231,20 +245,36 @@ class _Columns:
         cl.enqueue_copy(self.solver.device.queue, status, self.buffers["status"])
         return status[0, : len(self.columns)] == RUNNING
 
-    def _download(self) -> None:
-        for name, array in self.host.items():
-            cl.enqueue_copy(self.solver.device.queue, array, self.buffers[name])
-
     def store(self, result: dict[str, np.ndarray]) -> None:
-        """Write every column's state into ``result`` at its problem's index."""
-        self._download()
+        """Write every column's RESULT planes into ``result`` at its problem's index."""
         n = len(self.columns)
         for name, array in self.host.items():
+            cl.enqueue_copy(self.solver.device.queue, array, self.buffers[name])
             result[name][:, self.columns] = array[:, :n]
 
     def compacted(self, keep: np.ndarray) -> _Columns:
-        """The state of the columns in ``keep`` only (after :meth:`store`)."""
-        n = len(self.columns)
-        state = {name: array[:, :n][:, keep] for name, array in self.host.items()}
-        return _Columns(self.solver, self.y, self.geometry, self.held, state,
-                        self.columns[keep])
+        """The columns in ``keep`` (bool per column, not all) only, gathered on the device;
+        the padding repeats a column that no longer runs."""
+        device, vw = self.solver.device, self.solver.vw
+        kept = np.flatnonzero(keep)
+        width = max(vw, -(-len(kept) // vw) * vw)
+        order = np.full(width, np.flatnonzero(~keep)[0], np.int32)
+        order[:len(kept)] = kept
+        context, mf = device.context, cl.mem_flags
+        index = cl.Buffer(context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=order)
+        program = device.program("columns", {"VW": vw})
+
+        def gathered(buffer: cl.Buffer, planes: int, flags=mf.READ_WRITE) -> cl.Buffer:
+            out = cl.Buffer(context, flags, size=4 * planes * width)
+            device.launch(cl.Kernel(program, "gather_planes"), (width, planes), buffer, out,
+                          index, np.int32(self.width), np.int32(width), scalar=True)
+            return out
+
+        state = {name: gathered(self.buffers[name], k) for name, k in self.planes.items()}
+        y = cl.Buffer(context, mf.READ_ONLY, size=4 * self.solver.samples * width)
+        device.launch(cl.Kernel(program, "gather_blocks"), (width, self.solver.samples),
+                      self.inputs["y"], y, index, np.int32(self.solver.samples),
+                      np.int32(width), scalar=True)
+        inputs = {"y": y, "held": gathered(self.inputs["held"], 1, mf.READ_ONLY),
+                  "geometry": self.inputs["geometry"]}
+        return _Columns(self.solver, self.columns[kept], width, state, inputs, self.planes)
