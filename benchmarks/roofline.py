@@ -83,8 +83,8 @@ class ProfiledDevice(Device):
         self.events: dict[str, list[cl.Event]] = {}
         self.items: dict[str, int] = {}      # work-items launched, by kernel
 
-    def launch(self, kernel, extent, *args, scalar: bool = False) -> cl.Event:
-        event = super().launch(kernel, extent, *args, scalar=scalar)
+    def launch(self, kernel, extent, *args, **options) -> cl.Event:
+        event = super().launch(kernel, extent, *args, **options)
         name = kernel.function_name
         self.events.setdefault(name, []).append(event)
         self.items[name] = self.items.get(name, 0) + int(np.prod(extent))

@@ -197,7 +197,7 @@ def test_the_compaction_gathers_equal_numpys(rng, device):
                    for a in (source, keep)]
         target = cl.Buffer(device.context, mf.WRITE_ONLY, size=out.nbytes)
         device.launch(cl.Kernel(program, kernel), extent, buffers[0], target, buffers[1],
-                      *map(np.int32, sizes), scalar=True)
+                      *map(np.int32, sizes), group=device.profile.scalar_group or vw)
         cl.enqueue_copy(device.queue, out, target)
         return out
 

@@ -334,11 +334,13 @@ class Device:
         return _describe(-1, -1, -1, self.cl_device)
 
     def launch(self, kernel: cl.Kernel, extent: tuple[int, ...], *args,
-               scalar: bool = False) -> cl.Event:
+               scalar: bool = False, group: int | None = None) -> cl.Event:
         """Enqueue ``kernel`` over ``extent`` work-items in work-groups of the profile's
-        ``group`` (``scalar_group`` for a ``scalar`` kernel) along the first axis, that axis
-        rounded up to whole groups: every kernel returns early past its own bounds."""
-        size = self.profile.scalar_group if scalar else self.profile.group
+        ``group`` (``scalar_group`` for a ``scalar`` kernel), or of ``group`` where given,
+        along the first axis, that axis rounded up to whole groups: every kernel returns
+        early past its own bounds. (A kernel launched over ever-changing extents takes a
+        ``group``: PoCL compiles a kernel anew for each work-group size it chooses.)"""
+        size = group or (self.profile.scalar_group if scalar else self.profile.group)
         if size is None:
             return kernel(self.queue, extent, None, *args)
         first = -(-extent[0] // size) * size

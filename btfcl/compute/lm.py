@@ -114,6 +114,12 @@ class LevenbergMarquardt:
                                               "GROUPS": groups})
         self._start = cl.Kernel(built, "lm_start")
         self._iterate = cl.Kernel(built, "lm_iterate")
+        gathers = self.device.program("columns", {"VW": self.vw})
+        self._gather_planes = cl.Kernel(gathers, "gather_planes")
+        self._gather_blocks = cl.Kernel(gathers, "gather_blocks")
+        # the gathers' work-groups, one size for every compaction's width (a vector's
+        # columns on a CPU)
+        self.gather_group = self.device.profile.scalar_group or self.vw
         self.parameters, linear = self._describe(built)
         self.linear = bool(linear)
         self.groups = groups if self.linear else 0
@@ -262,19 +268,18 @@ class _Columns:
         order[:len(kept)] = kept
         context, mf = device.context, cl.mem_flags
         index = cl.Buffer(context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=order)
-        program = device.program("columns", {"VW": vw})
+        solver, group = self.solver, self.solver.gather_group
 
         def gathered(buffer: cl.Buffer, planes: int, flags=mf.READ_WRITE) -> cl.Buffer:
             out = cl.Buffer(context, flags, size=4 * planes * width)
-            device.launch(cl.Kernel(program, "gather_planes"), (width, planes), buffer, out,
-                          index, np.int32(self.width), np.int32(width), scalar=True)
+            device.launch(solver._gather_planes, (width, planes), buffer, out, index,
+                          np.int32(self.width), np.int32(width), group=group)
             return out
 
         state = {name: gathered(self.buffers[name], k) for name, k in self.planes.items()}
-        y = cl.Buffer(context, mf.READ_ONLY, size=4 * self.solver.samples * width)
-        device.launch(cl.Kernel(program, "gather_blocks"), (width, self.solver.samples),
-                      self.inputs["y"], y, index, np.int32(self.solver.samples),
-                      np.int32(width), scalar=True)
+        y = cl.Buffer(context, mf.READ_ONLY, size=4 * solver.samples * width)
+        device.launch(solver._gather_blocks, (width, solver.samples), self.inputs["y"], y,
+                      index, np.int32(solver.samples), np.int32(width), group=group)
         inputs = {"y": y, "held": gathered(self.inputs["held"], 1, mf.READ_ONLY),
                   "geometry": self.inputs["geometry"]}
         return _Columns(self.solver, self.columns[kept], width, state, inputs, self.planes)
