@@ -335,10 +335,11 @@ def section(quick: bool, pages: Path) -> list[str]:
         bound = "arithmetic" if intensity >= ridge else "memory"
         # a copy (no operations) against the copy rate instead
         share = achieved / attainable if row.flops else rate / bytes_limit
+        ceiling = f"{attainable:.1f}" if row.flops else "-"
         lines.append(f"| {row.kernel} | {row.call} | {row.flops / 1e9:.3f} | "
                      f"{row.bytes / 1e6:.1f} | {intensity:.1f} | {1e3 * row.seconds:.1f} | "
                      f"{achieved:.1f} | {rate:.2f} | {bound} | "
-                     f"{attainable:.1f} | {100 * share:.0f}% | {row.note} |")
+                     f"{ceiling} | {100 * share:.0f}% | {row.note} |")
     shares = {row.kernel: row.flops / row.seconds / 1e9 / flops_limit for row in rows}
     lines += ["", "What bounds the Levenberg-Marquardt kernel: both of its passes are far above "
               "the ridge point, so memory does not; they reach "

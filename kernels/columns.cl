@@ -13,12 +13,13 @@ __kernel void gather_planes(__global const uint *src, __global uint *dst,
 }
 
 // The data in blocks of VW columns, sample s of column c at ((c / VW) * samples + s) * VW
-// + c % VW: column j of `dst` (`width` columns) from column keep[j] of `src`, every sample.
+// + c % VW: block b of `dst` (its columns b VW + lane) from the columns keep[b VW + lane] of
+// `src`. Work-item (i, b) writes word i = s VW + lane of block b, so that neighbouring
+// work-items write neighbouring words.
 __kernel void gather_blocks(__global const uint *src, __global uint *dst,
-                            __global const int *keep, const int samples, const int width) {
-    const int j = get_global_id(0), s = get_global_id(1);
-    if (j >= width) return;
-    const int c = keep[j];
-    dst[((long)(j / VW) * samples + s) * VW + j % VW] =
-        src[((long)(c / VW) * samples + s) * VW + c % VW];
+                            __global const int *keep, const int samples) {
+    const int i = get_global_id(0), block = get_global_id(1);
+    if (i >= samples * VW) return;
+    const int s = i / VW, c = keep[block * VW + i % VW];
+    dst[(long)block * samples * VW + i] = src[((long)(c / VW) * samples + s) * VW + c % VW];
 }

@@ -175,38 +175,44 @@ def test_compaction_does_not_change_results(rng, device):
     results = [lm.solve(y, geometry, held.astype(np.float32), start,
                             LmOptions(max_iterations=60, steps_per_launch=steps))
                for steps in (1, 7, 60)]
-    for other in results[1:]:
-        np.testing.assert_array_equal(other.theta, results[0].theta)
-        np.testing.assert_array_equal(other.iterations, results[0].iterations)
+    for other in results[1:]:       # every plane a solve returns, bit for bit
+        for name in ("theta", "linear", "cost", "iterations", "status"):
+            np.testing.assert_array_equal(getattr(other, name), getattr(results[0], name))
     assert len(np.unique(results[0].iterations)) > 1      # problems finished at different times
 
 
-def test_the_compaction_gathers_equal_numpys(rng, device):
+def test_the_gather_kernels_match_numpy(rng, device):
     # kernels/columns.cl: bit-for-bit copies of the kept columns, float bits and status
-    # codes alike; the data in blocks of the vector width (S, columns) -> (columns / VW, S, VW)
-    vw, planes, samples, width = device.profile.lm_width, 5, 7, 48
+    # codes alike; the data in blocks of the vector width, (S, columns) -> (columns / VW, S,
+    # VW). Work-groups of 64 round both launches up past their ends, where the kernels must
+    # write nothing: the targets' tails keep their sentinel.
+    vw, planes, samples, width, sentinel = device.profile.lm_width, 5, 7, 48, 0xDEADBEEF
     program = device.program("columns", {"VW": vw})
     mf = cl.mem_flags
     src = rng.integers(0, 2**32, (planes, 64), dtype=np.uint32)
     keep = rng.choice(64, width, replace=False).astype(np.int32)
     blocks = rng.integers(0, 2**32, (64 // vw, samples, vw), dtype=np.uint32)
 
-    def gathered(kernel: str, source: np.ndarray, extent: tuple[int, int], *sizes) -> np.ndarray:
-        out = np.zeros(width * extent[1], np.uint32)
-        buffers = [cl.Buffer(device.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=a)
-                   for a in (source, keep)]
-        target = cl.Buffer(device.context, mf.WRITE_ONLY, size=out.nbytes)
-        device.launch(cl.Kernel(program, kernel), extent, buffers[0], target, buffers[1],
-                      *map(np.int32, sizes), group=device.profile.scalar_group or vw)
+    def gathered(kernel: str, source: np.ndarray, words: int, extent: tuple[int, int],
+                 *sizes: int) -> np.ndarray:
+        out = np.full(words + 256, sentinel, np.uint32)
+        inputs = [cl.Buffer(device.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=a)
+                  for a in (source, keep)]
+        target = cl.Buffer(device.context, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=out)
+        device.launch(cl.Kernel(program, kernel), extent, inputs[0], target, inputs[1],
+                      *map(np.int32, sizes), group=64)
         cl.enqueue_copy(device.queue, out, target)
-        return out
+        assert (out[words:] == sentinel).all()
+        return out[:words]
 
-    np.testing.assert_array_equal(gathered("gather_planes", src, (width, planes), 64, width),
-                                  src[:, keep].ravel())
+    np.testing.assert_array_equal(
+        gathered("gather_planes", src, planes * width, (width, planes), 64, width),
+        src[:, keep].ravel())
     columns = blocks.transpose(1, 0, 2).reshape(samples, 64)
     expected = columns[:, keep].reshape(samples, width // vw, vw).transpose(1, 0, 2)
     np.testing.assert_array_equal(
-        gathered("gather_blocks", blocks, (width, samples), samples, width), expected.ravel())
+        gathered("gather_blocks", blocks, samples * width, (samples * vw, width // vw),
+                 samples), expected.ravel())
 
 
 def test_statuses_and_no_nan_written(rng, device):

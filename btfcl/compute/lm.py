@@ -169,8 +169,7 @@ class LevenbergMarquardt:
             if not running.any():
                 break
             if running.sum() < COMPACT_BELOW * len(data.columns):
-                data.store(result)
-                data = data.compacted(running)
+                data = data.compacted(running, result)
         data.store(result)
         groups = self.groups
         return LmResult(result["theta"].T.copy(), result["linear"][:groups].T.copy(),
@@ -184,25 +183,25 @@ RESULT = ("theta", "linear", "cost", "iterations", "status")    # what a solve r
 
 
 class _Columns:
-    """The solver state of a set of problems on the device (``state``: a buffer per STATE
-    name, ``inputs``: the data, geometry and held inputs), one problem per column, padded to
+    """The solver state of a set of problems on the device (``buffers``: one per STATE name,
+    ``inputs``: the data, geometry and held inputs), one problem per column, padded to
     ``width``, a multiple of the vector width, with columns that do not run; ``columns``:
-    the problem of each column. Compacted on the device (``kernels/columns.cl``)."""
+    the problem of each column, ``layout``: (planes, dtype) of each state array, 32-bit
+    words all. Compacted on the device (``kernels/columns.cl``)."""
 
     def __init__(self, solver: LevenbergMarquardt, columns: np.ndarray, width: int,
-                 state: dict[str, cl.Buffer], inputs: dict[str, cl.Buffer],
-                 planes: dict[str, int]):
+                 buffers: dict[str, cl.Buffer], inputs: dict[str, cl.Buffer],
+                 layout: dict[str, tuple[int, np.dtype]]):
         self.solver, self.columns, self.width = solver, columns, width
-        self.buffers, self.inputs, self.planes = state, inputs, planes
-        self.host = {name: np.empty((planes[name], width),
-                                    np.int32 if name in ("status", "iterations") else np.float32)
+        self.buffers, self.inputs, self.layout = buffers, inputs, layout
+        self.host = {name: np.empty((layout[name][0], width), layout[name][1])
                      for name in RESULT}
 
     @classmethod
     def uploaded(cls, solver: LevenbergMarquardt, y: np.ndarray, geometry: np.ndarray,
                  held: np.ndarray, state: dict[str, np.ndarray]) -> _Columns:
-        """Every problem of ``y`` (S, N) with its ``state`` (name: (planes, N)), copied to
-        the device."""
+        """Every problem of ``y`` (S, N) with its ``state`` (name: (planes, N) of float32 or
+        int32), copied to the device."""
         n, vw = y.shape[1], solver.vw
         width = max(vw, -(-n // vw) * vw)
         context, mf = solver.device.context, cl.mem_flags
@@ -223,7 +222,7 @@ class _Columns:
                   "held": upload(padded(held[None]), mf.READ_ONLY),
                   "geometry": upload(geometry, mf.READ_ONLY)}
         return cls(solver, np.arange(n), width, buffers, inputs,
-                   {name: len(array) for name, array in state.items()})
+                   {name: (len(array), array.dtype) for name, array in state.items()})
 
     def _common(self) -> list:
         i = self.inputs
@@ -258,28 +257,34 @@ class _Columns:
             cl.enqueue_copy(self.solver.device.queue, array, self.buffers[name])
             result[name][:, self.columns] = array[:, :n]
 
-    def compacted(self, keep: np.ndarray) -> _Columns:
-        """The columns in ``keep`` (bool per column, not all) only, gathered on the device;
-        the padding repeats a column that no longer runs."""
+    def compacted(self, keep: np.ndarray, result: dict[str, np.ndarray]) -> _Columns:
+        """The columns in ``keep`` (bool per column) only, gathered on the device, once
+        every column's results are in ``result`` (:meth:`store`); the padding repeats a
+        column that no longer runs. These columns themselves where the kept ones would
+        fill as many vectors."""
         device, vw = self.solver.device, self.solver.vw
         kept = np.flatnonzero(keep)
         width = max(vw, -(-len(kept) // vw) * vw)
+        if width == self.width:
+            return self
+        self.store(result)
         order = np.full(width, np.flatnonzero(~keep)[0], np.int32)
         order[:len(kept)] = kept
-        context, mf = device.context, cl.mem_flags
+        context, mf, solver = device.context, cl.mem_flags, self.solver
         index = cl.Buffer(context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=order)
-        solver, group = self.solver, self.solver.gather_group
 
-        def gathered(buffer: cl.Buffer, planes: int, flags=mf.READ_WRITE) -> cl.Buffer:
-            out = cl.Buffer(context, flags, size=4 * planes * width)
-            device.launch(solver._gather_planes, (width, planes), buffer, out, index,
-                          np.int32(self.width), np.int32(width), group=group)
+        def gathered(buffer: cl.Buffer, count: int) -> cl.Buffer:
+            out = cl.Buffer(context, mf.READ_WRITE, size=4 * count * width)
+            device.launch(solver._gather_planes, (width, count), buffer, out, index,
+                          np.int32(self.width), np.int32(width), group=solver.gather_group)
             return out
 
-        state = {name: gathered(self.buffers[name], k) for name, k in self.planes.items()}
-        y = cl.Buffer(context, mf.READ_ONLY, size=4 * solver.samples * width)
-        device.launch(solver._gather_blocks, (width, solver.samples), self.inputs["y"], y,
-                      index, np.int32(solver.samples), np.int32(width), group=group)
-        inputs = {"y": y, "held": gathered(self.inputs["held"], 1, mf.READ_ONLY),
+        buffers = {name: gathered(self.buffers[name], count)
+                   for name, (count, _) in self.layout.items()}
+        y = cl.Buffer(context, mf.READ_WRITE, size=4 * solver.samples * width)
+        device.launch(solver._gather_blocks, (solver.samples * vw, width // vw),
+                      self.inputs["y"], y, index, np.int32(solver.samples),
+                      group=solver.gather_group)
+        inputs = {"y": y, "held": gathered(self.inputs["held"], 1),
                   "geometry": self.inputs["geometry"]}
-        return _Columns(self.solver, self.columns[kept], width, state, inputs, self.planes)
+        return _Columns(solver, self.columns[kept], width, buffers, inputs, self.layout)

@@ -53,10 +53,8 @@ def release_kept_memory() -> None:
     """Hand the freed memory that :func:`reuse_freed_memory` keeps back to the system
     (glibc's ``malloc_trim``), once a process has no more tiles to stream: the pages that
     come next, its output's arrays and the page cache its files are written through, are
-    then pages it just freed, not fresh ones (on the development VM, a PCA fit over a local
-    cluster wrote its 0.5 GiB of textures in 0.6 s after it, against 1.7-1.9 s before, while
-    the host was taking free memory back; 0.8 s either way at other times). Nothing happens
-    where the C library is not glibc."""
+    then pages it just freed, not fresh ones (docs/cluster.md gives what it saved on the
+    development machine). Nothing happens where the C library is not glibc."""
     libc = _glibc()
     if libc is not None:
         libc.malloc_trim(0)
