@@ -207,15 +207,20 @@ def _busy(cpu: float, wall: float, cores: int = 2) -> str:
     return f"{cpu / wall:.1f} of {cores} cores busy"
 
 
-def _times_too_slow(speedups: list[float], goal: float) -> str:
-    """"met", or how many times too slow the fastest and the slowest of ``speedups`` are
-    (where some meet ``goal``, how many, and the slowest)."""
-    if min(speedups) >= goal:
+def _factor(times: float) -> str:
+    """A factor of at least 1, to one decimal, or two where one would show 1.0."""
+    return f"{times:.2f}" if times < 1.05 else f"{times:.1f}"
+
+
+def _times_too_slow(rates: list[float], goal: float) -> str:
+    """"met", or how many times too slow the fastest and the slowest of ``rates`` (speed-ups,
+    shares of a limit) are against ``goal`` (where some meet it, how many, and the slowest)."""
+    if min(rates) >= goal:
         return "met"
-    if max(speedups) >= goal:
-        met = sum(s >= goal for s in speedups)
-        return f"met on {met} of {len(speedups)}; the slowest {goal / min(speedups):.1f}x too slow"
-    return f"{goal / max(speedups):.1f}-{goal / min(speedups):.1f}x too slow"
+    if max(rates) >= goal:
+        met = sum(r >= goal for r in rates)
+        return f"met on {met} of {len(rates)}; the slowest {_factor(goal / min(rates))}x too slow"
+    return f"{_factor(goal / max(rates))}-{_factor(goal / min(rates))}x too slow"
 
 
 def _limits(found: dict[str, Table]) -> str:
@@ -234,10 +239,29 @@ def _limits(found: dict[str, Table]) -> str:
     files, copy, uncompressed = (
         number(next(r for r in reading if r["codec"].startswith(start))["read GiB/s"])
         for start in ("limit: the default's chunk files", "limit: a tile", "uncompressed"))
-    lm = {r["kernel"]: number(r["share"]) for r in roofline if r["kernel"].startswith("lm_")}
-    lm_span = f"{min(lm.values()):.0f}-{max(lm.values()):.0f}%"
-    speedups = [number(r["speed-up over scipy"]) for r in scipy
-                if r["solver"] == "btfcl default"]
+    shares: dict[str, list[float]] = {"LAF": [], "SLAF": [], "RF": []}
+    for r in roofline:
+        if r["kernel"].startswith("lm_"):       # "lm_iterate: SLAF", or LAF's without a name
+            model = r["kernel"].partition(": ")[2]
+            shares[model if model in shares else "LAF"].append(number(r["share"]))
+
+    def span(model: str) -> str:
+        return f"{min(shares[model]):.0f}-{max(shares[model]):.0f}%"
+
+    lm, lm_span = shares["LAF"], span("LAF")
+    def laf_speedups(solver: str) -> list[float]:
+        return [number(r["speed-up over scipy"]) for r in scipy if r["solver"] == solver]
+
+    equal, default = laf_speedups("btfcl 3 starts to convergence"), laf_speedups("btfcl default")
+
+    def ceiling(ups: list[float], model: str) -> str:
+        """The most the speed-ups could reach with every LM kernel of ``model`` at the GEMM
+        rate: the time of its kernels, each at a share s >= the lowest, and of the rest
+        shrinks at most by the lowest share."""
+        lowest = min(shares[model]) / 100
+        return (f"at the GEMM rate they would reach at most {min(ups) / lowest:.0f}-"
+                f"{max(ups) / lowest:.0f}x (each speed-up over the kernels' lowest share)")
+
     store_size = _size(found, "Evaluation and storage")
     rows = [
         ("store read, at least 1.5 GiB/s", f"{read:.2f} GiB/s at {store_size}²",
@@ -272,16 +296,16 @@ def _limits(found: dict[str, Table]) -> str:
     rows.append(("peak memory of every fit, under 6 GB", f"{peak:.2f} GiB",
                  "met" if peak * 2**30 <= 6e9 else "over", ""))
     rows.append(("LM kernel, 50% of the GEMM rate", lm_span,
-                 "met" if min(lm.values()) >= 50 else f"{50 / max(lm.values()):.1f}-"
-                 f"{50 / min(lm.values()):.1f}x too slow",
-                 "the instruction mix, not memory (both passes far above the ridge point): "
-                 "separate multiplies and adds, a division per lobe and sample, the log2 / "
-                 "exp2 series (the roofline's note)"))
-    rows.append(("LAF 100x scipy's throughput per core", f"{min(speedups):.0f}-"
-                 f"{max(speedups):.0f}x", _times_too_slow(speedups, 100),
-                 f"the LM kernels' rate ({lm_span} of GEMM; at 100% it would be at most "
-                 f"{100 / min(lm.values()):.1f}x faster) and the work btfcl's search does "
-                 "beyond scipy's 3 starts"))
+                 _times_too_slow(lm, 50),
+                 "the instruction mix and the registers, not memory bandwidth (both passes far "
+                 "above the ridge point): separate multiplies and adds, a division per lobe "
+                 "and sample, the log2 / exp2 series, sums that outnumber the vector registers "
+                 "(the roofline's note)"))
+    rows.append(("LAF 100x scipy's throughput per core (scipy's 3 starts, its stopping "
+                 "rule)", f"{min(equal):.0f}-{max(equal):.0f}x", _times_too_slow(equal, 100),
+                 f"the arithmetic limit: the LM kernels run at {lm_span} of the GEMM rate; "
+                 f"{ceiling(equal, 'LAF')}. The default fit, with its own search and accuracy: "
+                 f"{min(default):.0f}-{max(default):.0f}x"))
     for model in ("SLAF", "RF"):
         ups = [number(r["speed-up over scipy"]) for r in views
                if r["model"] == model and r["solver"] == "btfcl, scipy's rule"]
@@ -292,7 +316,8 @@ def _limits(found: dict[str, Table]) -> str:
         rows.append((f"{model} 100x scipy's throughput per core (its LM solve, scipy's "
                      "stopping rule)",
                      f"{min(ups):.0f}-{max(ups):.0f}x", _times_too_slow(ups, 100),
-                     f"the LM kernels' rate ({lm_span} of GEMM); {shape}"))
+                     f"the LM kernels' rate ({span(model)} of GEMM; {ceiling(ups, model)}); "
+                     f"{shape}"))
     lines = ["", "| goal | measured | met, or how far | what bounds it |", "|---|---|---|---|",
              *(f"| {goal} | {value} | {far} | {bound} |" for goal, value, far, bound in rows),
              ""]

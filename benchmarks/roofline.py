@@ -23,19 +23,22 @@ import pyopencl as cl
 
 from btfcl.compute.device import Device, get_device
 from btfcl.compute.gemm import Gemm
-from btfcl.compute.lm import LmOptions
+from btfcl.compute.lm import LevenbergMarquardt, LmOptions
 from btfcl.core.directions import ubo2003
 from btfcl.models.fitter import planar_tile
 from btfcl.models.laf import LafSolver
 from btfcl.models.lobe_fit import (
     LobeKernels,
     light_geometry,
+    lobe_solver,
     luminance,
     normalisation,
     starting_lobes,
 )
 from btfcl.models.lpca import Assigner
 from btfcl.models.pca import _Projection
+from btfcl.models.rf import RfWork
+from btfcl.models.slaf import SlafWork
 from btfcl.synth.render import synthesize
 
 # Operations per evaluation, counted in kernels/btfcl_lobes.h and btfcl_math.h: one lobe's
@@ -47,17 +50,20 @@ LOG_EXP = 16 + 17           # of LOBE_VALUE, the series of btfcl_log2 and btfcl_
 SHADE = 81 + 17 + 12        # btfcl_brdf_cos, the visibility's bilinear sample, the rest
 
 
-def lm_cost_flops(lobes: int) -> int:
-    """Per sample, kernels/lm.h's cost_at of LAF (lm_laf.cl): the model and the closed-form
-    linear coefficient's sums."""
-    return 10 + LOBE_VALUE * lobes
+def lm_cost_flops(lobes: int, linear: bool = True) -> int:
+    """Per sample, kernels/lm.h's cost_at of a lobe model: the model, its residual and, for
+    a model with a linear coefficient (LAF's diffuse term, SLAF's view scales; not RF), the
+    coefficient's closed-form sums (lm_laf.cl and lm_slaf.cl count alike: SLAF's model adds
+    the held diffuse term where LAF subtracts its residual's second part)."""
+    return (10 if linear else 5) + LOBE_VALUE * lobes
 
 
-def lm_normal_flops(lobes: int) -> int:
-    """Per sample, lm.h's normal_equations of LAF: Jacobian, residual, J^T r, the packed
-    J^T J (P (P + 1) operations) and the linear coefficient's projection sums."""
+def lm_normal_flops(lobes: int, linear: bool = True) -> int:
+    """Per sample, lm.h's normal_equations of a lobe model: Jacobian, residual, J^T r, the
+    packed J^T J (P (P + 1) operations) and, with a linear coefficient, its projection
+    sums."""
     p = 4 * lobes
-    return 8 + LOBE_GRADIENT * lobes + 4 * p + p * (p + 1)
+    return ((8 + 4 * p) if linear else (5 + 2 * p)) + LOBE_GRADIENT * lobes + p * (p + 1)
 
 
 @dataclass
@@ -115,9 +121,14 @@ def _best(run, device: ProfiledDevice, names: tuple[str, ...],
     return best
 
 
+LIMIT_REPEATS = 20     # runs of each limit at least: the best of a few seconds' worth
+
+
 def machine_limits(repeats: int) -> tuple[float, float]:
     """(GFLOP/s of NumPy's float32 GEMM on 2048² matrices, GB/s of a 512 MiB copy into
-    touched memory, read plus write), the best of ``repeats`` runs each."""
+    touched memory, read plus write), the best of ``repeats`` (at least LIMIT_REPEATS) runs
+    each, so that a moment of interference on a shared machine does not lower a limit."""
+    repeats = max(repeats, LIMIT_REPEATS)
     a = np.random.default_rng(0).standard_normal((2048, 2048), dtype=np.float32)
     a @ a
     gemm = min(_wall(lambda: a @ a) for _ in range(repeats))
@@ -280,7 +291,48 @@ def _lobe_rows(device: ProfiledDevice, quick: bool, repeats: int) -> list[Row]:
                  "a copy: its share is of the copy rate"),
              Row("gather_blocks", "the same: their data", 0, moved["gather_blocks"],
                  best["gather_blocks"], "a copy: its share is of the copy rate")]
+    rows += _view_model_rows(device, fitter, planar, lobes, repeats)
     return [row for row in rows if row.bytes]      # (a solve that never compacted)
+
+
+def _view_model_rows(device: ProfiledDevice, fitter: LafSolver, planar: np.ndarray,
+                     lobes: int, repeats: int) -> list[Row]:
+    """lm_start and lm_iterate of SLAF's and RF's solves of a planar tile (V, L, 3, n), as
+    their fits pose them from its LAF fit (``lm_problems``)."""
+    views, lights = planar.shape[:2]
+    laf = fitter(planar)
+    return [*_solve_rows("SLAF", lobe_solver("lm_slaf", lobes, lights, views, device),
+                         SlafWork.lm_problems(fitter, planar, laf), lobes, device, repeats),
+            *_solve_rows("RF", lobe_solver("lm_rf", lobes, lights, 1, device),
+                         RfWork.lm_problems(fitter, planar, laf), lobes, device, repeats)]
+
+
+def _solve_rows(name: str, solver: LevenbergMarquardt, problems: tuple, lobes: int,
+                device: ProfiledDevice, repeats: int) -> list[Row]:
+    """lm_start and lm_iterate of ``solver``'s solve of a model's ``problems`` (its
+    ``lm_problems``: y, geometry, held, start, options and the linear guess, if any)."""
+    y, geometry, held, start, _, *guess = problems
+    linear = guess[0] if guess else None
+    result = None
+
+    def solve():
+        nonlocal result
+        result = solver.solve(y, geometry, held, start, LmOptions(), linear)
+
+    best = _best(solve, device, ("lm_start", "lm_iterate"), repeats)
+    samples, count = y.shape
+    has_linear = solver.groups > 0
+    cost, normal = lm_cost_flops(lobes, has_linear), lm_normal_flops(lobes, has_linear)
+    passes = (1 if linear is not None else 2) if has_linear else 0
+    trials = int(result.iterations.sum())
+    return [Row(f"lm_start: {name}", f"{name} {lobes} lobes, {count} problems of {samples} "
+                "samples", count * samples * (passes * cost + normal), 4 * count * samples,
+                best["lm_start"], f"{passes} cost pass{'es' * (passes != 1)} and the normal "
+                f"equations: {passes * cost + normal} per sample"),
+            Row(f"lm_iterate: {name}", f"the same, {trials} trial steps in all",
+                trials * samples * (cost + normal), 4 * trials * samples, best["lm_iterate"],
+                f"counted as if every step were kept ({cost + normal} per sample"
+                f"{'' if has_linear else ': no linear coefficient'})")]
 
 
 def _synthesis_rows(device: ProfiledDevice, quick: bool, repeats: int) -> list[Row]:
@@ -352,7 +404,13 @@ def section(quick: bool, pages: Path) -> list[str]:
               "and sample in each pass and one more per lobe in the Jacobian (a 16-lane "
               "division occupies the divider for many cycles), and compares, selects and integer "
               "instructions that count for nothing, on one dependent chain per sample "
-              "(sample loops unrolled by two to overlap two chains). The Cholesky step is "
+              "(sample loops unrolled by two to overlap two chains). The normal equations' "
+              "sums (J^T J's 36 for two lobes, J^T r's and the projection's) outnumber the 32 "
+              "vector registers, so some go through memory: each of J^T J's is loaded and "
+              "stored once per block of staged Jacobian rows (4 samples on a CPU, "
+              "`LaunchProfile.lm_stage`; in `perf record` of the LAF solve, instructions that "
+              "address the stack took 21% of normal_equations' samples, against 34% when the "
+              "sums were loaded and stored once per sample). The Cholesky step is "
               "per problem, not per sample: it is under 1% of the operations. lm_iterate adds "
               "lanes that idle while others of their vector still run."]
     return [*lines, "", "## The speed goals against what bounds them", "",

@@ -26,13 +26,17 @@
 //
 // State, planes of n problems (a multiple of VW): theta [P], linear [G] (c at theta), trial
 // [G] (c at the trial point), cost, lambda, nu, scale [P], jtj [P (P + 1) / 2] (packed
-// upper triangle), gradient [P], status, iterations. Build options: VW, GROUP, GROUPS, the model's.
+// upper triangle), gradient [P], status, iterations. Build options: VW, GROUP, GROUPS, STAGE,
+// the model's.
 #include "btfcl_vector.h"
 
 #define P MODEL_PARAMETERS
 #define PACKED (P * (P + 1) / 2)
 #define UPPER(i, j) ((i) * P - (i) * ((i) - 1) / 2 + (j) - (i))    // i <= j
 #define BLOCK 64                 // samples summed in float before adding to the totals
+// STAGE (a build option): samples whose Jacobian rows normal_equations stages before adding
+// them to J^T J, whose P (P + 1) / 2 sums outnumber a CPU's vector registers (36 for two
+// lobes): added per sample, each would be loaded and stored once a sample
 #define LAMBDA_START 1e-3f
 #define LAMBDA_MIN 1e-9f
 #define LAMBDA_MAX 1e9f           // beyond this no step lowers the cost: stop
@@ -114,24 +118,42 @@ inline vecf normal_equations(const vecf *theta, vecf held, __global const float 
         vecf saa = (vecf)(0.0f), sag[P];
         for (int i = 0; i < P; ++i) sag[i] = (vecf)(0.0f);
 #endif
-        #pragma unroll 2
-        for (int s = first; s < first + GROUP; ++s) {
-            vecf a, b, g[P];
-            model_jacobian(theta, &aux, geometry[s], c, &a, &b, g);
-            vecf r = BTFCL_LOAD(y, ((long)p * samples) + s * VW) - c * a - b;
-            cost += r * r;
-            #pragma unroll
-            for (int i = 0; i < P; ++i) {
-                g_r[i] += g[i] * r;
+        for (int block = first; block < first + GROUP; block += STAGE) {
+            vecf rows[STAGE][P];        // the block's Jacobian rows, zero past the group
+            #pragma unroll 2
+            for (int k = 0; k < STAGE; ++k) {
+                const int s = block + k;
+                if (s >= first + GROUP) {
+                    for (int i = 0; i < P; ++i) rows[k][i] = (vecf)(0.0f);
+                    continue;
+                }
+                vecf a, b, g[P];
+                model_jacobian(theta, &aux, geometry[s], c, &a, &b, g);
+                vecf r = BTFCL_LOAD(y, ((long)p * samples) + s * VW) - c * a - b;
+                cost += r * r;
                 #pragma unroll
-                for (int j = i; j < P; ++j) m[UPPER(i, j)] += g[i] * g[j];
+                for (int i = 0; i < P; ++i) {
+                    g_r[i] += g[i] * r;
+                    rows[k][i] = g[i];
 #if MODEL_LINEAR
-                sag[i] += a * g[i];
+                    sag[i] += a * g[i];
+#endif
+                }
+#if MODEL_LINEAR
+                saa += a * a;
 #endif
             }
-#if MODEL_LINEAR
-            saa += a * a;
-#endif
+            // the block's rows join each sum of J^T J in their order; with STAGE > 1 a sum
+            // that does not fit in the registers goes through memory once a block
+            #pragma unroll
+            for (int i = 0; i < P; ++i)
+                #pragma unroll
+                for (int j = i; j < P; ++j) {
+                    vecf sum = m[UPPER(i, j)];
+                    #pragma unroll
+                    for (int k = 0; k < STAGE; ++k) sum += rows[k][i] * rows[k][j];
+                    m[UPPER(i, j)] = sum;
+                }
         }
 #if MODEL_LINEAR
         vecf projected = select((vecf)(0.0f), 1.0f / saa, (c > 0.0f) & (saa > TINY));

@@ -64,16 +64,19 @@ class LaunchProfile:
 
     ``lm_width``, ``lane_width`` and ``gemm_width`` are the lanes per work-item (btfcl_vector.h's
     VW) of the Levenberg-Marquardt kernels, of the per-texel lobe and PCA kernels and of the
-    matrix product; ``group`` the work-items per work-group along the first axis (the other
-    axes take 1) of those kernels, ``scalar_group`` that of the kernels with one problem per
-    work-item (LPCA assignment, synthesis; None: the driver's choice); ``host_pointer``:
-    buffers use host arrays in place (USE_HOST_PTR) where a kernel only reads them.
+    matrix product; ``lm_stage`` the samples whose Jacobian rows the LM normal equations
+    stage before adding them to J^T J (lm.h's STAGE); ``group`` the work-items per
+    work-group along the first axis (the other axes take 1) of those kernels,
+    ``scalar_group`` that of the kernels with one problem per work-item (LPCA assignment,
+    synthesis; None: the driver's choice); ``host_pointer``: buffers use host arrays in place
+    (USE_HOST_PTR) where a kernel only reads them.
     """
 
     name: str
     lm_width: int
     lane_width: int
     gemm_width: int
+    lm_stage: int
     group: int
     scalar_group: int | None
     host_pointer: bool
@@ -82,11 +85,14 @@ class LaunchProfile:
 PROFILES = {
     # CPUs: each work-item computes a vector of problems (PoCL does not vectorise loops
     # across work-items), one work-item per group keeps PoCL's per-group stack small; the
-    # LM width drops to the compiled vector registers' lanes (compiled_float_lanes)
-    "cpu": LaunchProfile("cpu", lm_width=16, lane_width=8, gemm_width=8, group=1,
+    # LM width drops to the compiled vector registers' lanes (compiled_float_lanes); J^T J's
+    # sums outnumber the vector registers, so the normal equations stage 4 samples' rows
+    # (2-lobe LAF's normal equations 1.2-1.3x faster than per sample, the same sums)
+    "cpu": LaunchProfile("cpu", lm_width=16, lane_width=8, gemm_width=8, lm_stage=4, group=1,
                          scalar_group=None, host_pointer=True),
-    # GPUs: a scalar work-item per problem, 64 to a group (two warps, one wavefront)
-    "gpu": LaunchProfile("gpu", lm_width=1, lane_width=1, gemm_width=4, group=64,
+    # GPUs: a scalar work-item per problem, 64 to a group (two warps, one wavefront), which
+    # holds J^T J's sums in its registers
+    "gpu": LaunchProfile("gpu", lm_width=1, lane_width=1, gemm_width=4, lm_stage=1, group=64,
                          scalar_group=64, host_pointer=False),
 }
 

@@ -111,7 +111,8 @@ class LevenbergMarquardt:
         self.vw = vector_width or self.device.profile.lm_width
         self.samples = group * groups
         built = self.device.program(program, {**defines, "VW": self.vw, "GROUP": group,
-                                              "GROUPS": groups})
+                                              "GROUPS": groups,
+                                              "STAGE": self.device.profile.lm_stage})
         self._start = cl.Kernel(built, "lm_start")
         self._iterate = cl.Kernel(built, "lm_iterate")
         gathers = self.device.program("columns", {"VW": self.vw})
