@@ -10,6 +10,7 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import dask
@@ -162,6 +163,11 @@ def test_a_stopped_fit_resumes_from_its_checkpoint(store, client, tmp_path, monk
     monkeypatch.setattr(ClusterTiles, "map", stopping)
     with pytest.raises(Stop):
         fit_on_cluster("laf", btf, store, output, client, tile_shape=(2, 8), **SMALL["laf"])
+    # the checkpoint's writer is not waited for when a fit ends in an exception (a signal
+    # may leave its locks held); it still writes the tiles handed to it, in the background
+    for thread in threading.enumerate():
+        if thread.name == "btfcl checkpoint writer":
+            thread.join(timeout=60)
     assert not output.exists()
     kept = sorted(checkpoint_folder(output).rglob(f"*{SUFFIX}"))
     assert len(kept) == 2
