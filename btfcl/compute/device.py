@@ -85,10 +85,11 @@ class LaunchProfile:
 PROFILES = {
     # CPUs: each work-item computes a vector of problems (PoCL does not vectorise loops
     # across work-items), one work-item per group keeps PoCL's per-group stack small; the
-    # LM width drops to the compiled vector registers' lanes (compiled_float_lanes); J^T J's
+    # LM and lobe widths drop to the compiled vector registers' lanes (compiled_float_lanes;
+    # on AVX-512 the lobe kernels ran 1.8-2.2x faster with 16 lanes than with 8); J^T J's
     # sums outnumber the vector registers, so the normal equations stage 4 samples' rows
     # (2-lobe LAF's normal equations 1.2-1.3x faster than per sample, the same sums)
-    "cpu": LaunchProfile("cpu", lm_width=16, lane_width=8, gemm_width=8, lm_stage=4, group=1,
+    "cpu": LaunchProfile("cpu", lm_width=16, lane_width=16, gemm_width=8, lm_stage=4, group=1,
                          scalar_group=None, host_pointer=True),
     # GPUs: a scalar work-item per problem, 64 to a group (two warps, one wavefront), which
     # holds J^T J's sums in its registers
@@ -110,7 +111,7 @@ def compiled_float_lanes(device: cl.Device) -> int:
     may lack vector units the host has: its LLVM may not know the host, and then compiles for
     an older relative (an AVX-512 host taken as ``znver3``, an AVX2 target). Wider vectors
     than the target has are split by the compiler, and LLVM 14 crashes on 16-lane compares
-    split that way, so the "cpu" profile's Levenberg-Marquardt width follows this.
+    split that way, so the "cpu" profile's Levenberg-Marquardt and lobe widths follow this.
     """
     native = int(device.native_vector_width_float)
     target = re.search(r"HSTR: \S*-(\S+)", device.version)
@@ -390,8 +391,9 @@ def _device_for(device_key: tuple[str, str, int], profile: str) -> Device:
             context = cl.Context([device])
             chosen = PROFILES[profile]
             if profile == "cpu":
-                chosen = replace(chosen, lm_width=min(chosen.lm_width,
-                                                      max(4, compiled_float_lanes(device))))
+                lanes = max(4, compiled_float_lanes(device))
+                chosen = replace(chosen, lm_width=min(chosen.lm_width, lanes),
+                                 lane_width=min(chosen.lane_width, lanes))
             return Device(device, context, cl.CommandQueue(context), chosen)
     raise DeviceError(f"device {device_key[1]} disappeared")  # pragma: no cover
 
