@@ -340,3 +340,27 @@ def test_a_build_with_mipmaps_fits_the_levels_under_their_own_key(built, tmp_pat
         assert manifest.get("mip_levels", 0) == levels
         assert (material["key"] != summary["materials"][name]["key"]) == (levels > 0)
         assert (material["mip_level_bytes"] > 0) == (levels > 0)
+
+
+def test_lobe_materials_a_scene_restricts_keep_their_source_elevation(tmp_path):
+    """A view cone and fixed lights restrict the directions a material's fit sees, not those
+    its source measured: both lobe materials of one source take one scene library."""
+    from btfcl.models.lobes import measured_theta
+
+    text = SCENE.replace('uses = ["tiles", "cloth", "chosen"]', 'uses = ["tiles", "front"]')
+    text += """
+[[materials]]
+name = "front"
+source = { synth = "fabric", size = 6, seed = 4 }
+model = "laf"
+options = { lobes = 1 }
+resolution = 4
+views = { cone = 30 }
+lights = { fixed = [[20, 90]] }
+"""
+    summary = quiet_build(write_scene(tmp_path, text), tmp_path / "out").run()
+    front = read_manifest(tmp_path / "out" / summary["materials"]["front"]["path"])
+    assert max(front["views"]["theta_deg"]) < 75 and max(front["lights"]["theta_deg"]) < 75
+    assert measured_theta(front) == 75
+    assert summary["macros"]["BTF_MEASURED_THETA"] == 75
+    assert "#define BTF_MEASURED_THETA 75\n" in (tmp_path / "out" / "scene.glsl").read_text()

@@ -43,8 +43,14 @@ LOBE_SCALARS = (SIZE, parameter("lobe_count", "lobes", bound_macro="BTF_MAX_LOBE
 
 def measured_theta(manifest: dict) -> int:
     """The largest elevation of an output's measured views and lights, whole degrees from
-    the normal, rounded up."""
-    return math.ceil(max(max(manifest[s]["theta_deg"]) for s in ("views", "lights")) - 1e-9)
+    the normal, rounded up; of a scene's material, that of its source's (the provenance's
+    ``scene.measured_theta_deg``): the scene restricts the directions it uses (a view cone,
+    fixed lights), not those its source measured, so its materials of one source share one
+    elevation."""
+    scene = manifest.get("provenance", {}).get("scene", {})
+    theta = scene.get("measured_theta_deg",
+                      max(max(manifest[s]["theta_deg"]) for s in ("views", "lights")))
+    return math.ceil(theta - 1e-9)
 
 
 MEASURED_THETA = Macro("BTF_MEASURED_THETA", measured_theta, default=75)

@@ -35,8 +35,10 @@ def scene_btf(btf: Btf, views: DirectionSet, view_indices: np.ndarray, lights: D
               luminance: bool = False) -> Btf:
     """The part of ``btf`` a scene uses, as a BTF over the restricted direction sets."""
     source = SceneSource(btf, view_indices, light_indices, resolution, luminance)
+    measured = max(float(btf.views.theta_deg.max()), float(btf.lights.theta_deg.max()))
     return Btf(source, views, lights, btf.value_scale,
                {**btf.provenance, "scene": {"resolution": list(resolution),
                                             "views": len(view_indices),
                                             "lights": len(light_indices),
-                                            "colour": "luminance" if luminance else "rgb"}})
+                                            "colour": "luminance" if luminance else "rgb",
+                                            "measured_theta_deg": measured}})
