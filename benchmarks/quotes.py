@@ -249,6 +249,7 @@ def _limits(found: dict[str, Table]) -> str:
         return f"{min(shares[model]):.0f}-{max(shares[model]):.0f}%"
 
     lm, lm_span = shares["LAF"], span("LAF")
+
     def laf_speedups(solver: str) -> list[float]:
         return [number(r["speed-up over scipy"]) for r in scipy if r["solver"] == solver]
 

@@ -20,7 +20,7 @@ from click.testing import CliRunner
 
 from btfcl.cli import main
 from btfcl.cluster import connect as connect_module
-from btfcl.cluster.checkpoint import SUFFIX, checkpoint_folder
+from btfcl.cluster.checkpoint import SUFFIX, WRITER, checkpoint_folder
 from btfcl.cluster.connect import ClusterError, connect
 from btfcl.cluster.fit import fit_on_cluster
 from btfcl.cluster.tiles import ClusterTiles, guided_runs
@@ -166,7 +166,7 @@ def test_a_stopped_fit_resumes_from_its_checkpoint(store, client, tmp_path, monk
     # the checkpoint's writer is not waited for when a fit ends in an exception (a signal
     # may leave its locks held); it still writes the tiles handed to it, in the background
     for thread in threading.enumerate():
-        if thread.name == "btfcl checkpoint writer":
+        if thread.name == WRITER:
             thread.join(timeout=60)
     assert not output.exists()
     kept = sorted(checkpoint_folder(output).rglob(f"*{SUFFIX}"))

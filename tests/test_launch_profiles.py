@@ -54,6 +54,14 @@ def test_the_cpu_profile_uses_the_compiled_lanes(monkeypatch):
         pytest.skip("the default device is not a CPU")
     lanes = max(4, opencl.compiled_float_lanes(device.cl_device))
     assert device.profile.lm_width == min(opencl.PROFILES["cpu"].lm_width, lanes)
+    assert device.profile.lane_width == min(opencl.PROFILES["cpu"].lane_width, lanes)
+
+
+def test_planar_tiles_are_padded_to_every_profiles_vector_widths():
+    from btfcl.models.lobe_fit import PLANAR_WIDTH
+
+    for profile in opencl.PROFILES.values():
+        assert PLANAR_WIDTH % profile.lm_width == 0 and PLANAR_WIDTH % profile.lane_width == 0
 
 
 @pytest.fixture(scope="module")

@@ -29,6 +29,7 @@ from btfcl.models.fitter import FitRun, TileExecutor, TileWork
 
 PENDING_WRITES = 4      # finished tiles that may wait for their checkpoint file at once
 SUFFIX = ".tile"        # a kept tile's file (btfcl.core.direct_file)
+WRITER = "btfcl checkpoint writer"      # the name of the thread that writes them
 
 
 def fingerprint(value, digest=None) -> str:
@@ -116,7 +117,7 @@ class Checkpoint(TileExecutor):
             yield rows, cols, result
         # a background thread writes the tiles while the fit goes on; at most
         # PENDING_WRITES results wait for it, so that memory stays bounded
-        with BackgroundThread("btfcl checkpoint writer") as writer:
+        with BackgroundThread(WRITER) as writer:
             pending: deque[Future] = deque()
             for rows, cols, result in self.inner.map(run, work, description, remaining):
                 while len(pending) >= PENDING_WRITES:

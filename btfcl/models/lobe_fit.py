@@ -40,7 +40,8 @@ from btfcl.output.textures import SlotLayout
 # scattering, near-diffuse; start j gives lobe k the seed (j + k) mod 4
 SEEDS = (((-1.0, -1.0, 1.0), 30.0), ((1.0, 1.0, 1.0), 8.0), ((-1.0, -1.0, 1.0), 4.0),
          ((0.0, 0.0, 1.0), 1.5))
-PLANAR_WIDTH = 16      # texels of a planar tile are padded to a multiple of this
+PLANAR_WIDTH = 16      # texels of a planar tile are padded to a multiple of this, which
+                       # every launch profile's lm_width and lane_width divide
 # the precisions a lobe fit measures, fewest bytes first, and per precision that of the
 # ``lobes`` texture (the colour textures take the precision itself; docs/models.md)
 LOBE_KINDS = ("rgb9e5", "half", "float")
