@@ -24,6 +24,7 @@ from btfcl.cluster.checkpoint import SUFFIX, WRITER, checkpoint_folder
 from btfcl.cluster.connect import ClusterError, connect
 from btfcl.cluster.fit import fit_on_cluster
 from btfcl.cluster.tiles import ClusterTiles, guided_runs
+from btfcl.core.btf import Btf
 from btfcl.core.errors import BtfclError
 from btfcl.io import open_btf, save_btf
 from btfcl.models import fit_model
@@ -94,8 +95,25 @@ def test_a_source_that_is_not_a_store_is_converted_for_the_workers(store, tmp_pa
                                        "pca", "--components", "2", "-o", str(tmp_path / "out"),
                                        "--cluster", "local:1"])
     assert result.exit_code == 0, result.output
-    assert read_manifest(tmp_path / "out")["model"] == "pca"
+    manifest = read_manifest(tmp_path / "out")
+    assert manifest["model"] == "pca"
+    assert manifest["provenance"]["path"] == str(tmp_path / "stone.npz")   # not its copy
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "stone.npz"]
+
+
+def test_nan_samples_a_worker_meets_are_named_and_leave_nothing_behind(store, tmp_path):
+    data = open_btf(store).to_array()
+    data[2, 5, 1, 6, 0] = np.nan
+    save_btf(Btf.from_array(data, open_btf(store).views, open_btf(store).lights),
+             tmp_path / "holes.npz")
+    result = CliRunner().invoke(main, ["-q", "fit", str(tmp_path / "holes.npz"), "--model",
+                                       "laf", "-o", str(tmp_path / "out"), "--cluster",
+                                       "local:1"])
+    assert result.exit_code == 1
+    assert re.search(r"worker tcp://\S+: the input has 1 NaN or infinite values in texels "
+                     r"rows 0..7, cols 0..7; the first at texel \(row 1, col 6\), view 2, "
+                     r"light 5", result.output), result.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["holes.npz"]     # no checkpoint
 
 
 def test_results_come_straight_from_workers_the_client_reaches(client, monkeypatch):

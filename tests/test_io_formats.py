@@ -7,11 +7,14 @@ import numpy as np
 import pytest
 
 from btfcl.core.atomic import atomic_output
+from btfcl.core.btf import Btf
 from btfcl.core.errors import FormatError
+from btfcl.core.metrics import NonFiniteError
 from btfcl.io import convert, describe_format, open_btf, save_btf
 from btfcl.io.chunk_reader import chunk_reader
 from btfcl.io.npz import read_npz
 from btfcl.io.store import read_store
+from btfcl.models import fit_model
 from tests.conftest import random_btf
 
 
@@ -69,7 +72,8 @@ def test_chunk_files_read_as_zarr_reads_them(rng, tmp_path):
         np.testing.assert_array_equal(store.source.reader.read(rows, cols),
                                       array[:, :, rows, cols])
     (tmp_path / "s.zarr" / "data" / "c" / "2" / "0" / "1" / "0" / "0").unlink()
-    with pytest.raises(FormatError, match="rows 32..63, cols 0..31 hold NaN: chunks are missing"):
+    with pytest.raises(FormatError, match=r"rows 32..63, cols 0..31: chunk data/c/2/0/1/0/0 "
+                                          r"is missing \(an interrupted or damaged store\)"):
         read_store(tmp_path / "s.zarr").read(slice(32, 64), slice(0, 32))
     other = zarr.create_array(str(tmp_path / "z.zarr"), shape=(3, 4, 9, 7, 3),
                               chunks=(1, 4, 4, 4, 3), dtype="f4",
@@ -195,3 +199,23 @@ def test_truncated_exr_image_in_a_folder(rng, tmp_path):
     victim.write_bytes(victim.read_bytes()[:100])
     with pytest.raises(FormatError, match=f"{victim.name}: cannot read OpenEXR image"):
         open_btf(tmp_path / "f")
+
+
+@pytest.mark.parametrize("address", ["path", "url"])
+def test_nan_samples_in_a_store_are_data_and_a_missing_chunk_an_error(rng, tmp_path, address):
+    """A store keeps NaN and infinite samples, a chunk of nothing but NaN too, and reads
+    them back as they were, through the chunk files or through zarr (a file:// URL); only a
+    missing chunk file is a format error, naming the chunk."""
+    btf = random_btf(rng, 2, 3, 40, 40)
+    data = btf.to_array()
+    data[1, :, 32:, 32:] = np.nan                          # chunk c/1/0/1/1/0: NaN only
+    data[0, 2, 5, 7, 1] = np.inf
+    save_btf(Btf.from_array(data, btf.views, btf.lights), tmp_path / "s.zarr")
+    location = (tmp_path / "s.zarr").as_uri() if address == "url" else tmp_path / "s.zarr"
+    np.testing.assert_array_equal(read_store(location).to_array(), data)
+    with pytest.raises(NonFiniteError, match=r"texel \(row 5, col 7\), view 0, light 2"):
+        fit_model("pca", read_store(location), components=2)
+    (tmp_path / "s.zarr" / "data" / "c" / "1" / "0" / "1" / "1" / "0").unlink()
+    with pytest.raises(FormatError, match=r"s.zarr: texels rows 32..39, cols 32..39: chunk "
+                                          r"data/c/1/0/1/1/0 is missing"):
+        read_store(location).read(slice(32, 40), slice(32, 40))

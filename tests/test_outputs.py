@@ -99,7 +99,7 @@ def test_damaged_stores_give_format_errors(rng, tmp_path):
     save_btf(btf, tmp_path / "t.zarr")
     next(p for p in (tmp_path / "t.zarr" / "data").rglob("*")
          if p.is_file() and p.name != "zarr.json").unlink()
-    with pytest.raises(FormatError, match="hold NaN: chunks are missing"):
+    with pytest.raises(FormatError, match="is missing \\(an interrupted or damaged store\\)"):
         open_btf(tmp_path / "t.zarr").to_array()
     (tmp_path / "u.zarr").mkdir()
     with pytest.raises(FormatError, match="without zarr.json"):

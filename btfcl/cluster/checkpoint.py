@@ -131,3 +131,9 @@ class Checkpoint(TileExecutor):
     def remove(self) -> None:
         """Forget every kept tile (the output they were for is written)."""
         shutil.rmtree(self.folder, ignore_errors=True)
+
+    def remove_if_unused(self) -> None:
+        """Remove the folder of a fit that failed before any tile was kept, so that it leaves
+        nothing behind (one that kept tiles keeps them for the next run)."""
+        if self.computed == 0 and not any(self.folder.rglob(f"*{SUFFIX}")):
+            shutil.rmtree(self.folder, ignore_errors=True)

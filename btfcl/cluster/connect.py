@@ -102,13 +102,14 @@ def _client(address: str, timeout: float) -> distributed.Client:
         # starting a thread per core; one allocator arena, set before the process starts
         # (glibc fixes the number of arenas when a thread first needs its own, before the
         # plugin's reuse_freed_memory runs); the nanny also sets these variables in this
-        # process's environment, so that they reach any process it starts later
+        # process's environment, so that they reach any process it starts later; the
+        # workers' own log stays quiet: the client reports a failed task with its worker
         environ = {**dask.config.get("distributed.nanny.pre-spawn-environ", {}),
                    **WORKER_ENVIRON}
         with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
             cluster = module.LocalCluster(n_workers=workers, threads_per_worker=1,
                                           processes=True, dashboard_address=":0",
-                                          silence_logs=logging.ERROR,
+                                          silence_logs=logging.CRITICAL,
                                           env={"POCL_MAX_PTHREAD_COUNT": "1"})
         return module.Client(cluster, timeout=timeout)
     try:

@@ -47,7 +47,10 @@ def fit_on_cluster(model: str, btf: Btf, source: Path | str, output: Path,
             convert_on_cluster(Path(source), converted, client, progress)
     store = str(source) if is_url(source) else Path(converted or source).resolve()
     try:
+        provenance = btf.provenance
         btf = read_store(store)
+        if converted is not None:        # the output names the source, not its scratch copy
+            btf.provenance = dict(provenance)
         spec = get_spec(model)
         options["tile_shape"] = (options.get("tile_shape")
                                  or btf.default_tile_shape(spec.fitter.tile_bytes))
@@ -58,7 +61,11 @@ def fit_on_cluster(model: str, btf: Btf, source: Path | str, output: Path,
                     "model_files": model_digest(model)}
         checkpoint = Checkpoint(ClusterTiles(client, str(store)), checkpoint_folder(output),
                                 identity)
-        result = fit_model(model, btf, executor=checkpoint, log=log, **options)
+        try:
+            result = fit_model(model, btf, executor=checkpoint, log=log, **options)
+        except BaseException:
+            checkpoint.remove_if_unused()
+            raise
         write_model(result, output)
         checkpoint.remove()
         if log and checkpoint.restored:

@@ -4,8 +4,9 @@ texel tile is hundreds of chunks (one per view and chunk of texels). :class:`Chu
 opens the chunk files of a tile, decodes them with Blosc in a thread pool (the codec
 releases the GIL) and copies each into its place. Only the layout btfcl writes takes this
 path: a local zarr v3 array of float32 with a regular chunk grid, default "/" chunk keys,
-NaN as fill value (a missing chunk is NaN), and the codecs bytes (little endian) then Blosc;
-:func:`chunk_reader` returns None otherwise and the store reads through zarr."""
+NaN as fill value, and the codecs bytes (little endian) then Blosc; :func:`chunk_reader`
+returns None otherwise and the store reads through zarr. A missing chunk file raises
+:class:`MissingChunk`."""
 
 from __future__ import annotations
 
@@ -23,10 +24,17 @@ from btfcl.core.threads import usable_cores
 READ_THREADS = usable_cores()
 
 
+class MissingChunk(Exception):
+    """A chunk file of a tile is missing; ``key`` is its key within the array."""
+
+    def __init__(self, key: str):
+        super().__init__(key)
+        self.key = key
+
+
 class ChunkReader:
     """Tiles of a local zarr v3 array of shape (V, L, H, W, 3) from its chunk files under
-    ``folder``, chunked (1, L, rows, cols, 3); missing chunks read as NaN (the store's fill
-    value)."""
+    ``folder``, chunked (1, L, rows, cols, 3)."""
 
     def __init__(self, folder: Path, shape: tuple[int, ...], chunk_shape: tuple[int, ...]):
         self.folder, self.shape, self.chunk_shape = folder, shape, chunk_shape
@@ -51,12 +59,12 @@ class ChunkReader:
         lo_c, hi_c = max(c0, cols.start), min(c1, cols.stop)
         target = out[view, :, lo_r - rows.start:hi_r - rows.start,
                      lo_c - cols.start:hi_c - cols.start]
-        path = self.folder / "c" / str(view) / "0" / str(row) / str(col) / "0"
+        key = f"c/{view}/0/{row}/{col}/0"
+        path = self.folder / key
         try:
             encoded = path.read_bytes()
         except FileNotFoundError:
-            target[...] = np.nan
-            return
+            raise MissingChunk(key) from None
         # a chunk is stored whole, edge chunks included (zarr pads them to the chunk shape);
         # Blosc decodes a smaller frame without a word: its 16-byte header holds the
         # uncompressed size at bytes 4-7 (little endian, the Blosc 1 format)

@@ -4,7 +4,9 @@ Layout: array ``data`` of shape (V, L, H, W, 3), chunked (1, L, tile rows, tile 
 texel tile reads V chunks and a view is written once per chunk, compressed with Blosc/LZ4 and
 byte shuffling (faster to read than zarr's default zstd at a similar ratio on BTF data);
 group attributes hold the direction sets (with their triangulations), ``value_scale`` and
-``provenance``.
+``provenance``. Every chunk is written, those whose samples are all NaN too, so that a missing
+chunk (an interrupted or damaged store) is told from NaN data, which the fits then refuse or
+mask (``--mask-nonfinite``) as they do any source's.
 """
 
 from __future__ import annotations
@@ -23,13 +25,14 @@ from btfcl.core.btf import ArraySource, Btf
 from btfcl.core.directions import DirectionSet
 from btfcl.core.errors import BtfclError, FormatError
 from btfcl.core.precision import data_values
-from btfcl.io.chunk_reader import chunk_reader
+from btfcl.io.chunk_reader import MissingChunk, chunk_reader
 
 STORE_FORMAT = "btfcl-store"
 STORE_VERSION = 1
 DEFAULT_CHUNK = (32, 32)
 DIMENSIONS = 5       # of the array "data": (V, L, H, W, 3)
 CODEC = BloscCodec(cname="lz4", clevel=5, shuffle="shuffle")
+WRITE_EVERY_CHUNK = {"write_empty_chunks": True}   # zarr skips chunks of fill values otherwise
 
 
 @register_folder_kind
@@ -58,6 +61,14 @@ def is_store(path: Path) -> bool:
     return path.is_dir() and (path / "zarr.json").is_file()
 
 
+def missing_chunk(path: Path | str, chunk: str, rows: slice, cols: slice) -> FormatError:
+    """The error of a tile of texels (rows, cols) of the store at ``path`` whose chunk
+    ``chunk`` (its key in the array ``data``) is missing."""
+    return FormatError(f"{path}: texels rows {rows.start}..{rows.stop - 1}, cols {cols.start}.."
+                       f"{cols.stop - 1}: chunk data/{chunk} is missing (an interrupted or "
+                       "damaged store)")
+
+
 class StoreSource(ArraySource):
     """Tiles of a store's ``data`` array; damaged or missing chunks are format errors."""
 
@@ -82,15 +93,28 @@ class StoreSource(ArraySource):
             and rows.stop > rows.start and cols.stop > cols.start
         try:
             tile = self.reader.read(rows, cols) if direct else super().read(rows, cols)
+        except MissingChunk as missing:
+            raise missing_chunk(self.path, missing.key, rows, cols) from None
         except Exception as error:  # codecs raise RuntimeError, ValueError, ...
             raise FormatError(f"{self.path}: cannot read texels rows {rows.start}.."
                               f"{rows.stop - 1}, cols {cols.start}..{cols.stop - 1} "
                               f"({type(error).__name__}: {error})") from None
-        if np.isnan(tile).any():
-            raise FormatError(f"{self.path}: texels rows {rows.start}..{rows.stop - 1}, cols "
-                              f"{cols.start}..{cols.stop - 1} hold NaN: chunks are missing "
-                              "(an interrupted or damaged store) or the data was NaN")
+        if not direct and np.isnan(tile).any():      # zarr reads a missing chunk as NaN
+            self._check_chunks(rows, cols)
         return tile
+
+    def _check_chunks(self, rows: slice, cols: slice) -> None:
+        """FormatError if a chunk of texels (rows, cols) is missing from the store."""
+        from zarr.core.sync import sync
+
+        _, _, chunk_rows, chunk_cols, _ = self.array.chunks
+        prefix = f"{self.array.path}/" if self.array.path else ""
+        for view in range(self.shape[0]):
+            for i in range(rows.start // chunk_rows, (rows.stop - 1) // chunk_rows + 1):
+                for j in range(cols.start // chunk_cols, (cols.stop - 1) // chunk_cols + 1):
+                    key = self.array.metadata.encode_chunk_key((view, 0, i, j, 0))
+                    if not sync(self.array.store.exists(prefix + key)):
+                        raise missing_chunk(self.path, key, rows, cols)
 
 
 def is_url(location: str | Path) -> bool:
@@ -178,7 +202,7 @@ class StoreWriter:
             group.attrs.update(self._attrs)
             self.data = group.create_array("data", shape=self.shape, chunks=self._chunk,
                                            dtype=self._dtype, fill_value=np.nan,
-                                           compressors=self._codec)
+                                           compressors=self._codec, config=WRITE_EVERY_CHUNK)
         except BaseException:
             # the atomic write removes the temporary and reports the failure as its own
             if not self._atomic.__exit__(*sys.exc_info()):
@@ -211,7 +235,7 @@ class StoreWriter:
 def open_for_writing(temporary: str | Path):
     """The ``data`` array of a store a :class:`StoreWriter` is writing, for another process
     to fill some of its chunks."""
-    return zarr.open_group(str(temporary), mode="r+")["data"]
+    return zarr.open_group(str(temporary), mode="r+")["data"].with_config(WRITE_EVERY_CHUNK)
 
 
 def write_store(btf: Btf, path: str | Path, chunk: tuple[int, int] = DEFAULT_CHUNK,

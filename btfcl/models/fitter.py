@@ -117,8 +117,9 @@ def check_tile(tile: Tile, btf: Btf, tile_shape: tuple[int, int] | None) -> Tile
         count = count_masked(btf, tile_shape)
         raise NonFiniteError(
             f"{error}; in all {count.samples} (view, light, texel) samples of "
-            f"{count.texels} texels are not finite; fit with --mask-nonfinite "
-            "(btfcl.models.masked.fit_masked) to leave them out") from None
+            f"{count.texels} texels are not finite; `btfcl fit --mask-nonfinite` "
+            "(btfcl.models.masked.fit_masked) fits such data in one process, leaving them "
+            "out") from None
     return tile
 
 
