@@ -8,6 +8,7 @@ from btfcl.core.directions import (
     named,
     ubo2003,
     ubo2014,
+    unit_direction,
     vectors_to_angles,
 )
 from btfcl.core.errors import DirectionError
@@ -100,3 +101,12 @@ def test_sets_of_the_same_directions_share_one_triangulation():
     other = DirectionSet(views.theta_deg[:-1], views.phi_deg[:-1], "other")
     assert other.triangulation is not views.triangulation
     assert len(other.triangulation.points) == len(views) - 1
+
+
+def test_a_direction_is_made_unit_and_a_vector_without_one_refused():
+    np.testing.assert_allclose(unit_direction([0, 3, 4], "view"), [0, 0.6, 0.8], rtol=1e-15)
+    for vector, message in (((0, 0, 0), r"view \(0, 0, 0\) has no direction"),
+                            ((0, np.nan, 1), "view must be 3 finite numbers"),
+                            ((0, 1), "view must be 3 finite numbers")):
+        with pytest.raises(DirectionError, match=message):
+            unit_direction(vector, "view")

@@ -9,7 +9,7 @@ import pytest
 from btfcl import Btf
 from btfcl.compute.lm import STALLED, STATUS_NAMES
 from btfcl.core.directions import DirectionSet, ubo2003
-from btfcl.core.errors import BtfclError
+from btfcl.core.errors import BtfclError, DirectionError
 from btfcl.core.metrics import evaluate
 from btfcl.core.precision import RGB9E5_MAX
 from btfcl.models import fit_model, get_spec, load_model, lobe_fit
@@ -311,3 +311,5 @@ def test_lobes_take_a_grazing_light_at_the_measured_elevation(fitted, model, rng
         rim = within_measured(light[None], 75)[0]
         np.testing.assert_allclose(decoder.render(view, light),
                                    decoder.render(view, rim) * light[2] / rim[2], rtol=1e-12)
+    with pytest.raises(DirectionError, match=r"light \(0, 0, 0\) has no direction"):
+        decoder.render(view, (0, 0, 0))

@@ -1,6 +1,7 @@
 """Outputs are atomic and never replace what btfcl did not write."""
 
 import json
+import os
 import re
 import shutil
 import signal
@@ -26,6 +27,7 @@ from btfcl.output.model import (
     write_model,
 )
 from btfcl.output.textures import SlotLayout
+from btfcl.synth.render import synthesize
 from tests.conftest import random_btf
 
 
@@ -70,22 +72,51 @@ def test_write_errors_name_the_target(rng, tmp_path):
         open(temporary.parent / "missing" / "x", "w")
 
 
+def _signal_once(process: subprocess.Popen, ready, what: str) -> None:
+    """SIGTERM to ``process`` once ``ready()`` holds (``what`` it waits for), within 120 s and
+    before the process ends of itself."""
+    deadline = time.monotonic() + 120
+    while not ready() and process.poll() is None:
+        if time.monotonic() > deadline:
+            process.kill()
+            pytest.fail(f"no {what} within 120 s")
+        time.sleep(0.01)
+    assert process.poll() is None, f"the process ended before {what}"
+    process.send_signal(signal.SIGTERM)
+
+
 def test_sigterm_removes_partial_output(tmp_path):
     target = tmp_path / "big.npz"
     process = subprocess.Popen([sys.executable, "-m", "btfcl.cli", "-q", "synth", "stone",
                                 "-o", str(target), "--size", "96"], cwd=tmp_path)
     # the signal comes while the output is half-written: once its partial file appears
     # (the data are synthesised first, seconds whatever the machine's speed)
-    deadline = time.monotonic() + 120
-    while not any(tmp_path.iterdir()) and process.poll() is None:
-        if time.monotonic() > deadline:
-            process.kill()
-            pytest.fail("synth wrote nothing within 120 s")
-        time.sleep(0.01)
-    assert process.poll() is None, "synth ended before it was signalled"
-    process.send_signal(signal.SIGTERM)
-    assert process.wait(timeout=60) != 0
+    _signal_once(process, lambda: any(tmp_path.iterdir()), "partial output")
+    assert process.wait(timeout=60) == 128 + signal.SIGTERM
     assert list(tmp_path.iterdir()) == []
+
+
+def test_sigterm_during_a_fit_ends_it_cleanly(tmp_path):
+    """SIGTERM while the kernels of a fit run: the command ends with 128 + SIGTERM and no
+    output, not with an abort of the OpenCL runtime's threads at exit."""
+    save_btf(synthesize("stone", 32, seed=1), tmp_path / "stone.npz")
+    process = subprocess.Popen([sys.executable, "-m", "btfcl.cli", "-q", "fit", "stone.npz",
+                                "--model", "rf", "-o", "out"], cwd=tmp_path,
+                               stderr=subprocess.PIPE, text=True)
+    # once the fit has run a while past its imports
+    _signal_once(process, lambda: _cpu_seconds(process.pid) >= 3.0, "3 CPU seconds of fitting")
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 128 + signal.SIGTERM, stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["stone.npz"]
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User and system CPU seconds of process ``pid`` (Linux /proc), 0 once it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (FileNotFoundError, ProcessLookupError):
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def test_damaged_stores_give_format_errors(rng, tmp_path):

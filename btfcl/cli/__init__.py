@@ -4,6 +4,7 @@ web."""
 from __future__ import annotations
 
 import json
+import os
 import signal
 import sys
 import time
@@ -24,12 +25,31 @@ def _fail(error: BtfclError) -> None:
     raise click.ClickException(str(error)) from None
 
 
+class _Terminated(SystemExit):
+    """Raised in the main thread by SIGTERM, so that the command unwinds as from Ctrl-C."""
+
+
+def _terminate(*_) -> None:
+    raise _Terminated(128 + signal.SIGTERM)
+
+
 class _Group(click.Group):
     """Turns btfcl's own errors into one-line messages instead of tracebacks."""
 
+    def main(self, *args, **kwargs):
+        try:
+            return super().main(*args, **kwargs)
+        except _Terminated as stop:
+            # the partial outputs are gone; end at once: an OpenCL runtime's threads may
+            # still be running, and C++ static destructors at a normal exit then abort the
+            # process ("terminate called without an active exception")
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(stop.code)
+
     def invoke(self, ctx: click.Context):
         # SIGTERM unwinds like Ctrl-C, so partial outputs are removed
-        signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))
+        signal.signal(signal.SIGTERM, _terminate)
         try:
             return super().invoke(ctx)
         except BtfclError as error:
@@ -589,6 +609,7 @@ def web(sources: tuple[Path, ...], output: Path, max_lights: int, filtering: str
                 raise BtfclError(f"two materials are named {name!r}; export them apart")
             outputs[name] = path
     index = export_web(outputs, output, max_lights, filtering)
-    click.echo(f"{output}: {len(index['materials'])} materials "
+    count = len(index["materials"])
+    click.echo(f"{output}: {count} material{'s' * (count != 1)} "
                f"({', '.join(m['name'] + ' ' + m['model'] for m in index['materials'])}); "
                f"serve it with examples/web (docs/glsl-runtime.md, \"three.js\")")

@@ -117,8 +117,9 @@ def format_model(manifest: dict) -> str:
     if fit.get("mip_levels"):
         lines.append(format_levels(fit["mip_levels"], storage))
     textures = manifest.get("textures", {})
+    layers = {name: sum(len(f) for f in entry["files"]) for name, entry in textures.items()}
     lines.append("textures    " + ", ".join(
-        f"{name} ({entry['precision']}, {sum(len(f) for f in entry['files'])} layers)"
+        f"{name} ({entry['precision']}, {layers[name]} layer{'s' * (layers[name] != 1)})"
         for name, entry in textures.items()))
     return "\n".join(lines)
 

@@ -38,6 +38,18 @@ def angles_to_vectors(theta_deg: np.ndarray, phi_deg: np.ndarray) -> np.ndarray:
     return np.stack([sin_theta * np.cos(phi), sin_theta * np.sin(phi), np.cos(theta)], axis=-1)
 
 
+def unit_direction(vector, name: str) -> np.ndarray:
+    """``vector`` (3,) as a float64 unit vector; DirectionError unless it has 3 finite
+    components and a length."""
+    direction = np.asarray(vector, dtype=np.float64)
+    if direction.shape != (3,) or not np.isfinite(direction).all():
+        raise DirectionError(f"{name} must be 3 finite numbers, not {vector!r}")
+    length = np.linalg.norm(direction)
+    if length == 0:
+        raise DirectionError(f"{name} {vector!r} has no direction (length 0)")
+    return direction / length
+
+
 def vectors_to_angles(vectors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(theta, phi) in degrees of vectors of shape (..., 3); phi in [0, 360), 0 at the pole."""
     v = np.asarray(vectors, dtype=np.float64)

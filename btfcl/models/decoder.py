@@ -11,7 +11,7 @@ import numpy as np
 import numpy.typing as npt
 
 from btfcl.core.btf import Btf
-from btfcl.core.directions import DirectionSet
+from btfcl.core.directions import DirectionSet, unit_direction
 from btfcl.core.interpolation import CandidateLookup, lookup_weights
 from btfcl.output.model import TextureSet, direction_texture_names
 
@@ -75,7 +75,7 @@ class FittedModel(ABC):
 
     def render(self, view, light, rows: slice | None = None,
                cols: slice | None = None) -> np.ndarray:
-        """BTF(x, v, l) for any unit view and light direction: shape (h, w, 3).
+        """BTF(x, v, l) for any view and light direction (3,) (made unit): shape (h, w, 3).
 
         Blends the model's outputs at the 3 x 3 neighbouring measured pairs with weights
         w_v w_l from the lookup procedure on the output's stored lookup textures, exactly as
@@ -84,8 +84,7 @@ class FittedModel(ABC):
         """
         rows = rows or slice(0, self.height)
         cols = cols or slice(0, self.width)
-        view = np.asarray(view, dtype=np.float64)
-        light = np.asarray(light, dtype=np.float64)
+        view, light = unit_direction(view, "view"), unit_direction(light, "light")
         shape = (rows.stop - rows.start, cols.stop - cols.start, 3)
         if light[2] <= 0:
             return np.zeros(shape)

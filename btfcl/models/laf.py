@@ -23,7 +23,7 @@ import numpy as np
 
 from btfcl.compute.device import Device
 from btfcl.compute.lm import NONFINITE, LmOptions, LmResult
-from btfcl.core.directions import DirectionSet
+from btfcl.core.directions import DirectionSet, unit_direction
 from btfcl.core.precision import as_stored
 from btfcl.models.lobe_fit import (
     LOBE_KINDS,
@@ -293,14 +293,14 @@ class LafModel(LobeDecoder):
 
     def render(self, view, light, rows: slice | None = None,
                cols: slice | None = None) -> np.ndarray:
-        """LAF at the unit directions themselves (no blending; its lobes within the measured
-        elevation); 0 for light.z <= 0."""
+        """LAF at the directions (3,) themselves, made unit (no blending; its lobes within
+        the measured elevation); 0 for light.z <= 0."""
         rows = rows or slice(0, self.height)
         cols = cols or slice(0, self.width)
-        light = np.asarray(light, dtype=np.float64)
+        view, light = unit_direction(view, "view"), unit_direction(light, "light")
         if light[2] <= 0:
             return np.zeros((rows.stop - rows.start, cols.stop - cols.start, 3))
-        view = within_measured(np.asarray(view, np.float64)[None], self.measured_theta)[0]
+        view = within_measured(view[None], self.measured_theta)[0]
         terms = laf_terms(self, rows, cols, view)
         return self._values(terms, light[None],
                             within_measured(light[None], self.measured_theta))[0]

@@ -25,6 +25,7 @@ from abc import abstractmethod
 
 import numpy as np
 
+from btfcl.core.directions import unit_direction
 from btfcl.core.interpolation import lookup_weights
 from btfcl.models.decoder import FittedModel
 from btfcl.models.spec import SIZE, GlslSide, Macro, ModelSpec, Option, Texture, parameter
@@ -182,18 +183,17 @@ class LobeDecoder(FittedModel):
 
     def render(self, view, light, rows: slice | None = None,
                cols: slice | None = None) -> np.ndarray:
-        """BTF(x, v, l) for unit directions: the per-view outputs at the three measured views
-        around ``view`` blended with the lookup weights (as the GLSL runtime does), each
-        evaluated at ``light`` itself (its lobes within the measured elevation); 0 for a light
-        at or below the horizon."""
+        """BTF(x, v, l) for directions (3,) (made unit): the per-view outputs at the three
+        measured views around ``view`` blended with the lookup weights (as the GLSL runtime
+        does), each evaluated at ``light`` itself (its lobes within the measured elevation); 0
+        for a light at or below the horizon."""
         rows = rows or slice(0, self.height)
         cols = cols or slice(0, self.width)
-        light = np.asarray(light, dtype=np.float64)
+        view, light = unit_direction(view, "view"), unit_direction(light, "light")
         shape = (rows.stop - rows.start, cols.stop - cols.start, 3)
         if light[2] <= 0:
             return np.zeros(shape)
-        ids, weights = lookup_weights(*self.lookup("views"),
-                                      np.asarray(view, np.float64)[None])
+        ids, weights = lookup_weights(*self.lookup("views"), view[None])
         out = np.zeros(shape)
         lobe_light = within_measured(light[None], self.measured_theta)
         for v, weight in zip(ids[0], weights[0], strict=True):

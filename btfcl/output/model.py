@@ -209,6 +209,8 @@ def read_manifest(path: str | Path) -> dict:
     """The manifest of a model output, checked for format and schema version."""
     path = Path(path)
     file = path / MANIFEST
+    if path.exists() and not path.is_dir():
+        raise FormatError(f"{path}: not a btfcl model output (a file, not an output folder)")
     try:
         manifest = json.loads(file.read_text())
     except FileNotFoundError:

@@ -228,7 +228,9 @@ class SceneBuild:
 
     def plan_lines(self) -> list[str]:
         """The plan as a person reads it: per material what is kept and what will be done."""
-        lines = [f"scene {self.scene.name}: {len(self.plans)} materials -> {self.output}"]
+        count = len(self.plans)
+        lines = [f"scene {self.scene.name}: {count} material{'s' * (count != 1)} -> "
+                 f"{self.output}"]
         for name in self.scene.unused:
             lines.append(f"  {name}: not used by the scene, skipped")
         for p in self.plans:
