@@ -347,3 +347,11 @@ def test_layers_of_another_size_or_lacking_channels_are_refused(rng, tmp_path):
         textures_module.read_layers(tmp_path, files[:1], 4, "half")
     with pytest.raises(FormatError, match="lists no layer files"):
         textures_module.read_layers(tmp_path, [], 3, "half")
+
+
+def test_what_is_not_a_model_output_is_named(tmp_path):
+    (tmp_path / "data.npz").write_bytes(b"not a folder")
+    with pytest.raises(FormatError, match=r"data.npz: not a btfcl model output \(a file"):
+        read_manifest(tmp_path / "data.npz")
+    with pytest.raises(FormatError, match=r"empty: not a btfcl model output \(no manifest"):
+        read_manifest(tmp_path / "empty")
