@@ -18,7 +18,6 @@ from benchmarks.common import PAPER_OPTIONS
 from btfcl.core.directions import ubo2003
 from btfcl.glsl.host import PlaneView, RuntimeModel, standalone_context
 from btfcl.glsl.lights import Light
-from btfcl.glsl.source import ANISOTROPY
 from btfcl.models import fit_model, specs
 from btfcl.output.model import write_model
 from btfcl.synth.render import synthesize
@@ -54,7 +53,7 @@ def _lights(count: int) -> list[Light]:
 
 
 def _seconds(runtime: RuntimeModel, lights: list[Light], pixels: tuple[int, int],
-             timing: Timing, filtering: str = "nearest", taps: int = ANISOTROPY) -> float:
+             timing: Timing, filtering: str = "nearest", taps: int | None = None) -> float:
     """Seconds of a frame of the grazing view, measured as ``timing`` says."""
     return min(_mean_seconds(runtime, lights, pixels, timing, filtering, taps)
                for _ in range(timing.repeats))
@@ -62,7 +61,7 @@ def _seconds(runtime: RuntimeModel, lights: list[Light], pixels: tuple[int, int]
 
 def _mean_seconds(runtime: RuntimeModel, lights: list[Light], pixels: tuple[int, int],
                   timing: Timing, filtering: str = "nearest",
-                  taps: int = ANISOTROPY) -> float:
+                  taps: int | None = None) -> float:
     """One mean frame time of the grazing view, over at least ``timing``'s frames and
     seconds."""
     frames = timing.frames
@@ -73,7 +72,7 @@ def _mean_seconds(runtime: RuntimeModel, lights: list[Light], pixels: tuple[int,
 
 
 def _against_nearest(runtime: RuntimeModel, pixels: tuple[int, int], timing: Timing,
-                     filtering: str, taps: int = ANISOTROPY) -> tuple[float, float]:
+                     filtering: str, taps: int | None = None) -> tuple[float, float]:
     """A filter's frame seconds and their ratio to nearest texels', the two timed in turn
     ``timing.repeats`` times, the least of each kept: a ratio measured side by side."""
     pairs = [(_mean_seconds(runtime, SUN, pixels, timing, filtering, taps),
@@ -94,7 +93,7 @@ def _filter_rows(label: str, runtime: RuntimeModel, pixels: tuple[int, int], tim
     far = covered.copy()
     far[height // 2:] = False                     # the upper half: the far, minified plane
 
-    def error(filtering: str, taps: int = ANISOTROPY) -> np.ndarray:
+    def error(filtering: str, taps: int | None = None) -> np.ndarray:
         image = runtime.render_view(GRAZING, SUN, pixels, filtering, taps)
         return np.abs(image[..., :3] - reference[..., :3]).mean(axis=-1) / data_range
 
@@ -173,8 +172,9 @@ def section(quick: bool, pages: Path) -> list[str]:
         "frame x nearest |", "|---" * 7 + "|", *filters, "",
         "*bilinear* blends the four texels around the sample everywhere, *magnified* only "
         "where the material is magnified (level of detail from the uv derivatives below 0) "
-        "and takes the nearest texel elsewhere. The level filters average up to "
-        f"{ANISOTROPY} taps along the pixel's footprint, each at the mip level of its share "
+        "and takes the nearest texel elsewhere. The level filters average up to 4 taps "
+        "along the pixel's footprint (LAF: 3, on every footprint, in a loop of constant "
+        "length: `GlslSide.taps`, `constant_taps`), each at the mip level of its share "
         "of it, in one call of "
         "the model's `_taps` function, which looks the directions up once for all taps: "
         "*mipmap* the nearest texel per tap of the coarsest level whose texels are no "
@@ -183,8 +183,8 @@ def section(quick: bool, pages: Path) -> list[str]:
         "texel, *mipmap* takes the nearest texel and *trilinear* blends four (`btfcl fit "
         "--mipmaps`, `mesh_fragment_source(filtering=...)`; docs/glsl-runtime.md, "
         "\"Filtering\").", "",
-        "The mipmap filter's taps at most (`mesh_fragment_source(anisotropy=N)`; "
-        f"{ANISOTROPY} by default, above): its far error and its frame time, each over "
+        "The mipmap filter's taps at most (`mesh_fragment_source(anisotropy=N)`; the "
+        "model's by default, above): its far error and its frame time, each over "
         "nearest texels', for "
         "the same view; fewer taps cover longer stretches of the footprint each, at coarser "
         "levels.", "",

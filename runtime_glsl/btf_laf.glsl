@@ -41,11 +41,12 @@ float btf_lobe(vec4 lobe, vec3 w) {
 }
 
 // Where lobes k = 0 .. lobe_count - 1 of a texel lie in `lobes` at mip level `level`: slots
-// first + k (btf_slot_origin), found once for all the texels a filter reads.
+// first + k (btf_level_origin; size: the material's (W, H) at level 0), found once for all
+// the texels a filter reads.
 void btf_lobe_origins(sampler2DArray lobes, ivec2 size, int first, int lobe_count, int level,
                       out ivec3 origins[BTF_MAX_LOBES]) {
     for (int k = 0; k < BTF_MAX_LOBES; ++k)
-        origins[k] = k < lobe_count ? btf_slot_origin(lobes, size, first + k, level) : ivec3(0);
+        origins[k] = k < lobe_count ? btf_level_origin(lobes, size, first + k, level) : ivec3(0);
 }
 
 // The lobes of a texel, read from `origins`: (Cx, Cy, Cz, n) each, zero past lobe_count.
@@ -75,10 +76,10 @@ vec3 btf_laf_taps(sampler2DArray albedo, sampler2DArray lobes, ivec2 size, int l
                   vec2 uv, vec3 view, vec3 light, int level, vec2 span, int taps) {
     if (light.z <= 0.0) return vec3(0.0);
     ivec2 at = btf_level_size(size, level);
-    ivec3 diffuse = btf_slot_origin(albedo, at, 0, level);
-    ivec3 specular = btf_slot_origin(albedo, at, 1, level);
+    ivec3 diffuse = btf_level_origin(albedo, size, 0, level);
+    ivec3 specular = btf_level_origin(albedo, size, 1, level);
     ivec3 origins[BTF_MAX_LOBES];
-    btf_lobe_origins(lobes, at, 0, lobe_count, level, origins);
+    btf_lobe_origins(lobes, size, 0, lobe_count, level, origins);
     vec3 w = btf_measured(view) * btf_measured(light);
     vec3 sum = vec3(0.0);
     for (int t = 0; t < taps; ++t) {

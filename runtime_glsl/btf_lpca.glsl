@@ -36,7 +36,7 @@ vec3 btf_lpca_taps(usampler2D clusters, sampler2DArray weights, sampler2DArray m
     btf_pair_weights(view_lut, view_triangles, light_lut, light_triangles, view, light,
                      vi, vw, li, lw);
     ivec2 at = btf_level_size(size, level);
-    ivec3 extent = textureSize(weights, level);
+    ivec3 extent = textureSize(weights, 0);
     int quads = (components + 3) / 4;            // weights come four to a slot
     vec3 result = vec3(0.0);
     for (int t = 0; t < taps; ++t) {
@@ -44,7 +44,8 @@ vec3 btf_lpca_taps(usampler2D clusters, sampler2DArray weights, sampler2DArray m
         int k = int(texelFetch(clusters, texel, level).r);
         result += btf_lpca_blend(means, k * views, lights, vi, vw, li, lw);
         for (int q = 0; q < quads; ++q) {
-            vec4 quad = texelFetch(weights, btf_slot_address(extent, at, q, texel).xyz, level);
+            vec4 quad = texelFetch(weights, btf_level_address(extent, size, q, texel, level).xyz,
+                                   level);
             for (int j = 0; j < 4; ++j) {
                 int c = 4 * q + j;
                 if (c < components)

@@ -32,13 +32,14 @@ vec3 btf_pca_fetch(sampler2DArray eigen[BTF_PCA_ARRAYS], ivec4 at, int level) {
 }
 
 // Sum of slot `slot`'s RGB over the taps (btf_tap_texel) of mip level `level` (`size`: the
-// material's at that level, `extent`: textureSize(eigen[0], level)).
+// material's at level 0, `extent`: textureSize(eigen[0], 0)).
 vec3 btf_pca_tap_sum(sampler2DArray eigen[BTF_PCA_ARRAYS], ivec3 extent, ivec2 size,
                      int slot, vec2 uv, vec2 span, int taps, int level) {
-    ivec4 origin = btf_slot_address(extent, size, slot, ivec2(0));
+    ivec4 origin = btf_level_address(extent, size, slot, ivec2(0), level);
+    ivec2 at = btf_level_size(size, level);
     vec3 sum = vec3(0.0);
     for (int t = 0; t < taps; ++t)
-        sum += btf_pca_fetch(eigen, origin + ivec4(btf_tap_texel(uv, span, t, taps, size),
+        sum += btf_pca_fetch(eigen, origin + ivec4(btf_tap_texel(uv, span, t, taps, at),
                                                    0, 0), level);
     return sum;
 }
@@ -63,8 +64,7 @@ vec3 btf_pca_taps(sampler2DArray eigen[BTF_PCA_ARRAYS], sampler2DArray weights,
     vec3 vw, lw;
     btf_pair_weights(view_lut, view_triangles, light_lut, light_triangles, view, light,
                      vi, vw, li, lw);
-    ivec2 at = btf_level_size(size, level);
-    ivec3 extent = textureSize(eigen[0], level);
+    ivec3 extent = textureSize(eigen[0], 0);
     int quads = (components + 3) / 4;
     vec3 result = vec3(0.0);
     for (int a = 0; a < 3; ++a) {
@@ -73,14 +73,14 @@ vec3 btf_pca_taps(sampler2DArray eigen[BTF_PCA_ARRAYS], sampler2DArray weights,
             int block = vi[a] * (lights * quads + 1);     // the view's entries of `weights`
             // the light weights sum to 1, so the blended mean is the view's mean
             vec3 value = btf_table_fetch(weights, block).x *
-                         btf_pca_tap_sum(eigen, extent, at, first, uv, span, taps, level);
+                         btf_pca_tap_sum(eigen, extent, size, first, uv, span, taps, level);
             for (int q = 0; q < quads; ++q) {
                 vec4 alpha = vec4(0.0);
                 for (int b = 0; b < 3; ++b)
                     alpha += lw[b] * btf_table_fetch(weights, block + 1 + li[b] * quads + q);
                 for (int j = 0; j < 4; ++j)
                     if (4 * q + j < components)
-                        value += alpha[j] * btf_pca_tap_sum(eigen, extent, at,
+                        value += alpha[j] * btf_pca_tap_sum(eigen, extent, size,
                                                             first + 1 + 4 * q + j, uv, span,
                                                             taps, level);
             }

@@ -21,7 +21,7 @@ vec3 btf_rf_taps(sampler2DArray albedo, sampler2DArray lobes, usampler2D view_lu
     vec3 vw;
     btf_direction_weights(view_lut, view_triangles, view, vi, vw);
     ivec2 at = btf_level_size(size, level);
-    ivec3 diffuse = btf_slot_origin(albedo, at, 0, level);
+    ivec3 diffuse = btf_level_origin(albedo, size, 0, level);
     vec3 lobe_light = btf_measured(light);
     vec3 sum = vec3(0.0);
     for (int t = 0; t < taps; ++t)
@@ -29,9 +29,9 @@ vec3 btf_rf_taps(sampler2DArray albedo, sampler2DArray lobes, usampler2D view_lu
                           level).rgb;
     for (int a = 0; a < 3; ++a) {
         if (vw[a] != 0.0) {
-            ivec3 specular = btf_slot_origin(albedo, at, 1 + vi[a], level);
+            ivec3 specular = btf_level_origin(albedo, size, 1 + vi[a], level);
             ivec3 origins[BTF_MAX_LOBES];
-            btf_lobe_origins(lobes, at, vi[a] * lobe_count, lobe_count, level, origins);
+            btf_lobe_origins(lobes, size, vi[a] * lobe_count, lobe_count, level, origins);
             for (int t = 0; t < taps; ++t) {
                 ivec3 texel = ivec3(btf_tap_texel(uv, span, t, taps, at), 0);
                 vec4 values[BTF_MAX_LOBES];

@@ -24,15 +24,15 @@ vec3 btf_slaf_taps(sampler2DArray albedo, sampler2DArray lobes, sampler2DArray s
     btf_direction_triangle(view_lut, view_triangles, view, vi, vw, points[0], points[1],
                            points[2]);
     ivec2 at = btf_level_size(size, level);
-    ivec3 diffuse = btf_slot_origin(albedo, at, 0, level);
-    ivec3 specular = btf_slot_origin(albedo, at, 1, level);
+    ivec3 diffuse = btf_level_origin(albedo, size, 0, level);
+    ivec3 specular = btf_level_origin(albedo, size, 1, level);
     ivec3 origins[BTF_MAX_LOBES];
-    btf_lobe_origins(lobes, at, 0, lobe_count, level, origins);
+    btf_lobe_origins(lobes, size, 0, lobe_count, level, origins);
     ivec3 scales[3];
     vec3 products[3];                      // measured view times light, per blended view
     vec3 lobe_light = btf_measured(light);
     for (int a = 0; a < 3; ++a) {
-        scales[a] = btf_slot_origin(scale, at, vi[a], level);
+        scales[a] = btf_level_origin(scale, size, vi[a], level);
         products[a] = btf_unparabolic(points[a]) * lobe_light;
     }
     vec3 sum = vec3(0.0);

@@ -63,17 +63,29 @@ ivec4 btf_slot_address(ivec3 extent, ivec2 size, int slot, ivec2 texel) {
                  array);
 }
 
+// btf_slot_address at mip level `level`, from level 0's `extent` (textureSize(slots, 0)) and
+// `size` (the material's (W, H)): level k's atlas is level 0's with every side halved k times
+// (btfcl/output/levels.py), so a slot's origin there is level 0's halved k times. Addresses
+// come from level 0, whose sizes are the same for every pixel: a size query at a level that
+// varies from pixel to pixel is not answered per pixel by every renderer (llvmpipe answered
+// some pixels of a mip filter with a neighbour's level).
+ivec4 btf_level_address(ivec3 extent, ivec2 size, int slot, ivec2 texel, int level) {
+    ivec4 origin = btf_slot_address(extent, size, slot, ivec2(0));
+    return ivec4((origin.xy >> level) + texel, origin.zw);
+}
+
 // Where slot `slot` of a slot texture held in one array begins at mip level `level` (`size`:
-// the material's (W, H) there): its texel (0, 0) and layer, to which a texel's (col, row)
-// is added.
-ivec3 btf_slot_origin(sampler2DArray slots, ivec2 size, int slot, int level) {
-    return btf_slot_address(textureSize(slots, level), size, slot, ivec2(0)).xyz;
+// the material's (W, H) at level 0): its texel (0, 0) and layer, to which a texel's
+// (col, row) at that level is added.
+ivec3 btf_level_origin(sampler2DArray slots, ivec2 size, int slot, int level) {
+    return btf_level_address(textureSize(slots, 0), size, slot, ivec2(0), level).xyz;
 }
 
 // Slot `slot` of a slot texture held in one array, at `texel` of mip level `level`; `size`
 // the material's (W, H) at that level (btf_level_size).
 vec4 btf_slot_fetch(sampler2DArray slots, ivec2 size, int slot, ivec2 texel, int level) {
-    return texelFetch(slots, btf_slot_origin(slots, size, slot, level) + ivec3(texel, 0), level);
+    return texelFetch(slots, btf_level_origin(slots, size << level, slot, level)
+                             + ivec3(texel, 0), level);
 }
 
 #endif  // BTF_TEXTURE_GLSL

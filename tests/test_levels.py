@@ -10,7 +10,7 @@ from btfcl.core.directions import ubo2003
 from btfcl.core.errors import BtfclError, FormatError
 from btfcl.core.resample import area_filtered
 from btfcl.glsl.lights import Light
-from btfcl.glsl.source import TARGETS, fragment_source, mesh_fragment_source
+from btfcl.glsl.source import TARGETS, fragment_source, mesh_fragment_source, model_call
 from btfcl.models import fit_model, load_model
 from btfcl.output.levels import check_levels, halve, level_count
 from btfcl.output.model import read_manifest, write_model
@@ -177,6 +177,39 @@ def test_mipmap_taps_average_the_footprint(fitted, model):
             got = runtime.render_plane(camera, lights, pixels, filtering, anisotropy)
             assert np.abs(got - expected).max() <= render_tolerance(model, scale), \
                 (filtering, pixels, anisotropy)
+    runtime.release()
+
+
+@pytest.mark.parametrize("model", list(MODELS))
+def test_a_level_that_varies_from_pixel_to_pixel_is_each_pixel_s_own(fitted, model):
+    """The model at a mip level that varies from pixel to pixel, as a filter's does: level
+    (x + y) mod 3 at pixel (x, y) of a target of level 1's size equals, pixel by pixel, the
+    renders of levels 0, 1 and 2 over the whole target. (llvmpipe answers a size query at
+    such a level with another pixel's for some pixels, so the runtime finds every level's
+    addresses from level 0's sizes: btf_level_address.)"""
+    from btfcl.glsl.host import RuntimeModel
+
+    folder, _ = fitted
+    runtime = RuntimeModel(context(), folder / model)
+    manifest = runtime.manifest
+    source = fragment_source(manifest, "330", library=runtime.library, level=1)
+    one = model_call(manifest, "btf_", "btf_view", "btf_light", level="1")
+    assert source.count(one) == 1
+
+    def at(level: str) -> str:
+        call = model_call(manifest, "btf_", "btf_view", "btf_light", level=level)
+        return source.replace(one, call)
+
+    pixels = (runtime.width // 2, runtime.height // 2)
+    view, light = (0.3, -0.2, 0.93), (-0.4, 0.1, 0.91)
+    each = [runtime._render_source(at(str(level)), pixels, view, light) for level in range(3)]
+    varying = at("(int(gl_FragCoord.x) + int(gl_FragCoord.y)) % 3")
+    got = runtime._render_source(varying, pixels, view, light)
+    y, x = np.mgrid[: pixels[1], : pixels[0]]
+    chosen = (x + (pixels[1] - 1 - y)) % 3                # rows top to bottom
+    expected = np.choose(chosen[..., None], each)
+    assert len(np.unique(expected.reshape(-1, 3), axis=0)) > pixels[0]     # not a flat image
+    np.testing.assert_array_equal(got, expected)
     runtime.release()
 
 

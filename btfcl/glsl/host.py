@@ -17,7 +17,6 @@ from btfcl.glsl.filtering import bilinear_corners, texel_of
 from btfcl.glsl.gl_levels import write_levels
 from btfcl.glsl.lights import Light
 from btfcl.glsl.source import (
-    ANISOTROPY,
     fragment_source,
     mesh_fragment_source,
     samplers,
@@ -253,15 +252,22 @@ class RuntimeModel:
 
     def _render_level(self, view, light, level: int) -> np.ndarray:
         """:meth:`render` at mip level ``level`` > 0, through a program of its own."""
-        height, width = self.height >> level, self.width >> level
         shader = fragment_source(self.manifest, "330", library=self.library, level=level)
-        with self._pass(VERTEX_SHADER, shader, (width, height)) as (program, quad, framebuffer):
+        return self._render_source(shader, (self.width >> level, self.height >> level),
+                                   view, light)
+
+    def _render_source(self, shader: str, pixels: tuple[int, int], view, light) -> np.ndarray:
+        """RGB (H, W, 3), rows top to bottom, of the fragment shader ``shader`` (a
+        :func:`btfcl.glsl.source.fragment_source` of this model's) over a target of
+        ``pixels`` (W, H), for unit directions ``view`` and ``light``."""
+        width, height = pixels
+        with self._pass(VERTEX_SHADER, shader, pixels) as (program, quad, framebuffer):
             _set_directions(program, view, light)
             self._bind(program)
             framebuffer.use()
             quad.render(mode=self.ctx.TRIANGLE_STRIP)
-            pixels = np.frombuffer(framebuffer.read(components=4, dtype="f4"), "f4")
-            return pixels.reshape(height, width, 4)[::-1, :, :3].copy()
+            values = np.frombuffer(framebuffer.read(components=4, dtype="f4"), "f4")
+            return values.reshape(height, width, 4)[::-1, :, :3].copy()
 
     @contextmanager
     def _pass(self, vertex_shader: str, fragment_shader: str, pixels: tuple[int, int]):
@@ -280,11 +286,11 @@ class RuntimeModel:
 
     def render_plane(self, camera: Vector, lights: list[Light],
                      pixels: tuple[int, int] | None = None,
-                     filtering: str = "nearest", anisotropy: int = ANISOTROPY) -> np.ndarray:
+                     filtering: str = "nearest", anisotropy: int | None = None) -> np.ndarray:
         """The material on the unit square of the plane z = 0 (point (u, v, 0) at uv, normal
         +z, u along +x) seen from the world position ``camera`` and lit by ``lights``,
         through :func:`btfcl.glsl.source.mesh_fragment_source` with ``filtering`` (and the
-        level filters' taps at most, ``anisotropy``), into an
+        level filters' taps at most, ``anisotropy``; default the model's), into an
         image of ``pixels`` (W, H; default the material's size, a pixel per texel centre):
         float32 (H, W, 3), rows top to bottom like the material (uv: :func:`pixel_uv`)."""
         pixels = pixels or (self.width, self.height)
@@ -292,17 +298,17 @@ class RuntimeModel:
                                 anisotropy=anisotropy)[..., :3]
 
     def render_view(self, view: PlaneView, lights: list[Light], pixels: tuple[int, int],
-                    filtering: str = "nearest", anisotropy: int = ANISOTROPY) -> np.ndarray:
+                    filtering: str = "nearest", anisotropy: int | None = None) -> np.ndarray:
         """The material tiled over the plane of ``view``, seen in perspective and lit by
         ``lights``: float32 (H, W, 4) for ``pixels`` (W, H), rows top to bottom, alpha 1
         where the plane covers the pixel and 0 elsewhere. ``anisotropy``: the level filters'
-        taps at most (:func:`btfcl.glsl.source.mesh_fragment_source`)."""
+        taps at most (default the model's; :func:`btfcl.glsl.source.mesh_fragment_source`)."""
         return self._draw_plane(view.uniforms(pixels), view.camera, lights, pixels, filtering,
                                 view.tiles, anisotropy=anisotropy)
 
     def view_seconds(self, view: PlaneView, lights: list[Light], pixels: tuple[int, int],
                      filtering: str = "nearest", frames: int = 5,
-                     anisotropy: int = ANISOTROPY) -> float:
+                     anisotropy: int | None = None) -> float:
         """Mean wall-clock seconds of one frame of :meth:`render_view`: ``frames`` frames
         after a warm-up frame, the context finished before the clock stops."""
         return self._draw_plane(view.uniforms(pixels), view.camera, lights, pixels, filtering,
@@ -310,7 +316,7 @@ class RuntimeModel:
 
     def _draw_plane(self, placement: dict, camera: Vector, lights: list[Light],
                     pixels: tuple[int, int], filtering: str, tiles: float,
-                    frames: int = 0, anisotropy: int = ANISOTROPY) -> np.ndarray | float:
+                    frames: int = 0, anisotropy: int | None = None) -> np.ndarray | float:
         """Draw a square of the plane z = 0 (``placement``: PLANE_VERTEX_SHADER's uniforms)
         through the mesh shader into a W x H float target: its RGBA image (H, W, 4), rows
         top to bottom, or with ``frames`` the mean seconds of a frame."""

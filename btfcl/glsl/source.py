@@ -233,7 +233,6 @@ def fragment_source(manifest: dict, target: str = "330",
 
 FILTERS = ("nearest", "bilinear", "magnified", "mipmap", "trilinear")
 LEVEL_FILTERS = ("mipmap", "trilinear")      # filters that read the mip levels
-ANISOTROPY = 4                               # the level filters' taps at most, by default
 MESH_INPUTS = (("vec3", "world_position"), ("vec3", "world_normal"),
                ("vec4", "world_tangent"), ("vec2", "mesh_uv"))
 
@@ -253,7 +252,8 @@ def _shading(manifest: dict, p: str, filtering: str, anisotropy: int) -> tuple[s
         return (f"    bool magnified = btf_lod(uv, {p}size) < 0.0;\n",
                 f"if (magnified) {{\n{textwrap.indent(bilinear, '    ')}\n}} else {{\n"
                 f"{textwrap.indent(nearest, '    ')}\n}}")
-    segment = ("footprint.xy", "taps")
+    # taps in a loop of constant length, or as many as the footprint needs
+    segment = ("footprint.xy", str(anisotropy) if glsl_side(manifest).constant_taps else "taps")
     low = model_call(manifest, p, "view", "light", level="low", taps=segment)
     averaged = f"color += irradiance * {low};"
     if filtering == "trilinear":
@@ -274,7 +274,8 @@ def _shading(manifest: dict, p: str, filtering: str, anisotropy: int) -> tuple[s
              "    float level = clamp(log2(max(footprint.z / float(taps), footprint.w)), 0.0,\n"
              f"                        float({p}levels));\n" + level)
     if filtering == "mipmap":
-        # a footprint under a texel takes one tap at level 0: the nearest texel
+        # a footprint under a texel takes one tap at level 0, the nearest texel (constant
+        # taps: all of them there, within about a texel)
         return setup, averaged
     return setup, (f"if (footprint.z < 1.0) {{\n{textwrap.indent(bilinear, '    ')}\n"
                    f"}} else {{\n{textwrap.indent(averaged, '    ')}\n}}")
@@ -282,7 +283,7 @@ def _shading(manifest: dict, p: str, filtering: str, anisotropy: int) -> tuple[s
 
 def mesh_fragment_source(manifest: dict, target: str = "330", max_lights: int = 8,
                          library: str | None = None, srgb: bool = False,
-                         filtering: str = "nearest", anisotropy: int = ANISOTROPY) -> str:
+                         filtering: str = "nearest", anisotropy: int | None = None) -> str:
     """A complete fragment shader for the material on a mesh, a template for engines: the
     vertex stage passes the world-space position, normal and glTF tangent and the mesh's uv
     (inputs ``btf_world_position``, ``btf_world_normal``, ``btf_world_tangent``,
@@ -293,20 +294,23 @@ def mesh_fragment_source(manifest: dict, target: str = "330", max_lights: int = 
     evaluates the texel holding the uv, "bilinear" blends the four around it
     (btf_filter.glsl; four model calls per light), "magnified" blends them only where the
     material is magnified (btf_lod < 0) and takes the nearest texel elsewhere. The level
-    filters average up to ``anisotropy`` taps along the pixel's footprint (btf_footprint),
+    filters average up to ``anisotropy`` taps (default: the model's, GlslSide.taps; every
+    footprint takes them all for a model with GlslSide.constant_taps, LAF) along the pixel's
+    footprint (btf_footprint),
     each covering a square of the footprint's shorter side, at the mip level of that square
     (uniform ``levels``: the manifest's ``mip_levels``), through the model's ``_taps``
     function: "mipmap" takes per tap the nearest texel of the coarsest level whose texels are
     no larger than the tap's share of the footprint (one call per light), "trilinear" blends
     the two levels around the taps' (two calls); where the whole footprint is under a texel,
-    "mipmap" takes the nearest texel of level 0 and "trilinear" blends the four around the
-    sample. Writes linear RGB, or with ``srgb`` the sRGB encoding of it clamped to [0, 1]
-    (for a display)."""
+    "mipmap" takes the nearest texel of level 0 (its constant taps, for such a model) and
+    "trilinear" blends the four around the sample. Writes linear RGB, or with ``srgb`` the
+    sRGB encoding of it clamped to [0, 1] (for a display)."""
     _check_target(target)
     if filtering not in FILTERS:
         raise BtfclError(f"unknown filtering {filtering!r}; choose {', '.join(FILTERS)}")
     if not 1 <= max_lights <= 64:
         raise BtfclError(f"max_lights must be between 1 and 64, not {max_lights}")
+    anisotropy = anisotropy or glsl_side(manifest).taps
     if not 1 <= anisotropy <= 16:
         raise BtfclError(f"anisotropy must be between 1 and 16 taps, not {anisotropy}")
     taps_function = f"{glsl_side(manifest).function}_taps("

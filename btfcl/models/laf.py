@@ -306,6 +306,11 @@ class LafModel(LobeDecoder):
                             within_measured(light[None], self.measured_theta))[0]
 
 
+# A LAF tap is four texel reads and two lobes, so its level filters take 3 taps on every
+# footprint: in a loop of varying length, which a SIMD renderer runs to its longest lane,
+# and with a fourth tap, the mipmap filter took 2.3x nearest texels' frame time on llvmpipe
+# (docs/benchmarks.md, "Filtering a tiled plane at a grazing angle")
 SPEC = lobe_spec("laf", "Lafortune lobes", LafFitter, LafModel, storage,
                  snippets=("btf_texture.glsl", "btf_laf.glsl"), textures=("albedo", "lobes"),
-                 directions=(), trials=({"lobes": 1}, {"lobes": 2}))
+                 directions=(), trials=({"lobes": 1}, {"lobes": 2}), taps=3,
+                 constant_taps=True)

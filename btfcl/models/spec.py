@@ -113,7 +113,9 @@ class GlslSide:
     in ``runtime_glsl/``, or paths, in include order) takes the model's ``textures``, then
     the lookup and triangle textures of each direction set in ``directions`` ("views",
     "lights"), then the ``scalars``, then ``uv, view, light``; the snippets read the
-    ``macros`` too."""
+    ``macros`` too. The level filters (btfcl.glsl.source.mesh_fragment_source) take up to
+    ``taps`` taps along a pixel's footprint by default, as many as it needs, or with
+    ``constant_taps`` all of them on every footprint, in a loop of constant length."""
 
     function: str
     snippets: tuple[str | Path, ...]
@@ -121,6 +123,8 @@ class GlslSide:
     directions: tuple[str, ...]
     scalars: tuple[Scalar, ...]
     macros: tuple[Macro, ...] = ()
+    taps: int = 4
+    constant_taps: bool = False
 
     def snippet_paths(self) -> list[Path]:
         """The snippet files, in include order."""
