@@ -191,9 +191,12 @@ def test_exponents_driven_to_their_bound(rng, model):
 def test_same_result_across_tile_sizes_and_runs(rng, model):
     btf = material(rng.uniform(0, 1, (4, 6, 5, 6, 3)), seed=int(rng.integers(1000)))
     _, whole = fit_and_check(model, btf, tile_shape=(5, 6))
-    _, rows = fit_and_check(model, btf, tile_shape=(2, 6))
     _, again = fit_and_check(model, btf, tile_shape=(5, 6))
     np.testing.assert_array_equal(whole, again)
+    # other tiles sum in another order (PCA's Gram matrices, per tile), which may move a
+    # value across an 8-bit code's rounding boundary: compared as float textures
+    whole, rows = (fit_and_check(model, btf, tile_shape=shape, precision="float")[1]
+                   for shape in ((5, 6), (2, 6)))
     np.testing.assert_allclose(rows, whole, rtol=1e-3, atol=1e-4 * np.abs(whole).max())
 
 
