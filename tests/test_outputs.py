@@ -355,3 +355,12 @@ def test_what_is_not_a_model_output_is_named(tmp_path):
         read_manifest(tmp_path / "data.npz")
     with pytest.raises(FormatError, match=r"empty: not a btfcl model output \(no manifest"):
         read_manifest(tmp_path / "empty")
+    from btfcl.models import fit_model
+
+    folder = tmp_path / "fit"
+    write_model(fit_model("laf", random_btf(np.random.default_rng(1), 3, 4, 2, 2), lobes=1,
+                          starts=1, iterations=3), folder)
+    (folder / "manifest.json").unlink()
+    with pytest.raises(FormatError, match="fit: a fitted model's output folder without its "
+                                          "manifest.json"):
+        describe_format(folder)

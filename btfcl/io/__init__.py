@@ -40,6 +40,9 @@ def describe_format(path: str | Path) -> str:
             return "store"
         if (path / "manifest.json").is_file():
             return "model"
+        if (path / "eps.npy").is_file():        # the eps map every fitted model's output has
+            raise FormatError(f"{path}: a fitted model's output folder without its "
+                              "manifest.json (an interrupted copy?)")
         if suffix == ".zarr":
             raise FormatError(f"{path}: a .zarr folder without zarr.json is not a readable "
                               "store (interrupted copy?)")
