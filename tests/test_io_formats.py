@@ -219,3 +219,25 @@ def test_nan_samples_in_a_store_are_data_and_a_missing_chunk_an_error(rng, tmp_p
     with pytest.raises(FormatError, match=r"s.zarr: texels rows 32..39, cols 32..39: chunk "
                                           r"data/c/1/0/1/1/0 is missing"):
         read_store(location).read(slice(32, 40), slice(32, 40))
+
+
+def test_a_store_chunked_otherwise_tells_nan_samples_from_missing_chunks(rng, tmp_path):
+    """A store another tool wrote, two views and 4 x 4 texels to a chunk: read through zarr,
+    its NaN samples are data and a missing chunk an error naming it."""
+    import zarr
+
+    btf = random_btf(rng, 3, 4, 9, 7)
+    data = btf.to_array()
+    data[2, 1, 8, 6, 2] = np.nan
+    save_btf(btf, tmp_path / "s.zarr")
+    attributes = dict(zarr.open_group(str(tmp_path / "s.zarr"), mode="r").attrs)
+    group = zarr.open_group(str(tmp_path / "o.zarr"), mode="w")
+    group.attrs.update(attributes)
+    group.create_array("data", shape=data.shape, chunks=(2, 4, 4, 4, 3), dtype="f4",
+                       fill_value=np.nan)[...] = data
+    store = read_store(tmp_path / "o.zarr")
+    assert store.source.reader is None                 # read through zarr
+    np.testing.assert_array_equal(store.to_array(), data)
+    (tmp_path / "o.zarr" / "data" / "c" / "1" / "0" / "2" / "1" / "0").unlink()
+    with pytest.raises(FormatError, match="chunk data/c/1/0/2/1/0 is missing"):
+        read_store(tmp_path / "o.zarr").to_array()

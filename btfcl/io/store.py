@@ -11,6 +11,7 @@ mask (``--mask-nonfinite``) as they do any source's.
 
 from __future__ import annotations
 
+import itertools
 import sys
 import urllib.parse
 from collections.abc import Iterable
@@ -107,14 +108,15 @@ class StoreSource(ArraySource):
         """FormatError if a chunk of texels (rows, cols) is missing from the store."""
         from zarr.core.sync import sync
 
-        _, _, chunk_rows, chunk_cols, _ = self.array.chunks
+        spans = [(0, n) for n in self.array.shape]
+        spans[2:4] = [(rows.start, rows.stop), (cols.start, cols.stop)]
+        indices = [range(start // size, (stop - 1) // size + 1)
+                   for (start, stop), size in zip(spans, self.array.chunks, strict=True)]
         prefix = f"{self.array.path}/" if self.array.path else ""
-        for view in range(self.shape[0]):
-            for i in range(rows.start // chunk_rows, (rows.stop - 1) // chunk_rows + 1):
-                for j in range(cols.start // chunk_cols, (cols.stop - 1) // chunk_cols + 1):
-                    key = self.array.metadata.encode_chunk_key((view, 0, i, j, 0))
-                    if not sync(self.array.store.exists(prefix + key)):
-                        raise missing_chunk(self.path, key, rows, cols)
+        for chunk in itertools.product(*indices):
+            key = self.array.metadata.encode_chunk_key(chunk)
+            if not sync(self.array.store.exists(prefix + key)):
+                raise missing_chunk(self.path, key, rows, cols)
 
 
 def is_url(location: str | Path) -> bool:
