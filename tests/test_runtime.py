@@ -307,3 +307,23 @@ def test_level_filters_refuse_a_library_without_the_taps_functions(outputs):
     with pytest.raises(BtfclError, match="no btf_laf_taps, which the mipmap filter calls"):
         mesh_fragment_source(manifest, library=old, filtering="mipmap")
     mesh_fragment_source(manifest, library=old, filtering="nearest")
+
+
+def test_bad_requests_to_the_runtime_are_named(outputs):
+    from btfcl.core.errors import DirectionError
+    from btfcl.glsl.host import RuntimeModel
+    from btfcl.glsl.library import scene_library
+
+    manifest = read_manifest(outputs["laf"])
+    with pytest.raises(BtfclError, match="the scene library has no btf_laf, which a laf "
+                                         "output needs"):
+        fragment_source(manifest, library=scene_library({"pca"}))
+    with pytest.raises(BtfclError, match="anisotropy must be between 1 and 16 taps, not 0"):
+        mesh_fragment_source(manifest, filtering="mipmap", anisotropy=0)
+    runtime = RuntimeModel(context(), outputs["laf"])
+    with pytest.raises(DirectionError, match="view must be 3 finite numbers"):
+        runtime.render((0, 0), (0, 0, 1))
+    with pytest.raises(BtfclError, match=r"pixels must be a width and a height of at least "
+                                         r"1, not \(0, 8\)"):
+        runtime.render_plane((0.3, 0.2, 1.5), [Light((0, 0, 1), "directional")], (0, 8))
+    runtime.release()

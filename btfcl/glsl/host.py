@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from btfcl.core.directions import unit_direction
 from btfcl.core.errors import BtfclError
 from btfcl.core.precision import DTYPES
 from btfcl.glsl.filtering import bilinear_corners, texel_of
@@ -122,10 +123,12 @@ def _gl_dtype(precision: str) -> str:
 
 
 def _set_directions(program, view, light) -> None:
-    """The view and light uniforms, where the program uses them (a model may ignore one)."""
+    """The view and light uniforms, made unit, where the program uses them (a model may
+    ignore one); DirectionError for a vector without a direction."""
     for name, value in (("btf_view", view), ("btf_light", light)):
+        direction = unit_direction(value, name.removeprefix("btf_"))
         if name in program:
-            program[name].value = tuple(float(x) for x in value)
+            program[name].value = tuple(float(x) for x in direction)
 
 
 def pixel_uv(width: int, height: int) -> np.ndarray:
@@ -322,6 +325,8 @@ class RuntimeModel:
         top to bottom, or with ``frames`` the mean seconds of a frame."""
         if not lights:
             raise BtfclError("a lit render needs at least one light")
+        if len(pixels) != 2 or min(pixels) < 1:
+            raise BtfclError(f"pixels must be a width and a height of at least 1, not {pixels}")
         width, height = pixels
         shader = mesh_fragment_source(self.manifest, "330", max_lights=len(lights),
                                       library=self.library, filtering=filtering,

@@ -192,6 +192,11 @@ def _code(manifest: dict, library: str | None, *extra: str) -> str:
     snippet files."""
     helpers = "".join((glsl_dir() / name).read_text() for name in extra)
     if library is not None:
+        function = glsl_side(manifest).function
+        if f"{function}(" not in library:
+            raise BtfclError(f"the scene library has no {function}, which a "
+                             f"{manifest['model']} output needs: build a scene with such a "
+                             "material, or leave the library out")
         check_library_bounds(manifest, library)
         return helpers + library
     return helpers + defines(manifest) + snippets(manifest["model"])
@@ -253,7 +258,8 @@ def _shading(manifest: dict, p: str, filtering: str, anisotropy: int) -> tuple[s
                 f"if (magnified) {{\n{textwrap.indent(bilinear, '    ')}\n}} else {{\n"
                 f"{textwrap.indent(nearest, '    ')}\n}}")
     # taps in a loop of constant length, or as many as the footprint needs
-    segment = ("footprint.xy", str(anisotropy) if glsl_side(manifest).constant_taps else "taps")
+    constant = glsl_side(manifest).constant_taps
+    segment = ("footprint.xy", str(anisotropy) if constant else "taps")
     low = model_call(manifest, p, "view", "light", level="low", taps=segment)
     averaged = f"color += irradiance * {low};"
     if filtering == "trilinear":
@@ -265,8 +271,10 @@ def _shading(manifest: dict, p: str, filtering: str, anisotropy: int) -> tuple[s
     # nearest level (rounding) blurred the far plane more (docs/glsl-runtime.md)
     level = ("    int low = int(level + 1e-3);\n" if filtering == "mipmap" else
              "    int low = int(level);\n    float blend = level - float(low);\n")
+    many = f"{anisotropy} tap{'s' * (anisotropy != 1)}"
+    many = f"{many}, on every footprint," if constant else f"up to {many}"
     setup = (f"    vec4 footprint = btf_footprint(uv, {p}size);\n"
-             f"    // up to {anisotropy} taps along the footprint's major axis, each covering a\n"
+             f"    // {many} along the footprint's major axis, each covering a\n"
              "    // square of its own, at the mip level of that square (a ratio within 0.1%\n"
              "    // of a whole number takes that many taps)\n"
              "    int taps = int(clamp(ceil(footprint.z / max(footprint.w, 1.0) - 1e-3), 1.0,\n"
@@ -310,7 +318,7 @@ def mesh_fragment_source(manifest: dict, target: str = "330", max_lights: int = 
         raise BtfclError(f"unknown filtering {filtering!r}; choose {', '.join(FILTERS)}")
     if not 1 <= max_lights <= 64:
         raise BtfclError(f"max_lights must be between 1 and 64, not {max_lights}")
-    anisotropy = anisotropy or glsl_side(manifest).taps
+    anisotropy = glsl_side(manifest).taps if anisotropy is None else anisotropy
     if not 1 <= anisotropy <= 16:
         raise BtfclError(f"anisotropy must be between 1 and 16 taps, not {anisotropy}")
     taps_function = f"{glsl_side(manifest).function}_taps("
