@@ -311,7 +311,7 @@ def test_level_filters_refuse_a_library_without_the_taps_functions(outputs):
 
 def test_bad_requests_to_the_runtime_are_named(outputs):
     from btfcl.core.errors import DirectionError
-    from btfcl.glsl.host import RuntimeModel
+    from btfcl.glsl.host import PlaneView, RuntimeModel
     from btfcl.glsl.library import scene_library
 
     manifest = read_manifest(outputs["laf"])
@@ -326,4 +326,7 @@ def test_bad_requests_to_the_runtime_are_named(outputs):
     with pytest.raises(BtfclError, match=r"pixels must be a width and a height of at least "
                                          r"1, not \(0, 8\)"):
         runtime.render_plane((0.3, 0.2, 1.5), [Light((0, 0, 1), "directional")], (0, 8))
+    with pytest.raises(DirectionError, match="the view from the camera to the target .* has "
+                                             "no direction"):
+        PlaneView((0.0, 0.0, 0.0)).matrix((8, 8))
     runtime.release()

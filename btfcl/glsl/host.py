@@ -77,7 +77,7 @@ class PlaneView:
     def matrix(self, pixels: tuple[int, int]) -> np.ndarray:
         """The world-to-clip matrix (4, 4) for an image of ``pixels`` (W, H)."""
         eye, target = np.asarray(self.camera, float), np.asarray(self.target, float)
-        forward = (target - eye) / np.linalg.norm(target - eye)
+        forward = unit_direction(target - eye, "the view from the camera to the target")
         right = np.cross(forward, (0.0, 0.0, 1.0))
         if np.linalg.norm(right) < 1e-9:               # looking straight down: y is up
             right = np.cross(forward, (0.0, 1.0, 0.0))
