@@ -78,11 +78,11 @@ def test_chunk_files_read_as_zarr_reads_them(rng, tmp_path):
     other = zarr.create_array(str(tmp_path / "z.zarr"), shape=(3, 4, 9, 7, 3),
                               chunks=(1, 4, 4, 4, 3), dtype="f4",
                               compressors=zarr.codecs.ZstdCodec())
-    assert chunk_reader(other) is None
+    assert chunk_reader(other, True) is None
     zeros = zarr.create_array(str(tmp_path / "f.zarr"), shape=(3, 4, 9, 7, 3),
                               chunks=(1, 4, 4, 4, 3), dtype="f4", fill_value=0.0,
                               compressors=zarr.codecs.BloscCodec(cname="lz4"))
-    assert chunk_reader(zeros) is None           # unwritten chunks there are 0, not NaN
+    assert chunk_reader(zeros, True) is None           # unwritten chunks there are 0, not NaN
 
 
 def test_chunk_files_that_decode_short_or_slices_left_open(rng, tmp_path):
@@ -219,6 +219,10 @@ def test_nan_samples_in_a_store_are_data_and_a_missing_chunk_an_error(rng, tmp_p
     with pytest.raises(FormatError, match=r"s.zarr: texels rows 32..39, cols 32..39: chunk "
                                           r"data/c/1/0/1/1/0 is missing"):
         read_store(location).read(slice(32, 40), slice(32, 40))
+    # a store that does not say it wrote every chunk (an older btfcl's, another tool's):
+    # a missing chunk is zarr's fill value, NaN
+    without_mark(tmp_path / "s.zarr")
+    np.testing.assert_array_equal(read_store(location).to_array(), data)
 
 
 def test_a_store_chunked_otherwise_tells_nan_samples_from_missing_chunks(rng, tmp_path):
@@ -241,3 +245,18 @@ def test_a_store_chunked_otherwise_tells_nan_samples_from_missing_chunks(rng, tm
     (tmp_path / "o.zarr" / "data" / "c" / "1" / "0" / "2" / "1" / "0").unlink()
     with pytest.raises(FormatError, match="chunk data/c/1/0/2/1/0 is missing"):
         read_store(tmp_path / "o.zarr").to_array()
+    without_mark(tmp_path / "o.zarr")
+    data[2:, :, 8:, 4:] = np.nan
+    np.testing.assert_array_equal(read_store(tmp_path / "o.zarr").to_array(), data)
+
+
+def without_mark(path) -> None:
+    """Remove the attribute by which a store says it wrote every chunk."""
+    import zarr
+
+    from btfcl.io.store import COMPLETE
+
+    group = zarr.open_group(str(path), mode="r+")
+    attributes = dict(group.attrs)
+    del attributes[COMPLETE]
+    group.attrs.put(attributes)

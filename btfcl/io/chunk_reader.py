@@ -6,7 +6,8 @@ releases the GIL) and copies each into its place. Only the layout btfcl writes t
 path: a local zarr v3 array of float32 with a regular chunk grid, default "/" chunk keys,
 NaN as fill value, and the codecs bytes (little endian) then Blosc; :func:`chunk_reader`
 returns None otherwise and the store reads through zarr. A missing chunk file raises
-:class:`MissingChunk`."""
+:class:`MissingChunk` in a store that wrote every chunk, and reads as NaN (the fill value)
+in another."""
 
 from __future__ import annotations
 
@@ -34,10 +35,13 @@ class MissingChunk(Exception):
 
 class ChunkReader:
     """Tiles of a local zarr v3 array of shape (V, L, H, W, 3) from its chunk files under
-    ``folder``, chunked (1, L, rows, cols, 3)."""
+    ``folder``, chunked (1, L, rows, cols, 3); with ``complete`` (every chunk written) a
+    missing chunk file is an error, else NaN."""
 
-    def __init__(self, folder: Path, shape: tuple[int, ...], chunk_shape: tuple[int, ...]):
+    def __init__(self, folder: Path, shape: tuple[int, ...], chunk_shape: tuple[int, ...],
+                 complete: bool):
         self.folder, self.shape, self.chunk_shape = folder, shape, chunk_shape
+        self.complete = complete
         self.codec = Blosc()         # decoding reads the compressor and shuffle from the data
         self._start()
 
@@ -64,7 +68,10 @@ class ChunkReader:
         try:
             encoded = path.read_bytes()
         except FileNotFoundError:
-            raise MissingChunk(key) from None
+            if self.complete:
+                raise MissingChunk(key) from None
+            target[...] = np.nan
+            return
         # a chunk is stored whole, edge chunks included (zarr pads them to the chunk shape);
         # Blosc decodes a smaller frame without a word: its 16-byte header holds the
         # uncompressed size at bytes 4-7 (little endian, the Blosc 1 format)
@@ -101,9 +108,9 @@ class ChunkReader:
         return out
 
 
-def chunk_reader(array) -> ChunkReader | None:
-    """A :class:`ChunkReader` for the zarr array ``array``, or None where its layout is not
-    the one btfcl writes to a local folder."""
+def chunk_reader(array, complete: bool) -> ChunkReader | None:
+    """A :class:`ChunkReader` for the zarr array ``array`` (``complete``: every chunk is
+    written), or None where its layout is not the one btfcl writes to a local folder."""
     from zarr.codecs import BloscCodec, BytesCodec
     from zarr.storage import LocalStore
 
@@ -122,4 +129,5 @@ def chunk_reader(array) -> ChunkReader | None:
                  and grid[4] == 3 and np.isnan(float(metadata.fill_value)))
     if not layout_ok:
         return None
-    return ChunkReader(Path(array.store.root) / array.path, tuple(array.shape), tuple(grid))
+    return ChunkReader(Path(array.store.root) / array.path, tuple(array.shape), tuple(grid),
+                       complete)

@@ -4,13 +4,16 @@ Layout: array ``data`` of shape (V, L, H, W, 3), chunked (1, L, tile rows, tile 
 texel tile reads V chunks and a view is written once per chunk, compressed with Blosc/LZ4 and
 byte shuffling (faster to read than zarr's default zstd at a similar ratio on BTF data);
 group attributes hold the direction sets (with their triangulations), ``value_scale`` and
-``provenance``. Every chunk is written, those whose samples are all NaN too, so that a missing
-chunk (an interrupted or damaged store) is told from NaN data, which the fits then refuse or
-mask (``--mask-nonfinite``) as they do any source's.
+``provenance``. Every chunk is written, those whose samples are all NaN too, and the attribute
+``every_chunk_written`` says so: in such a store a missing chunk is an error (an interrupted or
+damaged store), told from NaN data, which the fits refuse or mask (``--mask-nonfinite``) as
+they do any source's. In a store without it (an older btfcl's, another tool's) a missing
+chunk is NaN, zarr's fill value, as zarr itself reads it.
 """
 
 from __future__ import annotations
 
+import asyncio
 import itertools
 import sys
 import urllib.parse
@@ -34,6 +37,7 @@ DEFAULT_CHUNK = (32, 32)
 DIMENSIONS = 5       # of the array "data": (V, L, H, W, 3)
 CODEC = BloscCodec(cname="lz4", clevel=5, shuffle="shuffle")
 WRITE_EVERY_CHUNK = {"write_empty_chunks": True}   # zarr skips chunks of fill values otherwise
+COMPLETE = "every_chunk_written"    # the attribute of a store that wrote every chunk
 
 
 @register_folder_kind
@@ -71,12 +75,13 @@ def missing_chunk(path: Path | str, chunk: str, rows: slice, cols: slice) -> For
 
 
 class StoreSource(ArraySource):
-    """Tiles of a store's ``data`` array; damaged or missing chunks are format errors."""
+    """Tiles of a store's ``data`` array; damaged chunks are format errors, and so are
+    missing ones where the store wrote every chunk (``complete``)."""
 
-    def __init__(self, array, chunks: tuple[int, int], path: Path | str):
+    def __init__(self, array, chunks: tuple[int, int], path: Path | str, complete: bool):
         super().__init__(array, chunks)
-        self.path = path
-        self.reader = chunk_reader(array)      # local stores: chunk files read directly
+        self.path, self.complete = path, complete
+        self.reader = chunk_reader(array, complete)      # local stores: chunk files directly
 
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
@@ -85,7 +90,7 @@ class StoreSource(ArraySource):
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
-        self.reader = chunk_reader(self.array)
+        self.reader = chunk_reader(self.array, self.complete)
 
     def read(self, rows: slice, cols: slice) -> np.ndarray:
         rows = slice(*rows.indices(self.shape[2]))
@@ -100,7 +105,7 @@ class StoreSource(ArraySource):
             raise FormatError(f"{self.path}: cannot read texels rows {rows.start}.."
                               f"{rows.stop - 1}, cols {cols.start}..{cols.stop - 1} "
                               f"({type(error).__name__}: {error})") from None
-        if not direct and np.isnan(tile).any():      # zarr reads a missing chunk as NaN
+        if self.complete and not direct and np.isnan(tile).any():   # zarr fills missing chunks
             self._check_chunks(rows, cols)
         return tile
 
@@ -113,9 +118,13 @@ class StoreSource(ArraySource):
         indices = [range(start // size, (stop - 1) // size + 1)
                    for (start, stop), size in zip(spans, self.array.chunks, strict=True)]
         prefix = f"{self.array.path}/" if self.array.path else ""
-        for chunk in itertools.product(*indices):
-            key = self.array.metadata.encode_chunk_key(chunk)
-            if not sync(self.array.store.exists(prefix + key)):
+        keys = [self.array.metadata.encode_chunk_key(c) for c in itertools.product(*indices)]
+
+        async def exist() -> list[bool]:       # concurrently: one round trip each on a URL
+            return await asyncio.gather(*(self.array.store.exists(prefix + k) for k in keys))
+
+        for key, present in zip(keys, sync(exist()), strict=True):
+            if not present:
                 raise missing_chunk(self.path, key, rows, cols)
 
 
@@ -165,7 +174,7 @@ def read_store(path: str | Path) -> Btf:
         raise FormatError(f"{path}: 'data' has shape {data.shape}, expected "
                           f"({len(views)}, {len(lights)}, H, W, 3)")
     chunks = (int(data.chunks[2]), int(data.chunks[3]))
-    return Btf(StoreSource(data, chunks, path), views, lights,
+    return Btf(StoreSource(data, chunks, path, bool(attrs.get(COMPLETE))), views, lights,
                value_scale=float(attrs.get("value_scale", 1.0)),
                provenance={**attrs.get("provenance", {}), "format": "store", "path": str(path)})
 
@@ -192,6 +201,7 @@ class StoreWriter:
             "format": STORE_FORMAT, "version": STORE_VERSION,
             "views": views.to_dict(), "lights": lights.to_dict(),
             "value_scale": float(value_scale), "provenance": dict(provenance or {}),
+            COMPLETE: True,
         }
         self._dtype, self._codec = dtype, codec
         self._atomic = atomic_output(self.path, directory=True)
