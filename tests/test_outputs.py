@@ -72,9 +72,10 @@ def test_write_errors_name_the_target(rng, tmp_path):
         open(temporary.parent / "missing" / "x", "w")
 
 
-def _signal_once(process: subprocess.Popen, ready, what: str) -> None:
-    """SIGTERM to ``process`` once ``ready()`` holds (``what`` it waits for), within 120 s and
-    before the process ends of itself."""
+def _signal_once(process: subprocess.Popen, ready, what: str,
+                 number: int = signal.SIGTERM) -> None:
+    """Signal ``number`` to ``process`` once ``ready()`` holds (``what`` it waits for),
+    within 120 s and before the process ends of itself."""
     deadline = time.monotonic() + 120
     while not ready() and process.poll() is None:
         if time.monotonic() > deadline:
@@ -82,7 +83,7 @@ def _signal_once(process: subprocess.Popen, ready, what: str) -> None:
             pytest.fail(f"no {what} within 120 s")
         time.sleep(0.01)
     assert process.poll() is None, f"the process ended before {what}"
-    process.send_signal(signal.SIGTERM)
+    process.send_signal(number)
 
 
 def test_sigterm_removes_partial_output(tmp_path):
@@ -96,17 +97,19 @@ def test_sigterm_removes_partial_output(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_sigterm_during_a_fit_ends_it_cleanly(tmp_path):
-    """SIGTERM while the kernels of a fit run: the command ends with 128 + SIGTERM and no
-    output, not with an abort of the OpenCL runtime's threads at exit."""
-    save_btf(synthesize("stone", 32, seed=1), tmp_path / "stone.npz")
+@pytest.mark.parametrize("number", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_during_a_fit_ends_it_cleanly(tmp_path, number):
+    """SIGTERM or Ctrl-C while the kernels of a fit run: the command ends with 128 + the
+    signal and no output, not with an abort of the OpenCL runtime's threads at exit."""
+    save_btf(synthesize("stone", 48, seed=1), tmp_path / "stone.npz")    # ~11 CPU s of RF
     process = subprocess.Popen([sys.executable, "-m", "btfcl.cli", "-q", "fit", "stone.npz",
                                 "--model", "rf", "-o", "out"], cwd=tmp_path,
                                stderr=subprocess.PIPE, text=True)
     # once the fit has run a while past its imports
-    _signal_once(process, lambda: _cpu_seconds(process.pid) >= 3.0, "3 CPU seconds of fitting")
+    _signal_once(process, lambda: _cpu_seconds(process.pid) >= 3.0, "3 CPU seconds of fitting",
+                 number)
     _, stderr = process.communicate(timeout=60)
-    assert process.returncode == 128 + signal.SIGTERM, stderr
+    assert process.returncode == 128 + number, stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["stone.npz"]
 
 

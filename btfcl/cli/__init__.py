@@ -25,12 +25,18 @@ def _fail(error: BtfclError) -> None:
     raise click.ClickException(str(error)) from None
 
 
+STOPPING_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
 class _Terminated(SystemExit):
-    """Raised in the main thread by SIGTERM, so that the command unwinds as from Ctrl-C."""
+    """Raised in the main thread by SIGINT (Ctrl-C) or SIGTERM, so that the command unwinds
+    and removes its partial outputs; its code is 128 + the signal."""
 
 
-def _terminate(*_) -> None:
-    raise _Terminated(128 + signal.SIGTERM)
+def _terminate(number: int, _frame) -> None:
+    for stopping in STOPPING_SIGNALS:         # a second signal must not cut the clean-up short
+        signal.signal(stopping, signal.SIG_IGN)
+    raise _Terminated(128 + number)
 
 
 class _Group(click.Group):
@@ -48,8 +54,7 @@ class _Group(click.Group):
             os._exit(stop.code)
 
     def invoke(self, ctx: click.Context):
-        # SIGTERM unwinds like Ctrl-C, so partial outputs are removed
-        signal.signal(signal.SIGTERM, _terminate)
+        previous = {number: signal.signal(number, _terminate) for number in STOPPING_SIGNALS}
         try:
             return super().invoke(ctx)
         except BtfclError as error:
@@ -57,6 +62,9 @@ class _Group(click.Group):
         except OSError as error:
             where = f"{error.filename}: " if error.filename else ""
             raise click.ClickException(f"{where}{error.strerror or error}") from None
+        finally:
+            for number, handler in previous.items():
+                signal.signal(number, handler)
 
 
 class _Location(click.ParamType):
