@@ -184,7 +184,8 @@ def section(quick: bool, pages: Path) -> list[str]:
         "--mipmaps`, `mesh_fragment_source(filtering=...)`; docs/glsl-runtime.md, "
         "\"Filtering\").", "",
         "The mipmap filter's taps at most (`mesh_fragment_source(anisotropy=N)`; the "
-        "model's by default, above): its far error and its frame time, each over "
+        "model's by default, above; LAF takes them on every footprint): its far error and "
+        "its frame time, each over "
         "nearest texels', for "
         "the same view; fewer taps cover longer stretches of the footprint each, at coarser "
         "levels.", "",

@@ -82,7 +82,8 @@ ivec3 btf_level_origin(sampler2DArray slots, ivec2 size, int slot, int level) {
 }
 
 // Slot `slot` of a slot texture held in one array, at `texel` of mip level `level`; `size`
-// the material's (W, H) at that level (btf_level_size).
+// the material's (W, H) at that level (btf_level_size), level 0's size shifted right `level`
+// times exactly (levels stop where a side becomes odd), so shifting it back gives level 0's.
 vec4 btf_slot_fetch(sampler2DArray slots, ivec2 size, int slot, ivec2 texel, int level) {
     return texelFetch(slots, btf_level_origin(slots, size << level, slot, level)
                              + ivec3(texel, 0), level);

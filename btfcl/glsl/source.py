@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from btfcl.core.errors import BtfclError
 from btfcl.core.resources import glsl_dir
 from btfcl.models.registry import get_spec
-from btfcl.models.spec import SIZE, GlslSide, Scalar
+from btfcl.models.spec import MAX_TAPS, SIZE, GlslSide, Scalar
 from btfcl.output.model import direction_texture_names, mip_levels
 
 TARGETS = {
@@ -274,9 +274,9 @@ def _shading(manifest: dict, p: str, filtering: str, anisotropy: int) -> tuple[s
     many = f"{anisotropy} tap{'s' * (anisotropy != 1)}"
     many = f"{many}, on every footprint," if constant else f"up to {many}"
     setup = (f"    vec4 footprint = btf_footprint(uv, {p}size);\n"
-             f"    // {many} along the footprint's major axis, each covering a\n"
-             "    // square of its own, at the mip level of that square (a ratio within 0.1%\n"
-             "    // of a whole number takes that many taps)\n"
+             f"    // {many} along the footprint's major axis, at the mip level of\n"
+             "    // the larger of the footprint's minor side and its share per tap (a ratio\n"
+             "    // within 0.1% of a whole number takes that many taps)\n"
              "    int taps = int(clamp(ceil(footprint.z / max(footprint.w, 1.0) - 1e-3), 1.0,\n"
              f"                         {float(anisotropy):.1f}));\n"
              "    float level = clamp(log2(max(footprint.z / float(taps), footprint.w)), 0.0,\n"
@@ -319,8 +319,8 @@ def mesh_fragment_source(manifest: dict, target: str = "330", max_lights: int = 
     if not 1 <= max_lights <= 64:
         raise BtfclError(f"max_lights must be between 1 and 64, not {max_lights}")
     anisotropy = glsl_side(manifest).taps if anisotropy is None else anisotropy
-    if not 1 <= anisotropy <= 16:
-        raise BtfclError(f"anisotropy must be between 1 and 16 taps, not {anisotropy}")
+    if not 1 <= anisotropy <= MAX_TAPS:
+        raise BtfclError(f"anisotropy must be between 1 and {MAX_TAPS} taps, not {anisotropy}")
     taps_function = f"{glsl_side(manifest).function}_taps("
     if filtering in LEVEL_FILTERS and library is not None and taps_function not in library:
         raise BtfclError(f"the scene library has no {taps_function[:-1]}, which the "

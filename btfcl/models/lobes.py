@@ -74,11 +74,12 @@ def within_measured(directions: np.ndarray, theta_deg: float) -> np.ndarray:
 
 def lobe_spec(name: str, title: str, fitter: type, decoder: type, storage, snippets: tuple,
               textures: tuple[str, ...], directions: tuple[str, ...],
-              trials: tuple[dict, ...], **taps) -> ModelSpec:
+              trials: tuple[dict, ...], taps: int = 4,
+              constant_taps: bool = False) -> ModelSpec:
     """The spec of a lobe model: the lobe options, a label such as ``laf 2 lobes``, and a
     GLSL function ``btf_<name>`` taking ``textures``, the ``directions`` looked up, the
-    material's size and the lobe count; ``taps``: its level filters' (GlslSide's ``taps``
-    and ``constant_taps``)."""
+    material's size and the lobe count; ``taps`` and ``constant_taps``: its level filters'
+    (GlslSide's)."""
     def label(options: dict) -> str:
         return f"{name} {options['lobes']} lobe{'s' * (options['lobes'] > 1)}"
 
@@ -87,7 +88,8 @@ def lobe_spec(name: str, title: str, fitter: type, decoder: type, storage, snipp
         storage=storage, label=label,
         glsl=GlslSide(function=f"btf_{name}", snippets=snippets,
                       textures=tuple(Texture(t) for t in textures), directions=directions,
-                      scalars=LOBE_SCALARS, macros=(MEASURED_THETA,), **taps),
+                      scalars=LOBE_SCALARS, macros=(MEASURED_THETA,), taps=taps,
+                      constant_taps=constant_taps),
         trials=trials, trial_texels=256)
 
 

@@ -97,6 +97,8 @@ class Macro:
     default: int
 
 
+MAX_TAPS = 16      # the most taps a level filter takes along a footprint
+
 SIZE = Scalar("size", "ivec2", lambda m: (int(m["width"]), int(m["height"])))
 VIEWS = Scalar("views", "int", lambda m: len(m["views"]["theta_deg"]))
 LIGHTS = Scalar("lights", "int", lambda m: len(m["lights"]["theta_deg"]))
@@ -125,6 +127,10 @@ class GlslSide:
     macros: tuple[Macro, ...] = ()
     taps: int = 4
     constant_taps: bool = False
+
+    def __post_init__(self):
+        if not 1 <= self.taps <= MAX_TAPS:
+            raise ValueError(f"{self.function}: taps must be 1 to {MAX_TAPS}, not {self.taps}")
 
     def snippet_paths(self) -> list[Path]:
         """The snippet files, in include order."""

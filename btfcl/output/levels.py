@@ -2,8 +2,9 @@
 
 Level k of a material of H x W texels has H / 2^k x W / 2^k texels; a slot texture keeps its
 atlas (the same tiles and layers), each side halved per level, so that level k of the
-texture is level k of the same GL texture array and ``btf_slot_address`` finds a slot in it
-from the level's sizes. Levels therefore stop where H or W becomes odd. Tables (per direction,
+texture is level k of the same GL texture array, where a slot begins at its level-0 origin
+halved k times (``btf_level_address``). Levels therefore stop where H or W becomes odd, so
+that every halving is exact. Tables (per direction,
 per cluster) are shared by all levels and have none.
 """
 
