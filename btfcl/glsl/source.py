@@ -304,9 +304,8 @@ def mesh_fragment_source(manifest: dict, target: str = "330", max_lights: int = 
     material is magnified (btf_lod < 0) and takes the nearest texel elsewhere. The level
     filters average up to ``anisotropy`` taps (default: the model's, GlslSide.taps; every
     footprint takes them all for a model with GlslSide.constant_taps, LAF) along the pixel's
-    footprint (btf_footprint),
-    each covering a square of the footprint's shorter side, at the mip level of that square
-    (uniform ``levels``: the manifest's ``mip_levels``), through the model's ``_taps``
+    footprint (btf_footprint), at the mip level of the larger of its shorter side and its
+    share per tap (uniform ``levels``: the manifest's ``mip_levels``), through the model's ``_taps``
     function: "mipmap" takes per tap the nearest texel of the coarsest level whose texels are
     no larger than the tap's share of the footprint (one call per light), "trilinear" blends
     the two levels around the taps' (two calls); where the whole footprint is under a texel,
